@@ -1,0 +1,1 @@
+"""Motion service, robot bridges and the operator console (built in later issues)."""

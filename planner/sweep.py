@@ -1,0 +1,178 @@
+"""Critical collision angles of a rotating rounded rectangle against a fixed capsule.
+
+This is the analytic core of the C-space mapping (the paper's section III, eqs. 1-21). Both links
+of the arm reduce to the same question: a body that rotates about a pivot, how far can it turn
+before it touches an obstacle?
+
+The body, in its own frame (pivot at the origin, x along the link), is the rectangle
+``R = [0, length] x [-half_width, half_width]`` grown by ``inflation``:
+``K = R (+) disk(inflation)`` (Minkowski sum). At body angle ``phi`` it collides with a fixed
+segment ``AB`` (a point when A == B) when ``AB`` meets ``K`` turned by ``phi``.
+
+- Forearm: pivot = elbow, length = l2, half_width = w2/2, inflation = obstacle radius +
+  clearance. The elbow semicircle (radius w2/2) is a disk about the pivot, so it only matters when
+  the obstacle comes within w2/2 + inflation of the elbow, and then every angle collides.
+- Upper arm: pivot = shoulder, length = l1, half_width = 0 (the stadium is the segment grown by
+  w1/2), inflation = w1/2 + obstacle radius + clearance.
+
+Derivation (ours; the OCR'd formulas are partly garbled, and the paper's eqs. 2-3 and 7-8 are the
+special cases ``inflation = 0`` of the expressions below):
+
+1. A point Q at distance d from the pivot and polar angle beta collides at body angle phi
+   exactly when ``psi = beta - phi`` lies in ``Psi(d) = {psi : d (cos psi, sin psi) in K}``.
+   K is convex, symmetric about its x axis, and its radial function is unimodal on [0, pi/2]
+   (rising along the end edge, peaking towards the corner, falling along the side edge), so for
+   d > half_width + inflation: ``Psi(d) = [psi_a, psi_b] U [-psi_b, -psi_a]`` with
+   ``psi_a = 0`` while d <= length + inflation (one arc, the paper's "first case"; eqs. 2-3 are
+   ``psi_b = asin(w2 / 2d)``), and two arcs beside the corners beyond that, up to
+   ``r_max = |corner| + inflation``.
+   ``psi_b`` leaves K through the side edge (``asin(H/d)``, H = half_width + inflation) or the
+   rounded corner; ``psi_a`` enters through the end edge (``acos(m/d)``, m = length +
+   inflation) or the rounded corner. At the corner both come from the intersection of the
+   circle of radius d with the corner circle (law of cosines).
+2. A segment: as Q runs along AB, each of the two arcs moves continuously, so the union of all
+   upper arcs is one interval ``[min(beta - psi_b), max(beta - psi_a)]`` and the lower arcs give
+   ``[min(beta + psi_a), max(beta + psi_b)]``. The extremes lie at the ends of the part of AB
+   inside ``r_max`` (the segment's end points: the paper's feature points P1, P2, eqs. 12-13,
+   20) or where a rounded corner is tangent to the line AB (the paper's eqs. 7-8, 19:
+   ``acos(d_rol / sqrt(l2^2 + w2^2/4))``): on the side edges and the end edge the arc ends are
+   monotone along the line (their derivative vanishes only if the line is parallel to that edge
+   at the same distance). So the extremes are taken over at most four points of AB, in closed
+   form; no sampling. The paper's four cases against the circle O_max and its rotation by
+   theta_OH (Fig. 10) are covered at once because we work with the foot of the perpendicular
+   from the pivot onto the line AB (the paper's point H) for any orientation.
+
+Isolated tangent contacts (measure zero) are not reported. All arrays broadcast together.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class SweptArcs(NamedTuple):
+    """Colliding body angles for each (pivot, segment) pair; arrays of one common shape (...).
+
+    Attributes:
+        full: True where every angle collides (the segment is within half_width + inflation
+            of the pivot).
+        active: True where the collision set is the two arcs below (and not ``full``).
+        upper_lo, upper_hi: The arc [upper_lo, upper_hi] of body angles [rad], not wrapped.
+        lower_lo, lower_hi: The arc [lower_lo, lower_hi] [rad], not wrapped; it may overlap
+            the upper arc. Both arcs lie within pi of the direction of the foot point.
+    """
+
+    full: np.ndarray
+    active: np.ndarray
+    upper_lo: np.ndarray
+    upper_hi: np.ndarray
+    lower_lo: np.ndarray
+    lower_hi: np.ndarray
+
+
+def swept_arcs(
+    a: np.ndarray,
+    b: np.ndarray,
+    length: float,
+    half_width: float,
+    inflation: np.ndarray | float,
+) -> SweptArcs:
+    """Body angles at which a rotating rounded rectangle touches a segment.
+
+    Args:
+        a: (..., 2) first segment end point relative to the pivot [m].
+        b: (..., 2) second end point relative to the pivot [m] (equal to ``a`` for a point).
+        length: Body length along its x axis from the pivot [m], > 0.
+        half_width: Body half-width [m], >= 0.
+        inflation: (...) or scalar growth of the body [m], >= 0 (obstacle radius + margins).
+
+    Returns:
+        SweptArcs with arrays of shape (...).
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    rho = np.asarray(inflation, dtype=float)
+    ax, ay = a[..., 0], a[..., 1]
+    bx, by = b[..., 0], b[..., 1]
+
+    # Line frame: unit direction t, normal n = (t_y, -t_x) pointing from the pivot to the line,
+    # so a point of the line is p n + s t with polar angle nu + atan2(s, p).
+    dx, dy = bx - ax, by - ay
+    seg = np.hypot(dx, dy)
+    ra = np.hypot(ax, ay)
+    degenerate = seg < 1e-12
+    # A point (or a vanishing segment): use the direction perpendicular to the pivot -> point.
+    tx = np.where(degenerate, np.where(ra > 0, -ay / np.where(ra > 0, ra, 1.0), 1.0), 0.0)
+    ty = np.where(degenerate, np.where(ra > 0, ax / np.where(ra > 0, ra, 1.0), 0.0), 0.0)
+    safe = np.where(degenerate, 1.0, seg)
+    tx = np.where(degenerate, tx, dx / safe)
+    ty = np.where(degenerate, ty, dy / safe)
+    p_signed = ax * ty - ay * tx
+    flip = p_signed < 0
+    tx = np.where(flip, -tx, tx)
+    ty = np.where(flip, -ty, ty)
+    p = np.abs(p_signed)
+    nu = np.arctan2(-tx, ty)  # angle of n = (t_y, -t_x)
+    sa = ax * tx + ay * ty
+    sb = bx * tx + by * ty
+    s_lo = np.minimum(sa, sb)
+    s_hi = np.maximum(sa, sb)
+
+    h = float(half_width)
+    big_h = h + rho  # side edge offset
+    m = length + rho  # end edge offset
+    r_c = float(np.hypot(length, h))  # pivot -> far corner
+    r_max = r_c + rho
+    d_side = np.hypot(length, big_h)  # where the exit moves from the side edge to the corner
+    d_end = np.hypot(m, h)  # where the entry moves from the end edge to the corner
+    gamma_c = float(np.arctan2(h, length))
+
+    s_near = np.clip(0.0, s_lo, s_hi)
+    full = np.hypot(p, s_near) <= big_h
+    reach_s = np.sqrt(np.maximum(r_max * r_max - p * p, 0.0))
+    s0 = np.maximum(s_lo, -reach_s)
+    s1 = np.minimum(s_hi, reach_s)
+    active = (~full) & (p <= r_max) & (s0 <= s1)
+
+    # Candidate points along the line: both ends of the active part, and the two points where a
+    # rounded corner (at distance r_c from the pivot, `inflation` from the line) is tangent.
+    tangent = np.sqrt(np.maximum(r_c * r_c - (p - rho) ** 2, 0.0))
+    cand = np.stack([s0, s1, tangent, -tangent], axis=-1)
+    cand = np.clip(cand, s0[..., None], s1[..., None])
+
+    pe = p[..., None]
+    d2 = pe * pe + cand * cand
+    d = np.sqrt(d2)
+    rho_e = rho[..., None] if rho.ndim else rho
+    big_h_e = big_h[..., None] if np.ndim(big_h) else big_h
+    m_e = m[..., None] if np.ndim(m) else m
+    d_side_e = d_side[..., None] if np.ndim(d_side) else d_side
+    d_end_e = d_end[..., None] if np.ndim(d_end) else d_end
+
+    # Corner circle (centre at angle gamma_c, distance r_c; radius rho) met by the circle of
+    # radius d: the two intersections are at gamma_c +- delta (law of cosines).
+    safe_d = np.maximum(d, 1e-300)
+    cos_delta = (d2 + r_c * r_c - rho_e * rho_e) / (2.0 * safe_d * r_c)
+    delta = np.arccos(np.clip(cos_delta, -1.0, 1.0))
+    psi_b = np.where(
+        d <= d_side_e,
+        np.arcsin(np.clip(big_h_e / safe_d, -1.0, 1.0)),
+        gamma_c + delta,
+    )
+    psi_a = np.where(
+        d <= m_e,
+        0.0,
+        np.where(d <= d_end_e, np.arccos(np.clip(m_e / safe_d, -1.0, 1.0)), gamma_c - delta),
+    )
+    beta = nu[..., None] + np.arctan2(cand, pe)
+
+    return SweptArcs(
+        full=full,
+        active=active,
+        upper_lo=np.min(beta - psi_b, axis=-1),
+        upper_hi=np.max(beta - psi_a, axis=-1),
+        lower_lo=np.min(beta + psi_a, axis=-1),
+        lower_hi=np.max(beta + psi_b, axis=-1),
+    )
