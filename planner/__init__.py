@@ -1,0 +1,40 @@
+"""Planar C-space collision avoidance: analytic obstacle mapping, conservative grid, weighted A*.
+
+Imports only numpy and scipy. Units: metres and radians throughout.
+"""
+
+from planner.arm import PlanarArm
+from planner.cspace import colliding_theta2, forearm_intervals, upper_arm_intervals
+from planner.errors import (
+    GoalInCollision,
+    InvalidInput,
+    NoPath,
+    PlannerError,
+    PlanningFailed,
+    StartInCollision,
+)
+from planner.grid import OccupancyGrid, build_grid
+from planner.obstacles import Obstacle, PointObstacle, SegmentObstacle
+from planner.planner import PlannerOptions, PlanResult, PlanTiming, plan
+
+__all__ = [
+    "GoalInCollision",
+    "InvalidInput",
+    "NoPath",
+    "Obstacle",
+    "OccupancyGrid",
+    "PlanResult",
+    "PlanTiming",
+    "PlanarArm",
+    "PlannerError",
+    "PlannerOptions",
+    "PlanningFailed",
+    "PointObstacle",
+    "SegmentObstacle",
+    "StartInCollision",
+    "build_grid",
+    "colliding_theta2",
+    "forearm_intervals",
+    "plan",
+    "upper_arm_intervals",
+]

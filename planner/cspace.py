@@ -32,7 +32,9 @@ def _arcs_to_intervals(arcs: SweptArcs, offset: float = 0.0) -> np.ndarray:
     return wrapped_union(lo, hi)
 
 
-def upper_arm_arcs(arm: PlanarArm, obstacles: Sequence[Obstacle], clearance: float = 0.0) -> SweptArcs:
+def upper_arm_arcs(
+    arm: PlanarArm, obstacles: Sequence[Obstacle], clearance: float = 0.0
+) -> SweptArcs:
     """Swept arcs of theta1 [rad] at which the upper arm (a stadium) meets each obstacle.
 
     Returns:

@@ -18,8 +18,9 @@ def point_segment_distance(
     """Distance [m] from points P to segments AB; all arguments broadcast together."""
     dx, dy = bx - ax, by - ay
     len2 = dx * dx + dy * dy
-    t = ((px - ax) * dx + (py - ay) * dy) / np.where(len2 > 0, len2, 1.0)
-    t = np.clip(np.where(len2 > 0, t, 0.0), 0.0, 1.0)
+    # A zero-length segment has a zero numerator too, so the floor on len2 gives t = 0 there.
+    t = ((px - ax) * dx + (py - ay) * dy) / np.maximum(len2, 1e-300)
+    t = np.minimum(np.maximum(t, 0.0), 1.0)
     return np.hypot(px - (ax + t * dx), py - (ay + t * dy))
 
 

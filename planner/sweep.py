@@ -93,86 +93,84 @@ def swept_arcs(
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    rho = np.asarray(inflation, dtype=float)
+    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1], np.shape(inflation))
+    a = np.broadcast_to(a, (*shape, 2))
+    b = np.broadcast_to(b, (*shape, 2))
+    rho_all = np.broadcast_to(np.asarray(inflation, dtype=float), shape)
     ax, ay = a[..., 0], a[..., 1]
     bx, by = b[..., 0], b[..., 1]
 
-    # Line frame: unit direction t, normal n = (t_y, -t_x) pointing from the pivot to the line,
-    # so a point of the line is p n + s t with polar angle nu + atan2(s, p).
+    # Line frame: unit direction t and normal n = (t_y, -t_x) pointing from the pivot to the
+    # line, so a point of the line is p n + s t, at polar angle nu + atan2(s, p).
     dx, dy = bx - ax, by - ay
     seg = np.hypot(dx, dy)
+    point = seg < 1e-12
+    # A point (or a vanishing segment): t is perpendicular to pivot -> point, so p = |A|, s = 0.
     ra = np.hypot(ax, ay)
-    degenerate = seg < 1e-12
-    # A point (or a vanishing segment): use the direction perpendicular to the pivot -> point.
-    tx = np.where(degenerate, np.where(ra > 0, -ay / np.where(ra > 0, ra, 1.0), 1.0), 0.0)
-    ty = np.where(degenerate, np.where(ra > 0, ax / np.where(ra > 0, ra, 1.0), 0.0), 0.0)
-    safe = np.where(degenerate, 1.0, seg)
-    tx = np.where(degenerate, tx, dx / safe)
-    ty = np.where(degenerate, ty, dy / safe)
+    ra_safe = np.where(ra > 0, ra, 1.0)
+    seg_safe = np.where(point, 1.0, seg)
+    tx = np.where(point, np.where(ra > 0, -ay / ra_safe, 1.0), dx / seg_safe)
+    ty = np.where(point, np.where(ra > 0, ax / ra_safe, 0.0), dy / seg_safe)
     p_signed = ax * ty - ay * tx
-    flip = p_signed < 0
-    tx = np.where(flip, -tx, tx)
-    ty = np.where(flip, -ty, ty)
+    sign = np.where(p_signed < 0, -1.0, 1.0)
+    tx *= sign
+    ty *= sign
     p = np.abs(p_signed)
-    nu = np.arctan2(-tx, ty)  # angle of n = (t_y, -t_x)
     sa = ax * tx + ay * ty
     sb = bx * tx + by * ty
     s_lo = np.minimum(sa, sb)
     s_hi = np.maximum(sa, sb)
 
     h = float(half_width)
-    big_h = h + rho  # side edge offset
-    m = length + rho  # end edge offset
     r_c = float(np.hypot(length, h))  # pivot -> far corner
-    r_max = r_c + rho
-    d_side = np.hypot(length, big_h)  # where the exit moves from the side edge to the corner
-    d_end = np.hypot(m, h)  # where the entry moves from the end edge to the corner
     gamma_c = float(np.arctan2(h, length))
-
     s_near = np.clip(0.0, s_lo, s_hi)
-    full = np.hypot(p, s_near) <= big_h
+    full = np.hypot(p, s_near) <= h + rho_all
+    r_max = r_c + rho_all
     reach_s = np.sqrt(np.maximum(r_max * r_max - p * p, 0.0))
     s0 = np.maximum(s_lo, -reach_s)
     s1 = np.minimum(s_hi, reach_s)
     active = (~full) & (p <= r_max) & (s0 <= s1)
 
-    # Candidate points along the line: both ends of the active part, and the two points where a
-    # rounded corner (at distance r_c from the pivot, `inflation` from the line) is tangent.
-    tangent = np.sqrt(np.maximum(r_c * r_c - (p - rho) ** 2, 0.0))
-    cand = np.stack([s0, s1, tangent, -tangent], axis=-1)
-    cand = np.clip(cand, s0[..., None], s1[..., None])
+    out = [np.full(shape, np.nan) for _ in range(4)]
+    idx = np.nonzero(active)
+    if not np.any(active):
+        return SweptArcs(full, active, *out)
+    # Only the pairs that can touch pay for the trigonometry below.
+    p = p[idx][:, None]
+    rho = rho_all[idx][:, None]
+    s0 = s0[idx][:, None]
+    s1 = s1[idx][:, None]
+    nu = np.arctan2(-tx[idx], ty[idx])[:, None]  # angle of n
 
-    pe = p[..., None]
-    d2 = pe * pe + cand * cand
-    d = np.sqrt(d2)
-    rho_e = rho[..., None] if rho.ndim else rho
-    big_h_e = big_h[..., None] if np.ndim(big_h) else big_h
-    m_e = m[..., None] if np.ndim(m) else m
-    d_side_e = d_side[..., None] if np.ndim(d_side) else d_side
-    d_end_e = d_end[..., None] if np.ndim(d_end) else d_end
+    big_h = h + rho  # side edge offset
+    m = length + rho  # end edge offset
+    d_side = np.hypot(length, big_h)  # exit moves from the side edge to the corner
+    d_end = np.hypot(m, h)  # entry moves from the end edge to the corner
+
+    # Candidate points along the line: both ends of the part within r_max, and the two points
+    # where a rounded corner (r_c from the pivot, rho from the line) is tangent to the line.
+    tangent = np.sqrt(np.maximum(r_c * r_c - (p - rho) ** 2, 0.0))
+    cand = np.clip(np.concatenate([s0, s1, tangent, -tangent], axis=1), s0, s1)
+    d2 = p * p + cand * cand
+    d = np.maximum(np.sqrt(d2), 1e-300)
 
     # Corner circle (centre at angle gamma_c, distance r_c; radius rho) met by the circle of
-    # radius d: the two intersections are at gamma_c +- delta (law of cosines).
-    safe_d = np.maximum(d, 1e-300)
-    cos_delta = (d2 + r_c * r_c - rho_e * rho_e) / (2.0 * safe_d * r_c)
+    # radius d: the intersections are at gamma_c +- delta (law of cosines).
+    cos_delta = (d2 + (r_c * r_c) - rho * rho) / (2.0 * r_c * d)
     delta = np.arccos(np.clip(cos_delta, -1.0, 1.0))
-    psi_b = np.where(
-        d <= d_side_e,
-        np.arcsin(np.clip(big_h_e / safe_d, -1.0, 1.0)),
-        gamma_c + delta,
-    )
+    psi_b = np.where(d <= d_side, np.arcsin(np.minimum(big_h / d, 1.0)), gamma_c + delta)
     psi_a = np.where(
-        d <= m_e,
-        0.0,
-        np.where(d <= d_end_e, np.arccos(np.clip(m_e / safe_d, -1.0, 1.0)), gamma_c - delta),
+        d <= m, 0.0, np.where(d <= d_end, np.arccos(np.minimum(m / d, 1.0)), gamma_c - delta)
     )
-    beta = nu[..., None] + np.arctan2(cand, pe)
-
-    return SweptArcs(
-        full=full,
-        active=active,
-        upper_lo=np.min(beta - psi_b, axis=-1),
-        upper_hi=np.max(beta - psi_a, axis=-1),
-        lower_lo=np.min(beta + psi_a, axis=-1),
-        lower_hi=np.max(beta + psi_b, axis=-1),
-    )
+    beta = nu + np.arctan2(cand, p)
+    for k, values in enumerate(
+        (
+            np.min(beta - psi_b, axis=1),
+            np.max(beta - psi_a, axis=1),
+            np.min(beta + psi_a, axis=1),
+            np.max(beta + psi_b, axis=1),
+        )
+    ):
+        out[k][idx] = values
+    return SweptArcs(full, active, *out)

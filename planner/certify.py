@@ -1,0 +1,109 @@
+"""Certified collision checks of straight joint-space motions.
+
+Between two configurations on a segment q(s) = q0 + s (q1 - q0), s in [0, 1], no point of the
+arm moves farther than ``K |s' - s|`` with ``K = R1 |dtheta1| + R2 |dtheta2|``: turning theta1
+moves every point about the shoulder (R1 = the arm's reach), turning theta2 moves forearm
+points about the elbow (R2 = the forearm's reach). The clearance c(s) is therefore
+K-Lipschitz, so a sample with clearance c proves the open stretch of length c / K on either
+side free. Samples are added by bisection only where two neighbours do not prove the gap
+between them; a segment is accepted only when the whole of [0, 1] is proven. Nothing between
+samples can be missed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from planner.arm import PlanarArm
+from planner.distance import clearance
+from planner.grid import OccupancyGrid
+from planner.obstacles import Obstacle, obstacle_arrays
+
+_MAX_ROUNDS = 40  # bisection depth: gaps below 2^-40 of the segment are refused, not assumed
+_FIRST_SAMPLES = 9  # coarse first pass: a colliding segment is usually refused right there
+
+
+class SegmentChecker:
+    """Exact clearance and certified segment checks for one arm and obstacle set.
+
+    Args:
+        arm: The planar arm.
+        obstacles: Points and segments in the arm frame.
+        margin: Global clearance margin [m] (added to every obstacle radius).
+    """
+
+    def __init__(self, arm: PlanarArm, obstacles: Sequence[Obstacle], margin: float = 0.0):
+        self.arm = arm
+        self.margin = float(margin)
+        self._a, self._b, self._r = obstacle_arrays(obstacles)
+        self._k1 = arm.reach
+        self._k2 = arm.forearm_reach
+        self.checks = 0  # number of segment checks run, for statistics
+
+    def clearance(self, q: np.ndarray) -> np.ndarray:
+        """Signed clearance [m] of configurations q (N, 2) [rad]; collides where <= 0."""
+        return clearance(self.arm, self._a, self._b, self._r, q, self.margin)
+
+    def point_free(self, q: np.ndarray) -> bool:
+        """True when configuration q (2,) [rad] is collision-free."""
+        return bool(self.clearance(np.asarray(q, dtype=float)[None])[0] > 0)
+
+    def segment_free(self, q0: np.ndarray, q1: np.ndarray) -> bool:
+        """True only when every configuration on the straight segment q0 -> q1 is free.
+
+        Args:
+            q0, q1: (2,) configurations [rad].
+        """
+        self.checks += 1
+        q0 = np.asarray(q0, dtype=float)
+        dq = np.asarray(q1, dtype=float) - q0
+        k = self._k1 * abs(dq[0]) + self._k2 * abs(dq[1])  # m per unit of s
+        if len(self._a) == 0:
+            return True
+        s = np.linspace(0.0, 1.0, _FIRST_SAMPLES)
+        c = self.clearance(q0 + s[:, None] * dq)
+        for _ in range(_MAX_ROUNDS):
+            if np.any(c <= 0.0):
+                return False
+            proven = c[:-1] + c[1:] > k * np.diff(s)
+            if np.all(proven):
+                return True
+            gaps = np.flatnonzero(~proven)
+            mid = 0.5 * (s[gaps] + s[gaps + 1])
+            cm = self.clearance(q0 + mid[:, None] * dq)
+            s = np.insert(s, gaps + 1, mid)
+            c = np.insert(c, gaps + 1, cm)
+        return False
+
+
+def grid_segment_free(grid: OccupancyGrid, q0: np.ndarray, q1: np.ndarray) -> bool:
+    """True when every grid cell that the segment q0 -> q1 [rad] passes through is free.
+
+    Free cells of the conservative grid are collision-free as closed sets, so this certifies the
+    segment too, at the cost of the grid's inflation. The cells are found exactly: the segment is
+    cut where it crosses grid lines, and the cell of each piece's midpoint is tested.
+    """
+    q0 = np.asarray(q0, dtype=float)
+    q1 = np.asarray(q1, dtype=float)
+    r = grid.resolution
+    u0 = (q0 - grid.lo) / r  # in cell units
+    u1 = (q1 - grid.lo) / r
+    n1, n2 = grid.shape
+    if min(u0[0], u1[0]) < 0 or min(u0[1], u1[1]) < 0:
+        return False
+    if max(u0[0], u1[0]) > n1 or max(u0[1], u1[1]) > n2:
+        return False
+    ts = [np.array([0.0, 1.0])]
+    for axis in (0, 1):
+        a, b = u0[axis], u1[axis]
+        if a != b:
+            lines = np.arange(np.ceil(min(a, b)), np.floor(max(a, b)) + 1)
+            ts.append((lines - a) / (b - a))
+    t = np.unique(np.clip(np.concatenate(ts), 0.0, 1.0))
+    mid = 0.5 * (t[:-1] + t[1:]) if t.size > 1 else t
+    pts = u0 + mid[:, None] * (u1 - u0)
+    i = np.clip(np.floor(pts[:, 0]).astype(np.int64), 0, n1 - 1)
+    j = np.clip(np.floor(pts[:, 1]).astype(np.int64), 0, n2 - 1)
+    return not bool(np.any(grid.occupied[i, j]))

@@ -1,0 +1,257 @@
+"""The planner: analytic map -> conservative grid -> weighted A* -> certified shortcutting."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from scipy import ndimage
+
+from planner.arm import PlanarArm
+from planner.astar import weighted_astar
+from planner.certify import SegmentChecker, grid_segment_free
+from planner.errors import GoalInCollision, InvalidInput, NoPath, PlanningFailed, StartInCollision
+from planner.grid import OccupancyGrid, build_grid
+from planner.obstacles import Obstacle
+from planner.shortcut import greedy_shortcut, path_length, relax
+
+Status = Literal["ok", "no_path", "invalid_start", "invalid_goal"]
+
+_CONNECT_RINGS = 6  # how many rings of cells around the exact start/goal to try joining
+_CONNECT_MAX = 6  # connections kept per end
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """Planner settings.
+
+    Attributes:
+        resolution: Grid cell size [rad], > 0 (default 1 deg).
+        weight: w of f = (1 - w) g + w h, in [0.5, 0.9] (0.5 = plain A*).
+        clearance: Global margin added to every obstacle radius [m], >= 0.
+        shortcut: Post-process the grid path (certified shortcuts and relaxation).
+    """
+
+    resolution: float = math.radians(1.0)
+    weight: float = 0.7
+    clearance: float = 0.0
+    shortcut: bool = True
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.resolution, (int, float)) and math.isfinite(self.resolution)):
+            raise InvalidInput(f"resolution must be a finite number, got {self.resolution!r}")
+        if self.resolution <= 0:
+            raise InvalidInput(f"resolution must be > 0, got {self.resolution}")
+        if not (isinstance(self.weight, (int, float)) and 0.5 <= self.weight <= 0.9):
+            raise InvalidInput(f"weight must be in [0.5, 0.9], got {self.weight!r}")
+        if not (
+            isinstance(self.clearance, (int, float))
+            and math.isfinite(self.clearance)
+            and self.clearance >= 0
+        ):
+            raise InvalidInput(f"clearance must be a finite number >= 0 m, got {self.clearance!r}")
+
+
+@dataclass(frozen=True)
+class PlanTiming:
+    """Wall-clock time of each stage [ms]."""
+
+    map_ms: float = 0.0
+    search_ms: float = 0.0
+    shortcut_ms: float = 0.0
+    total_ms: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """Outcome of :func:`plan`.
+
+    Attributes:
+        status: "ok", "no_path", "invalid_start" or "invalid_goal".
+        message: Human-readable reason or summary.
+        path: (N, 2) waypoints [rad], exactly from start to goal; (0, 2) unless status is "ok".
+            Straight segments between consecutive waypoints are collision-free.
+        length: Sum of Euclidean segment lengths [rad] (0 unless "ok").
+        expanded: Cells expanded by the search.
+        timing: Stage timings.
+        grid: The conservative occupancy grid (None when start or goal was refused).
+        grid_path: (K, 2) the search's waypoints before shortcutting [rad].
+    """
+
+    status: Status
+    message: str
+    path: np.ndarray
+    length: float
+    expanded: int
+    timing: PlanTiming
+    grid: OccupancyGrid | None = None
+    grid_path: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+
+    @property
+    def ok(self) -> bool:
+        """True when a path was found."""
+        return self.status == "ok"
+
+    def raise_for_status(self) -> PlanResult:
+        """Return self when ok, else raise the matching PlanningFailed subclass."""
+        errors: dict[str, type[PlanningFailed]] = {
+            "no_path": NoPath,
+            "invalid_start": StartInCollision,
+            "invalid_goal": GoalInCollision,
+        }
+        if self.status != "ok":
+            raise errors[self.status](self.message)
+        return self
+
+
+def _config(name: str, q: Sequence[float], arm: PlanarArm) -> np.ndarray:
+    try:
+        arr = np.asarray(q, dtype=float).reshape(2)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{name} must be two joint angles, got {q!r}") from exc
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInput(f"{name} must be finite, got {arr.tolist()}")
+    if not arm.within_limits(arr[0], arr[1]):
+        (lo1, hi1), (lo2, hi2) = arm.limits
+        raise InvalidInput(
+            f"{name} ({math.degrees(arr[0]):.3f}, {math.degrees(arr[1]):.3f}) deg is outside the "
+            f"joint limits [{math.degrees(lo1):.3f}, {math.degrees(hi1):.3f}] x "
+            f"[{math.degrees(lo2):.3f}, {math.degrees(hi2):.3f}] deg"
+        )
+    return arr
+
+
+def _connections(
+    grid: OccupancyGrid, checker: SegmentChecker, q: np.ndarray
+) -> dict[tuple[int, int], float]:
+    """Free cells near q whose centre a certified straight segment joins to q, with its length."""
+    n1, n2 = grid.shape
+    ci, cj = grid.cell_of(q)
+    found: dict[tuple[int, int], float] = {}
+    free = ~grid.occupied
+    for ring in range(_CONNECT_RINGS + 1):
+        i0, i1 = max(ci - ring, 0), min(ci + ring, n1 - 1)
+        j0, j1 = max(cj - ring, 0), min(cj + ring, n2 - 1)
+        ii, jj = np.mgrid[i0 : i1 + 1, j0 : j1 + 1]
+        on_ring = np.maximum(np.abs(ii - ci), np.abs(jj - cj)) == ring
+        ii, jj = ii[on_ring], jj[on_ring]
+        ok = free[ii, jj]
+        ii, jj = ii[ok], jj[ok]
+        if ii.size == 0:
+            continue
+        centres = grid.centre(ii, jj)
+        dist = np.hypot(*(centres - q).T)
+        for k in np.argsort(dist):
+            if len(found) >= _CONNECT_MAX:
+                break
+            if grid_segment_free(grid, q, centres[k]) or checker.segment_free(q, centres[k]):
+                found[(int(ii[k]), int(jj[k]))] = float(dist[k])
+        if found:
+            break
+    return found
+
+
+def _refused(status: Status, message: str, t0: float) -> PlanResult:
+    total = (time.perf_counter() - t0) * 1e3
+    return PlanResult(status, message, np.empty((0, 2)), 0.0, 0, PlanTiming(total_ms=total))
+
+
+def plan(
+    arm: PlanarArm,
+    obstacles: Sequence[Obstacle],
+    start: Sequence[float],
+    goal: Sequence[float],
+    options: PlannerOptions | None = None,
+) -> PlanResult:
+    """Plan a collision-free joint-space path for the planar arm.
+
+    Args:
+        arm: The planar arm (its joint limits bound the search).
+        obstacles: Points and segments in the arm frame [m].
+        start: (theta1, theta2) [rad], inside the joint limits.
+        goal: (theta1, theta2) [rad], inside the joint limits.
+        options: Planner settings (defaults: 1 deg, w = 0.7, no margin, shortcutting on).
+
+    Returns:
+        PlanResult. Malformed input raises InvalidInput instead.
+    """
+    t0 = time.perf_counter()
+    opts = options or PlannerOptions()
+    q_start = _config("start", start, arm)
+    q_goal = _config("goal", goal, arm)
+    checker = SegmentChecker(arm, obstacles, opts.clearance)
+    c_start, c_goal = checker.clearance(np.stack([q_start, q_goal]))
+    if c_start <= 0:
+        return _refused("invalid_start", f"start collides (clearance {c_start * 1e3:.2f} mm)", t0)
+    if c_goal <= 0:
+        return _refused("invalid_goal", f"goal collides (clearance {c_goal * 1e3:.2f} mm)", t0)
+
+    grid = build_grid(arm, obstacles, opts.resolution, opts.clearance)
+    t_map = time.perf_counter()
+
+    def finish(status: Status, message: str, path: np.ndarray, grid_path: np.ndarray,
+               expanded: int, t_search: float) -> PlanResult:
+        t_end = time.perf_counter()
+        timing = PlanTiming(
+            map_ms=(t_map - t0) * 1e3,
+            search_ms=(t_search - t_map) * 1e3,
+            shortcut_ms=(t_end - t_search) * 1e3,
+            total_ms=(t_end - t0) * 1e3,
+        )
+        length = path_length(path) if status == "ok" else 0.0
+        return PlanResult(status, message, path, length, expanded, timing, grid, grid_path)
+
+    direct = np.stack([q_start, q_goal])
+    if checker.segment_free(q_start, q_goal):
+        return finish("ok", "direct segment is free", direct, direct, 0, time.perf_counter())
+
+    sources = _connections(grid, checker, q_start)
+    targets = _connections(grid, checker, q_goal)
+    empty = np.empty((0, 2))
+    if not sources or not targets:
+        end = "start" if not sources else "goal"
+        return finish(
+            "no_path",
+            f"{end} is free but no grid cell near it can be reached by a certified straight "
+            "motion (it is boxed in, or closer to an obstacle than the grid resolves: try a "
+            "finer resolution or a smaller clearance)",
+            empty, empty, 0, time.perf_counter(),
+        )
+    # Free-space connectivity first: answers "no path" without searching.
+    labels, _ = ndimage.label(~grid.occupied, structure=np.ones((3, 3), dtype=bool))
+    start_labels = {labels[c] for c in sources}
+    targets = {c: v for c, v in targets.items() if labels[c] in start_labels}
+    if not targets:
+        return finish(
+            "no_path",
+            "start and goal lie in different connected regions of the free C-space",
+            empty, empty, 0, time.perf_counter(),
+        )
+    goal_labels = {labels[c] for c in targets}
+    sources = {c: v for c, v in sources.items() if labels[c] in goal_labels}
+    found = weighted_astar(
+        ~grid.occupied, sources, targets, (float(q_goal[0]), float(q_goal[1])),
+        (float(grid.lo[0]), float(grid.lo[1])), grid.resolution, opts.weight,
+    )
+    t_search = time.perf_counter()
+    if not found.found:  # cannot happen after the connectivity check; kept as a guard
+        return finish("no_path", "search exhausted the free space", empty, empty,
+                      found.expanded, t_search)
+    centres = grid.centre(found.cells[:, 0], found.cells[:, 1])
+    grid_path = np.vstack([q_start, centres, q_goal])
+    path = grid_path
+    if opts.shortcut:
+
+        def on_grid(a: np.ndarray, b: np.ndarray) -> bool:
+            return grid_segment_free(grid, a, b)
+
+        def exact(a: np.ndarray, b: np.ndarray) -> bool:
+            return grid_segment_free(grid, a, b) or checker.segment_free(a, b)
+
+        path = relax(greedy_shortcut(grid_path, on_grid, exact), exact)
+    return finish("ok", f"path found ({len(path)} waypoints)", path, grid_path,
+                  found.expanded, t_search)
