@@ -10,8 +10,9 @@ Units: lengths in metres [m], angles in radians [rad].
 
 Signed distances: besides the plain Euclidean distance (0 when the sets touch or overlap) the
 oracle offers a *signed* distance that is negative inside: ``-depth`` where depth is how far the
-obstacle reaches into the arm piece. Tests need it to tell "deep inside" from "barely touching"
-when the collision threshold (radius + clearance) is 0.
+obstacle reaches into the arm piece (for zero-width links: how robustly the segments cross).
+Tests need it to tell "deep inside" from "barely touching" when the collision threshold
+(radius + clearance) is 0. Its sign is exact; inside, its size is a lower bound.
 """
 
 from __future__ import annotations
@@ -87,9 +88,7 @@ def orientation(a: Vec, b: Vec, c: Vec) -> float:
 
 def _on_segment_if_collinear(p: Vec, a: Vec, b: Vec) -> bool:
     """For p collinear with a-b: True when p lies inside the bounding box of a-b."""
-    return (
-        min(a[0], b[0]) <= p[0] <= max(a[0], b[0]) and min(a[1], b[1]) <= p[1] <= max(a[1], b[1])
-    )
+    return min(a[0], b[0]) <= p[0] <= max(a[0], b[0]) and min(a[1], b[1]) <= p[1] <= max(a[1], b[1])
 
 
 def segments_intersect(a: Vec, b: Vec, c: Vec, d: Vec) -> bool:
@@ -255,13 +254,37 @@ def segment_rectangle_max_depth(a: Vec, b: Vec, rect: Rectangle) -> float:
 # --------------------------------------------------------------------------- signed distances
 
 
+def crossing_robustness(a: Vec, b: Vec, c: Vec, d: Vec) -> float:
+    """How robustly segments a-b and c-d cross [m]; 0 unless they cross properly.
+
+    For a proper crossing it is half the smallest end-point-to-other-segment distance: moving
+    every point of both segments by less than that cannot undo the crossing (it can only end
+    when an end point passes over the other segment). Gives zero-width links a penetration
+    measure where depth is identically 0.
+    """
+    o1, o2 = orientation(a, b, c), orientation(a, b, d)
+    o3, o4 = orientation(c, d, a), orientation(c, d, b)
+    if not (o1 * o2 < 0.0 and o3 * o4 < 0.0):
+        return 0.0
+    return 0.5 * min(
+        point_segment_distance(a, c, d),
+        point_segment_distance(b, c, d),
+        point_segment_distance(c, a, b),
+        point_segment_distance(d, a, b),
+    )
+
+
 def signed_capsule_distance(a: Vec, b: Vec, p: Vec, q: Vec, half_width: float) -> float:
     """Signed distance [m] from segment a-b to the capsule of radius half_width around p-q.
 
     Capsule = all points within half_width of p-q; the distance to it is the spine distance
-    minus half_width (negative: penetration depth of the deepest segment point).
+    minus half_width. Inside, the value is -max(penetration depth, crossing robustness of the
+    spine), a lower bound on how far the configuration is from the collision boundary.
     """
-    return segment_segment_distance(a, b, p, q) - half_width
+    gap = segment_segment_distance(a, b, p, q) - half_width
+    if gap > 0.0:
+        return gap
+    return min(gap, -crossing_robustness(a, b, p, q))
 
 
 def signed_disk_distance(a: Vec, b: Vec, centre: Vec, radius: float) -> float:
@@ -270,11 +293,18 @@ def signed_disk_distance(a: Vec, b: Vec, centre: Vec, radius: float) -> float:
 
 
 def signed_rectangle_distance(a: Vec, b: Vec, rect: Rectangle) -> float:
-    """Signed distance [m] from segment a-b to the rectangle: >0 apart, -max depth when touching."""
+    """Signed distance [m] from segment a-b to the rectangle.
+
+    > 0: the distance. Otherwise -max(max depth, crossing robustness against the centre line),
+    which stays informative for a zero-width rectangle.
+    """
     d = segment_rectangle_distance(a, b, rect)
     if d > 0.0:
         return d
-    return -max(0.0, segment_rectangle_max_depth(a, b, rect))
+    (ox, oy), (ux, uy) = rect.origin, rect.u
+    tip = (ox + rect.length * ux, oy + rect.length * uy)
+    depth = segment_rectangle_max_depth(a, b, rect)
+    return -max(0.0, depth, crossing_robustness(a, b, rect.origin, tip))
 
 
 # --------------------------------------------------------------------------- the arm

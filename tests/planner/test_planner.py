@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -36,7 +37,7 @@ def _assert_valid_path(arm, obstacles, path, start, goal, clearance=0.0) -> None
     (lo1, hi1), (lo2, hi2) = arm.limits
     assert np.all(path[:, 0] >= lo1) and np.all(path[:, 0] <= hi1)
     assert np.all(path[:, 1] >= lo2) and np.all(path[:, 1] <= hi2)
-    for a, b in zip(path[:-1], path[1:], strict=True):
+    for a, b in itertools.pairwise(path):
         steps = max(2, int(np.hypot(*(b - a)) / math.radians(0.25)))
         for s in np.linspace(0, 1, steps):
             assert not collides(arm, obstacles, *(a + s * (b - a)), clearance)
