@@ -56,26 +56,47 @@ class SegmentChecker:
         Args:
             q0, q1: (2,) configurations [rad].
         """
-        self.checks += 1
-        q0 = np.asarray(q0, dtype=float)
-        dq = np.asarray(q1, dtype=float) - q0
-        k = self._k1 * abs(dq[0]) + self._k2 * abs(dq[1])  # m per unit of s
-        if len(self._a) == 0:
-            return True
-        s = np.linspace(0.0, 1.0, _FIRST_SAMPLES)
-        c = self.clearance(q0 + s[:, None] * dq)
+        return bool(self.segments_free(np.reshape(q0, (1, 2)), np.reshape(q1, (1, 2)))[0])
+
+    def segments_free(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+        """Certify many straight segments at once (one clearance evaluation per round).
+
+        Args:
+            q0, q1: (S, 2) segment end configurations [rad].
+
+        Returns:
+            (S,) bool, True where every configuration on the segment is proven free.
+        """
+        q0 = np.asarray(q0, dtype=float).reshape(-1, 2)
+        dq = np.asarray(q1, dtype=float).reshape(-1, 2) - q0
+        count = len(q0)
+        self.checks += count
+        if len(self._a) == 0 or count == 0:
+            return np.ones(count, dtype=bool)
+        k = self._k1 * np.abs(dq[:, 0]) + self._k2 * np.abs(dq[:, 1])  # m per unit of s
+        seg = np.repeat(np.arange(count), _FIRST_SAMPLES)
+        s = np.tile(np.linspace(0.0, 1.0, _FIRST_SAMPLES), count)
+        c = self.clearance(q0[seg] + s[:, None] * dq[seg])
         for _ in range(_MAX_ROUNDS):
-            if np.any(c <= 0.0):
-                return False
-            proven = c[:-1] + c[1:] > k * np.diff(s)
-            if np.all(proven):
-                return True
-            gaps = np.flatnonzero(~proven)
+            hit = np.bincount(seg[c <= 0.0], minlength=count) > 0
+            same = seg[:-1] == seg[1:]
+            proven = c[:-1] + c[1:] > k[seg[:-1]] * (s[1:] - s[:-1])
+            open_gap = same & ~proven & ~hit[seg[:-1]]
+            if not np.any(open_gap):
+                return ~hit
+            gaps = np.flatnonzero(open_gap)
             mid = 0.5 * (s[gaps] + s[gaps + 1])
-            cm = self.clearance(q0 + mid[:, None] * dq)
+            owner = seg[gaps]
+            cm = self.clearance(q0[owner] + mid[:, None] * dq[owner])
             s = np.insert(s, gaps + 1, mid)
             c = np.insert(c, gaps + 1, cm)
-        return False
+            seg = np.insert(seg, gaps + 1, owner)
+        # Segments still unproven after the last round are refused, never assumed free.
+        hit = np.bincount(seg[c <= 0.0], minlength=count) > 0
+        same = seg[:-1] == seg[1:]
+        proven = c[:-1] + c[1:] > k[seg[:-1]] * (s[1:] - s[:-1])
+        unproven = np.bincount(seg[:-1][same & ~proven], minlength=count) > 0
+        return ~hit & ~unproven
 
 
 def grid_segment_free(grid: OccupancyGrid, q0: np.ndarray, q1: np.ndarray) -> bool:

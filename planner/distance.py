@@ -69,7 +69,8 @@ def segment_box_distance(
     qy = np.maximum(np.abs(by) - half, 0.0)
     db = np.hypot(qx, qy)
     dist = np.minimum(da, db)
-    for cx, cy in ((0.0, -half), (0.0, half), (length, -half), (length, half)):
+    corners = ((0.0, -half), (0.0, half), (length, -half), (length, half))
+    for cx, cy in corners if half > 0 else corners[::2]:
         dist = np.minimum(dist, point_segment_distance(cx, cy, ax, ay, bx, by))
     # Liang-Barsky clip: does the segment pass through the box?
     ux, uy = bx - ax, by - ay
@@ -95,6 +96,10 @@ def link_distances(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Distances from each link to each obstacle segment, ignoring obstacle radii.
 
+    Each link is measured in its own frame, where it is an axis-aligned box from the pivot:
+    the upper arm is the box [0, l1] x [0, 0] grown by w1/2, the forearm the box
+    [0, l2] x [-w2/2, w2/2] plus the disk of radius w2/2 about the elbow.
+
     Args:
         arm: The planar arm.
         a, b: (M, 2) obstacle segment end points [m].
@@ -102,23 +107,24 @@ def link_distances(
 
     Returns:
         upper: (N, M) distance [m] from the upper-arm stadium (negative inside it).
-        forearm: (N, M) distance [m] from the forearm (rectangle + elbow disk; negative only
-            inside the elbow disk).
+        forearm: (N, M) distance [m] from the forearm (negative only inside the elbow disk).
     """
     q = np.asarray(q, dtype=float).reshape(-1, 2)
     t1 = q[:, 0:1]
-    phi = t1 + q[:, 1:2]
-    ex, ey = arm.l1 * np.cos(t1), arm.l1 * np.sin(t1)
     ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
-    upper = segment_segment_distance(0.0, 0.0, ex, ey, ax, ay, bx, by) - arm.h1
-    elbow_disk = point_segment_distance(ex, ey, ax, ay, bx, by) - arm.h2
-    c, s = np.cos(phi), np.sin(phi)
-    # Obstacle end points in the forearm frame (origin at the elbow, x along the forearm).
-    lax = (ax - ex) * c + (ay - ey) * s
-    lay = -(ax - ex) * s + (ay - ey) * c
-    lbx = (bx - ex) * c + (by - ey) * s
-    lby = -(bx - ex) * s + (by - ey) * c
-    box = segment_box_distance(lax, lay, lbx, lby, arm.l2, arm.h2)
+    c1, s1 = np.cos(t1), np.sin(t1)
+    # Obstacle end points in the upper-arm frame (origin at the shoulder, x along the link).
+    uax, uay = ax * c1 + ay * s1, ay * c1 - ax * s1
+    ubx, uby = bx * c1 + by * s1, by * c1 - bx * s1
+    upper = segment_box_distance(uax, uay, ubx, uby, arm.l1, 0.0) - arm.h1
+    # Forearm frame: origin at the elbow (l1, 0) of the upper-arm frame, turned by theta2.
+    c2, s2 = np.cos(q[:, 1:2]), np.sin(q[:, 1:2])
+    uax -= arm.l1
+    ubx -= arm.l1
+    fax, fay = uax * c2 + uay * s2, uay * c2 - uax * s2
+    fbx, fby = ubx * c2 + uby * s2, uby * c2 - ubx * s2
+    elbow_disk = point_segment_distance(0.0, 0.0, fax, fay, fbx, fby) - arm.h2
+    box = segment_box_distance(fax, fay, fbx, fby, arm.l2, arm.h2)
     return upper, np.minimum(elbow_disk, box)
 
 

@@ -1,4 +1,4 @@
-"""The planner: analytic map -> conservative grid -> weighted A* -> certified shortcutting."""
+"""The planner: analytic map -> conservative grid -> corridor -> weighted A* -> shortcutting."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from scipy import ndimage
 from planner.arm import PlanarArm
 from planner.astar import weighted_astar
 from planner.certify import SegmentChecker, grid_segment_free
+from planner.corridor import coarse_factor, corridor_mask
 from planner.errors import GoalInCollision, InvalidInput, NoPath, PlanningFailed, StartInCollision
 from planner.grid import OccupancyGrid, build_grid
 from planner.obstacles import Obstacle
@@ -233,14 +234,24 @@ def plan(
         )
     goal_labels = {labels[c] for c in targets}
     sources = {c: v for c, v in sources.items() if labels[c] in goal_labels}
-    found = weighted_astar(
-        ~grid.occupied, sources, targets, (float(q_goal[0]), float(q_goal[1])),
-        (float(grid.lo[0]), float(grid.lo[1])), grid.resolution, opts.weight,
-    )
+    free = ~grid.occupied
+    goal_xy = (float(q_goal[0]), float(q_goal[1]))
+    lo_xy = (float(grid.lo[0]), float(grid.lo[1]))
+    corridor = corridor_mask(free, sources, targets, coarse_factor(grid.resolution))
+    found = None
+    expanded = 0
+    if corridor is not None:
+        found = weighted_astar(
+            free & corridor, sources, targets, goal_xy, lo_xy, grid.resolution, opts.weight
+        )
+        expanded = found.expanded
+    if found is None or not found.found:  # the optimistic corridor had no fine passage
+        found = weighted_astar(free, sources, targets, goal_xy, lo_xy, grid.resolution, opts.weight)
+        expanded += found.expanded
     t_search = time.perf_counter()
     if not found.found:  # cannot happen after the connectivity check; kept as a guard
         return finish("no_path", "search exhausted the free space", empty, empty,
-                      found.expanded, t_search)
+                      expanded, t_search)
     centres = grid.centre(found.cells[:, 0], found.cells[:, 1])
     grid_path = np.vstack([q_start, centres, q_goal])
     path = grid_path
@@ -249,9 +260,7 @@ def plan(
         def on_grid(a: np.ndarray, b: np.ndarray) -> bool:
             return grid_segment_free(grid, a, b)
 
-        def exact(a: np.ndarray, b: np.ndarray) -> bool:
-            return grid_segment_free(grid, a, b) or checker.segment_free(a, b)
-
-        path = relax(greedy_shortcut(grid_path, on_grid, exact), exact)
+        path = greedy_shortcut(grid_path, on_grid, checker.segments_free)
+        path = relax(path, checker.segments_free)
     return finish("ok", f"path found ({len(path)} waypoints)", path, grid_path,
-                  found.expanded, t_search)
+                  expanded, t_search)

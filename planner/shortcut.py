@@ -4,7 +4,8 @@ The grid path is a staircase through cell centres. Two passes make it short and 
 every segment they keep is proven free (:mod:`planner.certify`):
 
 1. Greedy shortcut: from each kept waypoint, jump to the farthest later waypoint that a
-   straight segment reaches (a bisection over the index; the direct jump to the goal first).
+   straight segment reaches (the direct jump to the goal first, then a bisection over the
+   index with the cheap grid test; from the exact start, a batch of exact tests).
 2. Relaxation: move each interior vertex towards the straight line between its neighbours
    (full step, then halves) while both of its segments stay proven free, then drop vertices
    that have become unnecessary. This pulls the path from the grid's cell centres onto the
@@ -18,6 +19,9 @@ from collections.abc import Callable
 import numpy as np
 
 SegmentTest = Callable[[np.ndarray, np.ndarray], bool]
+BatchTest = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+_START_FAN = 48  # later waypoints tried at once from the exact start
 
 
 def path_length(path: np.ndarray) -> float:
@@ -27,16 +31,15 @@ def path_length(path: np.ndarray) -> float:
     return float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
 
 
-def greedy_shortcut(
-    path: np.ndarray, free: SegmentTest, free_ends: SegmentTest | None = None
-) -> np.ndarray:
-    """Keep the fewest waypoints such that consecutive kept ones are joined by free segments.
+def greedy_shortcut(path: np.ndarray, free: SegmentTest, free_many: BatchTest) -> np.ndarray:
+    """Keep few waypoints such that consecutive kept ones are joined by free segments.
 
     Args:
         path: (N, 2) waypoints [rad]; consecutive waypoints must already be joined freely.
-        free: Certified test of a straight segment (a cheap one: it runs O(N log N) times).
-        free_ends: Certified test for segments that touch the first or last waypoint (which
-            may lie where the cheap test cannot prove anything); defaults to ``free``.
+        free: Cheap certified test of one segment (runs O(K log N) times): may refuse segments
+            that are free, never accepts one that is not.
+        free_many: Exact batched certified test, used for the jumps from the first waypoint
+            (which may lie where the cheap test proves nothing) and for jumps to the last.
 
     Returns:
         (K, 2) subsequence of ``path`` with the same first and last waypoint.
@@ -44,22 +47,21 @@ def greedy_shortcut(
     n = len(path)
     if n <= 2:
         return path.copy()
-    ends = free_ends or free
-
-    def test(i: int, j: int) -> bool:
-        return (ends if i == 0 or j == n - 1 else free)(path[i], path[j])
-
-    keep = [0]
-    i = 0
+    # From the exact start: try a spread of later waypoints at once, keep the farthest.
+    cand = np.unique(np.linspace(1, n - 1, min(n - 1, _START_FAN)).round().astype(np.int64))
+    ok = free_many(np.repeat(path[:1], len(cand), axis=0), path[cand])
+    i = int(cand[ok].max()) if np.any(ok) else 1
+    keep = [0, i]
     while i < n - 1:
-        if test(i, n - 1):
+        last = path[n - 1]
+        if free(path[i], last) or bool(free_many(path[i : i + 1], last[None])[0]):
             j = n - 1
         else:
             # Largest j in (i, n-1) reachable from i; j = i + 1 is reachable by assumption.
             lo, hi = i + 1, n - 2
             while lo < hi:
                 mid = (lo + hi + 1) // 2
-                if test(i, mid):
+                if free(path[i], path[mid]):
                     lo = mid
                 else:
                     hi = mid - 1
@@ -69,12 +71,17 @@ def greedy_shortcut(
     return path[keep]
 
 
-def relax(path: np.ndarray, free: SegmentTest, passes: int = 4, tol: float = 1e-5) -> np.ndarray:
+def relax(
+    path: np.ndarray, free_many: BatchTest, passes: int = 6, tol: float = 1e-5
+) -> np.ndarray:
     """Tighten a path by moving interior vertices towards their neighbours' chord.
+
+    Alternate vertices move together (odd, then even), so each move is checked against
+    neighbours that stay put; every vertex tries the full step and its halves in one batch.
 
     Args:
         path: (K, 2) waypoints [rad] joined by free segments; the ends never move.
-        free: Certified test of a straight segment.
+        free_many: Exact batched certified segment test.
         passes: Upper bound on sweeps over the vertices.
         tol: Stop when a sweep shortens the path by less than this [rad].
 
@@ -82,38 +89,45 @@ def relax(path: np.ndarray, free: SegmentTest, passes: int = 4, tol: float = 1e-
         (K', 2) path, K' <= K, no longer than the input and joined by free segments.
     """
     path = np.array(path, dtype=float)
+    alphas = np.array([1.0, 0.5, 0.25, 0.125])
     for _ in range(passes):
         before = path_length(path)
-        for k in range(1, len(path) - 1):
-            a, v, b = path[k - 1], path[k], path[k + 1]
+        for parity in (1, 2):
+            ks = np.arange(parity, len(path) - 1, 2)
+            if ks.size == 0:
+                continue
+            a, v, b = path[ks - 1], path[ks], path[ks + 1]
             ab = b - a
-            denom = float(ab @ ab)
-            if denom == 0.0:
-                target = a
-            else:
-                t = float(np.clip((v - a) @ ab / denom, 0.0, 1.0))
-                target = a + t * ab
-            step = target - v
-            for alpha in (1.0, 0.5, 0.25):
-                cand = v + alpha * step
-                if free(a, cand) and free(cand, b):
-                    path[k] = cand
-                    break
-        path = _drop_redundant(path, free)
+            denom = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
+            t = np.clip(np.sum((v - a) * ab, axis=1) / denom, 0.0, 1.0)
+            step = a + t[:, None] * ab - v
+            cand = v[None] + alphas[:, None, None] * step[None]  # (alphas, K, 2)
+            na = len(alphas)
+            flat = cand.reshape(-1, 2)
+            a_rep = np.tile(a, (na, 1))
+            b_rep = np.tile(b, (na, 1))
+            ok = free_many(np.vstack([a_rep, flat]), np.vstack([flat, b_rep]))
+            ok = (ok[: len(flat)] & ok[len(flat) :]).reshape(na, len(ks))
+            best = np.argmax(ok, axis=0)
+            moved = ok[best, np.arange(len(ks))]
+            path[ks[moved]] = cand[best[moved], np.flatnonzero(moved)]
+        path = drop_redundant(path, free_many)
         if before - path_length(path) < tol:
             break
     return path
 
 
-def _drop_redundant(path: np.ndarray, free: SegmentTest) -> np.ndarray:
-    """Remove interior vertices whose neighbours see each other directly."""
-    out = [path[0]]
-    k = 1
-    while k < len(path) - 1:
-        if free(out[-1], path[k + 1]):
-            k += 1
-            continue
-        out.append(path[k])
-        k += 1
-    out.append(path[-1])
-    return np.array(out)
+def drop_redundant(path: np.ndarray, free_many: BatchTest) -> np.ndarray:
+    """Remove interior vertices whose two neighbours are joined by a free segment."""
+    path = np.array(path, dtype=float)
+    while len(path) > 2:
+        ks = np.arange(1, len(path) - 1)
+        ok = free_many(path[ks - 1], path[ks + 1])
+        chosen: list[int] = []
+        for k in ks[ok]:
+            if not chosen or k - chosen[-1] > 1:  # non-adjacent removals stay independent
+                chosen.append(int(k))
+        if not chosen:
+            break
+        path = np.delete(path, chosen, axis=0)
+    return path
