@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
+MERGE_TOL = 1e-12  # rad: gaps this small are round-off between arcs that touch, not free space
 EMPTY = np.empty((0, 2))
 FULL = np.array([[-math.pi, math.pi]])
 
@@ -31,7 +32,7 @@ def union(intervals: np.ndarray) -> np.ndarray:
     iv = iv[np.argsort(iv[:, 0], kind="stable")]
     out = [list(iv[0])]
     for lo, hi in iv[1:]:
-        if lo <= out[-1][1]:
+        if lo <= out[-1][1] + MERGE_TOL:
             out[-1][1] = max(out[-1][1], hi)
         else:
             out.append([lo, hi])
@@ -46,9 +47,12 @@ def wrapped_union(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
     Returns:
         (k', 2) sorted disjoint intervals inside [-pi, pi]; [[-pi, pi]] for the full circle.
+        Arcs with hi < lo, and results narrower than MERGE_TOL (tangent contacts), are dropped.
     """
     lo = np.asarray(lo, dtype=float).ravel()
     hi = np.asarray(hi, dtype=float).ravel()
+    keep = hi >= lo
+    lo, hi = lo[keep], hi[keep]
     if lo.size == 0:
         return EMPTY.copy()
     if np.any(hi - lo >= TWO_PI):
@@ -60,6 +64,13 @@ def wrapped_union(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     if np.any(over):
         pieces.append(np.stack([np.full(over.sum(), -math.pi), end[over] - TWO_PI], axis=1))
     merged = union(np.concatenate(pieces))
+    # An arc that ends at the seam must end exactly there, or theta = +-pi would look free.
+    merged[merged[:, 0] <= -math.pi + MERGE_TOL, 0] = -math.pi
+    merged[merged[:, 1] >= math.pi - MERGE_TOL, 1] = math.pi
+    # Isolated tangent contacts (zero width up to round-off) carry no volume: drop them.
+    merged = merged[merged[:, 1] - merged[:, 0] > MERGE_TOL]
+    if len(merged) == 0:
+        return EMPTY.copy()
     if len(merged) == 1 and merged[0, 0] <= -math.pi and merged[0, 1] >= math.pi:
         return FULL.copy()
     return merged
