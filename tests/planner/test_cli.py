@@ -139,3 +139,16 @@ def test_missing_file_and_bad_arguments_exit_2(tmp_path: Path) -> None:
     assert proc.returncode == 2 and "cannot read" in proc.stderr
     proc = _run("fly")
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("scene", sorted((ROOT / "examples" / "scenes").glob("*.json")), ids=str)
+def test_every_example_scene_honours_the_contract(scene: Path) -> None:
+    proc = _run("plan", str(scene))
+    result = json.loads(proc.stdout)
+    expect_path = not scene.name.startswith("no_path")
+    assert proc.returncode == (0 if expect_path else 1), result["message"]
+    assert result["status"] == ("ok" if expect_path else "no_path")
+    if expect_path:
+        given = json.loads(scene.read_text())
+        assert result["path_deg"][0] == given["start_deg"]
+        assert result["path_deg"][-1] == given["goal_deg"]
