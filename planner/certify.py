@@ -22,6 +22,8 @@ from planner.grid import OccupancyGrid
 from planner.obstacles import Obstacle, obstacle_arrays
 
 _MAX_ROUNDS = 40  # bisection depth: gaps below 2^-40 of the segment are refused, not assumed
+_MAX_SAMPLES = 2048  # per segment: one that needs more (a gap under ~K/4096, e.g. 0.3 mm for a
+# 1.2 m sweep) is refused, not assumed; it also bounds the work of grazing segments
 _FIRST_SAMPLES = 9  # coarse first pass: a colliding segment is usually refused right there
 
 
@@ -78,12 +80,15 @@ class SegmentChecker:
         s = np.tile(np.linspace(0.0, 1.0, _FIRST_SAMPLES), count)
         c = self.clearance(q0[seg] + s[:, None] * dq[seg])
         for _ in range(_MAX_ROUNDS):
-            hit = np.bincount(seg[c <= 0.0], minlength=count) > 0
+            # Refused: a sample collides, or the segment needs too many samples to prove.
+            refused = (np.bincount(seg[c <= 0.0], minlength=count) > 0) | (
+                np.bincount(seg, minlength=count) > _MAX_SAMPLES
+            )
             same = seg[:-1] == seg[1:]
             proven = c[:-1] + c[1:] > k[seg[:-1]] * (s[1:] - s[:-1])
-            open_gap = same & ~proven & ~hit[seg[:-1]]
+            open_gap = same & ~proven & ~refused[seg[:-1]]
             if not np.any(open_gap):
-                return ~hit
+                return ~refused
             gaps = np.flatnonzero(open_gap)
             mid = 0.5 * (s[gaps] + s[gaps + 1])
             owner = seg[gaps]

@@ -8,6 +8,8 @@ import numpy as np
 
 TWO_PI = 2.0 * math.pi
 MERGE_TOL = 1e-12  # rad: gaps this small are round-off between arcs that touch, not free space
+SEAM_TOL = 1e-9  # rad: ends this close to +-pi are the wrap split (snapped outwards, blocking more)
+SLIVER = 1e-9  # rad: narrower results are tangent contacts (0.6 nm of arm motion): dropped
 EMPTY = np.empty((0, 2))
 FULL = np.array([[-math.pi, math.pi]])
 
@@ -47,7 +49,7 @@ def wrapped_union(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
     Returns:
         (k', 2) sorted disjoint intervals inside [-pi, pi]; [[-pi, pi]] for the full circle.
-        Arcs with hi < lo, and results narrower than MERGE_TOL (tangent contacts), are dropped.
+        Arcs with hi < lo, and results narrower than SLIVER (tangent contacts), are dropped.
     """
     lo = np.asarray(lo, dtype=float).ravel()
     hi = np.asarray(hi, dtype=float).ravel()
@@ -65,10 +67,10 @@ def wrapped_union(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         pieces.append(np.stack([np.full(over.sum(), -math.pi), end[over] - TWO_PI], axis=1))
     merged = union(np.concatenate(pieces))
     # An arc that ends at the seam must end exactly there, or theta = +-pi would look free.
-    merged[merged[:, 0] <= -math.pi + MERGE_TOL, 0] = -math.pi
-    merged[merged[:, 1] >= math.pi - MERGE_TOL, 1] = math.pi
+    merged[merged[:, 0] <= -math.pi + SEAM_TOL, 0] = -math.pi
+    merged[merged[:, 1] >= math.pi - SEAM_TOL, 1] = math.pi
     # Isolated tangent contacts (zero width up to round-off) carry no volume: drop them.
-    merged = merged[merged[:, 1] - merged[:, 0] > MERGE_TOL]
+    merged = merged[merged[:, 1] - merged[:, 0] > SLIVER]
     if len(merged) == 0:
         return EMPTY.copy()
     if len(merged) == 1 and merged[0, 0] <= -math.pi and merged[0, 1] >= math.pi:

@@ -75,8 +75,8 @@ class SweptArcs(NamedTuple):
 def swept_arcs(
     a: np.ndarray,
     b: np.ndarray,
-    length: float,
-    half_width: float,
+    length: np.ndarray | float,
+    half_width: np.ndarray | float,
     inflation: np.ndarray | float,
 ) -> SweptArcs:
     """Body angles at which a rotating rounded rectangle touches a segment.
@@ -84,8 +84,8 @@ def swept_arcs(
     Args:
         a: (..., 2) first segment end point relative to the pivot [m].
         b: (..., 2) second end point relative to the pivot [m] (equal to ``a`` for a point).
-        length: Body length along its x axis from the pivot [m], > 0.
-        half_width: Body half-width [m], >= 0.
+        length: (...) or scalar body length along its x axis from the pivot [m], > 0.
+        half_width: (...) or scalar body half-width [m], >= 0.
         inflation: (...) or scalar growth of the body [m], >= 0 (obstacle radius + margins).
 
     Returns:
@@ -93,12 +93,13 @@ def swept_arcs(
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1], np.shape(inflation))
-    a = np.broadcast_to(a, (*shape, 2))
-    b = np.broadcast_to(b, (*shape, 2))
-    rho_all = np.broadcast_to(np.asarray(inflation, dtype=float), shape)
-    ax, ay = a[..., 0], a[..., 1]
-    bx, by = b[..., 0], b[..., 1]
+    shape = np.broadcast_shapes(
+        a.shape[:-1], b.shape[:-1], np.shape(inflation), np.shape(length), np.shape(half_width)
+    )
+    ax = np.broadcast_to(a[..., 0], shape)
+    ay = np.broadcast_to(a[..., 1], shape)
+    bx = np.broadcast_to(b[..., 0], shape)
+    by = np.broadcast_to(b[..., 1], shape)
 
     # Line frame: unit direction t and normal n = (t_y, -t_x) pointing from the pivot to the
     # line, so a point of the line is p n + s t, at polar angle nu + atan2(s, p).
@@ -121,12 +122,13 @@ def swept_arcs(
     s_lo = np.minimum(sa, sb)
     s_hi = np.maximum(sa, sb)
 
-    h = float(half_width)
-    r_c = float(np.hypot(length, h))  # pivot -> far corner
-    gamma_c = float(np.arctan2(h, length))
-    s_near = np.clip(0.0, s_lo, s_hi)
-    full = np.hypot(p, s_near) <= h + rho_all
-    r_max = r_c + rho_all
+    length = np.broadcast_to(np.asarray(length, dtype=float), shape)
+    h = np.broadcast_to(np.asarray(half_width, dtype=float), shape)
+    rho = np.broadcast_to(np.asarray(inflation, dtype=float), shape)
+    r_c = np.hypot(length, h)  # pivot -> far corner
+    s_near = np.minimum(np.maximum(0.0, s_lo), s_hi)
+    full = np.hypot(p, s_near) <= h + rho
+    r_max = r_c + rho
     reach_s = np.sqrt(np.maximum(r_max * r_max - p * p, 0.0))
     s0 = np.maximum(s_lo, -reach_s)
     s1 = np.minimum(s_hi, reach_s)
@@ -134,15 +136,14 @@ def swept_arcs(
 
     out = [np.full(shape, np.nan) for _ in range(4)]
     idx = np.nonzero(active)
-    if not np.any(active):
+    if idx[0].size == 0:
         return SweptArcs(full, active, *out)
-    # Only the pairs that can touch pay for the trigonometry below.
-    p = p[idx][:, None]
-    rho = rho_all[idx][:, None]
-    s0 = s0[idx][:, None]
-    s1 = s1[idx][:, None]
-    nu = np.arctan2(-tx[idx], ty[idx])[:, None]  # angle of n
-
+    # Only the pairs that can touch pay for the trigonometry below. Arrays are laid out
+    # candidates-first, (4, K), so the reductions run over contiguous rows.
+    p, rho, s0, s1 = p[idx], rho[idx], s0[idx], s1[idx]
+    length, h, r_c = length[idx], h[idx], r_c[idx]
+    nu = np.arctan2(-tx[idx], ty[idx])  # angle of n
+    gamma_c = np.arctan2(h, length)
     big_h = h + rho  # side edge offset
     m = length + rho  # end edge offset
     d_side = np.hypot(length, big_h)  # exit moves from the side edge to the corner
@@ -151,14 +152,14 @@ def swept_arcs(
     # Candidate points along the line: both ends of the part within r_max, and the two points
     # where a rounded corner (r_c from the pivot, rho from the line) is tangent to the line.
     tangent = np.sqrt(np.maximum(r_c * r_c - (p - rho) ** 2, 0.0))
-    cand = np.clip(np.concatenate([s0, s1, tangent, -tangent], axis=1), s0, s1)
+    cand = np.minimum(np.maximum(np.stack([s0, s1, tangent, -tangent]), s0), s1)
     d2 = p * p + cand * cand
     d = np.maximum(np.sqrt(d2), 1e-300)
 
     # Corner circle (centre at angle gamma_c, distance r_c; radius rho) met by the circle of
     # radius d: the intersections are at gamma_c +- delta (law of cosines).
-    cos_delta = (d2 + (r_c * r_c) - rho * rho) / (2.0 * r_c * d)
-    delta = np.arccos(np.clip(cos_delta, -1.0, 1.0))
+    cos_delta = (d2 + (r_c * r_c - rho * rho)) / (2.0 * r_c * d)
+    delta = np.arccos(np.minimum(np.maximum(cos_delta, -1.0), 1.0))
     psi_b = np.where(d <= d_side, np.arcsin(np.minimum(big_h / d, 1.0)), gamma_c + delta)
     psi_a = np.where(
         d <= m, 0.0, np.where(d <= d_end, np.arccos(np.minimum(m / d, 1.0)), gamma_c - delta)
@@ -166,10 +167,10 @@ def swept_arcs(
     beta = nu + np.arctan2(cand, p)
     for k, values in enumerate(
         (
-            np.min(beta - psi_b, axis=1),
-            np.max(beta - psi_a, axis=1),
-            np.min(beta + psi_a, axis=1),
-            np.max(beta + psi_b, axis=1),
+            np.min(beta - psi_b, axis=0),
+            np.max(beta - psi_a, axis=0),
+            np.min(beta + psi_a, axis=0),
+            np.max(beta + psi_b, axis=0),
         )
     ):
         out[k][idx] = values

@@ -67,3 +67,14 @@ def test_grid_segment_free_implies_free(data: st.DataObject) -> None:
     )
     if grid_segment_free(grid, q0, q1):
         assert not _dense_hits(PAPER_ARM, PAPER_OBSTACLES, q0, q1)
+
+
+def test_segment_with_vanishing_clearance_all_along_is_refused_with_bounded_work() -> None:
+    # A point 0.1 nm outside the upper arm's shoulder disk: the clearance is the same 0.1 nm
+    # for every theta1, so no finite sampling proves the sweep; it must be refused, quickly.
+    from planner import PlanarArm, PointObstacle
+
+    arm = PlanarArm(0.3, 0.04, 0.2, 0.02)
+    checker = SegmentChecker(arm, [PointObstacle((0.0, -(0.02 + 1e-10)))])
+    assert checker.point_free(np.array([1.0, 0.0]))
+    assert not checker.segment_free(np.array([1.0, 0.0]), np.array([2.0, 0.0]))
