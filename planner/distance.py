@@ -24,7 +24,15 @@ def point_segment_distance(
     return np.hypot(px - (ax + t * dx), py - (ay + t * dy))
 
 
-def _cross(ox, oy, ax, ay, bx, by):
+def _cross(
+    ox: np.ndarray | float,
+    oy: np.ndarray | float,
+    ax: np.ndarray | float,
+    ay: np.ndarray | float,
+    bx: np.ndarray | float,
+    by: np.ndarray | float,
+) -> np.ndarray:
+    """z of (A - O) x (B - O): > 0 when O, A, B turn counter-clockwise."""
     return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
 
 

@@ -42,6 +42,13 @@ special cases ``inflation = 0`` of the expressions below):
    theta_OH (Fig. 10) are covered at once because we work with the foot of the perpendicular
    from the pivot onto the line AB (the paper's point H) for any orientation.
 
+Where the OCR'd paper is wrong (each checked against the independent oracle in tests/):
+eqs. 2-3 give one arc, but for l2 < d <= sqrt(l2^2 + w2^2/4) only the far corners reach the
+point and the blocked set is two arcs; eq. 8 has the wrong sign on its arctan term (the blocked
+range is symmetric about the point's direction); eq. 16 must use w1, not w2; eq. 17 holds only
+for d >= sqrt(l1^2 + w1^2/4) (between l1 and that, the flat side touches first); eq. 18 needs
+asin, not acos. The formulas here do not use those equations; they are derived as above.
+
 Isolated tangent contacts (measure zero) are not reported. All arrays broadcast together.
 """
 
