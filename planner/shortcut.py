@@ -72,7 +72,7 @@ def greedy_shortcut(path: np.ndarray, free: SegmentTest, free_many: BatchTest) -
 
 
 def relax(
-    path: np.ndarray, free_many: BatchTest, passes: int = 6, tol: float = 1e-5
+    path: np.ndarray, free_many: BatchTest, passes: int = 2, tol: float = 1e-5
 ) -> np.ndarray:
     """Tighten a path by moving interior vertices towards their neighbours' chord.
 
