@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from planner.arm import PlanarArm
-from planner.astar import weighted_astar
+from planner.astar import SearchResult, weighted_astar
 from planner.certify import SegmentChecker, grid_segment_free
 from planner.corridor import coarse_factor, corridor_mask
 from planner.errors import GoalInCollision, InvalidInput, NoPath, PlanningFailed, StartInCollision
@@ -156,6 +156,48 @@ def _connections(
     return found
 
 
+def _search(
+    grid: OccupancyGrid,
+    sources: dict[tuple[int, int], float],
+    targets: dict[tuple[int, int], float],
+    goal: np.ndarray,
+    weight: float,
+) -> tuple[SearchResult, str]:
+    """Connectivity check, coarse corridor, then weighted A* (whole grid if the corridor fails).
+
+    Returns:
+        The search result (expansions summed over both searches) and, when nothing was found,
+        the reason.
+    """
+    free = ~grid.occupied
+    # Free-space connectivity first: answers "no path" without searching.
+    labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
+    start_labels = {labels[c] for c in sources}
+    targets = {c: v for c, v in targets.items() if labels[c] in start_labels}
+    if not targets:
+        return (
+            SearchResult(np.empty((0, 2), dtype=np.int64), math.inf, 0),
+            "start and goal lie in different connected regions of the free C-space",
+        )
+    goal_labels = {labels[c] for c in targets}
+    sources = {c: v for c, v in sources.items() if labels[c] in goal_labels}
+    goal_xy = (float(goal[0]), float(goal[1]))
+    lo_xy = (float(grid.lo[0]), float(grid.lo[1]))
+    corridor = corridor_mask(free, sources, targets, coarse_factor(grid.resolution))
+    spent = 0
+    if corridor is not None:
+        found = weighted_astar(
+            free & corridor, sources, targets, goal_xy, lo_xy, grid.resolution, weight
+        )
+        if found.found:
+            return found, ""
+        spent = found.expanded  # the optimistic corridor had no fine passage
+    found = weighted_astar(free, sources, targets, goal_xy, lo_xy, grid.resolution, weight)
+    # Unreachable after the connectivity check; kept so that a bug cannot return a bad path.
+    why = "" if found.found else "search exhausted the free space"
+    return SearchResult(found.cells, found.cost, found.expanded + spent), why
+
+
 def _refused(status: Status, message: str, t0: float) -> PlanResult:
     total = (time.perf_counter() - t0) * 1e3
     return PlanResult(status, message, np.empty((0, 2)), 0.0, 0, PlanTiming(total_ms=total))
@@ -222,36 +264,10 @@ def plan(
             "finer resolution or a smaller clearance)",
             empty, empty, 0, time.perf_counter(),
         )
-    # Free-space connectivity first: answers "no path" without searching.
-    labels, _ = ndimage.label(~grid.occupied, structure=np.ones((3, 3), dtype=bool))
-    start_labels = {labels[c] for c in sources}
-    targets = {c: v for c, v in targets.items() if labels[c] in start_labels}
-    if not targets:
-        return finish(
-            "no_path",
-            "start and goal lie in different connected regions of the free C-space",
-            empty, empty, 0, time.perf_counter(),
-        )
-    goal_labels = {labels[c] for c in targets}
-    sources = {c: v for c, v in sources.items() if labels[c] in goal_labels}
-    free = ~grid.occupied
-    goal_xy = (float(q_goal[0]), float(q_goal[1]))
-    lo_xy = (float(grid.lo[0]), float(grid.lo[1]))
-    corridor = corridor_mask(free, sources, targets, coarse_factor(grid.resolution))
-    found = None
-    expanded = 0
-    if corridor is not None:
-        found = weighted_astar(
-            free & corridor, sources, targets, goal_xy, lo_xy, grid.resolution, opts.weight
-        )
-        expanded = found.expanded
-    if found is None or not found.found:  # the optimistic corridor had no fine passage
-        found = weighted_astar(free, sources, targets, goal_xy, lo_xy, grid.resolution, opts.weight)
-        expanded += found.expanded
+    found, why = _search(grid, sources, targets, q_goal, opts.weight)
     t_search = time.perf_counter()
-    if not found.found:  # cannot happen after the connectivity check; kept as a guard
-        return finish("no_path", "search exhausted the free space", empty, empty,
-                      expanded, t_search)
+    if not found.found:
+        return finish("no_path", why, empty, empty, found.expanded, t_search)
     centres = grid.centre(found.cells[:, 0], found.cells[:, 1])
     grid_path = np.vstack([q_start, centres, q_goal])
     path = grid_path
@@ -263,4 +279,4 @@ def plan(
         path = greedy_shortcut(grid_path, on_grid, checker.segments_free)
         path = relax(path, checker.segments_free)
     return finish("ok", f"path found ({len(path)} waypoints)", path, grid_path,
-                  expanded, t_search)
+                  found.expanded, t_search)
