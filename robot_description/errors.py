@@ -1,0 +1,23 @@
+"""The robot description's exception tree: every failure derives from RobotDescriptionError."""
+
+
+class RobotDescriptionError(Exception):
+    """Root of every error raised by the robot_description package."""
+
+
+class ParameterError(RobotDescriptionError, ValueError):
+    """robot.toml is missing a key, has an unknown key, or a value of the wrong type or range.
+
+    The message names the offending key as a dotted path, e.g. ``arms.left.upper_arm.width``.
+    """
+
+
+class UnknownName(RobotDescriptionError, KeyError):
+    """An arm, joint or link name that the robot does not have; the message lists valid names."""
+
+    def __str__(self) -> str:  # KeyError would quote the whole message
+        return str(self.args[0]) if self.args else ""
+
+
+class InvalidPose(RobotDescriptionError, ValueError):
+    """A target pose or joint value that is malformed: NaN/inf, wrong shape, not a rigid motion."""

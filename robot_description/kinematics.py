@@ -1,0 +1,367 @@
+"""Forward and analytic inverse kinematics of the three arms (numpy, 4x4 homogeneous transforms).
+
+Conventions: all poses are 4x4 transforms in the robot frame (``world`` link), lengths in
+metres, angles in radians. Joint values are addressed by full joint name
+(e.g. ``"middle_j2_shoulder"``); a joint that is not given is 0.
+
+IK of one arm (``solve_ik``): the wrist is spherical (J5, J6 axes meet at the wrist centre on
+the J4 axis), so with the passive joints held at given values the target tool pose fixes the
+wrist-centre frame ``W = T_target @ inv(M)`` (``M``: wrist roll link -> tool, through the passive
+joints). Then ``J1 = W_z - W_z(q = 0)``; the J4 axis point in the arm's planar C-space frame
+gives (J2, J3) by the two-link law of cosines with link lengths ``l1`` and
+``forearm.wrist_axis``; and ``R_W = Rz(J2 + J3 + J4) Ry(J5) Rx(J6)`` in the arm frame gives the
+wrist angles (Z-Y-X Euler angles, J5 in [-90, 90] deg; at J5 = +-90 deg J6 is set to 0).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from planner.arm import PlanarArm
+from robot_description.errors import InvalidPose, UnknownName
+from robot_description.parameters import ArmParams, RobotParams
+from robot_description.structure import WORLD, JointSpec, arm_joints, robot_joints
+
+Branch = Literal["elbow_up", "elbow_down"]
+BRANCHES: tuple[Branch, Branch] = ("elbow_up", "elbow_down")
+"""IK branches: ``elbow_up`` has J3 (planner theta2) >= 0, ``elbow_down`` has J3 <= 0."""
+
+_ORTHO_TOL = 1e-6
+_LIMIT_TOL = 1e-9
+
+
+def _rot(axis: tuple[float, float, float], angle: float) -> np.ndarray:
+    """(3, 3) rotation about a unit axis [rad] (Rodrigues)."""
+    k = np.asarray(axis, dtype=float)
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+
+
+def rpy_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
+    """(3, 3) URDF roll-pitch-yaw rotation Rz(yaw) Ry(pitch) Rx(roll) [rad]."""
+    r, p, y = rpy
+    return _rot((0, 0, 1), y) @ _rot((0, 1, 0), p) @ _rot((1, 0, 0), r)
+
+
+def _origin(j: JointSpec) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(j.rpy)
+    T[:3, 3] = j.xyz
+    return T
+
+
+def joint_transform(j: JointSpec, q: float) -> np.ndarray:
+    """(4, 4) parent-link -> child-link transform of joint ``j`` at value ``q`` [m or rad]."""
+    T = _origin(j)
+    if j.kind == "revolute":
+        M = np.eye(4)
+        M[:3, :3] = _rot(j.axis, q)
+        T = T @ M
+    elif j.kind == "prismatic":
+        M = np.eye(4)
+        M[:3, 3] = np.asarray(j.axis) * q
+        T = T @ M
+    return T
+
+
+def _check_values(values: Mapping[str, float], valid: set[str]) -> None:
+    for name, v in values.items():
+        if name not in valid:
+            raise UnknownName(f"unknown joint {name!r}; valid: {sorted(valid)}")
+        if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            raise InvalidPose(f"joint {name} value must be a finite number, got {v!r}")
+
+
+def _fk(joints: tuple[JointSpec, ...], values: Mapping[str, float]) -> dict[str, np.ndarray]:
+    moving = {j.name for j in joints if j.kind != "fixed"}
+    _check_values(values, moving)
+    frames = {WORLD: np.eye(4)}
+    for j in joints:
+        frames[j.child] = frames[j.parent] @ joint_transform(j, float(values.get(j.name, 0.0)))
+    return frames
+
+
+def forward_kinematics(
+    params: RobotParams, values: Mapping[str, float] | None = None
+) -> dict[str, np.ndarray]:
+    """Pose of every link of every arm.
+
+    Args:
+        values: Joint name -> value [m or rad]; missing joints are 0.
+
+    Returns:
+        Link name -> (4, 4) transform robot frame <- link frame (includes ``"world"``).
+
+    Raises:
+        UnknownName: a joint name the robot does not have.
+        InvalidPose: a NaN/inf joint value.
+    """
+    return _fk(robot_joints(params), values or {})
+
+
+def arm_forward_kinematics(
+    params: RobotParams, arm: str, values: Mapping[str, float] | None = None
+) -> dict[str, np.ndarray]:
+    """Like ``forward_kinematics`` for the links of one arm only (plus ``"world"``)."""
+    return _fk(arm_joints(params.arm(arm)), values or {})
+
+
+def tool_link(arm: str) -> str:
+    """Name of the link whose pose IK solves for (the tool point, ``"<arm>_tool"``)."""
+    return f"{arm}_tool"
+
+
+def planar_arm(params: RobotParams, arm_name: str) -> PlanarArm:
+    """The planner's two-link model of an arm: l1, w1, l2, w2 [m] and J2/J3 limits [rad]."""
+    arm = params.arm(arm_name)
+    j2, j3 = arm.joint("j2_shoulder"), arm.joint("j3_elbow")
+    return PlanarArm(
+        l1=arm.upper_arm.length,
+        w1=arm.upper_arm.width,
+        l2=arm.forearm.length,
+        w2=arm.forearm.width,
+        limits=((j2.lower, j2.upper), (j3.lower, j3.upper)),
+    )
+
+
+def cspace_frame(params: RobotParams, arm_name: str, lift: float = 0.0) -> np.ndarray:
+    """(4, 4) transform robot frame <- the arm's planar C-space frame.
+
+    Origin on the J2 axis at the bottom face of the upper arm for lift ``lift`` [m]; +X is the
+    arm's zero direction (J2 = J3 = 0), +Z up. A robot-frame point p maps to planar (x, y) as
+    ``(inv(T) @ [p, 1])[:2]``.
+    """
+    if not math.isfinite(lift):
+        raise InvalidPose(f"lift must be finite, got {lift!r}")
+    params.arm(arm_name)  # raises UnknownName for a bad arm
+    frames = arm_forward_kinematics(params, arm_name, {f"{arm_name}_j1_lift": lift})
+    return frames[f"{arm_name}_upper_arm"].copy()
+
+
+def to_cspace(params: RobotParams, arm_name: str, points: np.ndarray) -> np.ndarray:
+    """Map robot-frame points (N, 3) [m] to the arm's planar frame (N, 3): (x, y, height)."""
+    T = np.linalg.inv(cspace_frame(params, arm_name))
+    p = np.asarray(points, dtype=float).reshape(-1, 3)
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """One IK solution of one arm.
+
+    Attributes:
+        arm: Arm name.
+        branch: ``"elbow_up"`` (J3 >= 0) or ``"elbow_down"`` (J3 <= 0).
+        joint_names: Full joint names, chain order (active J1-J6, then passive).
+        values: Joint values [m or rad], same order; passive joints as given.
+    """
+
+    arm: str
+    branch: Branch
+    joint_names: tuple[str, ...]
+    values: tuple[float, ...]
+
+    @property
+    def ok(self) -> bool:
+        """Always True (a solution); IKFailure.ok is False."""
+        return True
+
+    def as_dict(self) -> dict[str, float]:
+        """Joint name -> value [m or rad]."""
+        return dict(zip(self.joint_names, self.values, strict=True))
+
+    def __getitem__(self, name: str) -> float:
+        """Value of the joint with full name or suffix ``name`` (e.g. ``"j2_shoulder"``)."""
+        for n, v in zip(self.joint_names, self.values, strict=True):
+            if name in (n, n.removeprefix(f"{self.arm}_")):
+                return v
+        raise UnknownName(f"no joint {name!r}; valid: {self.joint_names}")
+
+
+@dataclass(frozen=True)
+class IKFailure:
+    """Why a branch has no solution.
+
+    Attributes:
+        kind: ``"out_of_reach"`` (wrist centre farther than l1 + a2), ``"too_close"``
+            (nearer than |l1 - a2|) or ``"joint_limit"``.
+        message: Human-readable reason (names the joint, value and limits for joint_limit).
+        joint: Full joint name for ``"joint_limit"``, else None.
+        value, lower, upper: The offending value and its limits [m or rad] (joint_limit only).
+    """
+
+    arm: str
+    branch: Branch
+    kind: Literal["out_of_reach", "too_close", "joint_limit"]
+    message: str
+    joint: str | None = None
+    value: float | None = None
+    lower: float | None = None
+    upper: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        """Always False."""
+        return False
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """IK of one arm: one entry per branch (solution or failure)."""
+
+    arm: str
+    elbow_up: IKSolution | IKFailure
+    elbow_down: IKSolution | IKFailure
+
+    @property
+    def solutions(self) -> tuple[IKSolution, ...]:
+        """The branches that have a solution."""
+        return tuple(b for b in (self.elbow_up, self.elbow_down) if isinstance(b, IKSolution))
+
+    def branch(self, name: Branch) -> IKSolution | IKFailure:
+        """The entry of branch ``name``."""
+        if name not in BRANCHES:
+            raise UnknownName(f"unknown branch {name!r}; valid: {BRANCHES}")
+        return self.elbow_up if name == "elbow_up" else self.elbow_down
+
+
+def _as_pose(target: object) -> np.ndarray:
+    try:
+        T = np.array(target, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidPose(f"target pose must be a 4x4 array of numbers: {exc}") from exc
+    if T.shape != (4, 4):
+        raise InvalidPose(f"target pose must have shape (4, 4), got {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise InvalidPose("target pose contains NaN or inf")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=_ORTHO_TOL):
+        raise InvalidPose(f"target pose last row must be [0, 0, 0, 1], got {T[3].tolist()}")
+    R = T[:3, :3]
+    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if err > _ORTHO_TOL or np.linalg.det(R) < 0:
+        raise InvalidPose(
+            f"target rotation must be orthonormal with det +1 (max |R^T R - I| = {err:.3g})"
+        )
+    return T
+
+
+def _fit_angle(q: float, lo: float, hi: float) -> float:
+    """q, or q -+ 2 pi if that lies inside [lo, hi] and q does not."""
+    for cand in (q, q - 2 * math.pi, q + 2 * math.pi):
+        if lo - _LIMIT_TOL <= cand <= hi + _LIMIT_TOL:
+            return cand
+    return q
+
+
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+def _passive_values(arm: ArmParams, passive: Mapping[str, float] | None) -> dict[str, float]:
+    names = [j.name for j in arm.joints if j.passive]
+    given = dict(passive or {})
+    out: dict[str, float] = {}
+    for key, v in given.items():
+        full = key if key in names else f"{arm.name}_{key}"
+        if full not in names:
+            raise UnknownName(f"{key!r} is not a passive joint of {arm.name}; valid: {names}")
+        if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            raise InvalidPose(f"passive joint {full} value must be finite, got {v!r}")
+        lim = arm.joint(full)
+        if not lim.contains(float(v)):
+            raise InvalidPose(
+                f"passive joint {full} = {v} outside its limits [{lim.lower}, {lim.upper}]"
+            )
+        out[full] = float(v)
+    return {n: out.get(n, 0.0) for n in names}
+
+
+def solve_ik(
+    params: RobotParams,
+    arm_name: str,
+    target: np.ndarray,
+    passive: Mapping[str, float] | None = None,
+) -> IKResult:
+    """Analytic IK of ``arm_name``'s tool frame for both elbow branches.
+
+    Args:
+        target: (4, 4) desired pose of the ``"<arm>_tool"`` link in the robot frame [m].
+        passive: Passive joint values (full name or suffix) [m or rad]; missing ones are 0.
+
+    Returns:
+        IKResult with a solution or a reason per branch.
+
+    Raises:
+        InvalidPose: target not a finite 4x4 rigid transform, or bad passive values.
+        UnknownName: unknown arm or passive joint name.
+    """
+    arm = params.arm(arm_name)
+    T = _as_pose(target)
+    pas = _passive_values(arm, passive)
+    n = arm.name
+    joints = arm_joints(arm)
+    # Wrist roll link -> tool transform through the passive joints (constant for this IK call).
+    frames = _fk(joints, pas)
+    roll_link, tool = f"{n}_wrist_roll_link", tool_link(n)
+    M = np.linalg.inv(frames[roll_link]) @ frames[tool]
+    W = T @ np.linalg.inv(M)
+    # Express the wrist-centre frame in the arm's C-space frame at zero lift.
+    C0 = cspace_frame(params, n, 0.0)
+    Wc = np.linalg.inv(C0) @ W
+    # The roll link lies before the passive joints: its zero-pose frame ignores them.
+    zero = np.linalg.inv(C0) @ frames[roll_link]
+    lift = float(Wc[2, 3] - zero[2, 3])
+    x, y = float(Wc[0, 3]), float(Wc[1, 3])
+    a1, a2 = arm.upper_arm.length, arm.forearm.wrist_axis
+    r = math.hypot(x, y)
+    names = arm.joint_names
+    if r > a1 + a2 + 1e-12 or r < abs(a1 - a2) - 1e-12:
+        kind: Literal["out_of_reach", "too_close"] = "out_of_reach" if r > a1 + a2 else "too_close"
+        msg = (
+            f"{n} wrist centre at {r:.6f} m from the J2 axis: "
+            + (f"beyond the reach l1 + a2 = {a1 + a2:.6f} m" if kind == "out_of_reach"
+               else f"inside the inner radius |l1 - a2| = {abs(a1 - a2):.6f} m")
+        )
+        up, down = IKFailure(n, "elbow_up", kind, msg), IKFailure(n, "elbow_down", kind, msg)
+        return IKResult(n, up, down)
+    c2 = min(1.0, max(-1.0, (r * r - a1 * a1 - a2 * a2) / (2 * a1 * a2)))
+    R = Wc[:3, :3]
+    pitch = math.atan2(-R[2, 0], math.hypot(R[0, 0], R[1, 0]))
+    if math.hypot(R[0, 0], R[1, 0]) > 1e-9:
+        psi = math.atan2(R[1, 0], R[0, 0])
+        roll = math.atan2(R[2, 1], R[2, 2])
+    else:  # J5 = +-90 deg: J4 and J6 rotate about the same axis; put it all on J4.
+        roll = 0.0
+        psi = math.atan2(-R[0, 1], R[1, 1])
+    results: list[IKSolution | IKFailure] = []
+    for branch, sign in (("elbow_up", 1.0), ("elbow_down", -1.0)):
+        s2 = sign * math.sqrt(max(0.0, 1.0 - c2 * c2))
+        t2 = math.atan2(s2, c2)
+        t1 = math.atan2(y, x) - math.atan2(a2 * s2, a1 + a2 * c2)
+        raw = [lift, _wrap(t1), t2, _wrap(psi - t1 - t2), pitch, roll]
+        values = []
+        failure = None
+        for lim, v in zip(arm.joints[:6], raw, strict=True):
+            if lim.kind == "revolute":
+                v = _fit_angle(v, lim.lower, lim.upper)
+            values.append(v)
+            if failure is None and not lim.contains(v, _LIMIT_TOL):
+                unit = "m" if lim.kind == "prismatic" else "deg"
+                k = 1.0 if lim.kind == "prismatic" else 180.0 / math.pi
+                failure = IKFailure(
+                    n, branch, "joint_limit",  # type: ignore[arg-type]
+                    f"{lim.name} = {v * k:.6g} {unit} outside its limits "
+                    f"[{lim.lower * k:.6g}, {lim.upper * k:.6g}] {unit}",
+                    lim.name, v, lim.lower, lim.upper,
+                )
+        values += [pas[nm] for nm in names[6:]]
+        results.append(
+            failure if failure is not None
+            else IKSolution(n, branch, names, tuple(values))  # type: ignore[arg-type]
+        )
+    return IKResult(n, results[0], results[1])
