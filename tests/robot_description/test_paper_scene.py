@@ -1,4 +1,4 @@
-"""The paper's experiment (section V.A) on our model: the left arm forces a detour, verified in 3D."""
+"""The paper's experiment (section V.A) on our model: a detour round the left arm, checked in 3D."""
 
 from __future__ import annotations
 
