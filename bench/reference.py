@@ -22,6 +22,7 @@ from bench.scenes import Scene
 from planner.arm import PlanarArm
 from planner.distance import clearance
 from planner.obstacles import Obstacle, obstacle_arrays
+from planner.shortcut import relax as planner_relax
 
 #: Certification tolerance of the reference's segments [m]: every sample must have more
 #: clearance than this, and no arm point is farther than this from a sample.
@@ -138,45 +139,15 @@ def shortcut(path: np.ndarray, checks: SegmentBatch) -> np.ndarray:
 
 
 def relax(path: np.ndarray, checks: SegmentBatch, passes: int = 30) -> np.ndarray:
-    """Move interior vertices towards their neighbours' chord while both segments stay free.
+    """The planner's relaxation (planner.shortcut.relax), run longer and with finer steps.
 
-    Odd and even vertices move in turn (each against fixed neighbours); each tries the full
-    step and its halves down to 1/16. Vertices whose neighbours see each other are dropped.
+    Odd and even vertices move in turn towards their neighbours' chord; each tries the full
+    step and its halves down to 1/16; vertices whose neighbours see each other are dropped.
+    Checks are the reference's own (certified to its finer tolerance).
     """
-    path = np.array(path, dtype=float)
-    alphas = np.array([1.0, 0.5, 0.25, 0.125, 0.0625])
-    for _ in range(passes):
-        before = path_length(path)
-        for parity in (1, 2):
-            ks = np.arange(parity, len(path) - 1, 2)
-            if ks.size == 0:
-                continue
-            a, v, b = path[ks - 1], path[ks], path[ks + 1]
-            ab = b - a
-            t = np.clip(np.sum((v - a) * ab, 1) / np.maximum(np.sum(ab * ab, 1), 1e-300), 0, 1)
-            cand = v[None] + alphas[:, None, None] * (a + t[:, None] * ab - v)[None]
-            flat = cand.reshape(-1, 2)
-            na = len(alphas)
-            ok = checks.free(np.vstack([np.tile(a, (na, 1)), flat]),
-                             np.vstack([flat, np.tile(b, (na, 1))]))  # fmt: skip
-            ok = (ok[: len(flat)] & ok[len(flat) :]).reshape(na, len(ks))
-            pick = np.argmax(ok, axis=0)
-            moved = ok[pick, np.arange(len(ks))]
-            path[ks[moved]] = cand[pick[moved], np.flatnonzero(moved)]
-        if len(path) > 2:
-            drop = checks.free(path[:-2], path[2:])  # drop[k - 1]: vertex k is redundant
-            keep = np.ones(len(path), dtype=bool)
-            k = 1
-            while k < len(path) - 1:
-                if drop[k - 1]:
-                    keep[k] = False
-                    k += 2  # its right neighbour stays: drop[k] assumed vertex k in place
-                else:
-                    k += 1
-            path = path[keep]
-        if before - path_length(path) < 1e-7:
-            break
-    return path
+    return planner_relax(
+        path, checks.free, passes=passes, tol=1e-7, alphas=(1.0, 0.5, 0.25, 0.125, 0.0625)
+    )
 
 
 def tighten(path: np.ndarray, checks: SegmentBatch, rounds: int = 4) -> np.ndarray:

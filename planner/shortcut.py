@@ -72,7 +72,11 @@ def greedy_shortcut(path: np.ndarray, free: SegmentTest, free_many: BatchTest) -
 
 
 def relax(
-    path: np.ndarray, free_many: BatchTest, passes: int = 2, tol: float = 1e-5
+    path: np.ndarray,
+    free_many: BatchTest,
+    passes: int = 2,
+    tol: float = 1e-5,
+    alphas: tuple[float, ...] = (1.0, 0.5, 0.25, 0.125),
 ) -> np.ndarray:
     """Tighten a path by moving interior vertices towards their neighbours' chord.
 
@@ -84,12 +88,13 @@ def relax(
         free_many: Exact batched certified segment test.
         passes: Upper bound on sweeps over the vertices.
         tol: Stop when a sweep shortens the path by less than this [rad].
+        alphas: Fractions of the step to the chord that each vertex tries, largest first.
 
     Returns:
         (K', 2) path, K' <= K, no longer than the input and joined by free segments.
     """
     path = np.array(path, dtype=float)
-    alphas = np.array([1.0, 0.5, 0.25, 0.125])
+    steps = np.asarray(alphas, dtype=float)
     for _ in range(passes):
         before = path_length(path)
         for parity in (1, 2):
@@ -101,8 +106,8 @@ def relax(
             denom = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
             t = np.clip(np.sum((v - a) * ab, axis=1) / denom, 0.0, 1.0)
             step = a + t[:, None] * ab - v
-            cand = v[None] + alphas[:, None, None] * step[None]  # (alphas, K, 2)
-            na = len(alphas)
+            cand = v[None] + steps[:, None, None] * step[None]  # (alphas, K, 2)
+            na = len(steps)
             flat = cand.reshape(-1, 2)
             a_rep = np.tile(a, (na, 1))
             b_rep = np.tile(b, (na, 1))
