@@ -127,7 +127,7 @@ def main() -> None:
         print(f"{name:13s}: length {math.degrees(path_length(run.path)):6.1f} deg, "
               f"{len(run.path)} waypoints, 3D: first collision at sample "
               f"{report.first_collision_index} {report.first_collision_pairs}, "
-              f"min distance {report.min_distance * 1e3:.1f} mm")
+              f"closest approach to another arm {report.min_cross_arm_distance * 1e3:.1f} mm")
 
     runs = [("no obstacle (straight)", free_run.path, "k--"),
             ("with the left arm in the way", avoid.path, "b-")]

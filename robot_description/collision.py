@@ -63,12 +63,17 @@ class CollisionReport:
         min_distance: Smallest distance over the checked pairs [m]; <= 0 when in collision
             (then minus a penetration depth reported by fcl, not necessarily the deepest).
         closest_pair: The checked pair realising ``min_distance``.
+        cross_arm_distance: Smallest distance between links of different arms [m] (the gap
+            that planning is about; ``min_distance`` may be a fixed same-arm design gap).
+        cross_arm_pair: The pair realising ``cross_arm_distance``.
     """
 
     in_collision: bool
     pairs: tuple[LinkPair, ...]
     min_distance: float
     closest_pair: LinkPair
+    cross_arm_distance: float = math.inf
+    cross_arm_pair: LinkPair = ("", "")
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,8 @@ class TrajectoryReport:
         min_distance: Smallest ``CollisionReport.min_distance`` over the samples [m].
         min_distance_index: The sample where it occurs.
         closest_pair: The pair realising it.
+        min_cross_arm_distance: Smallest distance between different arms' links [m].
+        min_cross_arm_index: The sample where it occurs.
     """
 
     n_samples: int
@@ -90,6 +97,8 @@ class TrajectoryReport:
     min_distance: float
     min_distance_index: int
     closest_pair: LinkPair
+    min_cross_arm_distance: float = math.inf
+    min_cross_arm_index: int = 0
 
     @property
     def in_collision(self) -> bool:
@@ -248,11 +257,12 @@ class RobotCollisionChecker:
                                                               return_names=True)
             if d < best:
                 best, best_pair = float(d), _pair(self._part_link[na], self._part_link[nb])
+        cross, cross_pair = best, best_pair
         for a, b in self.same_arm_checked:
             d = self._link_mgr[a].min_distance_other(self._link_mgr[b])
             if d < best:
                 best, best_pair = float(d), (a, b)
-        return CollisionReport(bool(pairs), tuple(pairs), best, best_pair)
+        return CollisionReport(bool(pairs), tuple(pairs), best, best_pair, cross, cross_pair)
 
     def pair_distances(
         self, joint_state: JointState, pairs: Sequence[tuple[str, str]] | None = None
@@ -300,15 +310,20 @@ class RobotCollisionChecker:
         states = _as_states(joint_states, joint_names)
         first, first_pairs = None, ()
         best, best_i, best_pair = math.inf, 0, ("", "")
+        cross, cross_i = math.inf, 0
         for i, s in enumerate(states):
             r = self.check(s)
             if r.min_distance < best:
                 best, best_i, best_pair = r.min_distance, i, r.closest_pair
+            if r.cross_arm_distance < cross:
+                cross, cross_i = r.cross_arm_distance, i
             if r.in_collision and first is None:
                 first, first_pairs = i, r.pairs
                 if stop_at_first:
                     break
-        return TrajectoryReport(len(states), first, first_pairs, best, best_i, best_pair)
+        return TrajectoryReport(
+            len(states), first, first_pairs, best, best_i, best_pair, cross, cross_i
+        )
 
 
 def _as_states(joint_states: Sequence[JointState] | np.ndarray,

@@ -221,3 +221,22 @@ def test_bad_inputs(checker: RobotCollisionChecker) -> None:
         checker.check_trajectory([])
     with pytest.raises(UnknownName):
         checker.distance_between({}, "middle_tool", "left_base")
+
+
+def test_cross_arm_distance_is_the_gap_between_arms() -> None:
+    """The cross-arm figure ignores same-arm design gaps and matches the per-pair minimum."""
+    from robot_description.parameters import load_parameters
+    from robot_description.presets import preset_state
+
+    params = load_parameters()
+    checker = RobotCollisionChecker(params)
+    state = preset_state(params, "paper_v_a")
+    report = checker.check(state)
+    a, b = report.cross_arm_pair
+    assert a.split("_")[0] != b.split("_")[0]
+    assert report.cross_arm_distance >= report.min_distance
+    cross = [p for p in checker.pair_distances(state) if p[0].split("_")[0] != p[1].split("_")[0]]
+    want = min(checker.pair_distances(state, cross).values())
+    assert report.cross_arm_distance == pytest.approx(want, abs=1e-6)
+    traj = checker.check_trajectory([state, state])
+    assert traj.min_cross_arm_distance == pytest.approx(report.cross_arm_distance)
