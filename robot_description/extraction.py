@@ -36,11 +36,17 @@ cylinders are bounded by circumscribed polygons, 64 sides per circle (never smal
 exact cylinder). Exact to the model, not beyond it: the end effector and implant are taken as
 their collision meshes (robot_description.meshes), the model the URDF uses.
 
-Not modelled: the moving arm's own parts are never obstacles (its own lift column, and its own
-wrist and end below its forearm): self-collision is not modelled by the planar planner.
-Nothing outside the band counts, so a part just above or below it gives no obstacle however
-close it is, and parts of the moving arm outside the band (its wrist and end) are not checked
-against the other arms at all. The other arms are frozen at the given joint state.
+The moving arm's wrist and end (:func:`planar_scene`). They hang below the forearm and turn with
+it (J4-J6 and the passive joints are held during a planar motion), so they are part of the
+moving body: the planar forearm is widened and lengthened to the smallest rectangle-plus-elbow-
+disk that contains their footprint in the forearm frame, and the band is stretched down (or up)
+to their full height. Then a planar configuration the obstacles call free keeps every part of the
+moving arm that J2 and J3 move clear of the other arms, in 3D (tested against the full 3D model).
+
+Not modelled: the moving arm's own parts are never obstacles (self-collision is not modelled by
+the planar planner), nor its lift column and carriage, which J2 and J3 do not move. Nothing
+outside the band counts, so a part just above or below it gives no obstacle however close it
+is. The other arms are frozen at the given joint state.
 """
 
 from __future__ import annotations
@@ -136,7 +142,7 @@ def _transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 def _rims(axis: str, radius: float, a0: float, a1: float) -> np.ndarray:
     """(2 * _RIM_SIDES, 3) vertices of the circumscribed prism of a cylinder, in its own frame.
 
-    The cylinder has ``radius`` [m] about the frame's ``axis`` ("x" or "y"), from a0 to a1 [m]
+    The cylinder has ``radius`` [m] about the frame's ``axis`` ("x", "y" or "z"), from a0 to a1 [m]
     along it; the polygon's vertices lie at radius / cos(pi / _RIM_SIDES), so their convex hull
     contains the cylinder.
     """
@@ -148,8 +154,10 @@ def _rims(axis: str, radius: float, a0: float, a1: float) -> np.ndarray:
         along = np.full_like(t, a)
         if axis == "x":
             rings.append(np.column_stack([along, u, v]))
-        else:
+        elif axis == "y":
             rings.append(np.column_stack([u, along, v]))
+        else:
+            rings.append(np.column_stack([u, v, along]))
     return np.vstack(rings)
 
 
@@ -263,6 +271,7 @@ def extract_obstacles(
     moving_arm: str,
     *,
     band_margin: float = 0.0,
+    band: tuple[float, float] | None = None,
 ) -> tuple[Obstacle, ...]:
     """The other two arms' parts that meet the moving arm's height band, as planar obstacles.
 
@@ -275,6 +284,8 @@ def extract_obstacles(
             passive, of the two other arms.
         moving_arm: ``"left"``, ``"middle"`` or ``"right"``.
         band_margin: Extra height [m], >= 0, added below and above the band.
+        band: (z_bottom, z_top) [m] in the moving arm's planar frame, instead of
+            :func:`height_band` (``band_margin`` is then ignored).
 
     Returns:
         Obstacles in the moving arm's planar frame [m], tagged ``"<arm> <part>"`` (e.g.
@@ -293,12 +304,83 @@ def extract_obstacles(
     values = {k: float(v) for k, v in joint_state.items()}
     frames = forward_kinematics(params, values)
     Cinv = np.linalg.inv(cspace_frame(params, moving_arm, values[f"{moving_arm}_j1_lift"]))
-    band = height_band(params, moving_arm, band_margin)
+    if band is None:
+        band = height_band(params, moving_arm, band_margin)
     out: list[Obstacle] = []
     for arm in params.arms.values():
         if arm.name != moving_arm:
             out += _arm_obstacles(arm, frames, Cinv, band)
     return tuple(out)
+
+
+_DISTAL = ("wrist_yaw_link", "wrist_pitch_link", "wrist_roll_link", "end_effector", "implant")
+"""Links after the forearm: J2 and J3 carry them along, J4-J6 and the passive joints are held."""
+
+
+def distal_points(
+    params: RobotParams, joint_state: Mapping[str, float], moving_arm: str
+) -> np.ndarray:
+    """Vertices of the moving arm's wrist and end, (N, 3) [m], in its forearm frame.
+
+    The forearm frame has its origin on the elbow axis, +X along the forearm, z measured like
+    the planar frame's (from the bottom face of the upper arm). The points depend only on J4-J6
+    and the passive joints, which a planar motion holds. Cylinders use circumscribed polygons.
+    """
+    arm = params.arm(moving_arm)
+    values = {k: float(v) for k, v in joint_state.items() if k.startswith(f"{moving_arm}_")}
+    values[f"{moving_arm}_j1_lift"] = 0.0
+    values[f"{moving_arm}_j2_shoulder"] = 0.0
+    values[f"{moving_arm}_j3_elbow"] = 0.0
+    frames = forward_kinematics(params, values)
+    base = cspace_frame(params, moving_arm, 0.0)
+    to_fore = np.linalg.inv(base)
+    to_fore[0, 3] -= arm.upper_arm.length  # the elbow is at (l1, 0) when J2 = J3 = 0
+    w = arm.wrist
+    meshes = _meshes(arm)
+    yaw_z = np.asarray(meshes[f"{moving_arm}_wrist_yaw_link"].bounds)[:, 2]
+    shapes = {  # cylinders as circumscribed prisms, the rest as their mesh vertices
+        "wrist_yaw_link": _rims("z", w.housing_radius, float(yaw_z[0]), float(yaw_z[1])),
+        "wrist_pitch_link": _rims("y", w.pitch_radius, -w.pitch_length / 2, w.pitch_length / 2),
+        "wrist_roll_link": _rims("x", w.roll_radius, 0.0, w.roll_length),
+    }
+    pts = []
+    for suffix in _DISTAL:
+        link = f"{moving_arm}_{suffix}"
+        if link in meshes:
+            local = shapes.get(suffix, np.asarray(meshes[link].vertices))
+            pts.append(_transform(to_fore @ frames[link], local))
+    return np.vstack(pts)
+
+
+def moving_arm_model(
+    params: RobotParams,
+    joint_state: Mapping[str, float],
+    moving_arm: str,
+    band_margin: float = 0.0,
+) -> tuple[PlanarArm, tuple[float, float]]:
+    """The moving arm's planar model with its wrist and end folded into the forearm.
+
+    Returns:
+        arm: PlanarArm whose forearm (rectangle ``l2 x w2`` from the elbow plus the elbow disk)
+            contains both the forearm and the footprint of :func:`distal_points`.
+        band: (z_bottom, z_top) [m]: the links' band stretched to the wrist and end's heights,
+            grown by ``band_margin``.
+    """
+    base = planar_arm(params, moving_arm)
+    pts = distal_points(params, joint_state, moving_arm)
+    x, y = pts[:, 0], pts[:, 1]
+    half = max(base.w2 / 2.0, float(np.abs(y).max()))
+    behind = x < 0.0
+    if np.any(behind):  # only the elbow disk covers what lies behind the elbow axis
+        half = max(half, float(np.hypot(x[behind], y[behind]).max()))
+    length = max(base.l2, float(x.max()), half)
+    lo, hi = height_band(params, moving_arm, band_margin)
+    band = (
+        min(lo, float(pts[:, 2].min()) - band_margin),
+        max(hi, float(pts[:, 2].max()) + band_margin),
+    )
+    arm = PlanarArm(base.l1, base.w1, length + _MEC_EPS, 2.0 * (half + _MEC_EPS), base.limits)
+    return arm, band
 
 
 def planar_scene(
@@ -310,15 +392,27 @@ def planar_scene(
 ) -> tuple[PlanarArm, tuple[Obstacle, ...], np.ndarray]:
     """The planner's inputs for the moving arm at the given joint state.
 
+    The moving arm's wrist and end are folded into its planar forearm and its band
+    (:func:`moving_arm_model`), so every joint of the moving arm must be given too.
+
     Returns:
-        arm: The moving arm's PlanarArm (l1, w1, l2, w2 [m], J2/J3 limits [rad]).
-        obstacles: :func:`extract_obstacles` of the other arms [m, planar frame].
+        arm: The moving arm's PlanarArm (l1, w1 [m]; l2, w2 [m] grown to cover the wrist and
+            end; J2/J3 limits [rad]).
+        obstacles: :func:`extract_obstacles` of the other arms over that band [m, planar frame].
         start: (2,) current (theta1, theta2) = (J2, J3) of the moving arm [rad].
 
     Raises:
-        The errors of :func:`extract_obstacles`.
+        The errors of :func:`extract_obstacles`; MissingJoint for a missing moving-arm joint.
     """
-    obstacles = extract_obstacles(params, joint_state, moving_arm, band_margin=band_margin)
+    _validate(params, joint_state, moving_arm)
+    missing = [n for n in params.arm(moving_arm).joint_names if n not in joint_state]
+    if missing:
+        raise MissingJoint(
+            f"joint state lacks {missing}: planning the {moving_arm} arm needs its wrist and "
+            "passive joints too (they fix the shape of what J2 and J3 carry)"
+        )
+    arm, band = moving_arm_model(params, joint_state, moving_arm, band_margin)
+    obstacles = extract_obstacles(params, joint_state, moving_arm, band=band)
     start = np.array([float(joint_state[f"{moving_arm}_j2_shoulder"]),
                       float(joint_state[f"{moving_arm}_j3_elbow"])])
-    return planar_arm(params, moving_arm), obstacles, start
+    return arm, obstacles, start

@@ -84,7 +84,10 @@ def test_only_the_wrist_and_end_reach_down_into_a_lower_band() -> None:
 def test_any_arm_can_move(moving: str) -> None:
     q = _state({n: (0.1, 0, 30) for n in ARM_NAMES})
     arm, obstacles, start = planar_scene(PARAMS, q, moving)
-    assert arm == planar_arm(PARAMS, moving)
+    base = planar_arm(PARAMS, moving)
+    # Same upper arm and limits; the forearm grown to carry the wrist and end.
+    assert (arm.l1, arm.w1, arm.limits) == (base.l1, base.w1, base.limits)
+    assert arm.l2 >= base.l2 and arm.w2 >= base.w2
     np.testing.assert_allclose(start, [0.0, math.radians(30)])
     others = [n for n in ARM_NAMES if n != moving]
     assert {t.split(" ", 1)[0] for t in _tags(obstacles)} == set(others)
@@ -144,9 +147,11 @@ def test_errors_are_clear() -> None:
 
 
 def test_paper_scene_left_arm_stands_in_the_middle_arms_way() -> None:
-    """Section V.A-like pose: the straight joint path (0, 0) -> (-32.13, 130.18) deg of the
+    """The section V.A preset: the straight joint path (0, 0) -> (-32.13, 130.18) deg of the
     middle arm hits the left arm's obstacles, while start and goal are free."""
-    q = _state({"middle": (0.1, 0, 0), "left": (0.1, -10, 45), "right": (0.1, -10, -80)})
+    from robot_description.presets import preset_state
+
+    q = preset_state(PARAMS, "paper_v_a")
     arm, obstacles, start = planar_scene(PARAMS, q, "middle")
     left = [o for o in obstacles if o.tag.startswith("left")]
     assert {"left upper arm", "left forearm"} <= _tags(tuple(left))
