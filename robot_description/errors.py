@@ -21,3 +21,7 @@ class UnknownName(RobotDescriptionError, KeyError):
 
 class InvalidPose(RobotDescriptionError, ValueError):
     """A target pose or joint value that is malformed: NaN/inf, wrong shape, not a rigid motion."""
+
+
+class MissingJoint(InvalidPose):
+    """A joint state lacks joint values that are needed; the message lists the missing ones."""

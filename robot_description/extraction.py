@@ -60,7 +60,7 @@ import trimesh
 
 from planner.arm import PlanarArm
 from planner.obstacles import Obstacle, PointObstacle, SegmentObstacle
-from robot_description.errors import InvalidPose, UnknownName
+from robot_description.errors import InvalidPose, MissingJoint, UnknownName
 from robot_description.kinematics import cspace_frame, forward_kinematics, planar_arm
 from robot_description.meshes import arm_link_meshes
 from robot_description.parameters import ArmParams, RobotParams
@@ -73,10 +73,6 @@ _LIMIT_TOL = 1e-9
 
 _MEC_EPS = 1e-9
 """Added to every enclosing-circle radius [m] against round-off."""
-
-
-class MissingJoint(InvalidPose):
-    """The joint state lacks a joint value that obstacle extraction needs; lists the missing."""
 
 
 def height_band(params: RobotParams, moving_arm: str, margin: float = 0.0) -> tuple[float, float]:
