@@ -1,0 +1,1 @@
+"""Motion: time parameterisation of planned joint paths (see ``app.motion.trajectory``)."""
