@@ -1,0 +1,39 @@
+"""Robot bridges: the RobotBridge interface and the simulated robot behind it."""
+
+from app.bridge.base import (
+    BridgeError,
+    BridgeEvent,
+    EStopLatched,
+    EventKind,
+    ExecutionResult,
+    Fault,
+    FaultLatched,
+    JointStates,
+    Listener,
+    MotionBusy,
+    NotConnected,
+    Outcome,
+    RobotBridge,
+    TrajectoryRejected,
+)
+from app.bridge.sim import LoopStats, SimOptions, SimulatedBridge
+
+__all__ = [
+    "BridgeError",
+    "BridgeEvent",
+    "EStopLatched",
+    "EventKind",
+    "ExecutionResult",
+    "Fault",
+    "FaultLatched",
+    "JointStates",
+    "Listener",
+    "LoopStats",
+    "MotionBusy",
+    "NotConnected",
+    "Outcome",
+    "RobotBridge",
+    "SimOptions",
+    "SimulatedBridge",
+    "TrajectoryRejected",
+]

@@ -1,0 +1,286 @@
+"""The RobotBridge interface: what the motion service needs from a robot, simulated or real.
+
+Units are SI throughout: joint positions in [m] (J1 lift) or [rad] (the revolute joints),
+velocities in [m/s] or [rad/s], times in [s] on the bridge's monotonic clock.
+Joints are addressed by their full URDF name, e.g. ``"left_j2_shoulder"``.
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Self
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------------------------------
+# Exceptions
+# ---------------------------------------------------------------------------------------------
+class BridgeError(Exception):
+    """Root of every error raised by a robot bridge."""
+
+
+class NotConnected(BridgeError):
+    """The bridge is used before connect() or after close()."""
+
+
+class EStopLatched(BridgeError):
+    """A motion command while the e-stop is latched; call reset_estop() first."""
+
+
+class FaultLatched(BridgeError):
+    """A motion command while a fault is latched; clear its cause, then call reset_fault()."""
+
+
+class MotionBusy(BridgeError):
+    """A motion command while another trajectory is still running or decelerating."""
+
+
+class TrajectoryRejected(BridgeError, ValueError):
+    """A trajectory that is malformed, outside the joint limits, too fast, or does not start at
+    the current joint positions. The message names the joint, the sample and the bound."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Value types
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Fault:
+    """A latched fault.
+
+    Attributes:
+        kind: Short machine-readable kind, e.g. ``"following_error"``, ``"drive_dropout"``,
+            ``"joint_limit"``.
+        joint: Full name of the joint concerned, or None for a robot-wide fault.
+        reason: Human-readable reason with the numbers that tripped it.
+        time: Bridge time [s] at which the fault was detected.
+    """
+
+    kind: str
+    joint: str | None
+    reason: str
+    time: float
+
+
+@dataclass(frozen=True)
+class JointStates:
+    """One snapshot of the robot, consistent across all joints (taken in one control tick).
+
+    Attributes:
+        time: Bridge monotonic time [s] of the snapshot.
+        positions: Full joint name -> position [m or rad], for all 18 active joints (read-only).
+        velocities: Full joint name -> velocity [m/s or rad/s], same keys (read-only).
+        moving: True while a trajectory runs or a controlled stop is decelerating.
+        fault: The latched fault, or None.
+        estop_latched: True while the e-stop is latched (until reset_estop()).
+    """
+
+    time: float
+    positions: Mapping[str, float]
+    velocities: Mapping[str, float]
+    moving: bool
+    fault: Fault | None
+    estop_latched: bool = False
+
+
+class Outcome(StrEnum):
+    """How an execution ended."""
+
+    DONE = "done"
+    STOPPED = "stopped"
+    FAULT = "fault"
+    ESTOP = "estop"
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    """The end of one execution.
+
+    Attributes:
+        execution_id: The id execute() returned.
+        outcome: DONE (reached the goal), STOPPED (controlled stop), FAULT, or ESTOP.
+        reason: Human-readable reason (the fault's reason for FAULT).
+        fault: The fault that ended it, for FAULT; else None.
+        time: Bridge time [s] at which the execution ended.
+    """
+
+    execution_id: int
+    outcome: Outcome
+    reason: str
+    fault: Fault | None
+    time: float
+
+
+class EventKind(StrEnum):
+    """Kinds of bridge events delivered to listeners."""
+
+    EXECUTION_STARTED = "execution_started"
+    STOPPING = "stopping"
+    EXECUTION_ENDED = "execution_ended"
+    FAULT = "fault"
+    FAULT_RESET = "fault_reset"
+    ESTOP = "estop"
+    ESTOP_RESET = "estop_reset"
+
+
+@dataclass(frozen=True)
+class BridgeEvent:
+    """An event from the bridge.
+
+    Attributes:
+        kind: What happened.
+        time: Bridge time [s].
+        execution_id: The execution concerned, or None.
+        reason: Human-readable detail.
+        fault: The fault, for FAULT events (and EXECUTION_ENDED after a fault).
+        result: The result, for EXECUTION_ENDED.
+    """
+
+    kind: EventKind
+    time: float
+    execution_id: int | None = None
+    reason: str = ""
+    fault: Fault | None = None
+    result: ExecutionResult | None = None
+
+
+Listener = Callable[[BridgeEvent], None]
+"""An event callback. It runs on the bridge's thread, outside its lock: keep it short."""
+
+
+# ---------------------------------------------------------------------------------------------
+# The interface
+# ---------------------------------------------------------------------------------------------
+class RobotBridge(abc.ABC):
+    """A robot the motion service can command.
+
+    Contract for every implementation:
+
+    * ``stop()`` and ``estop()`` are always accepted (also while idle, faulted or latched) and
+      take effect within one control period.
+    * ``estop()`` halts every joint of every arm at once and latches; every motion command is
+      refused with EStopLatched until ``reset_estop()``.
+    * A fault halts all motion, ends the running execution with Outcome.FAULT and latches until
+      ``reset_fault()``.
+    * Listeners receive BridgeEvents; a listener that raises is logged and otherwise ignored.
+    """
+
+    def __init__(self) -> None:
+        self._listeners: list[Listener] = []
+
+    # -- life cycle ----------------------------------------------------------------------------
+    @abc.abstractmethod
+    def connect(self) -> None:
+        """Connect to the robot (or start the simulation); idempotent."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Halt any motion and disconnect; idempotent."""
+
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- state ---------------------------------------------------------------------------------
+    @property
+    @abc.abstractmethod
+    def joint_names(self) -> tuple[str, ...]:
+        """Full names of all active joints, in a fixed order (18 for the three-arm robot)."""
+
+    @property
+    @abc.abstractmethod
+    def control_period(self) -> float:
+        """Nominal control period [s]."""
+
+    @abc.abstractmethod
+    def read_state(self) -> JointStates:
+        """A consistent snapshot of all active joints.
+
+        Raises:
+            NotConnected: before connect() or after close().
+        """
+
+    @abc.abstractmethod
+    def faults(self) -> tuple[Fault, ...]:
+        """The latched faults (empty when none)."""
+
+    # -- motion --------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def execute(
+        self,
+        trajectory_times: np.ndarray,
+        positions: np.ndarray,
+        joint_names: Sequence[str],
+    ) -> int:
+        """Start streaming a trajectory at the control rate; returns at once.
+
+        Joints not named hold their positions.
+
+        Args:
+            trajectory_times: (K,) float array [s], strictly increasing, K >= 2.
+            positions: (K, n) float array [m or rad]; row k is the command at times[k]. Row 0
+                must equal the current positions of the named joints (within the bridge's
+                start tolerance).
+            joint_names: n full joint names, the columns of ``positions``.
+
+        Returns:
+            An execution id, echoed in the events and in the ExecutionResult.
+
+        Raises:
+            TrajectoryRejected: malformed, outside limits, too fast, or a wrong start.
+            EStopLatched, FaultLatched, MotionBusy, NotConnected.
+        """
+
+    @abc.abstractmethod
+    def stop(self) -> None:
+        """Controlled stop: decelerate within the joint limits to rest; no-op when idle."""
+
+    @abc.abstractmethod
+    def estop(self) -> None:
+        """Immediate halt of ALL arms, latched until reset_estop()."""
+
+    @abc.abstractmethod
+    def reset_estop(self) -> None:
+        """Release the e-stop latch (the robot stays where it halted)."""
+
+    @abc.abstractmethod
+    def reset_fault(self) -> None:
+        """Clear the latched fault.
+
+        Raises:
+            FaultLatched: when the fault's cause is still present (the message says which).
+        """
+
+    @abc.abstractmethod
+    def wait(self, timeout: float | None = None) -> ExecutionResult | None:
+        """Block until the latest execution has ended; its result, or None on timeout or when
+        nothing was ever executed."""
+
+    # -- events --------------------------------------------------------------------------------
+    def add_listener(self, listener: Listener) -> Callable[[], None]:
+        """Register an event callback; returns a function that removes it again."""
+        self._listeners.append(listener)
+
+        def remove() -> None:
+            if listener in self._listeners:
+                self._listeners.remove(listener)
+
+        return remove
+
+    def _emit(self, events: Sequence[BridgeEvent]) -> None:
+        """Deliver events to the listeners (call without holding the bridge's lock)."""
+        for event in events:
+            for listener in list(self._listeners):
+                try:
+                    listener(event)
+                except Exception:  # a broken listener must not stop the control loop
+                    log.exception("bridge listener %r failed on %s", listener, event.kind)
