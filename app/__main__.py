@@ -1,0 +1,34 @@
+"""``python -m app``: run the motion service with uvicorn.
+
+Flags override the environment (MANDIBLE_HOST, MANDIBLE_PORT, MANDIBLE_BRIDGE,
+MANDIBLE_DATA_DIR, MANDIBLE_TOKEN, MANDIBLE_TOKEN_FILE), which overrides the defaults.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import uvicorn
+
+from app.core.config import Settings
+from app.main import create_app
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Parse the flags and serve until interrupted."""
+    parser = argparse.ArgumentParser(prog="python -m app", description=__doc__)
+    parser.add_argument("--host", help="interface to bind (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, help="TCP port (default 8000)")
+    parser.add_argument("--bridge", choices=["sim"], help="robot bridge kind (default sim)")
+    parser.add_argument("--data-dir", type=Path, help="directory of the audit log")
+    parser.add_argument("--token-file", type=Path, help="file holding the bearer token")
+    args = parser.parse_args(argv)
+    overrides = {k: v for k, v in vars(args).items() if v is not None}
+    settings = Settings(**overrides)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
+                log_level="info")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,13 @@
+"""Collects the routers under /api."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from app.api.routes import log, plans, safety, state
+
+api_router = APIRouter()
+api_router.include_router(state.router)
+api_router.include_router(plans.router)
+api_router.include_router(safety.router)
+api_router.include_router(log.router)

@@ -1,0 +1,40 @@
+"""Plans: create (command), read (open), approve and execute (commands)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path
+
+from app.api.deps import ClientDep, ServiceDep
+from app.api.schemas import ApproveRequest, PlanRequest
+from app.service.models import ExecutionStarted, Plan, PlanStatus
+
+router = APIRouter(prefix="/plans", tags=["plans"])
+
+PlanId = Annotated[str, Path(min_length=1, max_length=64, pattern="^[0-9a-f]+$")]
+
+
+@router.post("", response_model=Plan, status_code=201)
+def create_plan(body: PlanRequest, service: ServiceDep, client: ClientDep) -> Plan:
+    """Plan, time-parameterise and 3D-verify a motion; the plan must then be approved."""
+    return service.plan(body.arm, body.goal, body.velocity_scale, body.clearance_mm, client)
+
+
+@router.get("/{plan_id}", response_model=PlanStatus)
+def read_plan(plan_id: PlanId, service: ServiceDep) -> PlanStatus:
+    """A plan and whether it is the latest for its arm and approved."""
+    return service.get_plan(plan_id)
+
+
+@router.post("/{plan_id}/approve", response_model=PlanStatus)
+def approve_plan(plan_id: PlanId, body: ApproveRequest, service: ServiceDep,
+                 client: ClientDep) -> PlanStatus:
+    """Approve the latest verified plan; the body echoes the plan's hash."""
+    return service.approve(plan_id, body.hash, client)
+
+
+@router.post("/{plan_id}/execute", response_model=ExecutionStarted, status_code=202)
+def execute_plan(plan_id: PlanId, service: ServiceDep, client: ClientDep) -> ExecutionStarted:
+    """Start the approved plan (refused when stale, busy or e-stopped)."""
+    return service.execute(plan_id, client)

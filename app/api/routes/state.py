@@ -1,0 +1,16 @@
+"""GET /state: the service state and all joints (open)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from app.api.deps import ServiceDep
+from app.service.models import RobotState
+
+router = APIRouter(prefix="/state", tags=["state"])
+
+
+@router.get("", response_model=RobotState)
+def read_state(service: ServiceDep) -> RobotState:
+    """State machine state, joint positions (m / rad) and velocities, plans."""
+    return service.state()

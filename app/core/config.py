@@ -1,0 +1,75 @@
+"""Settings of the motion service, from CLI flags, environment variables (MANDIBLE_*) and defaults.
+
+Read them through :func:`get_settings` (cached), so tests can override the dependency.
+"""
+
+from __future__ import annotations
+
+import secrets
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Typed service settings; every field can be set as ``MANDIBLE_<FIELD>`` in the environment.
+
+    Attributes:
+        host: Interface to bind (default loopback only).
+        port: TCP port, 1-65535.
+        bridge: Robot bridge kind; only ``"sim"`` (the simulated robot) exists so far.
+        data_dir: Directory of the audit log (``audit.sqlite3``).
+        token: Bearer token of the command endpoints (``MANDIBLE_TOKEN``).
+        token_file: File holding the token (first line), used when ``token`` is not set.
+        preset: Joint state the simulated robot starts in (robot_description.presets).
+        title: API title shown on /docs.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="MANDIBLE_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=1, le=65535)
+    bridge: Literal["sim"] = "sim"
+    data_dir: Path = Path("data")
+    token: SecretStr | None = None
+    token_file: Path | None = None
+    preset: str = "paper_v_a"
+    title: str = "Mandible robot motion service"
+
+    @field_validator("token")
+    @classmethod
+    def _token_not_blank(cls, v: SecretStr | None) -> SecretStr | None:
+        if v is not None and not v.get_secret_value().strip():
+            return None
+        return v
+
+
+def resolve_token(settings: Settings) -> tuple[str, bool]:
+    """The bearer token, and True when it was generated because none was configured.
+
+    Order: ``settings.token``, then the first line of ``settings.token_file``, else a fresh
+    random token (the caller prints it once).
+
+    Raises:
+        ValueError: the token file is missing or empty.
+    """
+    if settings.token is not None:
+        return settings.token.get_secret_value().strip(), False
+    if settings.token_file is not None:
+        try:
+            text = settings.token_file.read_text(encoding="utf-8").strip()
+        except OSError as exc:
+            raise ValueError(f"cannot read token file {settings.token_file}: {exc}") from exc
+        if not text:
+            raise ValueError(f"token file {settings.token_file} is empty")
+        return text.splitlines()[0].strip(), False
+    return secrets.token_urlsafe(32), True
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings (environment read once)."""
+    return Settings()

@@ -1,0 +1,77 @@
+"""Assembles the FastAPI app: settings, lifespan (bridge, audit log, motion service), routers.
+
+No routes and no logic here; see app/api/ and app/service/.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+from fastapi.routing import APIRoute
+
+from app.api.errors import register_error_handlers
+from app.api.main import api_router
+from app.audit import AuditLog
+from app.bridge.base import RobotBridge
+from app.bridge.sim import SimOptions, SimulatedBridge
+from app.core.config import Settings, get_settings, resolve_token
+from app.service.motion import MotionService, ServiceOptions
+from robot_description.parameters import ARM_NAMES, load_parameters
+from robot_description.presets import preset_state
+
+log = logging.getLogger(__name__)
+
+
+def _unique_id(route: APIRoute) -> str:
+    return f"{route.tags[0]}-{route.name}" if route.tags else route.name
+
+
+def _make_bridge(settings: Settings, joint_state: dict[str, float]) -> RobotBridge:
+    if settings.bridge != "sim":  # Settings validates the kind; a hardware bridge comes later
+        raise ValueError(f"unknown bridge kind {settings.bridge!r}; valid: 'sim'")
+    params = load_parameters()
+    active = {j.name for a in ARM_NAMES for j in params.arm(a).joints if not j.passive}
+    initial = {k: v for k, v in joint_state.items() if k in active}
+    return SimulatedBridge(params, SimOptions(initial_positions=initial))
+
+
+def create_app(settings: Settings | None = None,
+               service_options: ServiceOptions | None = None) -> FastAPI:
+    """The app; resources are created in the lifespan, never at import time."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        token, generated = resolve_token(settings)
+        if generated:
+            print(f"mandible motion service: no token configured; generated bearer token: "
+                  f"{token}", file=sys.stderr, flush=True)
+        params = load_parameters()
+        state = preset_state(params, settings.preset)
+        passive = {j.name: state.get(j.name, 0.0)
+                   for a in params.arms.values() for j in a.joints if j.passive}
+        audit = AuditLog(settings.data_dir / "audit.sqlite3")
+        bridge = _make_bridge(settings, state)
+        bridge.connect()
+        service = MotionService(params, bridge, audit, passive, service_options)
+        app.state.token = token
+        app.state.audit = audit
+        app.state.bridge = bridge
+        app.state.service = service
+        log.info("motion service up: bridge=%s data_dir=%s", settings.bridge, settings.data_dir)
+        try:
+            yield
+        finally:
+            service.close()
+            bridge.close()
+            audit.close()
+
+    app = FastAPI(title=settings.title, lifespan=lifespan, generate_unique_id_function=_unique_id)
+    app.dependency_overrides[get_settings] = lambda: settings
+    register_error_handlers(app)
+    app.include_router(api_router, prefix="/api")
+    return app

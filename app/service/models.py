@@ -1,0 +1,155 @@
+"""Pydantic models shared by the service and the API (degrees and millimetres at this boundary).
+
+Every model is frozen, forbids unknown fields and refuses NaN and infinities.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+_CONFIG = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+ArmName = Literal["middle", "left", "right"]
+Angle = Annotated[float, Field(ge=-360.0, le=360.0, description="deg")]
+Coord = Annotated[float, Field(ge=-5.0, le=5.0, description="m, robot frame")]
+
+
+class JointGoal(BaseModel):
+    """A goal as the moving arm's (J2, J3) [deg]; J1 and J4-J6 are held."""
+
+    model_config = _CONFIG
+    kind: Literal["joints"] = "joints"
+    j2_deg: Angle
+    j3_deg: Angle
+
+
+class PoseGoal(BaseModel):
+    """A goal as the tool pose in the robot frame: position [m] and roll/pitch/yaw [deg].
+
+    The planar planner moves only J2 and J3, so the pose must be reachable with the arm's
+    current J1 and J4-J6 (both elbow branches are tried).
+    """
+
+    model_config = _CONFIG
+    kind: Literal["pose"] = "pose"
+    position_m: tuple[Coord, Coord, Coord]
+    rpy_deg: tuple[Angle, Angle, Angle]
+
+
+Goal = Annotated[JointGoal | PoseGoal, Field(discriminator="kind")]
+
+
+class TrajectorySummary(BaseModel):
+    """The time-parameterised trajectory (ruckig, jerk-limited, stops at every waypoint)."""
+
+    model_config = _CONFIG
+    duration_s: float
+    velocity_scale: float = Field(description="fraction of the joint limits, 0.01-1")
+    dt_s: float
+    n_samples: int
+    joint_names: tuple[str, ...]
+    waypoint_times_s: tuple[float, ...]
+    peak_speeds: dict[str, float] = Field(description="per joint: deg/s (revolute), m/s (lift)")
+    speed_limits: dict[str, float] = Field(description="scaled limits, same units")
+
+
+class Verification(BaseModel):
+    """3D check (RobotCollisionChecker, every link of every arm) at dense samples of the path."""
+
+    model_config = _CONFIG
+    passed: bool
+    n_samples: int
+    step_deg: float
+    min_cross_arm_clearance_mm: float
+    min_distance_mm: float
+    closest_pair: tuple[str, str]
+
+
+class Candidate(BaseModel):
+    """One planner call (goal branch x clearance margin)."""
+
+    model_config = _CONFIG
+    branch: str
+    clearance_mm: float
+    status: str
+    length_deg: float
+
+
+class PlannerStats(BaseModel):
+    """Statistics of the winning planner call and of the candidates tried."""
+
+    model_config = _CONFIG
+    message: str
+    expanded: int
+    length_deg: float
+    resolution_deg: float
+    map_ms: float
+    search_ms: float
+    shortcut_ms: float
+    total_ms: float
+    candidates: tuple[Candidate, ...]
+
+
+class Plan(BaseModel):
+    """A verified plan; ``hash`` is sha256 over the robot state at planning time, the obstacles,
+    the path and the timing. Approve echoes it back; execute re-checks the robot against it."""
+
+    model_config = _CONFIG
+    id: str
+    hash: str
+    arm: ArmName
+    created_at: str
+    goal_deg: tuple[float, float] = Field(description="(J2, J3) reached [deg]")
+    branch: str | None = Field(description="IK branch for a pose goal, else None")
+    path_deg: tuple[tuple[float, float], ...]
+    clearance_margin_mm: float
+    trajectory: TrajectorySummary
+    verification: Verification
+    planner: PlannerStats
+    planning_ms: float
+
+
+class PlanStatus(BaseModel):
+    """A plan with its standing."""
+
+    model_config = _CONFIG
+    plan: Plan
+    latest_for_arm: bool
+    approved: bool
+
+
+class ExecutionStarted(BaseModel):
+    """Answer of execute: the motion is running."""
+
+    model_config = _CONFIG
+    plan_id: str
+    execution_id: int
+    state: str
+    duration_s: float
+
+
+class CommandResult(BaseModel):
+    """Answer of stop / e-stop / resets."""
+
+    model_config = _CONFIG
+    state: str
+    detail: str
+
+
+class RobotState(BaseModel):
+    """The service state and all 18 active joints (SI: m for J1, rad otherwise)."""
+
+    model_config = _CONFIG
+    state: str
+    reason: str
+    last_event: str | None
+    positions: dict[str, float]
+    velocities: dict[str, float]
+    moving: bool
+    estop_latched: bool
+    fault: str | None
+    latest_plans: dict[str, str]
+    approved_plan: str | None
+    executing_plan: str | None

@@ -1,0 +1,484 @@
+"""Integration tests: the real server (uvicorn on a free port) driven over HTTP with httpx.
+
+Most tests run uvicorn in a thread of this process (so a test can also reach the simulated
+robot behind the API, e.g. to move an arm "by hand" and make a plan stale). The restart test
+runs ``python -m app`` as a subprocess and kills it with SIGKILL.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+import uvicorn
+from scipy.spatial.transform import Rotation
+
+from app.core.config import Settings
+from app.main import create_app
+from robot_description.kinematics import forward_kinematics
+from robot_description.parameters import load_parameters
+from robot_description.presets import PAPER_TARGET_DEG, preset_state
+
+TOKEN = "test-token-0123456789"
+AUTH = {"Authorization": f"Bearer {TOKEN}", "X-Client": "pytest"}
+REPO = Path(__file__).resolve().parents[2]
+TARGET = {"kind": "joints", "j2_deg": PAPER_TARGET_DEG[0], "j3_deg": PAPER_TARGET_DEG[1]}
+SMALL = {"kind": "joints", "j2_deg": -8.0, "j3_deg": 8.0}  # a short, direct move of the middle arm
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """uvicorn serving create_app() in a background thread."""
+
+    def __init__(self, data_dir: Path) -> None:
+        self.port = _free_port()
+        self.app = create_app(Settings(data_dir=data_dir, token=TOKEN, port=self.port))
+        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning")
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 15
+        while not self.server.started:
+            assert time.monotonic() < deadline, "server did not start"
+            assert self.thread.is_alive(), "server thread died"
+            time.sleep(0.02)
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.client = httpx.Client(base_url=self.url, timeout=30)
+
+    def stop(self) -> None:
+        self.client.close()
+        self.server.should_exit = True
+        self.thread.join(timeout=10)
+        assert not self.thread.is_alive()
+
+
+@pytest.fixture
+def srv(tmp_path: Path) -> Iterator[Server]:
+    s = Server(tmp_path)
+    yield s
+    s.stop()
+
+
+def _state(c: httpx.Client) -> dict:
+    r = c.get("/api/state")
+    assert r.status_code == 200
+    return r.json()
+
+
+def _wait_state(c: httpx.Client, wanted: set[str], timeout: float = 20.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        st = _state(c)
+        if st["state"] in wanted or time.monotonic() > deadline:
+            return st
+        time.sleep(0.05)
+
+
+def _plan(c: httpx.Client, goal: dict, arm: str = "middle", scale: float = 1.0) -> dict:
+    r = c.post("/api/plans", json={"arm": arm, "goal": goal, "velocity_scale": scale},
+               headers=AUTH)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def _approve(c: httpx.Client, plan: dict) -> httpx.Response:
+    return c.post(f"/api/plans/{plan['id']}/approve", json={"hash": plan["hash"]}, headers=AUTH)
+
+
+def _log_kinds(c: httpx.Client) -> list[str]:
+    r = c.get("/api/log", params={"limit": 500})
+    assert r.status_code == 200
+    return [rec["kind"] for rec in reversed(r.json()["records"])]
+
+
+# -- the whole flow --------------------------------------------------------------------------
+def test_plan_approve_execute_done_to_the_paper_target(srv: Server) -> None:
+    c = srv.client
+    assert _state(c)["state"] == "IDLE"
+    plan = _plan(c, TARGET)
+    assert plan["arm"] == "middle"
+    assert len(plan["hash"]) == 64
+    assert plan["goal_deg"] == pytest.approx(PAPER_TARGET_DEG, abs=1e-9)
+    assert plan["path_deg"][0] == pytest.approx([0.0, 0.0])
+    assert plan["clearance_margin_mm"] in (20.0, 10.0, 5.0, 2.0, 0.0)
+    assert plan["verification"]["passed"]
+    assert plan["verification"]["min_cross_arm_clearance_mm"] > 0
+    traj = plan["trajectory"]
+    assert traj["velocity_scale"] == 1.0 and traj["duration_s"] > 0
+    for name, peak in traj["peak_speeds"].items():
+        assert peak <= traj["speed_limits"][name] * (1 + 1e-9)
+    got = c.get(f"/api/plans/{plan['id']}").json()
+    assert got == {"plan": plan, "latest_for_arm": True, "approved": False}
+    assert _state(c)["state"] == "PLANNED"
+
+    r = _approve(c, plan)
+    assert r.status_code == 200, r.text
+    assert r.json()["approved"] is True
+    assert _state(c)["state"] == "APPROVED"
+
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 202, r.text
+    assert r.json()["state"] == "EXECUTING"
+    st = _wait_state(c, {"DONE", "FAULT", "ESTOP", "STOPPED"}, timeout=traj["duration_s"] + 10)
+    assert st["state"] == "DONE", st
+    q = st["positions"]
+    assert math.degrees(q["middle_j2_shoulder"]) == pytest.approx(PAPER_TARGET_DEG[0], abs=0.05)
+    assert math.degrees(q["middle_j3_elbow"]) == pytest.approx(PAPER_TARGET_DEG[1], abs=0.05)
+    assert not st["moving"]
+    # Executing it again is refused (DONE: plan again).
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 409 and r.json()["error"] == "illegal_transition"
+    kinds = _log_kinds(c)
+    assert kinds[:4] == ["plan", "approve", "execute_start", "execute_end"]
+    recs = c.get("/api/log").json()["records"]
+    end = next(x for x in recs if x["kind"] == "execute_end")
+    assert end["detail"]["outcome"] == "done" and end["plan_hash"] == plan["hash"]
+    start = next(x for x in recs if x["kind"] == "execute_start")
+    assert start["client"] == "pytest" and start["plan_id"] == plan["id"]
+
+
+def test_pose_goal_uses_ik_and_reaches_the_same_joints(srv: Server) -> None:
+    params = load_parameters()
+    state = preset_state(params, "paper_v_a")
+    state["middle_j2_shoulder"], state["middle_j3_elbow"] = map(math.radians, PAPER_TARGET_DEG)
+    T = forward_kinematics(params, state)["middle_tool"]
+    with warnings.catch_warnings():  # J5 = 90 deg is a gimbal lock of roll/pitch/yaw: harmless
+        warnings.simplefilter("ignore", UserWarning)
+        rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True)
+    goal = {"kind": "pose", "position_m": T[:3, 3].tolist(), "rpy_deg": rpy.tolist()}
+    plan = _plan(srv.client, goal)
+    assert plan["branch"] == "elbow_up"
+    assert plan["goal_deg"] == pytest.approx(PAPER_TARGET_DEG, abs=1e-4)
+    # A pose out of reach: 422 with the IK's reason, nothing planned.
+    far = {"kind": "pose", "position_m": [3.0, 0.0, 0.5], "rpy_deg": [0, 0, 0]}
+    r = srv.client.post("/api/plans", json={"arm": "middle", "goal": far}, headers=AUTH)
+    assert r.status_code == 422 and r.json()["error"] == "goal_unreachable"
+    assert "reach" in r.json()["detail"]
+    assert _state(srv.client)["latest_plans"] == {"middle": plan["id"]}
+
+
+# -- refusals --------------------------------------------------------------------------------
+def test_approve_with_wrong_hash_is_refused(srv: Server) -> None:
+    c = srv.client
+    plan = _plan(c, SMALL)
+    r = c.post(f"/api/plans/{plan['id']}/approve", json={"hash": "0" * 64}, headers=AUTH)
+    assert r.status_code == 409
+    assert r.json()["error"] == "hash_mismatch"
+    assert _state(c)["state"] == "PLANNED"
+    assert c.get(f"/api/plans/{plan['id']}").json()["approved"] is False
+    refused = c.get("/api/log").json()["records"][0]
+    assert refused["kind"] == "refused" and refused["detail"]["error"] == "hash_mismatch"
+
+
+def test_superseded_plan_cannot_be_approved(srv: Server) -> None:
+    c = srv.client
+    old = _plan(c, SMALL)
+    new = _plan(c, {"kind": "joints", "j2_deg": -5.0, "j3_deg": 5.0})
+    r = _approve(c, old)
+    assert r.status_code == 409 and r.json()["error"] == "plan_superseded"
+    assert _approve(c, new).status_code == 200
+
+
+def test_execute_without_approval_is_refused(srv: Server) -> None:
+    c = srv.client
+    plan = _plan(c, SMALL)
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 409
+    assert r.json()["error"] == "illegal_transition"
+    assert "approve" in r.json()["detail"]
+    st = _state(c)
+    assert st["state"] == "PLANNED" and not st["moving"]
+    r = c.post("/api/plans/ffff/execute", headers=AUTH)
+    assert r.status_code == 404 and r.json()["error"] == "plan_not_found"
+
+
+def test_estop_mid_motion_latches_until_reset(srv: Server) -> None:
+    c = srv.client
+    plan = _plan(c, TARGET)
+    assert _approve(c, plan).status_code == 200
+    assert c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code == 202
+    time.sleep(0.6)
+    assert _state(c)["moving"]
+    r = c.post("/api/estop", headers=AUTH)
+    assert r.status_code == 200 and r.json()["state"] == "ESTOP"
+    st1 = _state(c)
+    assert st1["state"] == "ESTOP" and st1["estop_latched"] and not st1["moving"]
+    time.sleep(0.2)
+    st2 = _state(c)
+    assert st2["positions"] == st1["positions"]  # halted, nothing drifts
+    assert abs(st1["positions"]["middle_j2_shoulder"]) > 1e-3  # it had moved, not reached
+    # Everything but reset is refused while latched.
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 409 and "ESTOP" in r.json()["detail"]
+    r = c.post("/api/plans", json={"arm": "middle", "goal": SMALL}, headers=AUTH)
+    assert r.status_code == 409 and "e-stop" in r.json()["detail"]
+    assert c.post("/api/stop", headers=AUTH).json()["state"] == "ESTOP"
+    r = c.post("/api/estop/reset", headers=AUTH)
+    assert r.status_code == 200 and r.json()["state"] == "IDLE"
+    assert c.post("/api/estop/reset", headers=AUTH).status_code == 409  # nothing to reset
+    # The old plan is gone for good; a new plan from where the arm halted works.
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 409
+    again = _plan(c, SMALL)
+    assert again["path_deg"][0] == pytest.approx(
+        [math.degrees(st1["positions"]["middle_j2_shoulder"]),
+         math.degrees(st1["positions"]["middle_j3_elbow"])], abs=1e-6)
+    kinds = _log_kinds(c)
+    assert "estop" in kinds and "reset" in kinds
+    end = next(x for x in c.get("/api/log").json()["records"] if x["kind"] == "execute_end")
+    assert end["detail"]["outcome"] == "estop"
+
+
+def test_controlled_stop_mid_motion(srv: Server) -> None:
+    c = srv.client
+    plan = _plan(c, TARGET)
+    assert _approve(c, plan).status_code == 200
+    assert c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code == 202
+    time.sleep(0.5)
+    assert c.post("/api/stop", headers=AUTH).status_code == 200
+    st = _wait_state(c, {"STOPPED", "DONE", "FAULT"}, timeout=10)
+    assert st["state"] == "STOPPED" and not st["moving"]
+
+
+def test_injected_fault_ends_execution_in_fault_until_reset(srv: Server) -> None:
+    c = srv.client
+    plan = _plan(c, TARGET)
+    assert _approve(c, plan).status_code == 200
+    srv.app.state.bridge.inject_fault("joint_stuck", "middle_j2_shoulder")
+    assert c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code == 202
+    st = _wait_state(c, {"FAULT", "DONE"}, timeout=10)
+    assert st["state"] == "FAULT" and "middle_j2_shoulder" in st["fault"]
+    r = c.post("/api/plans", json={"arm": "middle", "goal": SMALL}, headers=AUTH)
+    assert r.status_code == 409 and "fault" in r.json()["detail"]
+    srv.app.state.bridge.clear_injected_faults()
+    r = c.post("/api/fault/reset", headers=AUTH)
+    assert r.status_code == 200 and r.json()["state"] == "IDLE"
+    kinds = _log_kinds(c)
+    assert "fault" in kinds and kinds[-1] == "reset"
+
+
+def test_stale_plan_is_refused_after_another_arm_moved(srv: Server) -> None:
+    c = srv.client
+    plan = _plan(c, SMALL)
+    assert _approve(c, plan).status_code == 200
+    # Someone moves the right arm's wrist roll (e.g. by hand or another controller).
+    bridge = srv.app.state.bridge
+    q0 = bridge.read_state().positions["right_j6_wrist_roll"]
+    bridge.execute(np.array([0.0, 0.5]), np.array([[q0], [q0 + 0.05]]), ["right_j6_wrist_roll"])
+    assert bridge.wait(5.0) is not None
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 409
+    body = r.json()
+    assert body["error"] == "stale_plan" and "right_j6_wrist_roll" in body["detail"]
+    st = _state(c)
+    assert st["state"] == "APPROVED" and not st["moving"]
+    assert st["positions"]["middle_j2_shoulder"] == 0.0  # the middle arm never moved
+    # Re-planning from the new state works end to end.
+    fresh = _plan(c, SMALL)
+    assert fresh["hash"] != plan["hash"]
+    assert _approve(c, fresh).status_code == 200
+    assert c.post(f"/api/plans/{fresh['id']}/execute", headers=AUTH).status_code == 202
+    assert _wait_state(c, {"DONE", "FAULT"}, 10)["state"] == "DONE"
+
+
+def test_two_clients_racing_to_execute_exactly_one_wins(srv: Server) -> None:
+    c = srv.client
+    plan = _plan(c, SMALL)
+    assert _approve(c, plan).status_code == 200
+    barrier = threading.Barrier(4)
+    codes: list[int] = []
+
+    def go() -> None:
+        with httpx.Client(base_url=srv.url, timeout=30) as own:
+            barrier.wait()
+            codes.append(own.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code)
+
+    threads = [threading.Thread(target=go) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(codes) == [202, 409, 409, 409]
+    assert _wait_state(c, {"DONE", "FAULT"}, 10)["state"] == "DONE"
+    assert _log_kinds(c).count("execute_start") == 1
+
+
+BAD_BODIES = [
+    pytest.param(b"{not json", id="malformed-json"),
+    pytest.param(b'{"arm": "middle", "goal": {"kind": "joints", "j2_deg": NaN, "j3_deg": 1}}',
+                 id="nan"),
+    pytest.param(b'{"arm": "middle", "goal": {"kind": "joints", "j2_deg": Infinity, '
+                 b'"j3_deg": 1}}', id="inf"),
+    pytest.param(b'{"arm": "top", "goal": {"kind": "joints", "j2_deg": 1, "j3_deg": 1}}',
+                 id="unknown-arm"),
+    pytest.param(b'{"arm": "middle", "goal": {"kind": "joints", "j2_deg": 1, "j3_deg": 175}}',
+                 id="out-of-limit"),
+    pytest.param(b'{"arm": "middle", "goal": {"kind": "joints", "j2_deg": 1, "j3_deg": 1e9}}',
+                 id="absurd-angle"),
+    pytest.param(b'{"arm": "middle", "goal": {"kind": "joints", "j2_deg": 1, "j3_deg": 1}, '
+                 b'"velocity_scale": 0}', id="zero-speed"),
+    pytest.param(b'{"arm": "middle", "goal": {"kind": "joints", "j2_deg": 1, "j3_deg": 1}, '
+                 b'"clearance_mm": -1}', id="negative-clearance"),
+    pytest.param(b'{"arm": "middle", "goal": {"kind": "joints", "j2_deg": "1", "j3_deg": 1}, '
+                 b'"speed": 1}', id="unknown-field"),
+    pytest.param(b'{"arm": "middle"}', id="no-goal"),
+    pytest.param(b'{"arm": "middle", "goal": {"kind": "pose", "position_m": [0, 0], '
+                 b'"rpy_deg": [0, 0, 0]}}', id="short-position"),
+    pytest.param(b"[]", id="array"),
+]
+
+
+@pytest.mark.parametrize("body", BAD_BODIES)
+def test_bad_plan_requests_are_4xx_and_change_nothing(srv: Server, body: bytes) -> None:
+    c = srv.client
+    before = _state(c)
+    r = c.post("/api/plans", content=body,
+               headers={**AUTH, "Content-Type": "application/json"})
+    assert 400 <= r.status_code < 500, r.text
+    data = r.json()
+    assert set(data) == {"error", "detail"} and data["detail"]
+    assert "Traceback" not in r.text
+    after = _state(c)
+    assert after["state"] == before["state"] == "IDLE"
+    assert after["latest_plans"] == {} and after["positions"] == before["positions"]
+    last = c.get("/api/log").json()["records"][0]
+    assert last["kind"] == "refused" and last["client"] == "pytest"
+
+
+def test_out_of_limit_goal_message_names_the_limits(srv: Server) -> None:
+    r = srv.client.post("/api/plans", json={"arm": "middle", "goal": {
+        "kind": "joints", "j2_deg": 0, "j3_deg": 175}}, headers=AUTH)
+    assert r.status_code == 422
+    assert r.json() == {"error": "invalid_goal", "detail": r.json()["detail"]}
+    assert "middle_j3_elbow" in r.json()["detail"] and "170" in r.json()["detail"]
+
+
+def test_other_bad_inputs(srv: Server) -> None:
+    c = srv.client
+    plan = _plan(c, SMALL)
+    bad = [
+        c.post(f"/api/plans/{plan['id']}/approve", content=b"{", headers={
+            **AUTH, "Content-Type": "application/json"}),
+        c.post(f"/api/plans/{plan['id']}/approve", json={"hash": "xyz"}, headers=AUTH),
+        c.post(f"/api/plans/{plan['id']}/approve", json={}, headers=AUTH),
+        c.post("/api/plans/not-hex!/approve", json={"hash": plan["hash"]}, headers=AUTH),
+        c.get("/api/plans/0123abcd"),
+        c.get("/api/log", params={"limit": 0}),
+        c.get("/api/log", params={"limit": "many"}),
+        c.get("/api/log", params={"before_id": -3}),
+        c.get("/api/nothing-here"),
+        c.delete("/api/state"),
+    ]
+    for r in bad:
+        assert 400 <= r.status_code < 500, (r.request.url, r.text)
+        assert set(r.json()) == {"error", "detail"}
+    assert _state(c)["state"] == "PLANNED"
+
+
+def test_unexpected_errors_answer_500_without_a_traceback(srv: Server,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken() -> None:
+        raise RuntimeError("secret internals")
+
+    monkeypatch.setattr(srv.app.state.service, "state", broken)
+    r = srv.client.get("/api/state")
+    assert r.status_code == 500
+    assert r.json() == {"error": "internal_error",
+                        "detail": "internal error; it was logged on the server"}
+    assert "secret" not in r.text
+
+
+# -- auth ------------------------------------------------------------------------------------
+COMMANDS = ["/api/plans", "/api/plans/abc/approve", "/api/plans/abc/execute", "/api/stop",
+            "/api/estop", "/api/estop/reset", "/api/fault/reset"]
+
+
+def test_commands_need_the_token_reads_do_not(srv: Server) -> None:
+    c = srv.client
+    for path in COMMANDS:
+        r = c.post(path, json={})
+        assert r.status_code == 401, path
+        assert r.json()["error"] == "unauthorized"
+        assert r.headers["www-authenticate"] == "Bearer"
+        r = c.post(path, json={}, headers={"Authorization": "Bearer wrong"})
+        assert r.status_code == 403, path
+        assert r.json()["error"] == "forbidden"
+        r = c.post(path, json={}, headers={"Authorization": f"Basic {TOKEN}"})
+        assert r.status_code in (401, 403), path
+    st = _state(c)
+    assert st["state"] == "IDLE" and not st["estop_latched"]  # the refused e-stop did nothing
+    assert c.get("/api/log").status_code == 200
+    assert c.get("/docs").status_code == 200
+    assert "/api/plans" in c.get("/openapi.json").json()["paths"]
+
+
+# -- restart ---------------------------------------------------------------------------------
+def _spawn(data_dir: Path, port: int) -> subprocess.Popen:
+    env = {**os.environ, "MANDIBLE_TOKEN": TOKEN, "PYTHONPATH": str(REPO)}
+    return subprocess.Popen(
+        [sys.executable, "-m", "app", "--port", str(port), "--data-dir", str(data_dir)],
+        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _wait_up(url: str, proc: subprocess.Popen) -> None:
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+        try:
+            if httpx.get(f"{url}/api/state", timeout=1).status_code == 200:
+                return
+        except httpx.TransportError:
+            time.sleep(0.1)
+    raise AssertionError("server did not come up")
+
+
+def test_killed_server_restarts_with_its_audit_log(tmp_path: Path) -> None:
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    proc = _spawn(tmp_path, port)
+    try:
+        _wait_up(url, proc)
+        with httpx.Client(base_url=url, timeout=30) as c:
+            plan = _plan(c, SMALL)
+            assert c.post("/api/stop", headers=AUTH).status_code == 200
+            before = c.get("/api/log").json()["records"]
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    assert [r["kind"] for r in before] == ["stop", "plan"]
+    assert before[1]["plan_id"] == plan["id"]
+
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    proc = _spawn(tmp_path, port)
+    try:
+        _wait_up(url, proc)
+        with httpx.Client(base_url=url, timeout=30) as c:
+            after = c.get("/api/log").json()["records"]
+            assert after == before
+            assert c.post("/api/estop", headers=AUTH).status_code == 200
+            page = c.get("/api/log", params={"limit": 2}).json()
+            assert [r["kind"] for r in page["records"]] == ["estop", "stop"]
+            older = c.get("/api/log", params={"before_id": page["next_before_id"]}).json()
+            assert [r["kind"] for r in older["records"]] == ["plan"]
+            assert older["records"][0]["id"] < page["records"][-1]["id"]
+    finally:
+        proc.terminate()
+        proc.wait(10)
