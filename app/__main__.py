@@ -1,7 +1,8 @@
 """``python -m app``: run the motion service with uvicorn.
 
 Flags override the environment (MANDIBLE_HOST, MANDIBLE_PORT, MANDIBLE_BRIDGE,
-MANDIBLE_DATA_DIR, MANDIBLE_TOKEN, MANDIBLE_TOKEN_FILE), which overrides the defaults.
+MANDIBLE_DATA_DIR, MANDIBLE_TOKEN, MANDIBLE_TOKEN_FILE, MANDIBLE_LEASE_TIMEOUT_S,
+MANDIBLE_TELEMETRY_HZ), which overrides the defaults.
 """
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--bridge", choices=["sim"], help="robot bridge kind (default sim)")
     parser.add_argument("--data-dir", type=Path, help="directory of the audit log")
     parser.add_argument("--token-file", type=Path, help="file holding the bearer token")
+    parser.add_argument("--lease-timeout-s", type=float,
+                        help="operator-presence lease timeout [s] (default 0.6)")
+    parser.add_argument("--telemetry-hz", type=float,
+                        help="telemetry joint-state rate [Hz] (default 60)")
     args = parser.parse_args(argv)
     overrides = {k: v for k, v in vars(args).items() if v is not None}
     settings = Settings(**overrides)

@@ -5,6 +5,7 @@ No routes and no logic here; see app/api/ and app/service/.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import sys
 from collections.abc import AsyncIterator
@@ -20,6 +21,7 @@ from app.bridge.base import RobotBridge
 from app.bridge.sim import SimOptions, SimulatedBridge
 from app.core.config import Settings, get_settings, resolve_token
 from app.service.motion import MotionService, ServiceOptions
+from app.service.telemetry import TelemetryHub
 from robot_description.parameters import ARM_NAMES, load_parameters
 from robot_description.presets import preset_state
 
@@ -57,15 +59,21 @@ def create_app(settings: Settings | None = None,
         audit = AuditLog(settings.data_dir / "audit.sqlite3")
         bridge = _make_bridge(settings, state)
         bridge.connect()
-        service = MotionService(params, bridge, audit, passive, service_options)
+        options = dataclasses.replace(service_options or ServiceOptions(),
+                                      lease_timeout_s=settings.lease_timeout_s)
+        service = MotionService(params, bridge, audit, passive, options)
+        telemetry = TelemetryHub(bridge, service, settings.telemetry_hz)
+        telemetry.start()
         app.state.token = token
         app.state.audit = audit
         app.state.bridge = bridge
         app.state.service = service
+        app.state.telemetry = telemetry
         log.info("motion service up: bridge=%s data_dir=%s", settings.bridge, settings.data_dir)
         try:
             yield
         finally:
+            telemetry.close()
             service.close()
             bridge.close()
             audit.close()

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import log, plans, safety, state
+from app.api.routes import lease, log, plans, safety, state, telemetry
 
 api_router = APIRouter()
 api_router.include_router(state.router)
 api_router.include_router(plans.router)
 api_router.include_router(safety.router)
+api_router.include_router(lease.router)
 api_router.include_router(log.router)
+api_router.include_router(telemetry.router)

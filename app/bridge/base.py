@@ -117,6 +117,24 @@ class ExecutionResult:
     time: float
 
 
+@dataclass(frozen=True)
+class ExecutionProgress:
+    """Where the running execution is.
+
+    Attributes:
+        execution_id: The id execute() returned.
+        t: Trajectory time reached [s] since the trajectory's first sample (it slows down and
+            halts during a controlled stop).
+        duration: The trajectory's duration [s].
+        stopping: True while a controlled stop decelerates.
+    """
+
+    execution_id: int
+    t: float
+    duration: float
+    stopping: bool
+
+
 class EventKind(StrEnum):
     """Kinds of bridge events delivered to listeners."""
 
@@ -212,6 +230,11 @@ class RobotBridge(abc.ABC):
     @abc.abstractmethod
     def faults(self) -> tuple[Fault, ...]:
         """The latched faults (empty when none)."""
+
+    def progress(self) -> ExecutionProgress | None:
+        """The running execution's progress, or None when idle or when the bridge cannot tell
+        (the default; the service then estimates it from the wall clock)."""
+        return None
 
     # -- motion --------------------------------------------------------------------------------
     @abc.abstractmethod

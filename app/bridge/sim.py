@@ -34,6 +34,7 @@ from app.bridge.base import (
     BridgeEvent,
     EStopLatched,
     EventKind,
+    ExecutionProgress,
     ExecutionResult,
     Fault,
     FaultLatched,
@@ -252,6 +253,14 @@ class SimulatedBridge(RobotBridge):
     def faults(self) -> tuple[Fault, ...]:
         with self._lock:
             return tuple(self._faults)
+
+    def progress(self) -> ExecutionProgress | None:
+        with self._lock:
+            ex = self._exec
+            if ex is None:
+                return None
+            t0 = float(ex.times[0])
+            return ExecutionProgress(ex.id, ex.tau - t0, float(ex.times[-1]) - t0, ex.stopping)
 
     def loop_stats(self) -> LoopStats:
         """Timing of the last (up to 4095) control ticks; zeros before two ticks."""

@@ -26,6 +26,10 @@ class Settings(BaseSettings):
         token_file: File holding the token (first line), used when ``token`` is not set.
         preset: Joint state the simulated robot starts in (robot_description.presets).
         title: API title shown on /docs.
+        lease_timeout_s: Operator-presence (dead-man) lease of an execution [s]: the commanding
+            client renews it (about every 200 ms); when no renewal arrives for this long the
+            motion comes to a controlled stop.
+        telemetry_hz: Rate of the joint-state messages on the /api/telemetry WebSocket [Hz].
     """
 
     model_config = SettingsConfigDict(env_prefix="MANDIBLE_", extra="ignore")
@@ -38,6 +42,8 @@ class Settings(BaseSettings):
     token_file: Path | None = None
     preset: str = "paper_v_a"
     title: str = "Mandible robot motion service"
+    lease_timeout_s: float = Field(0.6, gt=0.05, le=3600.0)
+    telemetry_hz: float = Field(60.0, ge=50.0, le=200.0)
 
     @field_validator("token")
     @classmethod

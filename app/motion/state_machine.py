@@ -9,8 +9,10 @@ a STOP that has nothing to stop leaves the state as it is, except that it withdr
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -64,6 +66,7 @@ class IllegalTransition(RuntimeError):
 
 
 S, E = State, Event
+_log = logging.getLogger(__name__)
 
 TRANSITIONS: dict[tuple[State, Event], State] = {
     # plan: from any state in which nothing moves and nothing is latched
@@ -136,6 +139,12 @@ class MotionStateMachine:
     def __init__(self, initial: State = State.IDLE) -> None:
         self._lock = threading.Lock()
         self._snap = Snapshot(State(initial), None, "", time.monotonic())
+        self._observers: list[Callable[[Snapshot, Snapshot], None]] = []
+
+    def add_observer(self, observer: Callable[[Snapshot, Snapshot], None]) -> None:
+        """Call ``observer(old, new)`` after every transition (on the caller's thread, outside
+        the machine's lock; keep it short). An observer that raises is logged and ignored."""
+        self._observers.append(observer)
 
     @property
     def state(self) -> State:
@@ -180,5 +189,11 @@ class MotionStateMachine:
                 new = TRANSITIONS[(cur, ev)]
             except KeyError:
                 raise IllegalTransition(cur, ev, illegal_reason(cur, ev)) from None
-            self._snap = Snapshot(new, ev, reason, time.monotonic())
-            return new
+            old = self._snap
+            self._snap = snap = Snapshot(new, ev, reason, time.monotonic())
+        for observer in list(self._observers):
+            try:
+                observer(old, snap)
+            except Exception:  # an observer (e.g. telemetry) must never break a transition
+                _log.exception("state observer %r failed", observer)
+        return new

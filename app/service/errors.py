@@ -108,3 +108,17 @@ class BridgeRefused(ServiceError):
 
     code = "bridge_refused"
     status = 409
+
+
+class LeaseNotFound(ServiceError):
+    """A renewal for a lease id the service never issued (or forgot)."""
+
+    code = "lease_not_found"
+    status = 404
+
+
+class LeaseEnded(ServiceError):
+    """A renewal for a lease that expired or whose execution has ended."""
+
+    code = "lease_ended"
+    status = 409

@@ -121,13 +121,33 @@ class PlanStatus(BaseModel):
 
 
 class ExecutionStarted(BaseModel):
-    """Answer of execute: the motion is running."""
+    """Answer of execute: the motion is running under an operator-presence lease.
+
+    The client renews ``lease_id`` (POST /api/lease/{id}/renew or ``{"renew": id}`` on the
+    telemetry WebSocket) about every ``lease_renew_interval_s``; after ``lease_timeout_s``
+    without a renewal the motion comes to a controlled stop (STOPPED, "operator lease expired").
+    """
 
     model_config = _CONFIG
     plan_id: str
     execution_id: int
     state: str
     duration_s: float
+    lease_id: str
+    lease_timeout_s: float
+    lease_renew_interval_s: float
+
+
+class LeaseStatus(BaseModel):
+    """Answer of a lease renewal."""
+
+    model_config = _CONFIG
+    lease_id: str
+    plan_id: str
+    execution_id: int
+    timeout_s: float
+    expires_in_s: float
+    renewals: int
 
 
 class CommandResult(BaseModel):

@@ -7,6 +7,16 @@ to execute the same plan cannot both start it. The expensive part of planning (p
 lock. ``stop()`` and ``estop()`` reach the bridge before they take the lock, so they act within
 one control period even while a plan is being computed.
 
+Operator presence (dead-man lease). Every execution carries a lease that the commanding client
+renews (about every 200 ms). A watchdog thread checks it at ``lease_check_hz`` (50 Hz); once
+``lease_timeout_s`` passes without a renewal it requests a controlled stop from the bridge, logs
+a ``stop`` record (cause ``lease_expired``), and the execution ends STOPPED with the reason
+"operator lease expired". A renewal that arrives after the deadline is refused and expires the
+lease itself, so late renewals never extend an unattended motion.
+
+Events. State changes and lease expiries are delivered to event listeners (the telemetry hub)
+as small dicts, on the thread that caused them; listeners must be quick and thread-safe.
+
 Audit. Every command is appended to the AuditLog before it is acknowledged; a refused command
 is appended as ``"refused"`` with the reason, then raised.
 
@@ -51,6 +61,7 @@ from app.service.models import (
     ExecutionStarted,
     Goal,
     JointGoal,
+    LeaseStatus,
     Plan,
     PlannerStats,
     PlanStatus,
@@ -90,6 +101,8 @@ class ServiceOptions:
             [m or rad] (the planar planner moves only J2 and J3).
         dt: Trajectory sampling step [s].
         max_plans: Plans kept for GET /plans/{id} (oldest dropped first).
+        lease_timeout_s: Operator-presence lease timeout [s] (no renewal for this long: stop).
+        lease_check_hz: Rate of the lease watchdog [Hz], >= 20.
     """
 
     clearance_ladder_mm: tuple[float, ...] = (20.0, 10.0, 5.0, 2.0, 0.0)
@@ -99,6 +112,14 @@ class ServiceOptions:
     held_tolerance: float = 1e-4
     dt: float = 0.01
     max_plans: int = 200
+    lease_timeout_s: float = 0.6
+    lease_check_hz: float = 50.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lease_timeout_s) and self.lease_timeout_s > 0):
+            raise ValueError(f"lease_timeout_s must be finite and > 0, got {self.lease_timeout_s}")
+        if not (math.isfinite(self.lease_check_hz) and self.lease_check_hz >= 20):
+            raise ValueError(f"lease_check_hz must be >= 20 Hz, got {self.lease_check_hz}")
 
 
 @dataclass(frozen=True)
@@ -108,6 +129,32 @@ class _Record:
     plan: Plan
     traj: JointTrajectory
     state: Mapping[str, float]  # the 18 active joints at planning time [m or rad]
+
+
+@dataclass
+class _Lease:
+    """The operator-presence lease of the running execution (mutated under the service lock)."""
+
+    id: str
+    execution_id: int
+    plan_id: str
+    arm: str
+    plan_hash: str
+    client: str
+    timeout: float
+    issued: float  # time.monotonic() [s]
+    deadline: float  # time.monotonic() [s]
+    renewals: int = 0
+    expired: bool = False
+    stop_requested: bool = False  # an operator stop is already bringing the motion to rest
+
+
+LEASE_EXPIRED = "operator lease expired"
+"""The state machine's reason when a motion was stopped because its lease ran out."""
+
+_MAX_ENDED_LEASES = 64
+
+EventListener = Callable[[dict[str, Any]], None]
 
 
 def _r(x: float, nd: int = 9) -> float:
@@ -150,11 +197,49 @@ class MotionService:
         self._current: str | None = None  # the plan the state machine's PLANNED refers to
         self._approved: str | None = None
         self._exec: tuple[int, str] | None = None  # (execution id, plan id)
+        self._lease: _Lease | None = None
+        self._ended_leases: OrderedDict[str, str] = OrderedDict()  # lease id -> why it ended
+        self._event_listeners: list[EventListener] = []
+        self._sm.add_observer(self._on_state_change)
         self._remove_listener = bridge.add_listener(self._on_bridge_event)
+        self._quit = threading.Event()
+        self._watchdog = threading.Thread(target=self._watch_leases, name="lease-watchdog",
+                                          daemon=True)
+        self._watchdog.start()
 
     def close(self) -> None:
-        """Stop listening to the bridge (the caller closes bridge and audit log)."""
+        """Stop the lease watchdog and stop listening to the bridge (the caller closes bridge
+        and audit log)."""
+        self._quit.set()
+        self._watchdog.join(timeout=2.0)
         self._remove_listener()
+
+    # -- events --------------------------------------------------------------------------------
+    def add_event_listener(self, listener: EventListener) -> Callable[[], None]:
+        """Receive state changes and lease expiries as dicts with a ``kind``; returns a remover.
+
+        The listener runs on the thread that caused the event (sometimes under the service
+        lock): it must be quick, thread-safe and must not call back into the service.
+        """
+        self._event_listeners.append(listener)
+
+        def remove() -> None:
+            if listener in self._event_listeners:
+                self._event_listeners.remove(listener)
+
+        return remove
+
+    def _publish(self, event: dict[str, Any]) -> None:
+        for listener in list(self._event_listeners):
+            try:
+                listener(event)
+            except Exception:
+                log.exception("event listener %r failed", listener)
+
+    def _on_state_change(self, old: Any, new: Any) -> None:
+        self._publish({"kind": "state_change", "state": new.state.value,
+                       "previous": old.state.value,
+                       "event": new.event.value if new.event else None, "reason": new.reason})
 
     # -- helpers -------------------------------------------------------------------------------
     @contextmanager
@@ -509,12 +594,108 @@ class MotionService:
                                                   rec.traj.joint_names)
                 except BridgeError as exc:
                     raise err.BridgeRefused(f"the robot refused the trajectory: {exc}") from None
-                self._transition(Event.EXECUTE, f"executing plan {plan_id}")
+                timeout = self.options.lease_timeout_s
+                now = time.monotonic()
+                lease = _Lease(id=secrets.token_hex(16), execution_id=exec_id, plan_id=plan_id,
+                               arm=rec.plan.arm, plan_hash=rec.plan.hash, client=client,
+                               timeout=timeout, issued=now, deadline=now + timeout)
+                self._lease = lease
                 self._exec = (exec_id, plan_id)
                 self._approved = None
+                self._transition(Event.EXECUTE, f"executing plan {plan_id}")
                 return ExecutionStarted(plan_id=plan_id, execution_id=exec_id,
                                         state=self._sm.state.value,
-                                        duration_s=rec.plan.trajectory.duration_s)
+                                        duration_s=rec.plan.trajectory.duration_s,
+                                        lease_id=lease.id, lease_timeout_s=timeout,
+                                        lease_renew_interval_s=min(0.2, timeout / 3))
+
+    # -- operator-presence lease ---------------------------------------------------------------
+    def renew(self, lease_id: str, client: str = "anonymous") -> LeaseStatus:
+        """Renew the running execution's lease (renewals themselves are not audit-logged).
+
+        Raises:
+            LeaseNotFound: no such lease was issued (or it was forgotten long ago).
+            LeaseEnded: the lease expired (the motion is stopping) or its execution ended.
+        """
+        with self._lock:
+            lease = self._lease
+            with self._command("renew", client, lease.arm if lease else None,
+                               lease.plan_id if lease else None):
+                if lease is None or not secrets.compare_digest(lease.id, str(lease_id)):
+                    why = self._ended_leases.get(str(lease_id))
+                    if why is not None:
+                        raise err.LeaseEnded(f"lease {lease_id} has ended: {why}")
+                    raise err.LeaseNotFound(f"no lease with id {lease_id!r}")
+                now = time.monotonic()
+                if not lease.expired and now > lease.deadline:
+                    self._expire(lease, now)  # late: the deadline already passed
+                if lease.expired:
+                    raise err.LeaseEnded(f"lease {lease_id} expired; the motion is stopping")
+                lease.deadline = now + lease.timeout
+                lease.renewals += 1
+                return LeaseStatus(lease_id=lease.id, plan_id=lease.plan_id,
+                                   execution_id=lease.execution_id, timeout_s=lease.timeout,
+                                   expires_in_s=lease.timeout, renewals=lease.renewals)
+
+    def _expire(self, lease: _Lease, now: float) -> None:
+        """Controlled stop because the lease ran out (service lock held)."""
+        lease.expired = True
+        self.bridge.stop()  # act first; the audit record follows
+        since = now - (lease.deadline - lease.timeout)
+        detail = {"cause": "lease_expired", "reason": LEASE_EXPIRED, "lease_id": lease.id,
+                  "lease_client": lease.client, "timeout_s": lease.timeout,
+                  "since_last_renewal_s": round(since, 4), "renewals": lease.renewals,
+                  "during_execution": True, "state": self._sm.state.value}
+        log.warning("execution %s: %s (%.3f s without renewal)", lease.execution_id,
+                    LEASE_EXPIRED, since)
+        try:
+            self.audit.append("stop", client="system", arm=lease.arm, plan_id=lease.plan_id,
+                              plan_hash=lease.plan_hash, detail=detail)
+        finally:
+            self._publish({"kind": "lease_expired", "lease_id": lease.id,
+                           "plan_id": lease.plan_id, "execution_id": lease.execution_id,
+                           "reason": LEASE_EXPIRED, "since_last_renewal_s": round(since, 4)})
+
+    def _watch_leases(self) -> None:
+        period = 1.0 / self.options.lease_check_hz
+        while not self._quit.wait(period):
+            try:
+                with self._lock:
+                    lease = self._lease
+                    now = time.monotonic()
+                    if (lease is not None and not lease.expired and not lease.stop_requested
+                            and now > lease.deadline):
+                        self._expire(lease, now)
+            except Exception:  # keep watching; the bridge stop came first in _expire
+                log.exception("lease watchdog")
+
+    def _end_lease(self, execution_id: int, why: str) -> _Lease | None:
+        """Retire the lease of ``execution_id`` (service lock held); returns it."""
+        lease = self._lease
+        if lease is None or lease.execution_id != execution_id:
+            return None
+        self._lease = None
+        self._ended_leases[lease.id] = "expired" if lease.expired else why
+        while len(self._ended_leases) > _MAX_ENDED_LEASES:
+            self._ended_leases.popitem(last=False)
+        return lease
+
+    def progress(self) -> dict[str, Any] | None:
+        """The running execution: plan id, execution id, t and duration [s]; None when idle."""
+        with self._lock:
+            if self._exec is None:
+                return None
+            exec_id, plan_id = self._exec
+            rec = self._plans.get(plan_id)
+            duration = rec.plan.trajectory.duration_s if rec else 0.0
+            issued = self._lease.issued if self._lease else time.monotonic()
+        bp = self.bridge.progress()
+        if bp is not None and bp.execution_id == exec_id:
+            t, duration, stopping = bp.t, bp.duration, bp.stopping
+        else:
+            t, stopping = min(time.monotonic() - issued, duration), False
+        return {"plan_id": plan_id, "execution_id": exec_id, "t": t, "duration": duration,
+                "stopping": stopping}
 
     # -- stop / e-stop -------------------------------------------------------------------------
     def stop(self, client: str = "anonymous") -> CommandResult:
@@ -522,6 +703,8 @@ class MotionService:
         self.bridge.stop()  # act first: decelerate within one control period
         with self._lock:
             executing = self._exec is not None
+            if self._lease is not None:
+                self._lease.stop_requested = True
             self.audit.append("stop", client=client,
                               detail={"during_execution": executing,
                                       "state": self._sm.state.value})
@@ -577,6 +760,10 @@ class MotionService:
                 latest_plans=dict(self._latest), approved_plan=self._approved,
                 executing_plan=self._exec[1] if self._exec else None)
 
+    def current_state(self) -> str:
+        """The state machine's state (no service lock; for telemetry)."""
+        return self._sm.state.value
+
     def wait_until(self, predicate: Callable[[RobotState], bool], timeout: float) -> RobotState:
         """Poll state() until predicate holds or timeout [s] passes (for tools and tests)."""
         deadline = time.monotonic() + timeout
@@ -608,15 +795,19 @@ class MotionService:
             _, plan_id = self._exec
             rec = self._plans.get(plan_id)
             self._exec = None
+            lease = self._end_lease(result.execution_id, f"execution ended ({result.outcome})")
+            reason = result.reason
+            if lease is not None and lease.expired and result.outcome is Outcome.STOPPED:
+                reason = LEASE_EXPIRED
             self.audit.append("execute_end", client="system",
                               arm=rec.plan.arm if rec else None, plan_id=plan_id,
                               plan_hash=rec.plan.hash if rec else None,
-                              detail={"outcome": result.outcome.value, "reason": result.reason})
+                              detail={"outcome": result.outcome.value, "reason": reason})
             if result.outcome is Outcome.FAULT:
                 self.audit.append("fault", client="system", arm=rec.plan.arm if rec else None,
                                   plan_id=plan_id, detail={"reason": result.reason})
             try:
-                self._sm.transition(_OUTCOME_EVENT[result.outcome], result.reason)
+                self._sm.transition(_OUTCOME_EVENT[result.outcome], reason)
             except IllegalTransition:
                 log.info("execution %s ended (%s) in state %s", result.execution_id,
                          result.outcome, self._sm.state)

@@ -47,9 +47,12 @@ def _free_port() -> int:
 class Server:
     """uvicorn serving create_app() in a background thread."""
 
-    def __init__(self, data_dir: Path) -> None:
+    def __init__(self, data_dir: Path, lease_timeout_s: float = 60.0) -> None:
         self.port = _free_port()
-        self.app = create_app(Settings(data_dir=data_dir, token=TOKEN, port=self.port))
+        # These tests do not renew the operator-presence lease; a long timeout keeps their
+        # motions running (the lease itself is tested in test_lease_telemetry.py).
+        self.app = create_app(Settings(data_dir=data_dir, token=TOKEN, port=self.port,
+                                       lease_timeout_s=lease_timeout_s))
         config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning")
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
