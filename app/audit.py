@@ -36,6 +36,7 @@ KINDS: tuple[str, ...] = (
     "fault",
     "refused",
     "error",
+    "zone",
 )
 """Every kind of record the log accepts."""
 

@@ -106,6 +106,33 @@ class TrajectoryReport:
         return self.first_collision_index is not None
 
 
+@dataclass(frozen=True)
+class EnvironmentReport:
+    """Result of a sampled trajectory against the environment objects (e.g. keep-out zones).
+
+    Attributes:
+        n_samples: Number of joint states checked.
+        first_collision_index: Index of the first sample where a link touches an object, or None.
+        first_collision_pairs: (link, object) pairs in contact at that sample, sorted.
+        min_distance: Smallest link-object distance over the samples [m] (inf without objects;
+            <= 0 when in contact).
+        min_distance_index: The sample where it occurs.
+        closest_pair: The (link, object) pair realising it.
+    """
+
+    n_samples: int
+    first_collision_index: int | None
+    first_collision_pairs: tuple[tuple[str, str], ...]
+    min_distance: float
+    min_distance_index: int
+    closest_pair: tuple[str, str]
+
+    @property
+    def in_collision(self) -> bool:
+        """True when some sample touches an object."""
+        return self.first_collision_index is not None
+
+
 def _pair(a: str, b: str) -> LinkPair:
     return (a, b) if a <= b else (b, a)
 
@@ -219,11 +246,61 @@ class RobotCollisionChecker:
             for arm in params.arms
         }
         self._link_mgr = {link: _manager(dict(ps)) for link, ps in self._parts.items()}
+        self._env: CollisionManager | None = None  # set_environment() (e.g. keep-out zones)
+        self.environment: tuple[str, ...] = ()
         arms = list(params.arms)
         self._arm_pairs = [(a, b) for i, a in enumerate(arms) for b in arms[i + 1:]]
         self.same_arm_checked: tuple[LinkPair, ...] = tuple(sorted(
             _pair(a, b) for i, a in enumerate(self.links) for b in self.links[i + 1:]
             if self._arm_of[a] == self._arm_of[b] and _pair(a, b) not in self.allowed))
+
+    def set_environment(self, objects: Mapping[str, trimesh.Trimesh]) -> None:
+        """Replace the fixed environment objects (name -> convex mesh in the robot frame).
+
+        They take no part in :meth:`check` / :meth:`check_trajectory`; see
+        :meth:`check_environment`.
+        """
+        self._env = _manager(dict(objects)) if objects else None
+        self.environment = tuple(objects)
+
+    def check_environment(
+        self,
+        joint_states: Sequence[JointState] | np.ndarray,
+        links: Sequence[str] | None = None,
+        joint_names: Sequence[str] | None = None,
+    ) -> EnvironmentReport:
+        """Check links against the environment objects at every sample.
+
+        Args:
+            joint_states: As for :meth:`check_trajectory`.
+            links: The links to test (default: every link with geometry).
+            joint_names: Column names of an array input.
+
+        Raises:
+            UnknownName: a link without geometry. InvalidPose: as check_trajectory.
+        """
+        states = _as_states(joint_states, joint_names)
+        names = tuple(self.links if links is None else links)
+        for link in names:
+            if link not in self._link_mgr:
+                raise UnknownName(f"link {link!r} has no geometry; valid: {self.links}")
+        env = self._env
+        if env is None or not names:
+            return EnvironmentReport(len(states), None, (), math.inf, 0, ("", ""))
+        first, first_pairs = None, ()
+        best, best_i, best_pair = math.inf, 0, ("", "")
+        for i, s in enumerate(states):
+            self._pose(s)
+            touching = []
+            for link in names:
+                d, (obj, _) = env.min_distance_other(self._link_mgr[link], return_names=True)
+                if d < best:
+                    best, best_i, best_pair = float(d), i, (link, obj)
+                if d <= 0.0:
+                    touching.append((link, obj))
+            if touching and first is None:
+                first, first_pairs = i, tuple(sorted(set(touching)))
+        return EnvironmentReport(len(states), first, first_pairs, best, best_i, best_pair)
 
     def _state(self, joint_state: JointState) -> dict[str, float]:
         for name in joint_state:

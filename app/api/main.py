@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import lease, log, plans, safety, state, telemetry
+from app.api.routes import lease, log, plans, safety, state, telemetry, zones
 
 api_router = APIRouter()
 api_router.include_router(state.router)
@@ -13,3 +13,4 @@ api_router.include_router(safety.router)
 api_router.include_router(lease.router)
 api_router.include_router(log.router)
 api_router.include_router(telemetry.router)
+api_router.include_router(zones.router)

@@ -122,3 +122,17 @@ class LeaseEnded(ServiceError):
 
     code = "lease_ended"
     status = 409
+
+
+class ZoneNotFound(ServiceError):
+    """No keep-out zone with that id."""
+
+    code = "zone_not_found"
+    status = 404
+
+
+class ZoneLimit(ServiceError):
+    """Too many keep-out zones."""
+
+    code = "zone_limit"
+    status = 409

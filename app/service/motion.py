@@ -18,7 +18,15 @@ Events. State changes and lease expiries are delivered to event listeners (the t
 as small dicts, on the thread that caused them; listeners must be quick and thread-safe.
 
 Audit. Every command is appended to the AuditLog before it is acknowledged; a refused command
-is appended as ``"refused"`` with the reason, then raised.
+is appended as ``"refused"`` with the reason, then raised. Zone changes are logged as ``"zone"``.
+
+Keep-out zones (app/service/zones.py). Boxes, vertical cylinders and spheres in the robot frame
+are obstacles for every plan: projected into the moving arm's plane (disks for cylinders and
+spheres, the four footprint edges for boxes; a start inside a box footprint, or touching a zone
+in 3D, is a start in collision), checked in 3D against the moving arm's links that J2 and J3
+carry at every verification sample, and part of the plan hash: a plan made before a zone was
+added or removed is stale at approve and execute. Zone changes do not affect a motion that is
+already running. Zones live in memory only.
 
 Units: SI inside (m, rad, s); degrees and millimetres only in the Plan model (the API boundary).
 """
@@ -69,10 +77,20 @@ from app.service.models import (
     TrajectorySummary,
     Verification,
 )
+from app.service.zones import (
+    MAX_ZONES,
+    Zone,
+    ZoneList,
+    ZoneSpec,
+    planar_zone_obstacles,
+    start_inside_footprint,
+    zone_meshes,
+    zones_payload,
+)
 from robot_description.collision import RobotCollisionChecker, samples_for_segment
 from robot_description.errors import RobotDescriptionError
-from robot_description.extraction import planar_scene
-from robot_description.kinematics import IKSolution, rpy_matrix, solve_ik
+from robot_description.extraction import moving_arm_model, planar_scene
+from robot_description.kinematics import IKSolution, cspace_frame, rpy_matrix, solve_ik
 from robot_description.parameters import ArmParams, RobotParams
 
 log = logging.getLogger(__name__)
@@ -129,6 +147,7 @@ class _Record:
     plan: Plan
     traj: JointTrajectory
     state: Mapping[str, float]  # the 18 active joints at planning time [m or rad]
+    zones: str = ""  # digest of the keep-out zones at planning time
 
 
 @dataclass
@@ -200,6 +219,8 @@ class MotionService:
         self._lease: _Lease | None = None
         self._ended_leases: OrderedDict[str, str] = OrderedDict()  # lease id -> why it ended
         self._event_listeners: list[EventListener] = []
+        self._zones: OrderedDict[str, Zone] = OrderedDict()
+        self._zones_env: tuple[Zone, ...] | None = None  # zones the checker holds now
         self._sm.add_observer(self._on_state_change)
         self._remove_listener = bridge.add_listener(self._on_bridge_event)
         self._quit = threading.Event()
@@ -279,7 +300,11 @@ class MotionService:
             raise err.InvalidGoal(str(exc)) from None
 
     def _check_unchanged(self, rec: _Record) -> None:
-        """Raise StalePlan when any of the active joints moved since planning."""
+        """Raise StalePlan when the zones changed or any active joint moved since planning."""
+        if rec.zones != self._zones_digest(tuple(self._zones.values())):
+            raise err.StalePlan(
+                f"plan {rec.plan.id} is stale: the keep-out zones changed since planning; "
+                "re-plan")
         now = self.bridge.read_state()
         tol = self.options.state_tolerance
         for name, then in rec.state.items():
@@ -356,8 +381,8 @@ class MotionService:
             raise err.GoalUnreachable("no IK branch reaches the pose: " + "; ".join(reasons))
         return out
 
-    def _verify(self, arm: str, path: np.ndarray,
-                state: Mapping[str, float]) -> tuple[Any, int]:
+    def _verify(self, arm: str, path: np.ndarray, state: Mapping[str, float],
+                zones: tuple[Zone, ...] = ()) -> tuple[Any, Any, int]:
         n2, n3 = f"{arm}_j2_shoulder", f"{arm}_j3_elbow"
         states: list[dict[str, float]] = []
         for a, b in itertools.pairwise(path):
@@ -369,10 +394,29 @@ class MotionService:
                 states.append(full)
         with self._checker_lock:
             report = self._checker.check_trajectory(states)
-        return report, len(states)
+            env = self._check_zones(arm, states, zones)
+        return report, env, len(states)
+
+    def _moving_links(self, arm: str) -> list[str]:
+        """The links of ``arm`` that J2 and J3 carry (everything but column and carriage)."""
+        fixed = {f"{arm}_base", f"{arm}_carriage"}
+        return [lk for lk in self._checker.links if lk.startswith(f"{arm}_") and lk not in fixed]
+
+    def _check_zones(self, arm: str, states: list[dict[str, float]],
+                     zones: tuple[Zone, ...]) -> Any:
+        """3D check of the moving arm against ``zones`` (checker lock held)."""
+        if self._zones_env != zones:
+            self._checker.set_environment(zone_meshes(zones))
+            self._zones_env = zones
+        return self._checker.check_environment(states, self._moving_links(arm))
+
+    @staticmethod
+    def _zones_digest(zones: tuple[Zone, ...]) -> str:
+        blob = json.dumps(zones_payload(zones), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(blob.encode()).hexdigest()
 
     def _hash(self, arm: str, state: Mapping[str, float], obstacles: tuple[Any, ...],
-              path: np.ndarray, traj: JointTrajectory) -> str:
+              path: np.ndarray, traj: JointTrajectory, zones: tuple[Zone, ...] = ()) -> str:
         obs = []
         for o in obstacles:
             if isinstance(o, planner.SegmentObstacle):
@@ -383,6 +427,7 @@ class MotionService:
             "arm": arm,
             "state": {k: _r(v) for k, v in sorted(state.items())},
             "obstacles": obs,
+            "zones": zones_payload(zones),
             "path": [[_r(x) for x in row] for row in path],
             "timing": {
                 "velocity_scale": _r(traj.velocity_scale),
@@ -418,6 +463,7 @@ class MotionService:
             snap = self.bridge.read_state()
             if snap.moving:
                 raise err.IllegalState("the robot is moving; plan when it is at rest")
+            zones = tuple(self._zones.values())
         active = {k: float(v) for k, v in snap.positions.items()}
         state = self._full_state(active)
         candidates = self._goal_candidates(arm, goal, state)
@@ -425,6 +471,7 @@ class MotionService:
             parm, obstacles, start = planar_scene(self.params, state, arm.name)
         except RobotDescriptionError as exc:
             raise err.InvalidGoal(f"cannot build the planning scene: {exc}") from None
+        obstacles = obstacles + self._zone_scene(arm.name, state, zones, parm, start)
         ladder = ((clearance_mm,) if clearance_mm is not None
                   else self.options.clearance_ladder_mm)
         tried: list[Candidate] = []
@@ -461,16 +508,20 @@ class MotionService:
         for branch, res in found:
             traj = parameterise(self.params, arm.name, res.path, held, velocity_scale,
                                 self.options.dt)
-            report, n_samples = self._verify(arm.name, res.path, state)
+            report, env, n_samples = self._verify(arm.name, res.path, state, zones)
             if report.in_collision:
                 failures.append(f"{branch}: sample {report.first_collision_index} of {n_samples} "
                                 f"collides ({report.first_collision_pairs})")
+                continue
+            if env.in_collision:
+                failures.append(f"{branch}: sample {env.first_collision_index} of {n_samples} "
+                                f"enters a keep-out zone ({env.first_collision_pairs})")
                 continue
             break
         else:
             raise err.VerificationFailed("3D verification rejected every path: "
                                          + "; ".join(failures))
-        digest = self._hash(arm.name, state, obstacles, res.path, traj)
+        digest = self._hash(arm.name, state, obstacles, res.path, traj, zones)
         plan = self._make_plan(arm, branch, res, traj, report, n_samples, margin, tried,
                                digest, t0, goal)
         with self._lock:
@@ -480,21 +531,84 @@ class MotionService:
                      if abs(now.positions[n] - v) > self.options.state_tolerance]
             if moved or now.moving:
                 raise err.StalePlan(f"the robot moved while planning ({moved}); re-plan")
+            if tuple(self._zones.values()) != zones:
+                raise err.StalePlan("the keep-out zones changed while planning; re-plan")
             self.audit.append("plan", client=client, arm=arm.name, plan_id=plan.id,
                               plan_hash=plan.hash, detail={
                                   "goal_deg": list(plan.goal_deg), "branch": branch,
                                   "clearance_mm": margin, "velocity_scale": velocity_scale,
                                   "duration_s": plan.trajectory.duration_s,
                                   "min_clearance_mm":
-                                      plan.verification.min_cross_arm_clearance_mm})
+                                      plan.verification.min_cross_arm_clearance_mm,
+                                  "zones": len(zones)})
             self._transition(Event.PLAN, f"plan {plan.id} for the {arm.name} arm")
-            self._plans[plan.id] = _Record(plan, traj, dict(active))
+            self._plans[plan.id] = _Record(plan, traj, dict(active), self._zones_digest(zones))
             while len(self._plans) > self.options.max_plans:
                 self._plans.popitem(last=False)
             self._latest[arm.name] = plan.id
             self._current = plan.id
             self._approved = None
         return plan
+
+    def _zone_scene(self, arm: str, state: Mapping[str, float], zones: tuple[Zone, ...],
+                    parm: planner.PlanarArm, start: np.ndarray) -> tuple[Any, ...]:
+        """Planar obstacles of the zones; raises StartInCollision for a start inside one."""
+        if not zones:
+            return ()
+        _, band = moving_arm_model(self.params, state, arm)
+        Cinv = np.linalg.inv(cspace_frame(self.params, arm, state[f"{arm}_j1_lift"]))
+        t1, t2 = float(start[0]), float(start[1])
+        s = np.linspace(0.0, 1.0, 64)[:, None]
+        elbow = parm.l1 * np.array([math.cos(t1), math.sin(t1)])
+        tip = elbow + parm.l2 * np.array([math.cos(t1 + t2), math.sin(t1 + t2)])
+        pts = np.vstack([s * elbow, elbow + s * (tip - elbow)])
+        inside = start_inside_footprint(zones, Cinv, band, pts)
+        if inside is not None:
+            raise err.StartInCollision(
+                f"the {arm} arm starts inside the footprint of keep-out zone {inside.id}")
+        with self._checker_lock:
+            env = self._check_zones(arm, [dict(state)], zones)
+        if env.in_collision:
+            raise err.StartInCollision(
+                f"the {arm} arm's current configuration touches a keep-out zone "
+                f"({env.first_collision_pairs})")
+        return planar_zone_obstacles(zones, Cinv, band)
+
+    # -- keep-out zones ------------------------------------------------------------------------
+    def list_zones(self) -> ZoneList:
+        """All keep-out zones, oldest first."""
+        with self._lock:
+            return ZoneList(zones=tuple(self._zones.values()))
+
+    def add_zone(self, spec: ZoneSpec, client: str = "anonymous") -> Zone:
+        """Add a keep-out zone (audit-logged before it takes effect); every plan made before
+        is stale from now on."""
+        with self._lock, self._command("zone_add", client):
+            if len(self._zones) >= MAX_ZONES:
+                raise err.ZoneLimit(f"at most {MAX_ZONES} keep-out zones; delete one first")
+            zone = Zone(id=uuid.uuid4().hex,
+                        created_at=datetime.now(UTC).isoformat(timespec="milliseconds"),
+                        zone=spec)
+            self.audit.append("zone", client=client, detail={
+                "action": "add", "id": zone.id, "zone": spec.model_dump(mode="json")})
+            self._zones[zone.id] = zone
+            return zone
+
+    def delete_zone(self, zone_id: str, client: str = "anonymous") -> Zone:
+        """Remove a keep-out zone (audit-logged first); returns it."""
+        with self._lock, self._command("zone_delete", client):
+            zone = self._zones.get(zone_id)
+            if zone is None:
+                raise err.ZoneNotFound(f"no keep-out zone with id {zone_id!r}")
+            self.audit.append("zone", client=client, detail={
+                "action": "delete", "id": zone.id, "zone": zone.zone.model_dump(mode="json")})
+            del self._zones[zone_id]
+            return zone
+
+    @property
+    def passive_state(self) -> dict[str, float]:
+        """The hand-set passive joint values [rad or m]."""
+        return dict(self._passive)
 
     def _make_plan(self, arm: ArmParams, branch: str, res: planner.PlanResult,
                    traj: JointTrajectory, report: Any, n_samples: int, margin: float,

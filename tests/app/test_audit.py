@@ -75,7 +75,7 @@ def test_every_kind_is_accepted(log: AuditLog) -> None:
     assert [r.kind for r in log.page()] == list(reversed(KINDS))
     assert set(KINDS) == {
         "plan", "approve", "execute_start", "execute_end", "stop",
-        "estop", "reset", "fault", "refused", "error",
+        "estop", "reset", "fault", "refused", "error", "zone",
     }  # fmt: skip
 
 
