@@ -10,19 +10,15 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import socket
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
-import uvicorn
-from websockets.sync.client import ClientConnection, connect
+from live_server import Server as LiveServer
+from websockets.sync.client import ClientConnection
 
-from app.core.config import Settings
-from app.main import create_app
 from robot_description.presets import PAPER_TARGET_DEG
 
 TOKEN = "test-token-lease-0123456789"
@@ -33,41 +29,11 @@ RENEW_EVERY = 0.2
 N_JOINTS = 18
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """uvicorn serving create_app() in a background thread."""
+class Server(LiveServer):
+    """The live server with this module's token and the default-like lease timeout."""
 
     def __init__(self, data_dir: Path) -> None:
-        self.port = _free_port()
-        self.app = create_app(Settings(data_dir=data_dir, token=TOKEN, port=self.port,
-                                       lease_timeout_s=LEASE_TIMEOUT))
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning")
-        self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-        self.thread.start()
-        deadline = time.monotonic() + 15
-        while not self.server.started:
-            assert time.monotonic() < deadline, "server did not start"
-            assert self.thread.is_alive(), "server thread died"
-            time.sleep(0.02)
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.ws_url = f"ws://127.0.0.1:{self.port}/api/telemetry"
-        self.client = httpx.Client(base_url=self.url, timeout=30)
-
-    def ws(self) -> ClientConnection:
-        return connect(self.ws_url, additional_headers={"X-Client": "pytest-ws"},
-                       open_timeout=10)
-
-    def stop(self) -> None:
-        self.client.close()
-        self.server.should_exit = True
-        self.thread.join(timeout=10)
-        assert not self.thread.is_alive()
+        super().__init__(data_dir, TOKEN, LEASE_TIMEOUT)
 
 
 @pytest.fixture(scope="module")

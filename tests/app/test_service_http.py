@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,11 +21,10 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-import uvicorn
+from live_server import Server as LiveServer
+from live_server import free_port
 from scipy.spatial.transform import Rotation
 
-from app.core.config import Settings
-from app.main import create_app
 from robot_description.kinematics import forward_kinematics
 from robot_description.parameters import load_parameters
 from robot_description.presets import PAPER_TARGET_DEG, preset_state
@@ -38,38 +36,13 @@ TARGET = {"kind": "joints", "j2_deg": PAPER_TARGET_DEG[0], "j3_deg": PAPER_TARGE
 SMALL = {"kind": "joints", "j2_deg": -8.0, "j3_deg": 8.0}  # a short, direct move of the middle arm
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """uvicorn serving create_app() in a background thread."""
+class Server(LiveServer):
+    """The live server with this module's token."""
 
     def __init__(self, data_dir: Path, lease_timeout_s: float = 60.0) -> None:
-        self.port = _free_port()
         # These tests do not renew the operator-presence lease; a long timeout keeps their
         # motions running (the lease itself is tested in test_lease_telemetry.py).
-        self.app = create_app(Settings(data_dir=data_dir, token=TOKEN, port=self.port,
-                                       lease_timeout_s=lease_timeout_s))
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning")
-        self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-        self.thread.start()
-        deadline = time.monotonic() + 15
-        while not self.server.started:
-            assert time.monotonic() < deadline, "server did not start"
-            assert self.thread.is_alive(), "server thread died"
-            time.sleep(0.02)
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.client = httpx.Client(base_url=self.url, timeout=30)
-
-    def stop(self) -> None:
-        self.client.close()
-        self.server.should_exit = True
-        self.thread.join(timeout=10)
-        assert not self.thread.is_alive()
+        super().__init__(data_dir, TOKEN, lease_timeout_s)
 
 
 @pytest.fixture
@@ -453,7 +426,7 @@ def _wait_up(url: str, proc: subprocess.Popen) -> None:
 
 
 def test_killed_server_restarts_with_its_audit_log(tmp_path: Path) -> None:
-    port = _free_port()
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     proc = _spawn(tmp_path, port)
     try:
@@ -468,7 +441,7 @@ def test_killed_server_restarts_with_its_audit_log(tmp_path: Path) -> None:
     assert [r["kind"] for r in before] == ["stop", "plan"]
     assert before[1]["plan_id"] == plan["id"]
 
-    port = _free_port()
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     proc = _spawn(tmp_path, port)
     try:
