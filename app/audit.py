@@ -224,16 +224,7 @@ class AuditLog:
             except sqlite3.Error as err:
                 raise AuditWriteError(f"could not store the {kind!r} audit record: {err}") from err
         assert row_id is not None
-        return AuditRecord(
-            id=row_id,
-            timestamp=ts,
-            kind=kind,
-            client=client,
-            arm=arm,
-            plan_id=plan_id,
-            plan_hash=plan_hash,
-            detail=json.loads(detail_json),
-        )
+        return _record((row_id, ts, kind, client, arm, plan_id, plan_hash, detail_json))
 
     def page(
         self,
