@@ -88,8 +88,10 @@ def segment_box_distance(
     for u, lo, hi, start in ((ux, 0.0, length, ax), (uy, -half, half, ay)):
         moving = u != 0
         safe_u = np.where(moving, u, 1.0)
-        ta = (lo - start) / safe_u
-        tb = (hi - start) / safe_u
+        # A nearly parallel segment (tiny u) gives +-inf here, which the clip handles correctly.
+        with np.errstate(over="ignore"):
+            ta = (lo - start) / safe_u
+            tb = (hi - start) / safe_u
         tmin = np.minimum(ta, tb)
         tmax = np.maximum(ta, tb)
         t0 = np.where(moving, np.maximum(t0, tmin), t0)
