@@ -1,8 +1,18 @@
 #!/usr/bin/env bash
-# Install everything the tests need, then run them all. Extra arguments go to pytest.
+# Install everything the tests need (Python packages, Debian's chromium for the browser tests),
+# then run them all. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
+if [ ! -x /usr/bin/chromium ]; then
+    # The console's browser tests drive Debian's chromium through Playwright; Playwright's own
+    # browser download does not work on these machines.
+    sudo=""
+    if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
+    export DEBIAN_FRONTEND=noninteractive
+    $sudo apt-get install -y -qq chromium >/dev/null 2>&1 \
+        || { $sudo apt-get update -qq && $sudo apt-get install -y -qq chromium; }
+fi
 set +e
 python3 -m pytest "$@"
 rc=$?
