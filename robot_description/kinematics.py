@@ -189,7 +189,8 @@ class IKFailure:
 
     Attributes:
         kind: ``"out_of_reach"`` (wrist centre farther than l1 + a2), ``"too_close"``
-            (nearer than |l1 - a2|) or ``"joint_limit"``.
+            (nearer than |l1 - a2|), ``"joint_limit"``, or ``"wrong_height"`` (a tool position
+            whose height J2 and J3 cannot change; see robot_description.position_ik).
         message: Human-readable reason (names the joint, value and limits for joint_limit).
         joint: Full joint name for ``"joint_limit"``, else None.
         value, lower, upper: The offending value and its limits [m or rad] (joint_limit only).
@@ -197,7 +198,7 @@ class IKFailure:
 
     arm: str
     branch: Branch
-    kind: Literal["out_of_reach", "too_close", "joint_limit"]
+    kind: Literal["out_of_reach", "too_close", "joint_limit", "wrong_height"]
     message: str
     joint: str | None = None
     value: float | None = None

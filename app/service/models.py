@@ -38,7 +38,20 @@ class PoseGoal(BaseModel):
     rpy_deg: tuple[Angle, Angle, Angle]
 
 
-Goal = Annotated[JointGoal | PoseGoal, Field(discriminator="kind")]
+class PositionGoal(BaseModel):
+    """A goal as the tool point's position in the robot frame [m], orientation free.
+
+    J2 and J3 turn about vertical axes, so the tool keeps its height and its orientation follows
+    from the held J1 and J4-J6 (robot_description.position_ik): the console's drag target. Both
+    elbow branches are tried; the shorter collision-free path wins.
+    """
+
+    model_config = _CONFIG
+    kind: Literal["position"] = "position"
+    position_m: tuple[Coord, Coord, Coord]
+
+
+Goal = Annotated[JointGoal | PoseGoal | PositionGoal, Field(discriminator="kind")]
 
 
 class TrajectorySummary(BaseModel):
@@ -173,3 +186,18 @@ class RobotState(BaseModel):
     latest_plans: dict[str, str]
     approved_plan: str | None
     executing_plan: str | None
+    passive: dict[str, float] = Field(
+        default_factory=dict, description="the hand-set passive joints (m or rad)")
+
+
+class PlanTrajectory(BaseModel):
+    """The sampled trajectory of a plan (for plots and previews), decimated to at most
+    ``max_samples`` samples; every waypoint instant is kept."""
+
+    model_config = _CONFIG
+    plan_id: str
+    joint_names: tuple[str, ...]
+    units: tuple[str, ...] = Field(description="per joint: 'deg' (revolute) or 'm' (lift)")
+    times_s: tuple[float, ...]
+    positions: tuple[tuple[float, ...], ...] = Field(
+        description="one row per sample, columns as joint_names, in the joints' units")

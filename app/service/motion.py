@@ -73,6 +73,8 @@ from app.service.models import (
     Plan,
     PlannerStats,
     PlanStatus,
+    PlanTrajectory,
+    PositionGoal,
     RobotState,
     TrajectorySummary,
     Verification,
@@ -92,6 +94,7 @@ from robot_description.errors import RobotDescriptionError
 from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import IKSolution, cspace_frame, rpy_matrix, solve_ik
 from robot_description.parameters import ArmParams, RobotParams
+from robot_description.position_ik import solve_tool_position
 
 log = logging.getLogger(__name__)
 
@@ -350,6 +353,13 @@ class MotionService:
                         f"goal {lim.name} = {math.degrees(v):.4f} deg is outside its limits "
                         f"[{math.degrees(lim.lower):.4f}, {math.degrees(lim.upper):.4f}] deg")
             return [("joints", q)]
+        if isinstance(goal, PositionGoal):
+            try:
+                ik = solve_tool_position(self.params, arm.name, np.array(goal.position_m),
+                                         self._full_state(state))
+            except RobotDescriptionError as exc:
+                raise err.InvalidGoal(str(exc)) from None
+            return self._ik_candidates(ik.elbow_up, ik.elbow_down, arm, state)
         T = np.eye(4)
         T[:3, :3] = rpy_matrix(tuple(math.radians(a) for a in goal.rpy_deg))
         T[:3, 3] = goal.position_m
@@ -358,10 +368,14 @@ class MotionService:
             ik = solve_ik(self.params, arm.name, T, passive=passive)
         except RobotDescriptionError as exc:
             raise err.InvalidGoal(str(exc)) from None
+        return self._ik_candidates(ik.elbow_up, ik.elbow_down, arm, state)
+
+    def _ik_candidates(self, up: Any, down: Any, arm: ArmParams,
+                       state: Mapping[str, float]) -> list[tuple[str, np.ndarray]]:
+        """The (branch, (J2, J3)) goals of IK solutions that keep J1 and J4-J6 where they are."""
         out: list[tuple[str, np.ndarray]] = []
         reasons: list[str] = []
-        for branch in ("elbow_up", "elbow_down"):
-            sol = ik.branch(branch)  # type: ignore[arg-type]
+        for branch, sol in (("elbow_up", up), ("elbow_down", down)):
             if not isinstance(sol, IKSolution):
                 reasons.append(f"{branch}: {sol.message}")
                 continue
@@ -657,12 +671,36 @@ class MotionService:
                               latest_for_arm=self._latest.get(rec.plan.arm) == plan_id,
                               approved=self._approved == plan_id)
 
+    def trajectory(self, plan_id: str, max_samples: int = 500) -> PlanTrajectory:
+        """A plan's sampled trajectory, decimated to at most ``max_samples`` (>= 2) samples
+        (waypoint instants and the last sample always kept), in deg (revolute) and m (lift)."""
+        with self._lock:
+            rec = self._get(plan_id)
+        traj = rec.traj
+        k = traj.times.size
+        keep = np.unique(np.concatenate([
+            np.linspace(0, k - 1, min(k, max(2, max_samples))).round().astype(int),
+            np.searchsorted(traj.times, traj.waypoint_times).clip(0, k - 1)]))
+        kinds = [self._arm(traj.arm).joint(n).kind for n in traj.joint_names]
+        cols = np.array(traj.positions[keep], dtype=float)
+        for c, kind in enumerate(kinds):
+            if kind != "prismatic":
+                cols[:, c] = np.degrees(cols[:, c])
+        return PlanTrajectory(
+            plan_id=plan_id, joint_names=traj.joint_names,
+            units=tuple("m" if kind == "prismatic" else "deg" for kind in kinds),
+            times_s=tuple(float(t) for t in traj.times[keep]),
+            positions=tuple(tuple(float(v) for v in row) for row in cols))
+
     def approve(self, plan_id: str, plan_hash: str, client: str = "anonymous") -> PlanStatus:
         """Approve the latest, verified plan whose hash the client echoes."""
         with self._lock:
             arm = self._plans[plan_id].plan.arm if plan_id in self._plans else None
             with self._command("approve", client, arm, plan_id, plan_hash):
                 rec = self._get(plan_id)
+                # The state comes first: after an e-stop or fault reset (IDLE) or while a
+                # motion runs, the refusal must name the state, not claim a later plan exists.
+                self._require(Event.APPROVE)
                 if self._latest.get(rec.plan.arm) != plan_id:
                     raise err.PlanSuperseded(
                         f"plan {plan_id} is not the latest plan for the {rec.plan.arm} arm "
@@ -677,7 +715,6 @@ class MotionService:
                         "hash")
                 if not rec.plan.verification.passed:
                     raise err.VerificationFailed(f"plan {plan_id} did not pass 3D verification")
-                self._require(Event.APPROVE)
                 self._check_limits(rec)
                 self._check_unchanged(rec)
                 self.audit.append("approve", client=client, arm=rec.plan.arm, plan_id=plan_id,
@@ -738,7 +775,8 @@ class MotionService:
                 if lease is None or not secrets.compare_digest(lease.id, str(lease_id)):
                     why = self._ended_leases.get(str(lease_id))
                     if why is not None:
-                        raise err.LeaseEnded(f"lease {lease_id} has ended: {why}")
+                        raise err.LeaseEnded(f"lease {lease_id} has ended: {why}; the state is "
+                                             f"{self._sm.state.value}")
                     raise err.LeaseNotFound(f"no lease with id {lease_id!r}")
                 now = time.monotonic()
                 if not lease.expired and now > lease.deadline:
@@ -872,7 +910,8 @@ class MotionService:
                 moving=js.moving, estop_latched=js.estop_latched,
                 fault=js.fault.reason if js.fault else None,
                 latest_plans=dict(self._latest), approved_plan=self._approved,
-                executing_plan=self._exec[1] if self._exec else None)
+                executing_plan=self._exec[1] if self._exec else None,
+                passive=dict(self._passive))
 
     def current_state(self) -> str:
         """The state machine's state (no service lock; for telemetry)."""

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Query
 
 from app.api.deps import ClientDep, ServiceDep
 from app.api.schemas import ApproveRequest, PlanRequest
-from app.service.models import ExecutionStarted, Plan, PlanStatus
+from app.service.models import ExecutionStarted, Plan, PlanStatus, PlanTrajectory
 
 router = APIRouter(prefix="/plans", tags=["plans"])
 
@@ -25,6 +25,13 @@ def create_plan(body: PlanRequest, service: ServiceDep, client: ClientDep) -> Pl
 def read_plan(plan_id: PlanId, service: ServiceDep) -> PlanStatus:
     """A plan and whether it is the latest for its arm and approved."""
     return service.get_plan(plan_id)
+
+
+@router.get("/{plan_id}/trajectory", response_model=PlanTrajectory)
+def read_trajectory(plan_id: PlanId, service: ServiceDep,
+                    max_samples: Annotated[int, Query(ge=2, le=5000)] = 500) -> PlanTrajectory:
+    """A plan's sampled joint trajectory (for the console's joint plot and path preview)."""
+    return service.trajectory(plan_id, max_samples)
 
 
 @router.post("/{plan_id}/approve", response_model=PlanStatus)
