@@ -1,0 +1,1 @@
+"""The operator console (viser): 3D scene, C-space heatmap, plan/approve/execute."""

@@ -1,0 +1,931 @@
+"""OperatorConsole: the viser console wired to the motion service.
+
+What the operator does: take control, pick the arm (default the middle arm, which carries the
+implant), drag the target gizmo at its tool (or type the target), look at the ghost and the
+C-space heatmap, press Plan, look at the preview (3D trace, scrubbed ghost, path on the map,
+joint plot, stats), press Approve and confirm the summary, press Execute, watch the progress.
+STOP and E-STOP are always there, for every browser.
+
+Safety rules kept here (the service enforces them again):
+
+* Only the browser that holds control commands (ControlArbiter.check in every command callback;
+  a raw client can trigger a disabled button). STOP and E-STOP are accepted from anyone.
+* Plan, Approve and Execute run one at a time (viser runs callbacks concurrently: a double click
+  must not plan twice): a non-blocking command lock answers "busy".
+* Approve sends exactly the previewed plan's hash; any change of target, arm, speed, zones or
+  of the robot makes the service refuse it as stale, and the console shows why.
+* The execution lease is renewed only while the controlling browser is present
+  (BrowserPresence); when it leaves, the console stops renewing and commands a stop, and the
+  service's lease watchdog stops the motion anyway if the console itself dies.
+* Every refusal or error reaches the operator as a notification; nothing is dropped silently.
+
+Threads: viser's callback pool (commands, inputs), a 20 Hz display thread (robot pose, state,
+progress, executed trace), a lease keeper, and a heatmap thread woken on every change.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+
+from app.console.control import BrowserPresence, ControlArbiter, NotInControl
+from app.console.heatmap import HeatmapCache, render
+from app.console.procedure import SEPARATION_TIME_PROCEDURE, Step
+from app.console.robot_scene import RobotScene
+from app.console.service_client import (
+    ConsoleServiceError,
+    ServiceClient,
+    ServiceRefused,
+    TelemetryFeed,
+)
+from app.console.targeting import TargetAssessment, assess_target
+from app.service.zones import Zone
+from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
+from robot_description.position_ik import tool_position
+
+log = logging.getLogger(__name__)
+
+CLEARANCE_CHOICES = ("auto (largest of 20/10/5/2/0 mm)", "20 mm", "10 mm", "5 mm", "2 mm",
+                     "0 mm")
+
+
+@dataclass(frozen=True)
+class ConsoleOptions:
+    """Options of the console.
+
+    Attributes:
+        host: Interface viser binds (loopback unless told otherwise).
+        port: viser port (0: any free port; viser moves up when a port is busy, so read
+            :attr:`OperatorConsole.port`).
+        resolution_deg: Heatmap resolution [deg] (1 or 0.5 at the operator's choice).
+        display_hz: Rate of the robot/status display updates [Hz].
+        lease_renew_s: Lease renewal period [s] (the service's timeout is longer).
+        presence_timeout_s: A controlling browser silent this long is gone [s].
+        heatmap_px: Heatmap image side [px].
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    resolution_deg: float = 1.0
+    display_hz: float = 20.0
+    lease_renew_s: float = 0.15
+    presence_timeout_s: float = 0.5
+    heatmap_px: int = 360
+
+
+@dataclass(frozen=True)
+class PlanPreview:
+    """The plan on screen: the service's Plan plus its sampled trajectory."""
+
+    plan: dict[str, Any]
+    times: np.ndarray  # (K,) [s]
+    q: np.ndarray  # (K, 2) J2, J3 [rad]
+    trace: np.ndarray  # (K, 3) tool points, robot frame [m]
+
+
+class OperatorConsole:
+    """The console: a viser server and its GUI, talking to the motion service.
+
+    Args:
+        service: HTTP client of the motion service.
+        feed: Telemetry feed of the service (started by the console).
+        options: Console options.
+        params: Robot parameters (default: the packaged robot).
+    """
+
+    def __init__(self, service: ServiceClient, feed: TelemetryFeed,
+                 options: ConsoleOptions | None = None, params: RobotParams | None = None) -> None:
+        self.options = options or ConsoleOptions()
+        self.params = params or load_parameters()
+        self.service = service
+        self.feed = feed
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
+            self.server = viser.ViserServer(host=self.options.host, port=self.options.port,
+                                            label="Mandible robot console", verbose=False)
+        # No Share button: it would contact share.viser.studio (the OR network is closed).
+        self.server.gui.configure_theme(titlebar_content=None, control_width="large",
+                                        show_share_button=False, brand_color=(40, 110, 180))
+        self.server.gui.main_panel.dock_right()
+        self.control = ControlArbiter(on_change=self._control_changed)
+        self.presence = BrowserPresence(self.server, timeout_s=self.options.presence_timeout_s)
+        self.scene = RobotScene(self.server, self.params)
+        self.heatmap = HeatmapCache()
+        self._cmd_lock = threading.Lock()
+        self._state_lock = threading.RLock()
+        self._quit = threading.Event()
+        self._heat_wake = threading.Event()
+        self.heatmap_latency_ms: list[float] = []
+        self._heat_requested = 0.0
+        # shared state (guarded by _state_lock)
+        self.arm = "middle"
+        self.target: np.ndarray | None = None
+        self.assessment: TargetAssessment | None = None
+        self.preview: PlanPreview | None = None
+        self.approved_id: str | None = None
+        self.lease: dict[str, Any] | None = None
+        self.executed: list[tuple[float, float, float]] = []
+        self._exec_t0: float | None = None
+        self._zones: list[dict[str, Any]] = []
+        self._passive: dict[str, float] = {}
+        self._step = 0
+        self._motion = 0
+        self._client_gui: dict[int, dict[str, Any]] = {}
+        self._build_gui()
+        self.server.on_client_connect(self._client_connected)
+        self.server.on_client_disconnect(self._client_disconnected)
+
+    # =========================================================================================
+    # life cycle
+    # =========================================================================================
+    @property
+    def port(self) -> int:
+        """The port viser actually bound."""
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        """The console's address."""
+        return f"http://{self.options.host}:{self.port}/"
+
+    def start(self) -> None:
+        """Connect to the service and start the background threads."""
+        st = self.service.state()
+        self._passive = dict(st.get("passive", {}))
+        self._zones = self.service.zones()
+        self.feed.start()
+        self.feed.wait_connected(5.0)
+        self.presence.start()
+        self._reset_target()
+        self.scene.show_zones(self._zones)
+        self._refresh_zone_list()
+        for target in (self._display_loop, self._lease_loop, self._heatmap_loop):
+            threading.Thread(target=target, name=f"console-{target.__name__}",
+                             daemon=True).start()
+        self._request_heatmap()
+
+    def close(self) -> None:
+        """Stop the threads, the feed and the viser server."""
+        self._quit.set()
+        self._heat_wake.set()
+        self.presence.stop()
+        self.feed.close()
+        self.server.stop()
+
+    # =========================================================================================
+    # GUI
+    # =========================================================================================
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        self.status_md = gui.add_markdown("**Connecting to the motion service...**")
+        self.control_md = gui.add_markdown("Control: nobody")
+        with gui.add_folder("Safety"):
+            self.stop_btn = gui.add_button("STOP", color="orange", icon=viser.Icon.PLAYER_STOP,
+                                           hint="controlled stop (any browser)")
+            self.estop_btn = gui.add_button("EMERGENCY STOP", color="red",
+                                            icon=viser.Icon.ALERT_OCTAGON,
+                                            hint="halt all arms at once; latched until reset")
+            self.reset_btn = gui.add_button("Reset e-stop / fault", color="gray")
+        self.stop_btn.on_click(lambda ev: self._safety(ev, "stop"))
+        self.estop_btn.on_click(lambda ev: self._safety(ev, "estop"))
+        self.reset_btn.on_click(self._on_reset)
+        with gui.add_folder("Control"):
+            self.take_btn = gui.add_button("Take control", icon=viser.Icon.HAND_STOP)
+            self.release_btn = gui.add_button("Release control")
+        self.take_btn.on_click(self._on_take)
+        self.release_btn.on_click(self._on_release)
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Motion", icon=viser.Icon.ROUTE):
+            self.arm_dd = gui.add_dropdown("Arm", ARM_NAMES, initial_value="middle")
+            self.x_in = gui.add_number("Target x [mm]", 0.0, step=0.1)
+            self.y_in = gui.add_number("Target y [mm]", 0.0, step=0.1)
+            self.z_md = gui.add_markdown("")
+            self.target_md = gui.add_markdown("")
+            self.speed = gui.add_slider("Speed [%]", min=1, max=100, step=1, initial_value=25)
+            self.clear_dd = gui.add_dropdown("Clearance", CLEARANCE_CHOICES,
+                                             initial_value=CLEARANCE_CHOICES[0])
+            self.plan_on_release = gui.add_checkbox("Plan on release", False)
+            self.plan_btn = gui.add_button("Plan", icon=viser.Icon.ROUTE)
+            self.plan_md = gui.add_markdown("No plan yet.")
+            self.scrub = gui.add_slider("Preview t [%]", min=0, max=100, step=1,
+                                        initial_value=100, disabled=True)
+            self.approve_btn = gui.add_button("Approve...", disabled=True,
+                                              icon=viser.Icon.CIRCLE_CHECK)
+            self.execute_btn = gui.add_button("Execute", disabled=True, color="green",
+                                              icon=viser.Icon.PLAYER_PLAY)
+            self.progress = gui.add_progress_bar(0.0, animated=False)
+        with tabs.add_tab("Keep-out zones", icon=viser.Icon.BOX):
+            self.zone_kind = gui.add_dropdown("Shape", ("cylinder", "box", "sphere"),
+                                              initial_value="cylinder")
+            self.zone_center = gui.add_vector3("Centre [mm]", (450.0, 0.0, 900.0), step=5.0)
+            self.zone_size = gui.add_vector3("Size / radius, height [mm]", (60.0, 60.0, 300.0),
+                                             step=5.0)
+            self.zone_add = gui.add_button("Add zone")
+            self.zone_dd = gui.add_dropdown("Zone", ("(none)",), initial_value="(none)")
+            self.zone_apply = gui.add_button("Move / resize selected")
+            self.zone_del = gui.add_button("Delete selected", color="red")
+            self.zone_md = gui.add_markdown("")
+        with tabs.add_tab("Procedure", icon=viser.Icon.LIST_NUMBERS):
+            self.proc_md = gui.add_markdown("")
+            self.proc_load = gui.add_button("Load this motion as target")
+            self.proc_next = gui.add_button("Next motion / step")
+            self.proc_prev = gui.add_button("Previous")
+        # The map and the joint plot get their own docked panel, beside the 3D view, so the
+        # operator sees them while using the controls.
+        self.map_panel = gui.add_panel()
+        with self.map_panel.add_tab("C-space map", icon=viser.Icon.GRID_DOTS):
+            self.res_dd = gui.add_dropdown("Resolution", ("1 deg", "0.5 deg"),
+                                           initial_value="1 deg" if self.options.resolution_deg
+                                           >= 1.0 else "0.5 deg")
+            blank = np.full((self.options.heatmap_px, self.options.heatmap_px, 3), 255, np.uint8)
+            self.heat_img = gui.add_image(blank, label="C-space of the moving arm (J2 x J3)",
+                                          format="jpeg", jpeg_quality=85)
+            z = np.zeros(2)
+            self.plot = gui.add_uplot(
+                (np.array([0.0, 1.0]), z, z, z, z),
+                series=({"label": "t [s]"},
+                        {"label": "J2 planned", "stroke": "#1f77b4", "dash": [6, 4]},
+                        {"label": "J3 planned", "stroke": "#ff7f0e", "dash": [6, 4]},
+                        {"label": "J2 executed", "stroke": "#1f77b4", "width": 2},
+                        {"label": "J3 executed", "stroke": "#ff7f0e", "width": 2}),
+                scales={"x": {"time": False}}, title="joint angle [deg] vs time [s]",
+                aspect=1.6)
+        self.map_panel.dock_left()
+        self.map_panel.set_width(self.options.heatmap_px + 50)
+        self.server.initial_camera.position = (1.55, -1.35, 1.45)
+        self.server.initial_camera.look_at = (0.30, 0.0, 0.55)
+        self.gizmo = self.server.scene.add_transform_controls(
+            "/target", scale=0.18, active_axes=(True, True, False), disable_rotations=True,
+            depth_test=False)
+        self.gizmo.on_update(self._on_gizmo)
+        self.arm_dd.on_update(self._on_arm)
+        self.x_in.on_update(self._on_xy)
+        self.y_in.on_update(self._on_xy)
+        self.speed.on_update(lambda ev: self._guard_input(ev, self._invalidate_plan))
+        self.clear_dd.on_update(lambda ev: self._guard_input(ev, self._invalidate_plan))
+        self.res_dd.on_update(lambda ev: self._request_heatmap())
+        self.plan_btn.on_click(lambda ev: self._command(ev, self._do_plan))
+        self.scrub.on_update(self._on_scrub)
+        self.approve_btn.on_click(lambda ev: self._command(ev, self._do_approve_dialog))
+        self.execute_btn.on_click(lambda ev: self._command(ev, self._do_execute))
+        self.zone_add.on_click(lambda ev: self._command(ev, self._do_zone_add))
+        self.zone_apply.on_click(lambda ev: self._command(ev, self._do_zone_apply))
+        self.zone_del.on_click(lambda ev: self._command(ev, self._do_zone_delete))
+        self.zone_dd.on_update(lambda ev: self._on_zone_select())
+        self.proc_load.on_click(lambda ev: self._command(ev, self._do_proc_load))
+        self.proc_next.on_click(lambda ev: self._command(ev, lambda c: self._proc_move(c, 1)))
+        self.proc_prev.on_click(lambda ev: self._command(ev, lambda c: self._proc_move(c, -1)))
+        self.plan_on_release.on_update(lambda ev: self._guard_input(ev, lambda: None))
+        self._show_procedure()
+        # the accepted values of the shared inputs, to put back an observer's edits
+        self._accepted: dict[int, Any] = {
+            id(h): h.value for h in (self.arm_dd, self.x_in, self.y_in, self.speed,
+                                     self.clear_dd, self.plan_on_release)}
+
+    # -- per-client -----------------------------------------------------------------------------
+    def _client_connected(self, client: viser.ClientHandle) -> None:
+        md = client.gui.add_markdown("You are **observing**.", order=-1000)
+        self._client_gui[client.client_id] = {"md": md}
+        self._control_changed(None, self.control.holder)
+
+    def _client_disconnected(self, client: viser.ClientHandle) -> None:
+        self._client_gui.pop(client.client_id, None)
+        self.presence.forget(client.client_id)
+        if self.control.holder == client.client_id:
+            self._operator_gone(f"browser {client.client_id} disconnected")
+            self.control.release(client.client_id)
+
+    def _control_changed(self, old: int | None, new: int | None) -> None:
+        self.control_md.content = ("Control: **nobody** (press *Take control*)" if new is None
+                                   else f"Control: **browser {new}**")
+        for cid, g in list(self._client_gui.items()):
+            with contextlib.suppress(Exception):  # a closing client may vanish under us
+                g["md"].content = (f"You **hold control** (browser {cid})." if cid == new
+                                   else f"You are **observing** (browser {cid}).")
+
+    def _notify(self, client: viser.ClientHandle | None, title: str, body: str,
+                colour: str = "red", everyone: bool = False) -> None:
+        """Show a notification to one browser (or all); never raises."""
+        targets = (list(self.server.get_clients().values()) if everyone or client is None
+                   else [client])
+        for c in targets:
+            with contextlib.suppress(Exception):
+                c.add_notification(title, body, color=colour, auto_close_seconds=8.0,
+                                   with_close_button=True)
+        log.info("console notification %s: %s", title, body)
+
+    def _client_label(self, client_id: int | None) -> str:
+        return f"console/browser-{client_id}"
+
+    # -- guards ---------------------------------------------------------------------------------
+    def _command(self, ev: viser.GuiEvent, fn: Callable[[int], None]) -> None:
+        """Run a command callback for the controlling browser, one command at a time."""
+        try:
+            self.control.check(ev.client_id)
+        except NotInControl as exc:
+            self._notify(ev.client, "Not in control", str(exc), "yellow")
+            return
+        if not self._cmd_lock.acquire(blocking=False):
+            self._notify(ev.client, "Busy", "another command is still running", "yellow")
+            return
+        try:
+            fn(ev.client_id)  # type: ignore[arg-type]
+        except ServiceRefused as exc:
+            self._notify(ev.client, f"Refused: {exc.code}", exc.detail)
+        except ConsoleServiceError as exc:
+            self._notify(ev.client, "Motion service unavailable", str(exc))
+        except Exception as exc:  # shown, never a silent failure; details in the log
+            log.exception("console command failed")
+            self._notify(ev.client, "Console error", f"{type(exc).__name__}: {exc}")
+        finally:
+            self._cmd_lock.release()
+
+    def _guard_input(self, ev: Any, then: Callable[[], None]) -> None:
+        """Inputs edited by a browser without control are put back."""
+        handle = ev.target
+        if ev.client_id is None:  # set by the console itself
+            return
+        if self.control.holder != ev.client_id:
+            self._notify(ev.client, "Not in control", "only the controlling browser can change "
+                         "the motion settings; your change was undone", "yellow")
+            old = self._accepted.get(id(handle))
+            if old is not None and handle.value != old:
+                handle.value = old
+            return
+        self._accepted[id(handle)] = handle.value
+        then()
+
+    # -- safety ---------------------------------------------------------------------------------
+    def _safety(self, ev: viser.GuiEvent, what: str) -> None:
+        """STOP / E-STOP from any browser: never queued behind other commands."""
+        who = self._client_label(ev.client_id)
+        try:
+            res = self.service.estop(who) if what == "estop" else self.service.stop(who)
+            self._notify(None, "E-STOP" if what == "estop" else "STOP",
+                         f"{res['detail']} (from browser {ev.client_id})",
+                         "red" if what == "estop" else "orange", everyone=True)
+        except ConsoleServiceError as exc:
+            self._notify(ev.client, f"{what.upper()} FAILED", str(exc))
+        with self._state_lock:
+            self.lease = None
+
+    def _on_reset(self, ev: viser.GuiEvent) -> None:
+        def reset(cid: int) -> None:
+            st = self.service.state()
+            who = self._client_label(cid)
+            if st["estop_latched"] or st["state"] == "ESTOP":
+                res = self.service.reset_estop(who)
+            elif st["state"] == "FAULT":
+                res = self.service.reset_fault(who)
+            else:
+                self._notify(ev.client, "Nothing to reset", f"state is {st['state']}", "blue")
+                return
+            self._notify(ev.client, "Reset", res["detail"], "green")
+        self._command(ev, reset)
+
+    def _operator_gone(self, why: str) -> None:
+        """The controlling browser left: no more lease renewals, and a controlled stop."""
+        with self._state_lock:
+            running = self.lease is not None
+            self.lease = None
+        if running:
+            log.warning("operator presence lost (%s): stopping the motion", why)
+            with contextlib.suppress(ConsoleServiceError):
+                self.service.stop("console/presence")
+            self._notify(None, "Motion stopped", f"the controlling browser is gone ({why})",
+                         everyone=True)
+
+    # -- control --------------------------------------------------------------------------------
+    def _on_take(self, ev: viser.GuiEvent) -> None:
+        if ev.client_id is None:
+            return
+        holder = self.control.holder
+        if holder is not None and holder != ev.client_id and not self.presence.present(holder):
+            self.control.release(holder)  # the holder is gone: control is free again
+        if self.control.take(ev.client_id):
+            self._notify(ev.client, "Control", "you hold control of the robot", "green")
+        else:
+            self._notify(ev.client, "Control refused",
+                         f"browser {self.control.holder} holds control", "yellow")
+
+    def _on_release(self, ev: viser.GuiEvent) -> None:
+        if ev.client_id is None:
+            return
+        with self._state_lock:
+            running = self.lease is not None
+        if running:
+            self._notify(ev.client, "Control kept", "a motion is running: stop it first",
+                         "yellow")
+            return
+        if not self.control.release(ev.client_id):
+            self._notify(ev.client, "Control", "you do not hold control", "yellow")
+
+    # =========================================================================================
+    # target
+    # =========================================================================================
+    def joint_state(self) -> dict[str, float]:
+        """Live active joints plus the passive ones [m or rad]."""
+        return {**self.feed.snapshot.positions, **self._passive}
+
+    def _reset_target(self) -> None:
+        state = self.joint_state()
+        if not state:
+            return
+        p = tool_position(self.params, self.arm, state)
+        self._set_target(p, from_gizmo=False)
+
+    def _set_target(self, p: np.ndarray, from_gizmo: bool) -> None:
+        state = self.joint_state()
+        z = float(tool_position(self.params, self.arm, state)[2])
+        p = np.array([float(p[0]), float(p[1]), z])
+        with self._state_lock:
+            self.target = p
+            self._invalidate_plan()
+        self.gizmo.position = tuple(p)
+        self.x_in.value = round(p[0] * 1e3, 1)
+        self.y_in.value = round(p[1] * 1e3, 1)
+        self._accepted[id(self.x_in)] = self.x_in.value
+        self._accepted[id(self.y_in)] = self.y_in.value
+        self.z_md.content = (f"Height z = {z * 1e3:.1f} mm, fixed by J1 and the wrist "
+                             "(only J2 and J3 are planned).")
+        self._assess()
+
+    def _assess(self) -> None:
+        with self._state_lock:
+            target, arm = self.target, self.arm
+        state = self.joint_state()
+        if target is None or not state:
+            return
+        try:
+            layers = self.heatmap.get(self.params, state, arm, self._zone_models(),
+                                      self._resolution())
+            last = self.heatmap.last
+            assert last is not None and last[0] is layers
+            a = assess_target(self.params, state, arm, target, last[1], last[2])
+        except Exception as exc:
+            self.target_md.content = f"<span style='color:#c00'>Target invalid: {exc}</span>"
+            self.scene.show_ghost(None, None)
+            return
+        with self._state_lock:
+            self.assessment = a
+        pref = a.preferred
+        if pref is not None and pref.q is not None:
+            ghost = dict(state)
+            ghost[f"{arm}_j2_shoulder"], ghost[f"{arm}_j3_elbow"] = pref.q
+            self.scene.show_ghost(arm, ghost, ok=True)
+            j2, j3 = np.degrees(pref.q)
+            self.target_md.content = (f"**Target ok** - ghost: {pref.branch} "
+                                      f"(J2 {j2:.1f} deg, J3 {j3:.1f} deg)  \n{a.reason}")
+        else:
+            bad = next((b for b in a.branches if b.q is not None), None)
+            if bad is not None:
+                ghost = dict(state)
+                ghost[f"{arm}_j2_shoulder"], ghost[f"{arm}_j3_elbow"] = bad.q
+                self.scene.show_ghost(arm, ghost, ok=False)
+            else:
+                self.scene.show_ghost(None, None)
+            self.target_md.content = (f"<span style='color:#c00'>**Target not reachable "
+                                      f"collision-free**</span>  \n{a.reason}")
+        self._request_heatmap()
+
+    def _on_gizmo(self, ev: Any) -> None:
+        phase = getattr(ev, "phase", "update")
+        if ev.client_id is None:
+            return
+        if self.control.holder != ev.client_id:
+            if phase == "start":
+                self._notify(ev.client, "Not in control", "only the controlling browser can "
+                             "move the target", "yellow")
+            with self._state_lock:
+                target = self.target
+            if target is not None:
+                self.gizmo.position = tuple(target)
+            return
+        self._set_target(np.asarray(self.gizmo.position, dtype=float), from_gizmo=True)
+        if phase == "end" and self.plan_on_release.value:
+            self._command(ev, self._do_plan)
+
+    def _on_xy(self, ev: Any) -> None:
+        def apply() -> None:
+            with self._state_lock:
+                target = self.target
+            if target is None:
+                return
+            p = np.array([self.x_in.value / 1e3, self.y_in.value / 1e3, target[2]])
+            if not np.all(np.isfinite(p)):
+                self._notify(ev.client, "Invalid target", "x and y must be numbers")
+                return
+            self._set_target(p, from_gizmo=False)
+        self._guard_input(ev, apply)
+
+    def _on_arm(self, ev: Any) -> None:
+        def apply() -> None:
+            with self._state_lock:
+                if self.lease is not None:
+                    self._notify(ev.client, "Arm kept", "a motion is running", "yellow")
+                    self.arm_dd.value = self.arm
+                    return
+                self.arm = str(self.arm_dd.value)
+                self.heatmap.invalidate()
+            self._reset_target()
+        self._guard_input(ev, apply)
+
+    def select_arm(self, arm: str) -> None:
+        """Select the moving arm (console-side, e.g. the procedure)."""
+        with self._state_lock:
+            self.arm = arm
+            self.heatmap.invalidate()
+        self.arm_dd.value = arm
+        self._accepted[id(self.arm_dd)] = arm
+
+    # =========================================================================================
+    # plan, preview, approve, execute
+    # =========================================================================================
+    def _invalidate_plan(self) -> None:
+        with self._state_lock:
+            had = self.preview is not None
+            self.preview = None
+            self.approved_id = None
+        if had:
+            self.scene.show_path(None)
+            self.plan_md.content = "Target or settings changed: plan again."
+        self.approve_btn.disabled = True
+        self.execute_btn.disabled = True
+        self.scrub.disabled = True
+
+    def _resolution(self) -> float:
+        return math.radians(0.5 if self.res_dd.value == "0.5 deg" else 1.0)
+
+    def _clearance_mm(self) -> float | None:
+        v = str(self.clear_dd.value)
+        return None if v.startswith("auto") else float(v.split()[0])
+
+    def _do_plan(self, cid: int) -> None:
+        with self._state_lock:
+            target, arm = self.target, self.arm
+        if target is None:
+            raise ServiceRefused(0, "no_target", "set a target first")
+        self.plan_md.content = "Planning..."
+        goal = {"kind": "position", "position_m": [float(v) for v in target]}
+        t0 = time.perf_counter()
+        plan = self.service.plan(arm, goal, float(self.speed.value) / 100.0,
+                                 self._clearance_mm(), self._client_label(cid))
+        traj = self.service.trajectory(plan["id"], 400)
+        self._show_preview(plan, traj, (time.perf_counter() - t0) * 1e3)
+
+    def _show_preview(self, plan: dict[str, Any], traj: dict[str, Any], wall_ms: float) -> None:
+        names = traj["joint_names"]
+        arm = plan["arm"]
+        i2, i3 = names.index(f"{arm}_j2_shoulder"), names.index(f"{arm}_j3_elbow")
+        rows = np.asarray(traj["positions"], dtype=float)
+        q = np.radians(rows[:, [i2, i3]])
+        state = self.joint_state()
+        trace = []
+        for a, b in q:
+            s = dict(state)
+            s[f"{arm}_j2_shoulder"], s[f"{arm}_j3_elbow"] = a, b
+            trace.append(tool_position(self.params, arm, s))
+        preview = PlanPreview(plan, np.asarray(traj["times_s"]), q, np.array(trace))
+        with self._state_lock:
+            self.preview = preview
+            self.approved_id = None
+            self.executed = []
+        self.scene.show_path(preview.trace)
+        t = plan["trajectory"]
+        v = plan["verification"]
+        st = plan["planner"]
+        peak = max(t["peak_speeds"][n] for n in (f"{arm}_j2_shoulder", f"{arm}_j3_elbow"))
+        self.plan_md.content = (
+            f"**Plan {plan['id'][:8]}** ({plan['arm']} arm, {plan['branch'] or 'joints'})  \n"
+            f"path length {st['length_deg']:.1f} deg, duration **{t['duration_s']:.2f} s** at "
+            f"{t['velocity_scale'] * 100:.0f} % speed, peak joint speed {peak:.1f} deg/s  \n"
+            f"expansions {st['expanded']}, planning {plan['planning_ms']:.0f} ms "
+            f"(round trip {wall_ms:.0f} ms), margin {plan['clearance_margin_mm']:.0f} mm  \n"
+            f"3D check passed: min clearance **{v['min_cross_arm_clearance_mm']:.1f} mm** "
+            f"({v['closest_pair'][0]} / {v['closest_pair'][1]})")
+        self.scrub.disabled = False
+        self.scrub.value = 100
+        self.approve_btn.disabled = False
+        self.execute_btn.disabled = True
+        self._update_plot()
+        self._request_heatmap()
+
+    def _on_scrub(self, ev: Any) -> None:
+        with self._state_lock:
+            pv, arm = self.preview, self.arm
+        if pv is None:
+            return
+        t = pv.times[-1] * float(self.scrub.value) / 100.0
+        k = int(np.clip(np.searchsorted(pv.times, t), 0, len(pv.times) - 1))
+        ghost = self.joint_state()
+        ghost[f"{arm}_j2_shoulder"], ghost[f"{arm}_j3_elbow"] = pv.q[k]
+        self.scene.show_ghost(arm, ghost, ok=True)
+
+    def _do_approve_dialog(self, cid: int) -> None:
+        with self._state_lock:
+            pv = self.preview
+        if pv is None:
+            raise ServiceRefused(0, "no_plan", "plan first; only a previewed plan can be approved")
+        client = self.server.get_clients().get(cid)
+        if client is None:
+            return
+        p = pv.plan
+        arm = p["arm"]
+        t = p["trajectory"]
+        peak = max(t["peak_speeds"][n] for n in (f"{arm}_j2_shoulder", f"{arm}_j3_elbow"))
+        modal = client.gui.add_modal("Approve this motion?")
+        with modal:
+            client.gui.add_markdown(
+                f"**{arm} arm** moves J2 and J3 from "
+                f"({pv.q[0, 0] * 180 / math.pi:.1f}, {pv.q[0, 1] * 180 / math.pi:.1f}) deg to "
+                f"({p['goal_deg'][0]:.1f}, {p['goal_deg'][1]:.1f}) deg; the other arms hold.  \n"
+                f"Duration **{t['duration_s']:.2f} s**, peak joint speed **{peak:.1f} deg/s** "
+                f"({t['velocity_scale'] * 100:.0f} % of the limits).  \n"
+                f"Minimum 3D clearance **{p['verification']['min_cross_arm_clearance_mm']:.1f} "
+                f"mm**, planned with a {p['clearance_margin_mm']:.0f} mm margin.  \n"
+                f"Plan `{p['id'][:12]}`, hash `{p['hash'][:16]}...`")
+            yes = client.gui.add_button("Confirm approval", color="green")
+            no = client.gui.add_button("Cancel")
+
+        def confirm(ev: viser.GuiEvent) -> None:
+            modal.close()
+            self._command(ev, lambda c: self._do_approve(c, p["id"], p["hash"]))
+
+        yes.on_click(confirm)
+        no.on_click(lambda ev: modal.close())
+
+    def _do_approve(self, cid: int, plan_id: str, plan_hash: str) -> None:
+        with self._state_lock:
+            pv = self.preview
+        if pv is None or pv.plan["id"] != plan_id:
+            raise ServiceRefused(0, "stale_plan", "the plan on screen changed; approve again")
+        self.service.approve(plan_id, plan_hash, self._client_label(cid))
+        with self._state_lock:
+            self.approved_id = plan_id
+        self.execute_btn.disabled = False
+        self.approve_btn.disabled = True
+        client = self.server.get_clients().get(cid)
+        self._notify(client, "Approved", f"plan {plan_id[:8]} approved: press Execute", "green")
+
+    def _do_execute(self, cid: int) -> None:
+        with self._state_lock:
+            pv, approved = self.preview, self.approved_id
+        if pv is None or approved != pv.plan["id"]:
+            raise ServiceRefused(0, "not_approved", "approve the previewed plan first")
+        if not self.presence.present(cid):
+            raise ServiceRefused(0, "no_presence", "this browser's connection is not live")
+        res = self.service.execute(approved, self._client_label(cid))
+        with self._state_lock:
+            self.lease = {**res, "client": cid}
+            self.executed = []
+            self._exec_t0 = None
+        self.execute_btn.disabled = True
+        self.approve_btn.disabled = True
+
+    # =========================================================================================
+    # zones
+    # =========================================================================================
+    def _zone_models(self) -> tuple[Zone, ...]:
+        return tuple(Zone.model_validate(z) for z in self._zones)
+
+    def _zone_spec(self) -> dict[str, Any]:
+        c = [v / 1e3 for v in self.zone_center.value]
+        s = [v / 1e3 for v in self.zone_size.value]
+        kind = str(self.zone_kind.value)
+        if kind == "box":
+            return {"shape": "box", "center_m": c, "size_m": s, "yaw_deg": 0.0}
+        if kind == "cylinder":
+            return {"shape": "cylinder", "center_m": c, "radius_m": s[0], "height_m": s[2]}
+        return {"shape": "sphere", "center_m": c, "radius_m": s[0]}
+
+    def _zones_changed(self, selected: str | None = None) -> None:
+        self._zones = self.service.zones()
+        self.scene.show_zones(self._zones, selected)
+        self._refresh_zone_list(selected)
+        self.heatmap.invalidate()
+        self._invalidate_plan()
+        self._assess()
+
+    def _refresh_zone_list(self, selected: str | None = None) -> None:
+        ids = tuple(z["id"] for z in self._zones) or ("(none)",)
+        self.zone_dd.options = ids
+        self.zone_dd.value = selected if selected in ids else ids[-1]
+        self.zone_md.content = "\n".join(
+            f"- `{z['id'][:8]}` {z['zone']['shape']} at "
+            f"({', '.join(f'{v * 1e3:.0f}' for v in z['zone']['center_m'])}) mm"
+            for z in self._zones) or "No keep-out zones."
+
+    def _on_zone_select(self) -> None:
+        self.scene.show_zones(self._zones, str(self.zone_dd.value))
+
+    def _do_zone_add(self, cid: int) -> None:
+        z = self.service.add_zone(self._zone_spec(), self._client_label(cid))
+        self._zones_changed(z["id"])
+
+    def _do_zone_apply(self, cid: int) -> None:
+        sel = str(self.zone_dd.value)
+        if sel == "(none)":
+            raise ServiceRefused(0, "no_zone", "select a zone first")
+        new = self.service.add_zone(self._zone_spec(), self._client_label(cid))
+        self.service.delete_zone(sel, self._client_label(cid))
+        self._zones_changed(new["id"])
+
+    def _do_zone_delete(self, cid: int) -> None:
+        sel = str(self.zone_dd.value)
+        if sel == "(none)":
+            raise ServiceRefused(0, "no_zone", "no zone selected")
+        self.service.delete_zone(sel, self._client_label(cid))
+        self._zones_changed()
+
+    # =========================================================================================
+    # procedure
+    # =========================================================================================
+    def _show_procedure(self) -> None:
+        lines = []
+        for k, step in enumerate(SEPARATION_TIME_PROCEDURE):
+            mark = "**->**" if k == self._step else "&nbsp;&nbsp;&nbsp;"
+            lines.append(f"{mark} **{step.title}**" if k == self._step else f"{mark} {step.title}")
+        step: Step = SEPARATION_TIME_PROCEDURE[self._step]
+        lines.append("")
+        lines.append(step.instruction)
+        if step.motions:
+            m = step.motions[self._motion]
+            lines.append(f"\nMotion {self._motion + 1}/{len(step.motions)}: **{m.arm} arm** to "
+                         f"J2 {m.j2_deg:.1f} deg, J3 {m.j3_deg:.1f} deg - {m.why}")
+        self.proc_md.content = "  \n".join(lines)
+
+    def _proc_move(self, cid: int, delta: int) -> None:
+        step = SEPARATION_TIME_PROCEDURE[self._step]
+        k = self._motion + delta
+        if 0 <= k < max(1, len(step.motions)):
+            self._motion = k
+        else:
+            s = min(max(self._step + delta, 0), len(SEPARATION_TIME_PROCEDURE) - 1)
+            if s != self._step:
+                self._step = s
+                n = len(SEPARATION_TIME_PROCEDURE[s].motions)
+                self._motion = 0 if delta > 0 else max(0, n - 1)
+        self._show_procedure()
+
+    def _do_proc_load(self, cid: int) -> None:
+        step = SEPARATION_TIME_PROCEDURE[self._step]
+        if not step.motions:
+            raise ServiceRefused(0, "no_motion", "this step has no motion")
+        m = step.motions[self._motion]
+        self.select_arm(m.arm)
+        state = self.joint_state()
+        state[f"{m.arm}_j2_shoulder"] = math.radians(m.j2_deg)
+        state[f"{m.arm}_j3_elbow"] = math.radians(m.j3_deg)
+        self._set_target(tool_position(self.params, m.arm, state), from_gizmo=False)
+
+    # =========================================================================================
+    # background loops
+    # =========================================================================================
+    def _display_loop(self) -> None:
+        period = 1.0 / self.options.display_hz
+        last_pos: dict[str, float] = {}
+        last_state = ""
+        while not self._quit.wait(period):
+            try:
+                snap = self.feed.snapshot
+                if not snap.positions:
+                    self.status_md.content = "**Waiting for telemetry from the motion service**"
+                    continue
+                if snap.positions != last_pos:
+                    self.scene.show_robot({**snap.positions, **self._passive})
+                    moved_other = any(
+                        abs(snap.positions.get(k, 0.0) - v) > 1e-6 for k, v in last_pos.items()
+                        if not k.startswith(f"{self.arm}_j2") and
+                        not k.startswith(f"{self.arm}_j3"))
+                    last_pos = dict(snap.positions)
+                    self._record_executed(snap)
+                    if moved_other:
+                        self._assess()
+                    else:
+                        self._request_heatmap()
+                status = self._status_text(snap)
+                if status != last_state:
+                    self.status_md.content = status
+                    last_state = status
+                prog = snap.progress
+                if prog and prog.get("duration"):
+                    self.progress.value = float(min(100.0, 100.0 * prog["t"] / prog["duration"]))
+            except Exception:  # the display must keep running; details in the log
+                log.exception("console display update failed")
+
+    def _status_text(self, snap: Any) -> str:
+        colour = {"ESTOP": "#c00", "FAULT": "#c00", "EXECUTING": "#080", "STOPPED": "#c60"}.get(
+            snap.state, "#333")
+        text = f"Robot: <span style='color:{colour}'>**{snap.state}**</span>"
+        if snap.estop_latched:
+            text += " - **E-STOP latched** (reset needed)"
+        if snap.fault:
+            text += f"  \nFault: {snap.fault}"
+        return text
+
+    def _record_executed(self, snap: Any) -> None:
+        with self._state_lock:
+            pv, lease, arm = self.preview, self.lease, self.arm
+            if pv is None or lease is None or pv.plan["arm"] != arm:
+                return
+            prog = snap.progress
+            if not prog or prog.get("plan_id") != pv.plan["id"]:
+                return
+            self.executed.append((float(prog["t"]), snap.positions[f"{arm}_j2_shoulder"],
+                                  snap.positions[f"{arm}_j3_elbow"]))
+        if len(self.executed) % 5 == 0:
+            self._update_plot()
+
+    def _update_plot(self) -> None:
+        with self._state_lock:
+            pv = self.preview
+            ex = np.array(self.executed) if self.executed else np.zeros((0, 3))
+        if pv is None:
+            return
+        t = pv.times
+        j2, j3 = np.degrees(pv.q[:, 0]), np.degrees(pv.q[:, 1])
+        e2 = np.full_like(t, np.nan)
+        e3 = np.full_like(t, np.nan)
+        if len(ex) >= 2:
+            reached = t <= ex[-1, 0]
+            e2[reached] = np.degrees(np.interp(t[reached], ex[:, 0], ex[:, 1]))
+            e3[reached] = np.degrees(np.interp(t[reached], ex[:, 0], ex[:, 2]))
+        self.plot.data = (t, j2, j3, e2, e3)
+
+    def _lease_loop(self) -> None:
+        while not self._quit.wait(self.options.lease_renew_s):
+            with self._state_lock:
+                lease = self.lease
+            if lease is None:
+                continue
+            snap = self.feed.snapshot
+            if snap.state not in ("EXECUTING", "APPROVED"):
+                with self._state_lock:
+                    if self.lease is lease:
+                        self.lease = None
+                self._execution_ended(snap)
+                continue
+            if not self.presence.present(lease["client"]):
+                self._operator_gone(f"browser {lease['client']} stopped answering")
+                continue
+            if not self.feed.renew(lease["lease_id"]):
+                with contextlib.suppress(ConsoleServiceError):
+                    self.service.renew(lease["lease_id"], self._client_label(lease["client"]))
+
+    def _execution_ended(self, snap: Any) -> None:
+        self._update_plot()
+        self.progress.value = 100.0 if snap.state == "DONE" else self.progress.value
+        colour = "green" if snap.state == "DONE" else "red"
+        self._notify(None, f"Motion {snap.state.lower()}",
+                     snap.fault or f"the robot is {snap.state}", colour, everyone=True)
+        with self._state_lock:
+            self.preview = None
+            self.approved_id = None
+        self.scene.show_path(None)
+        self._reset_target()
+
+    def _request_heatmap(self) -> None:
+        if not self._heat_wake.is_set():
+            self._heat_requested = time.perf_counter()
+        self._heat_wake.set()
+
+    def _heatmap_loop(self) -> None:
+        while not self._quit.is_set():
+            self._heat_wake.wait()
+            if self._quit.is_set():
+                return
+            self._heat_wake.clear()
+            t0 = self._heat_requested
+            try:
+                self._draw_heatmap()
+                self.heatmap_latency_ms.append((time.perf_counter() - t0) * 1e3)
+                del self.heatmap_latency_ms[:-500]
+            except Exception:
+                log.exception("heatmap update failed")
+            time.sleep(0.02)  # at most ~30 frames/s: the browser cannot show more anyway
+
+    def _draw_heatmap(self) -> None:
+        state = self.joint_state()
+        if not state:
+            return
+        with self._state_lock:
+            arm, a, pv = self.arm, self.assessment, self.preview
+            ex = np.array(self.executed)[:, 1:] if self.executed else None
+        layers = self.heatmap.get(self.params, state, arm, self._zone_models(),
+                                  self._resolution())
+        current = np.array([state[f"{arm}_j2_shoulder"], state[f"{arm}_j3_elbow"]])
+        goals = a.goals() if a is not None and a.arm == arm else None
+        valid = {b.branch: b.ok for b in a.branches} if goals else None
+        img = render(layers, current=current, goals=goals, goal_valid=valid,
+                     path=pv.q if pv is not None and pv.plan["arm"] == arm else None,
+                     executed=ex, size_px=self.options.heatmap_px)
+        self.heat_img.image = img

@@ -1,0 +1,25 @@
+"""Start the console against a motion service (in this process or another one)."""
+
+from __future__ import annotations
+
+from app.console.console import ConsoleOptions, OperatorConsole
+from app.console.service_client import ServiceClient, TelemetryFeed
+
+
+def start_console(service_url: str, token: str,
+                  options: ConsoleOptions | None = None) -> OperatorConsole:
+    """Connect to the service at ``service_url`` (``http://host:port``) and start the console.
+
+    Raises:
+        app.console.service_client.ConsoleServiceError: the service is not reachable.
+    """
+    service = ServiceClient(service_url, token, client_name="console")
+    ws_url = service.base_url.replace("http://", "ws://").replace("https://", "wss://")
+    feed = TelemetryFeed(f"{ws_url}/api/telemetry", client_name="console")
+    console = OperatorConsole(service, feed, options)
+    try:
+        console.start()
+    except Exception:
+        console.close()
+        raise
+    return console

@@ -1,0 +1,113 @@
+"""The console's 3D scene (viser): the live robot, the ghost of the target, the previewed path,
+the keep-out zones, the floor and the arm names.
+
+Everything here is server-scoped, so every browser sees the same scene. The robot comes from
+the generated URDF (robot_description/urdf/robot.urdf, meshes beside it) through viser's URDF
+support on yourdfpy; the implant is the middle arm's ``middle_implant`` link. Positions in the
+scene are the robot frame [m].
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import viser
+from viser.extras import ViserUrdf
+
+from app.service.zones import Zone, zone_mesh
+from robot_description.parameters import ARM_NAMES, RobotParams
+
+URDF_PATH = Path(__file__).resolve().parents[2] / "robot_description" / "urdf" / "robot.urdf"
+
+GHOST_OK = (0.20, 0.60, 1.00)
+GHOST_BAD = (0.95, 0.15, 0.15)
+PATH_COLOUR = (0.85, 0.10, 0.75)
+ZONE_COLOUR = (0.95, 0.35, 0.10)
+ZONE_SELECTED = (1.00, 0.80, 0.00)
+
+
+class RobotScene:
+    """Handles of the 3D scene; the console calls these from its threads (one writer each).
+
+    Args:
+        server: The viser server.
+        params: Robot parameters (arm bases for the labels).
+        urdf_path: The robot's URDF.
+    """
+
+    def __init__(self, server: viser.ViserServer, params: RobotParams,
+                 urdf_path: Path = URDF_PATH) -> None:
+        self.server = server
+        self._lock = threading.Lock()
+        scene = server.scene
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        scene.add_grid("/floor", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, 0.0))
+        scene.add_frame("/robot", show_axes=False)
+        self.robot = ViserUrdf(server, urdf_path, root_node_name="/robot")
+        self.joint_names: tuple[str, ...] = tuple(self.robot.get_actuated_joint_names())
+        self._ghost_frame = scene.add_frame("/ghost", show_axes=False, visible=False)
+        self.ghost = ViserUrdf(server, urdf_path, root_node_name="/ghost",
+                               mesh_color_override=(*GHOST_OK, 0.35))
+        self._ghost_meshes = list(self.ghost._meshes)  # viser 1.1: the MeshHandles it added
+        for arm in ARM_NAMES:
+            mount = params.arm(arm).mount
+            scene.add_label(f"/labels/{arm}", f"{arm} arm", position=(mount.x, mount.y, 0.95))
+        self._path = None
+        self._zone_handles: dict[str, viser.MeshHandle] = {}
+        self._ghost_arm: str | None = None
+
+    # -- robot ---------------------------------------------------------------------------------
+    def _vector(self, positions: Mapping[str, float]) -> np.ndarray:
+        return np.array([float(positions.get(n, 0.0)) for n in self.joint_names])
+
+    def show_robot(self, positions: Mapping[str, float]) -> None:
+        """Pose the live robot; ``positions`` holds active and passive joints [m or rad]."""
+        self.robot.update_cfg(self._vector(positions))
+
+    # -- ghost ---------------------------------------------------------------------------------
+    def show_ghost(self, arm: str | None, positions: Mapping[str, float] | None,
+                   ok: bool = True) -> None:
+        """Show the moving arm (only) at ``positions``, blue when ``ok`` else red; None hides."""
+        if arm is None or positions is None:
+            self._ghost_frame.visible = False
+            return
+        if arm != self._ghost_arm:
+            for mesh in self._ghost_meshes:
+                # names look like "/ghost/visual/<arm>_base/...": keep the moving arm only
+                mesh.visible = mesh.name.split("/")[3].startswith(f"{arm}_")
+            self._ghost_arm = arm
+        colour = GHOST_OK if ok else GHOST_BAD
+        for mesh in self._ghost_meshes:
+            if mesh.visible and tuple(mesh.color) != colour:
+                mesh.color = colour
+        self.ghost.update_cfg(self._vector(positions))
+        self._ghost_frame.visible = True
+
+    # -- path ----------------------------------------------------------------------------------
+    def show_path(self, points: np.ndarray | None) -> None:
+        """The previewed end-effector trace, (N, 3) robot frame [m]; None removes it."""
+        if self._path is not None:
+            self._path.remove()
+            self._path = None
+        if points is not None and len(points) >= 2:
+            self._path = self.server.scene.add_spline_catmull_rom(
+                "/preview/path", np.asarray(points, dtype=float), tension=0.0,
+                thickness=4.0, thickness_units="screen", color=PATH_COLOUR)
+
+    # -- zones ---------------------------------------------------------------------------------
+    def show_zones(self, zones: Sequence[dict], selected: str | None = None) -> None:
+        """Draw the service's keep-out zones (GET /api/zones entries), replacing the old ones."""
+        with self._lock:
+            for handle in self._zone_handles.values():
+                handle.remove()
+            self._zone_handles.clear()
+            for entry in zones:
+                zone = Zone.model_validate(entry)
+                mesh = zone_mesh(zone.zone)
+                colour = ZONE_SELECTED if zone.id == selected else ZONE_COLOUR
+                self._zone_handles[zone.id] = self.server.scene.add_mesh_simple(
+                    f"/zones/{zone.id}", vertices=np.asarray(mesh.vertices, dtype=np.float32),
+                    faces=np.asarray(mesh.faces, dtype=np.uint32), color=colour, opacity=0.4)

@@ -1,0 +1,283 @@
+"""The console's client of the motion service: HTTP commands and the telemetry WebSocket.
+
+The console never moves the robot itself: every command goes through the service's API with
+its bearer token, and every refusal comes back as :class:`ServiceRefused` carrying the service's
+error code and message, so the console can show it to the operator.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import httpx
+from websockets.exceptions import WebSocketException
+from websockets.sync.client import ClientConnection, connect
+
+log = logging.getLogger(__name__)
+
+
+class ConsoleServiceError(Exception):
+    """Root of the errors of the service client."""
+
+
+class ServiceRefused(ConsoleServiceError):
+    """The service answered a request with an error (4xx or 5xx).
+
+    Attributes:
+        status: HTTP status code.
+        code: The service's error code (e.g. ``"stale_plan"``, ``"invalid_transition"``).
+        detail: The service's human-readable message.
+    """
+
+    def __init__(self, status: int, code: str, detail: str) -> None:
+        super().__init__(f"{code}: {detail}")
+        self.status = status
+        self.code = code
+        self.detail = detail
+
+
+class ServiceUnavailable(ConsoleServiceError):
+    """The service could not be reached (not started, crashed, network)."""
+
+
+def _detail(value: Any) -> str:
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+class ServiceClient:
+    """Synchronous HTTP client of the motion service (thread-safe; one httpx.Client).
+
+    Args:
+        base_url: e.g. ``"http://127.0.0.1:8000"``.
+        token: The service's bearer token (command endpoints).
+        client_name: Sent as ``X-Client``; the audit log records it with each command.
+        timeout_s: Per-request timeout [s]; planning at 1 deg takes about a second.
+    """
+
+    def __init__(self, base_url: str, token: str, client_name: str = "console",
+                 timeout_s: float = 30.0) -> None:
+        self.base_url = base_url.rstrip("/")
+        self._token = token
+        self._http = httpx.Client(base_url=self.base_url, timeout=timeout_s)
+        self.client_name = client_name
+
+    def close(self) -> None:
+        """Close the connection pool."""
+        self._http.close()
+
+    def request(self, method: str, path: str, *, json_body: Any = None,
+                params: dict[str, Any] | None = None, command: bool = False,
+                client: str | None = None) -> Any:
+        """One request; the decoded JSON answer.
+
+        Args:
+            command: Send the bearer token (the service's command endpoints need it).
+            client: ``X-Client`` for this request (default ``client_name``), e.g. the name of
+                the browser that holds control, so the audit log says who commanded.
+
+        Raises:
+            ServiceRefused: a 4xx/5xx answer. ServiceUnavailable: no answer.
+        """
+        headers = {"X-Client": client or self.client_name}
+        if command:
+            headers["Authorization"] = f"Bearer {self._token}"
+        try:
+            r = self._http.request(method, path, json=json_body, params=params, headers=headers)
+        except httpx.HTTPError as exc:
+            raise ServiceUnavailable(f"motion service at {self.base_url} unreachable: "
+                                     f"{exc}") from exc
+        try:
+            body = r.json()
+        except ValueError:
+            body = {"error": "bad_response", "detail": r.text[:200]}
+        if r.status_code >= 400:
+            if not isinstance(body, dict):
+                body = {"error": "error", "detail": body}
+            raise ServiceRefused(r.status_code, str(body.get("error", "error")),
+                                 _detail(body.get("detail", "")))
+        return body
+
+    # -- reads ---------------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        """GET /api/state."""
+        return self.request("GET", "/api/state")
+
+    def plan_status(self, plan_id: str) -> dict[str, Any]:
+        """GET /api/plans/{id}."""
+        return self.request("GET", f"/api/plans/{plan_id}")
+
+    def trajectory(self, plan_id: str, max_samples: int = 400) -> dict[str, Any]:
+        """GET /api/plans/{id}/trajectory."""
+        return self.request("GET", f"/api/plans/{plan_id}/trajectory",
+                            params={"max_samples": max_samples})
+
+    def zones(self) -> list[dict[str, Any]]:
+        """GET /api/zones -> the zones, oldest first."""
+        return self.request("GET", "/api/zones")["zones"]
+
+    # -- commands ------------------------------------------------------------------------------
+    def plan(self, arm: str, goal: dict[str, Any], velocity_scale: float,
+             clearance_mm: float | None = None, client: str | None = None) -> dict[str, Any]:
+        """POST /api/plans; the Plan."""
+        body: dict[str, Any] = {"arm": arm, "goal": goal, "velocity_scale": velocity_scale}
+        if clearance_mm is not None:
+            body["clearance_mm"] = clearance_mm
+        return self.request("POST", "/api/plans", json_body=body, command=True, client=client)
+
+    def approve(self, plan_id: str, plan_hash: str, client: str | None = None) -> dict[str, Any]:
+        """POST /api/plans/{id}/approve with the hash echoed."""
+        return self.request("POST", f"/api/plans/{plan_id}/approve",
+                            json_body={"hash": plan_hash}, command=True, client=client)
+
+    def execute(self, plan_id: str, client: str | None = None) -> dict[str, Any]:
+        """POST /api/plans/{id}/execute; ExecutionStarted (with the lease to renew)."""
+        return self.request("POST", f"/api/plans/{plan_id}/execute", command=True, client=client)
+
+    def renew(self, lease_id: str, client: str | None = None) -> dict[str, Any]:
+        """POST /api/lease/{id}/renew."""
+        return self.request("POST", f"/api/lease/{lease_id}/renew", command=True, client=client)
+
+    def stop(self, client: str | None = None) -> dict[str, Any]:
+        """POST /api/stop (always accepted)."""
+        return self.request("POST", "/api/stop", command=True, client=client)
+
+    def estop(self, client: str | None = None) -> dict[str, Any]:
+        """POST /api/estop (always accepted; latches)."""
+        return self.request("POST", "/api/estop", command=True, client=client)
+
+    def reset_estop(self, client: str | None = None) -> dict[str, Any]:
+        """POST /api/estop/reset."""
+        return self.request("POST", "/api/estop/reset", command=True, client=client)
+
+    def reset_fault(self, client: str | None = None) -> dict[str, Any]:
+        """POST /api/fault/reset."""
+        return self.request("POST", "/api/fault/reset", command=True, client=client)
+
+    def add_zone(self, spec: dict[str, Any], client: str | None = None) -> dict[str, Any]:
+        """POST /api/zones; the Zone with its id."""
+        return self.request("POST", "/api/zones", json_body=spec, command=True, client=client)
+
+    def delete_zone(self, zone_id: str, client: str | None = None) -> dict[str, Any]:
+        """DELETE /api/zones/{id}."""
+        return self.request("DELETE", f"/api/zones/{zone_id}", command=True, client=client)
+
+
+@dataclass
+class TelemetrySnapshot:
+    """The latest telemetry (replaced as a whole; readers take a reference).
+
+    Attributes:
+        positions: Active joint name -> position [m or rad].
+        state: The service state (e.g. ``"EXECUTING"``).
+        moving, estop_latched: From the bridge.
+        fault: The latched fault's reason, or None.
+        progress: The last ``progress`` message while a motion runs, else None.
+        received: time.monotonic() [s] of the joint-state message.
+    """
+
+    positions: dict[str, float] = field(default_factory=dict)
+    state: str = "UNKNOWN"
+    moving: bool = False
+    estop_latched: bool = False
+    fault: str | None = None
+    progress: dict[str, Any] | None = None
+    received: float = 0.0
+
+
+class TelemetryFeed:
+    """A background thread reading the service's telemetry WebSocket, reconnecting on loss.
+
+    Args:
+        ws_url: e.g. ``"ws://127.0.0.1:8000/api/telemetry"``.
+        on_event: Called with each ``event`` message (on the feed's thread; keep it short).
+        client_name: ``X-Client`` of the connection (names the lease renewals in the audit).
+    """
+
+    def __init__(self, ws_url: str, on_event: Callable[[dict[str, Any]], None] | None = None,
+                 client_name: str = "console") -> None:
+        self.ws_url = ws_url
+        self._on_event = on_event
+        self._client_name = client_name
+        self._lock = threading.Lock()
+        self._snap = TelemetrySnapshot()
+        self._quit = threading.Event()
+        self._connected = threading.Event()
+        self._ws: ClientConnection | None = None
+        self._lease_replies: list[dict[str, Any]] = []
+        self._thread = threading.Thread(target=self._run, name="console-telemetry", daemon=True)
+
+    def start(self) -> None:
+        """Start reading (returns at once)."""
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop reading and close the socket."""
+        self._quit.set()
+        ws = self._ws
+        if ws is not None:
+            ws.close()
+        self._thread.join(timeout=3.0)
+
+    def wait_connected(self, timeout: float) -> bool:
+        """True once the first joint-state message arrived (False on timeout)."""
+        return self._connected.wait(timeout)
+
+    @property
+    def snapshot(self) -> TelemetrySnapshot:
+        """The latest telemetry."""
+        with self._lock:
+            return self._snap
+
+    def renew(self, lease_id: str) -> bool:
+        """Send a lease renewal on the socket; False when not connected."""
+        ws = self._ws
+        if ws is None:
+            return False
+        try:
+            ws.send(json.dumps({"renew": lease_id}))
+        except (WebSocketException, OSError):
+            return False
+        return True
+
+    def _run(self) -> None:
+        while not self._quit.is_set():
+            try:
+                with connect(self.ws_url, additional_headers={"X-Client": self._client_name},
+                             open_timeout=5, close_timeout=1) as ws:
+                    self._ws = ws
+                    for text in ws:
+                        if self._quit.is_set():
+                            break
+                        self._handle(json.loads(text))
+            except (WebSocketException, OSError, ValueError) as exc:
+                if not self._quit.is_set():
+                    log.warning("telemetry connection lost (%s); reconnecting", exc)
+            finally:
+                self._ws = None
+                self._connected.clear()
+            self._quit.wait(0.5)
+
+    def _handle(self, msg: dict[str, Any]) -> None:
+        kind = msg.get("type")
+        if kind == "joints":
+            with self._lock:
+                progress = self._snap.progress if msg.get("moving") else None
+                self._snap = TelemetrySnapshot(
+                    positions=dict(msg["positions"]), state=str(msg.get("state")),
+                    moving=bool(msg.get("moving")), estop_latched=bool(msg.get("estop_latched")),
+                    fault=msg.get("fault"), progress=progress, received=time.monotonic())
+            self._connected.set()
+        elif kind == "progress":
+            with self._lock:
+                self._snap = TelemetrySnapshot(**{**self._snap.__dict__, "progress": msg})
+        elif kind == "event" and self._on_event is not None:
+            try:
+                self._on_event(msg)
+            except Exception:  # a broken listener must not end the feed
+                log.exception("telemetry event listener failed")

@@ -1,0 +1,57 @@
+"""Helpers of the browser tests: Playwright driving Debian's chromium against the console."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from playwright.sync_api import Browser, Page, Playwright
+
+CHROMIUM = "/usr/bin/chromium"
+TIMEOUT_MS = 30_000  # software WebGL on a shared 2-core machine is slow: be generous
+
+
+def launch(pw: Playwright) -> Browser:
+    """Headless Debian chromium (Playwright's own browser download does not work here)."""
+    return pw.chromium.launch(
+        executable_path=CHROMIUM, headless=True,
+        args=["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-background-networking",
+              "--disable-component-update", "--no-first-run"])
+
+
+def open_console(browser: Browser, url: str) -> Page:
+    """A new page showing the console, with the software-WebGL alert dismissed."""
+    page = browser.new_page(viewport={"width": 1280, "height": 860})
+    page.set_default_timeout(TIMEOUT_MS)
+    page.goto(url)
+    page.get_by_role("button", name="Take control").wait_for()
+    page.locator("canvas[data-engine]").wait_for()
+    alert = page.locator("#webgl-software-rendering button")
+    if alert.count():
+        alert.first.click()
+    return page
+
+
+def click(page: Page, name: str) -> None:
+    """Click the button labelled ``name`` (exact)."""
+    page.get_by_role("button", name=name, exact=True).click()
+
+
+def fill_number(page: Page, label: str, value: float) -> None:
+    """Type a number into the input labelled ``label`` and commit it."""
+    box = page.get_by_label(label, exact=True)
+    box.fill(f"{value:.1f}")
+    box.press("Enter")
+
+
+def wait_for(predicate: Callable[[], Any], timeout_s: float = 30.0, what: str = "") -> Any:
+    """Poll ``predicate`` until it returns something truthy; that value."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what or predicate}")
+        time.sleep(0.05)

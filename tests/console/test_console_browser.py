@@ -1,0 +1,192 @@
+"""The console in a real browser: Playwright driving Debian's chromium, against the real motion
+service (uvicorn on a free port) with the simulated robot. Outcomes are checked through the
+service's own API, never through the console's internals alone."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+from browser import click, fill_number, launch, open_console, wait_for
+from live_server import Server
+from playwright.sync_api import Browser, Page, expect, sync_playwright
+
+from app.console.console import ConsoleOptions, OperatorConsole
+from app.console.launch import start_console
+from robot_description.parameters import load_parameters
+from robot_description.position_ik import tool_position
+from robot_description.presets import PAPER_TARGET_DEG, preset_state
+
+TOKEN = "console-browser-token"
+PARAMS = load_parameters()
+
+
+class Rig:
+    """Service + console + browser for one test module."""
+
+    def __init__(self, tmp: Path) -> None:
+        # A short lease: the console must keep renewing it, or the motion stops.
+        self.service = Server(tmp, TOKEN, lease_timeout_s=0.6)
+        self.console: OperatorConsole = start_console(
+            self.service.url, TOKEN, ConsoleOptions(port=0, display_hz=15.0))
+        self.pw = sync_playwright().start()
+        self.browser: Browser = launch(self.pw)
+        self.http = httpx.Client(base_url=self.service.url, timeout=30)
+
+    def state(self) -> dict:
+        return self.http.get("/api/state").json()
+
+    def close(self) -> None:
+        self.http.close()
+        self.browser.close()
+        self.pw.stop()
+        self.console.close()
+        self.service.stop()
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    r = Rig(tmp_path_factory.mktemp("console"))
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def operator(rig: Rig) -> Iterator[Page]:
+    """A browser page that holds control."""
+    page = open_console(rig.browser, rig.console.url)
+    wait_for(lambda: len(rig.console.server.get_clients()) >= 1, what="viser client")
+    click(page, "Take control")
+    expect(page.get_by_text(re.compile(r"^You hold control \(browser"))).to_be_visible()
+    yield page
+    if not page.is_closed():
+        page.close()
+    wait_for(lambda: rig.console.control.holder is None, what="control released on close")
+
+
+def _target_mm(j2_deg: float, j3_deg: float) -> tuple[float, float]:
+    state = preset_state(PARAMS, "paper_v_a")
+    state["middle_j2_shoulder"], state["middle_j3_elbow"] = map(math.radians, (j2_deg, j3_deg))
+    p = tool_position(PARAMS, "middle", state)
+    return float(p[0] * 1e3), float(p[1] * 1e3)
+
+
+def _plan_and_approve(page: Page, rig: Rig, target_mm: tuple[float, float]) -> dict:
+    fill_number(page, "Target x [mm]", target_mm[0])
+    fill_number(page, "Target y [mm]", target_mm[1])
+    wait_for(lambda: rig.console.target is not None
+             and abs(rig.console.target[0] * 1e3 - target_mm[0]) < 0.2
+             and abs(rig.console.target[1] * 1e3 - target_mm[1]) < 0.2, what="target set")
+    old = rig.state()["latest_plans"].get("middle")
+    click(page, "Plan")
+    plan_id = wait_for(lambda: (p := rig.state()["latest_plans"].get("middle")) != old and p,
+                       60, "a new plan")
+    expect(page.get_by_text(f"Plan {plan_id[:8]}")).to_be_visible()
+    expect(page.get_by_role("button", name="Approve...")).to_be_enabled()
+    click(page, "Approve...")
+    dialog = page.get_by_role("dialog")
+    expect(dialog.get_by_text("Duration")).to_be_visible()
+    dialog.get_by_role("button", name="Confirm approval").click()
+    try:
+        wait_for(lambda: rig.state()["approved_plan"] == plan_id, what="approval")
+    except AssertionError:
+        page.screenshot(path="/tmp/approve_fail.png")
+        raise
+    return rig.http.get(f"/api/plans/{plan_id}").json()["plan"]
+
+
+def _decode(png: bytes) -> np.ndarray:
+    """(H, W, 3) float image of a PNG screenshot."""
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(float)
+
+
+def _joints(rig: Rig) -> np.ndarray:
+    pos = rig.state()["positions"]
+    return np.degrees([pos["middle_j2_shoulder"], pos["middle_j3_elbow"]])
+
+
+def test_page_loads_and_the_scene_and_heatmap_render(rig: Rig) -> None:
+    page = open_console(rig.browser, rig.console.url)
+    page.wait_for_timeout(2500)  # meshes arrive after the canvas
+    canvas = page.locator("canvas[data-engine]").first
+    shot = _decode(canvas.screenshot())
+    assert shot.std() > 10.0, "the 3D canvas is blank"
+    # several distinct colours: the grey floor grid, the arms' colours, the background
+    assert len(np.unique((shot // 32).reshape(-1, 3), axis=0)) >= 6
+    heat = page.locator("img[src^='blob:']").first
+    expect(heat).to_be_visible()
+    img = _decode(heat.screenshot())
+    assert img.std() > 20.0, "the C-space heatmap is blank"
+    expect(page.get_by_role("button", name="EMERGENCY STOP")).to_be_enabled()
+    page.close()
+
+
+def test_plan_approve_execute_ends_at_the_goal(rig: Rig, operator: Page) -> None:
+    assert rig.state()["state"] in ("IDLE", "DONE")
+    plan = _plan_and_approve(operator, rig, _target_mm(*PAPER_TARGET_DEG))
+    click(operator, "Execute")
+    wait_for(lambda: rig.state()["state"] in ("DONE", "STOPPED", "FAULT", "ESTOP"), 90, "the end")
+    assert rig.state()["state"] == "DONE", (rig.state()["reason"],
+                                            rig.http.get("/api/log").json()["records"][:4])
+    np.testing.assert_allclose(_joints(rig), plan["goal_deg"], atol=0.05)
+    np.testing.assert_allclose(plan["goal_deg"], PAPER_TARGET_DEG, atol=0.1)
+    expect(operator.get_by_text("Robot: DONE")).to_be_visible()
+
+
+def test_stop_during_motion_stops_it(rig: Rig, operator: Page) -> None:
+    start = _joints(rig)
+    plan = _plan_and_approve(operator, rig, _target_mm(0.0, 0.0))
+    click(operator, "Execute")
+    wait_for(lambda: rig.state()["state"] == "EXECUTING", 30, "EXECUTING")
+    wait_for(lambda: np.abs(_joints(rig) - start).max() > 2.0, 30, "motion")
+    click(operator, "STOP")
+    wait_for(lambda: rig.state()["state"] == "STOPPED", 10, "STOPPED")
+    wait_for(lambda: not rig.state()["moving"], 10, "at rest")
+    stopped = _joints(rig)
+    assert np.abs(stopped - np.array(plan["goal_deg"])).max() > 1.0, "it ran to the goal"
+    operator.wait_for_timeout(500)
+    np.testing.assert_allclose(_joints(rig), stopped, atol=1e-6)  # and stays stopped
+
+
+def test_a_second_browser_cannot_command_while_the_first_holds_control(
+        rig: Rig, operator: Page) -> None:
+    before = rig.state()
+    observer = open_console(rig.browser, rig.console.url)
+    expect(observer.get_by_text(re.compile(r"^You are observing \(browser"))).to_be_visible()
+    click(observer, "Take control")
+    expect(observer.get_by_text("Control refused")).to_be_visible()
+    click(observer, "Plan")
+    expect(observer.get_by_text("Not in control").first).to_be_visible()
+    target = None if rig.console.target is None else rig.console.target.copy()
+    fill_number(observer, "Target x [mm]", 123.0)
+    observer.wait_for_timeout(1000)
+    after = rig.state()
+    assert after["latest_plans"] == before["latest_plans"]
+    assert after["state"] == before["state"]
+    assert rig.console.control.holder != max(rig.console.server.get_clients())
+    assert target is not None and rig.console.target is not None
+    np.testing.assert_array_equal(rig.console.target, target)  # the observer moved nothing
+    expect(observer.get_by_label("Target x [mm]", exact=True)).not_to_have_value("123.0")
+    observer.close()
+
+
+def test_closing_the_controlling_tab_stops_the_motion(rig: Rig, operator: Page) -> None:
+    if rig.state()["state"] == "STOPPED":  # from the stop test: go on from where it stopped
+        pass
+    start = _joints(rig)
+    _plan_and_approve(operator, rig, _target_mm(*PAPER_TARGET_DEG))
+    click(operator, "Execute")
+    wait_for(lambda: rig.state()["state"] == "EXECUTING", 30, "EXECUTING")
+    wait_for(lambda: np.abs(_joints(rig) - start).max() > 2.0, 30, "motion")
+    operator.close()
+    st = wait_for(lambda: (s := rig.state())["state"] == "STOPPED" and s, 10, "STOPPED")
+    assert st["state"] == "STOPPED"
+    log = rig.http.get("/api/log", params={"limit": 20}).json()
+    stops = [e for e in log["records"] if e["kind"] == "stop"]
+    assert stops, "no stop in the audit log"
