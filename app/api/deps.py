@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security.utils import get_authorization_scheme_param
 
 from app.audit import AuditLog
 from app.core.config import Settings, get_settings
@@ -52,13 +53,39 @@ def require_token(
 
     The name is the ``X-Client`` header when given (e.g. "console-1"), else the peer address.
     """
-    if credentials is None or credentials.scheme.lower() != "bearer":
-        raise AuthMissing("this command needs 'Authorization: Bearer <token>'")
-    token: str = request.app.state.token
-    if not secrets.compare_digest(credentials.credentials.encode(), token.encode()):
-        raise AuthInvalid("the bearer token is not valid")
+    refusal = _token_refusal(request, credentials.scheme if credentials else None,
+                             credentials.credentials if credentials else None)
+    if refusal is not None:
+        raise refusal
     host = request.client.host if request.client else None
     return client_name(request.headers.get("x-client"), host)
+
+
+def _token_refusal(request: Request, scheme: str | None, token: str | None) -> ServiceError | None:
+    """AuthMissing / AuthInvalid for a request without the service's bearer token, else None."""
+    if not token or (scheme or "").lower() != "bearer":
+        return AuthMissing("this command needs 'Authorization: Bearer <token>'")
+    expected: str = request.app.state.token
+    if not secrets.compare_digest(token.encode(), expected.encode()):
+        return AuthInvalid("the bearer token is not valid")
+    return None
+
+
+COMMAND_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+"""Methods of the command endpoints: every one needs the token (reads are open)."""
+
+
+def command_auth_refusal(request: Request) -> ServiceError | None:
+    """For a command request whose body or parameters could not even be parsed (FastAPI
+    answers those before the route's dependencies run): the auth refusal, if any.
+
+    Without this, an unauthenticated client would get 400/422 instead of 401/403 and could
+    append "refused" records to the audit log.
+    """
+    if request.method not in COMMAND_METHODS:
+        return None
+    scheme, token = get_authorization_scheme_param(request.headers.get("authorization"))
+    return _token_refusal(request, scheme, token)
 
 
 ServiceDep = Annotated[MotionService, Depends(get_service)]

@@ -15,6 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from app.api.deps import COMMAND_METHODS, command_auth_refusal
 from app.audit import AuditError, InvalidAuditInput
 from app.bridge.base import BridgeError
 from app.motion.trajectory import TrajectoryError
@@ -48,11 +49,18 @@ def register_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = jsonable_encoder(exc.errors(), custom_encoder={Exception: str})
+        refusal = command_auth_refusal(request)  # malformed JSON is caught before auth runs
+        if refusal is not None:
+            return await service_error(request, refusal)
+        # Only the location and message are used: the offending ``input`` may be raw bytes that
+        # are not UTF-8 (a text/plain body), which jsonable_encoder cannot encode (it raised,
+        # and the client got a 500 instead of a 422).
+        errors = jsonable_encoder([{"loc": e.get("loc", ()), "msg": e.get("msg", "invalid")}
+                                   for e in exc.errors()], custom_encoder={Exception: str})
         detail = _describe(errors)
         audit = getattr(request.app.state, "audit", None)
-        if request.method == "POST" and audit is not None:
-            try:  # refused commands are logged too (auth already passed for these)
+        if request.method in COMMAND_METHODS and audit is not None:
+            try:  # refused commands are logged too (auth has passed, checked just above)
                 host = request.client.host if request.client else None
                 client = client_name(request.headers.get("x-client"), host)
                 audit.append("refused", client=client, detail={
@@ -64,6 +72,10 @@ def register_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400:  # an unparsable body (bad UTF-8, too deep, huge integer)
+            refusal = command_auth_refusal(request)
+            if refusal is not None:
+                return await service_error(request, refusal)
         code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
         return _body(code, str(exc.detail), exc.status_code, getattr(exc, "headers", None))
 

@@ -883,6 +883,15 @@ class MotionService:
             self.audit.append("reset", client=client, detail={"what": "estop"})
             self.bridge.reset_estop()
             self._transition(Event.RESET_ESTOP, f"e-stop reset by {client}")
+            # A fault latched before or during the e-stop outlives it (the e-stop latch only
+            # masked it): the service must not report IDLE and accept plans while the bridge
+            # still holds the fault.
+            faults = self.bridge.faults()
+            if faults:
+                self._transition(Event.FAULT, faults[-1].reason)
+                return CommandResult(state=self._sm.state.value,
+                                     detail="e-stop released; a fault is still latched: "
+                                     "reset the fault")
             return CommandResult(state=self._sm.state.value, detail="e-stop released; re-plan")
 
     def reset_fault(self, client: str = "anonymous") -> CommandResult:

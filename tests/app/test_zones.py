@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import itertools
+import math
+import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 import trimesh
-from test_service_http import AUTH, SMALL, TARGET, TOKEN, Server, _approve, _plan, _state
+from test_service_http import AUTH, SMALL, TOKEN, Server, _approve, _plan, _state
 
-from robot_description.collision import samples_for_segment
 from robot_description.kinematics import forward_kinematics
 from robot_description.meshes import robot_link_meshes
 
@@ -110,90 +112,161 @@ def test_zone_changes_need_the_token(c: httpx.Client) -> None:
     assert len(_zone_log(c)) == n_log
 
 
-def _inside_cylinder(points: np.ndarray, zone: dict) -> np.ndarray:
-    cx, cy, cz = zone["center_m"]
-    h = zone["height_m"] / 2
-    radial = np.hypot(points[:, 0] - cx, points[:, 1] - cy)
-    return (radial <= zone["radius_m"]) & (np.abs(points[:, 2] - cz) <= h)
+# -- a keep-out zone across the route: the detour, checked independently in 3D --------------
+DETOUR_GOAL = {"kind": "joints", "j2_deg": -40.0, "j3_deg": 40.0}
+"""A goal the middle arm reaches from the start on a straight joint-space segment (no zone)."""
+ZONE_RADIUS = 0.02  # [m] a retractor; small enough that bending the elbow passes it
+ZONE_HEIGHT = 0.10  # [m] centred on the tool's height: it spans the arm's links
+MAX_STEP_DEG = 0.1  # densify the trajectory to at most this joint step between checks
+N2, N3 = "middle_j2_shoulder", "middle_j3_elbow"
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    t = float(np.clip(np.dot(p - a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + t * (b - a))))
+class _ArmVsCylinder:
+    """The middle arm's links that J2 and J3 carry against a vertical cylinder, in 3D.
 
-
-class _MiddleArm:
-    """Dense surface samples of the middle arm's links that J2 and J3 carry."""
+    Independent of the planner and of the service's zone code: robot_description's forward
+    kinematics and link meshes, a CollisionManager of its own, and the cylinder as a polygon
+    prism that circumscribes it (so "no contact" with the prism means none with the cylinder).
+    """
 
     def __init__(self, srv: Server, c: httpx.Client) -> None:
         service = srv.app.state.service
         self.params = service.params
-        self.state = {**_state(c)["positions"], **service.passive_state}
-        meshes = {k: m for k, m in robot_link_meshes(self.params).items()
-                  if k.startswith("middle_") and k not in ("middle_base", "middle_carriage")}
-        self.local = {k: np.vstack([m.vertices, trimesh.sample.sample_surface(m, 1500, seed=1)[0]])
-                      for k, m in meshes.items()}
+        self.base = {**_state(c)["positions"], **service.passive_state}
+        self.meshes = {k: m for k, m in robot_link_meshes(self.params).items()
+                       if k.startswith("middle_") and k not in ("middle_base", "middle_carriage")}
+        self.manager = trimesh.collision.CollisionManager()
+        for name, mesh in self.meshes.items():
+            self.manager.add_object(name, mesh)
+        self.zone: dict | None = None
+        self.prism: trimesh.Trimesh | None = None
 
-    def frames(self, q_rad: tuple[float, float]) -> dict[str, np.ndarray]:
-        q = {"middle_j2_shoulder": float(q_rad[0]), "middle_j3_elbow": float(q_rad[1])}
-        return forward_kinematics(self.params, {**self.state, **q})
+    def set_cylinder(self, zone: dict) -> None:
+        sides = 64
+        T = np.eye(4)
+        T[:3, 3] = zone["center_m"]
+        self.zone = zone
+        self.prism = trimesh.creation.cylinder(
+            radius=zone["radius_m"] / math.cos(math.pi / sides), height=zone["height_m"],
+            sections=sides, transform=T)
 
-    def hits(self, q_rad: tuple[float, float], zone: dict) -> list[str]:
-        frames = self.frames(q_rad)
-        return [link for link, pts in self.local.items()
-                if _inside_cylinder(pts @ frames[link][:3, :3].T + frames[link][:3, 3],
-                                    zone).any()]
+    def frames(self, joints: dict[str, float]) -> dict[str, np.ndarray]:
+        return forward_kinematics(self.params, {**self.base, **joints})
 
-    def samples(self, path_deg: list[list[float]], step_rad: float = 0.01) -> list[tuple]:
-        n2, n3 = "middle_j2_shoulder", "middle_j3_elbow"
-        out = []
-        for a, b in itertools.pairwise(np.radians(path_deg)):
-            for s in samples_for_segment({n2: a[0], n3: a[1]}, {n2: b[0], n3: b[1]}, step_rad):
-                out.append((s[n2], s[n3]))
-        return out
+    def tool(self, joints: dict[str, float]) -> np.ndarray:
+        return self.frames(joints)["middle_tool"][:3, 3]
+
+    def distance(self, joints: dict[str, float]) -> float:
+        """Smallest distance [m] from the moving links to the cylinder; <= 0 when touching."""
+        assert self.prism is not None
+        frames = self.frames(joints)
+        for name in self.meshes:
+            self.manager.set_transform(name, frames[name])
+        if self.manager.in_collision_single(self.prism):
+            return 0.0
+        return float(self.manager.min_distance_single(self.prism))
 
 
-def test_zone_across_the_route_is_avoided_in_3d(srv: Server, c: httpx.Client) -> None:
-    before = _plan(c, TARGET)
-    arm = _MiddleArm(srv, c)
-    # A thin vertical cylinder on the middle arm's route planned without zones, at the point
-    # of the arm's centre lines farthest (in the plane) from the arm at the start and the goal.
-    route = arm.samples(before["path_deg"])
+def _rows(traj: dict) -> list[dict[str, float]]:
+    """The trajectory's samples as joint dicts [rad, m], densified linearly (the trajectory is
+    straight in joint space between samples) to steps of at most MAX_STEP_DEG."""
+    names, units = traj["joint_names"], traj["units"]
+    rows = np.array(traj["positions"], dtype=float)
+    rad = np.where(np.array(units) == "deg", math.pi / 180, 1.0)
+    out: list[dict[str, float]] = []
+    for a, b in itertools.pairwise(rows):
+        n = max(1, math.ceil(float(np.max(np.abs(b - a)[np.array(units) == "deg"])) /
+                             MAX_STEP_DEG))
+        for t in np.arange(n) / n:
+            out.append(dict(zip(names, (a + t * (b - a)) * rad, strict=True)))
+    out.append(dict(zip(names, rows[-1] * rad, strict=True)))
+    return out
 
-    def skeleton(q: tuple) -> list[np.ndarray]:
-        f = arm.frames(q)
-        return [f[k][:2, 3] for k in ("middle_upper_arm", "middle_forearm", "middle_end_effector")]
 
-    ends = [skeleton(route[0]), skeleton(route[-1])]
+def _trajectory(c: httpx.Client, plan: dict) -> dict:
+    r = c.get(f"/api/plans/{plan['id']}/trajectory", params={"max_samples": 5000})
+    assert r.status_code == 200, r.text
+    traj = r.json()
+    # Every sample came back (none decimated away): dense in time, first and last at rest.
+    assert len(traj["times_s"]) == plan["trajectory"]["n_samples"]
+    assert traj["times_s"][0] == 0.0
+    assert traj["times_s"][-1] == pytest.approx(plan["trajectory"]["duration_s"])
+    return traj
 
-    def clearance(pt: np.ndarray) -> float:
-        return min(_segment_distance(pt, x[j], x[j + 1]) for x in ends for j in (0, 1))
 
-    i, pt = max(((i, x[j] + t * (x[j + 1] - x[j])) for i in range(0, len(route), 5)
-                 for x in [skeleton(route[i])] for j in (0, 1) for t in np.linspace(0, 1, 11)),
-                key=lambda ip: clearance(ip[1]))
-    z = float(arm.frames(route[i])["middle_forearm"][2, 3])
-    zone = {"shape": "cylinder", "label": "retractor",
-            "center_m": [float(pt[0]), float(pt[1]), z], "radius_m": 0.01, "height_m": 0.1}
-    assert not arm.hits(route[0], zone) and not arm.hits(route[-1], zone)
-    assert arm.hits(route[i], zone)  # the zone really is in the way of the old route
-    _add(c, zone)
-    r = c.post("/api/plans", json={"arm": "middle", "goal": TARGET, "velocity_scale": 1.0},
+def _midpoint_of_tool_path(arm: _ArmVsCylinder, rows: list[dict[str, float]]) -> np.ndarray:
+    """The point halfway (by arc length) along the tool's path in 3D."""
+    pts = np.array([arm.tool(q) for q in rows[::5]] + [arm.tool(rows[-1])])
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    return pts[int(np.searchsorted(cum, cum[-1] / 2))]
+
+
+def test_zone_on_the_direct_route_forces_a_detour_that_never_enters_it(tmp_path: Path) -> None:
+    srv = Server(tmp_path)  # its own server: this test moves the arm
+    try:
+        _detour(srv)
+    finally:
+        srv.stop()
+
+
+def _detour(srv: Server) -> None:
+    c = srv.client
+    arm = _ArmVsCylinder(srv, c)
+    # 1. The zone-free plan: a single straight segment (the direct route).
+    direct = _plan(c, DETOUR_GOAL)
+    assert len(direct["path_deg"]) == 2, direct["path_deg"]
+    direct_rows = _rows(_trajectory(c, direct))
+    # 2. A thin cylinder standing on the midpoint of the tool's zone-free path.
+    mid = _midpoint_of_tool_path(arm, direct_rows)
+    zone = {"shape": "cylinder", "label": "retractor", "center_m": [float(v) for v in mid],
+            "radius_m": ZONE_RADIUS, "height_m": ZONE_HEIGHT}
+    arm.set_cylinder(zone)
+    d_direct = [arm.distance(q) for q in direct_rows[::4]]
+    assert min(d_direct) == 0.0, "the zone must block the direct route"
+    # Start and goal well clear of the zone, so that a detour can exist.
+    assert arm.distance(direct_rows[0]) > 0.01 and arm.distance(direct_rows[-1]) > 0.01
+    zone_id = _add(c, zone)["id"]
+    # 3. With the zone: the plan succeeds (a detour exists), differs, and passes its 3D check.
+    r = c.post("/api/plans", json={"arm": "middle", "goal": DETOUR_GOAL, "velocity_scale": 1.0},
                headers=AUTH)
-    if r.status_code == 409:  # "no path" is an acceptable answer; entering the zone is not
-        assert r.json()["error"] == "no_path", r.text
-        return
     assert r.status_code == 201, r.text
     plan = r.json()
     assert plan["verification"]["passed"]
-    assert plan["path_deg"] != before["path_deg"] and plan["hash"] != before["hash"]
-    samples = arm.samples(plan["path_deg"])
-    assert len(samples) > 50
-    for q in samples:
-        assert not arm.hits(q, zone), q
-    # And the trajectory that would be executed (ruckig samples) stays out too.
-    got = c.get(f"/api/plans/{plan['id']}").json()["plan"]
-    assert got["path_deg"] == plan["path_deg"]
+    assert plan["hash"] != direct["hash"]
+    assert len(plan["path_deg"]) > 2 and plan["path_deg"] != direct["path_deg"]
+    assert plan["path_deg"][0] == pytest.approx([0.0, 0.0], abs=1e-9)
+    assert plan["path_deg"][-1] == pytest.approx([-40.0, 40.0], abs=1e-9)
+    # 4. Every sample of the time-parameterised trajectory, densified, stays out of the zone.
+    rows = _rows(_trajectory(c, plan))
+    assert len(rows) > 500
+    dists = [arm.distance(q) for q in rows]
+    worst = int(np.argmin(dists))
+    assert dists[worst] > 0.0, f"sample {worst} enters the zone: {rows[worst]}"
+    tool_gap = [float(np.hypot(*(arm.tool(q)[:2] - mid[:2]))) for q in rows[::10]]
+    assert min(tool_gap) > ZONE_RADIUS  # and the tool point itself is never inside
+    # The held joints really are held (the 3D check assumed it).
+    for name in ("middle_j1_lift", "middle_j4_wrist_yaw", "middle_j5_wrist_pitch",
+                 "middle_j6_wrist_roll"):
+        assert {q[name] for q in rows} == {arm.base[name]}, name
+    # 5. Execute it; the robot follows it, stays out of the zone, and ends at the goal.
+    assert _approve(c, plan).status_code == 200
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 202, r.text
+    bridge = srv.app.state.bridge
+    seen: list[dict[str, float]] = []
+    deadline = time.monotonic() + plan["trajectory"]["duration_s"] + 30
+    while (st := _state(c))["state"] == "EXECUTING" and time.monotonic() < deadline:
+        seen.append(dict(bridge.read_state().positions))
+        time.sleep(0.01)
+    assert st["state"] == "DONE", st
+    assert len(seen) > 10
+    assert all(arm.distance({N2: q[N2], N3: q[N3]}) > 0.0 for q in seen)
+    q = st["positions"]
+    assert math.degrees(q[N2]) == pytest.approx(-40.0, abs=0.05)
+    assert math.degrees(q[N3]) == pytest.approx(40.0, abs=0.05)
+    log = [x for x in c.get("/api/log").json()["records"] if x["kind"] == "execute_end"]
+    assert log[0]["plan_id"] == plan["id"] and log[0]["detail"]["outcome"] == "done"
+    assert [z["id"] for z in _zones(c)] == [zone_id]
 
 
 def test_plan_made_before_a_zone_change_is_stale(c: httpx.Client) -> None:
