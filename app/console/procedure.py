@@ -50,8 +50,8 @@ SEPARATION_TIME_PROCEDURE: tuple[Step, ...] = (
          "Left, then right arm to the planned positions; the surgeon fixes each end effector "
          "to its free bone segment and the segments are brought to their preoperative "
          "positions.",
-         (Motion("left", 20.0, -70.0, "left arm to the left free bone segment"),
-          Motion("right", -20.0, 70.0, "right arm to the right free bone segment"))),
+         (Motion("left", 34.1, -52.5, "left arm to the left free bone segment"),
+          Motion("right", -34.1, 52.5, "right arm to the right free bone segment"))),
     Step("3. Implant in",
          "Loosen the left arm and move it a safe distance away; the right arm keeps its "
          "position; the middle arm brings the implant to its target pose.",
@@ -64,6 +64,6 @@ SEPARATION_TIME_PROCEDURE: tuple[Step, ...] = (
     Step("5. Left side",
          "Reconnect the left arm to its free bone segment; after spatial registration it "
          "brings the segment to its target, where it is nailed to the implant.",
-         (Motion("left", 20.0, -70.0, "left arm brings the left segment to the implant"),)),
+         (Motion("left", 34.1, -52.5, "left arm brings the left segment to the implant"),)),
 )
 """The demonstration procedure (goals checked reachable in sequence by tests/console)."""

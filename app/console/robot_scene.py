@@ -98,6 +98,11 @@ class RobotScene:
                 thickness=4.0, thickness_units="screen", color=PATH_COLOUR)
 
     # -- zones ---------------------------------------------------------------------------------
+    def zone_ids(self) -> set[str]:
+        """Ids of the zones drawn."""
+        with self._lock:
+            return set(self._zone_handles)
+
     def show_zones(self, zones: Sequence[dict], selected: str | None = None) -> None:
         """Draw the service's keep-out zones (GET /api/zones entries), replacing the old ones."""
         with self._lock:

@@ -19,6 +19,7 @@ from playwright.sync_api import Browser, Page, expect, sync_playwright
 
 from app.console.console import ConsoleOptions, OperatorConsole
 from app.console.launch import start_console
+from app.console.procedure import SEPARATION_TIME_PROCEDURE
 from robot_description.parameters import load_parameters
 from robot_description.position_ik import tool_position
 from robot_description.presets import PAPER_TARGET_DEG, preset_state
@@ -176,9 +177,74 @@ def test_a_second_browser_cannot_command_while_the_first_holds_control(
     observer.close()
 
 
+def test_keep_out_zone_added_and_removed_through_the_panel(rig: Rig, operator: Page) -> None:
+    operator.get_by_role("tab", name="Keep-out zones").click()
+    click(operator, "Add zone")
+    zones = wait_for(lambda: rig.http.get("/api/zones").json()["zones"], 30, "a zone")
+    assert len(zones) == 1 and zones[0]["zone"]["shape"] == "cylinder"
+    assert zones[0]["zone"]["radius_m"] == pytest.approx(0.06)
+    wait_for(lambda: rig.console.scene.zone_ids() == {zones[0]["id"]}, 10, "zone drawn")
+    click(operator, "Delete selected")
+    wait_for(lambda: rig.http.get("/api/zones").json()["zones"] == [], 30, "zone deleted")
+    wait_for(lambda: rig.console.scene.zone_ids() == set(), 10, "zone removed from the scene")
+    audit = rig.http.get("/api/log", params={"limit": 10}).json()["records"]
+    assert [r["kind"] for r in audit[:2]] == ["zone", "zone"]
+    operator.get_by_role("tab", name="Motion").click()
+
+
+def test_procedure_step_loads_its_arm_and_goal(rig: Rig, operator: Page) -> None:
+    operator.get_by_role("tab", name="Procedure").click()
+    expect(operator.get_by_text("1. Initialise").first).to_be_visible()
+    click(operator, "Load this motion as target")
+    wait_for(lambda: rig.console.arm == "left", 10, "left arm selected")
+    first = SEPARATION_TIME_PROCEDURE[0].motions[0]
+    state = {**rig.state()["positions"], **rig.state()["passive"]}
+    state["left_j2_shoulder"], state["left_j3_elbow"] = map(math.radians,
+                                                            (first.j2_deg, first.j3_deg))
+    want = tool_position(PARAMS, "left", state)
+    wait_for(lambda: rig.console.target is not None
+             and np.allclose(rig.console.target, want, atol=2e-4), 10, "the step's target")
+    a = wait_for(lambda: (x := rig.console.assessment) is not None and x.arm == "left" and x,
+                 10, "the left arm's assessment")
+    assert a.ok, a.reason
+    operator.get_by_role("tab", name="Motion").click()
+    # back to the middle arm for the next test
+    operator.get_by_role("combobox", name="Arm").click()
+    operator.get_by_role("option", name="middle").click()
+    wait_for(lambda: rig.console.arm == "middle", 10, "middle arm selected")
+
+
+def test_a_stale_plan_is_refused_and_the_operator_is_told(rig: Rig, operator: Page) -> None:
+    fill_number(operator, "Target x [mm]", 560.0)
+    old = rig.state()["latest_plans"].get("middle")
+    click(operator, "Plan")
+    plan = wait_for(lambda: (p := rig.state()["latest_plans"].get("middle")) != old and p,
+                    60, "a new plan")
+    expect(operator.get_by_text(f"Plan {plan[:8]}")).to_be_visible()
+    # Someone moves the right arm's wrist roll after the preview (by hand, another controller).
+    bridge = rig.service.app.state.bridge
+    q0 = bridge.read_state().positions["right_j6_wrist_roll"]
+    bridge.execute(np.array([0.0, 0.3]), np.array([[q0], [q0 + 0.05]]), ["right_j6_wrist_roll"])
+    assert bridge.wait(5.0) is not None
+    click(operator, "Approve...")
+    operator.get_by_role("dialog").get_by_role("button", name="Confirm approval").click()
+    expect(operator.get_by_text("Refused: stale_plan")).to_be_visible()
+    assert rig.state()["approved_plan"] is None
+
+
+def test_estop_latches_until_reset_from_the_console(rig: Rig, operator: Page) -> None:
+    click(operator, "EMERGENCY STOP")
+    wait_for(lambda: rig.state()["estop_latched"], 10, "e-stop latched")
+    expect(operator.get_by_text("E-STOP latched")).to_be_visible()
+    click(operator, "Plan")
+    expect(operator.get_by_text("Refused:").first).to_be_visible()
+    assert rig.state()["state"] == "ESTOP"
+    click(operator, "Reset e-stop / fault")
+    wait_for(lambda: not rig.state()["estop_latched"], 10, "e-stop released")
+    assert rig.state()["state"] == "IDLE"
+
+
 def test_closing_the_controlling_tab_stops_the_motion(rig: Rig, operator: Page) -> None:
-    if rig.state()["state"] == "STOPPED":  # from the stop test: go on from where it stopped
-        pass
     start = _joints(rig)
     _plan_and_approve(operator, rig, _target_mm(*PAPER_TARGET_DEG))
     click(operator, "Execute")
