@@ -859,6 +859,14 @@ class OperatorConsole:
             reached = t <= ex[-1, 0]
             e2[reached] = np.degrees(np.interp(t[reached], ex[:, 0], ex[:, 1]))
             e3[reached] = np.degrees(np.interp(t[reached], ex[:, 0], ex[:, 2]))
+        # uPlot cannot auto-range over the not-yet-executed (NaN) samples: fix the y range.
+        lo = float(min(j2.min(), j3.min(), np.nanmin(e2) if len(ex) >= 2 else np.inf))
+        hi = float(max(j2.max(), j3.max(), np.nanmax(e2) if len(ex) >= 2 else -np.inf))
+        if len(ex) >= 2:
+            lo, hi = min(lo, float(np.nanmin(e3))), max(hi, float(np.nanmax(e3)))
+        pad = max(5.0, 0.05 * (hi - lo))
+        self.plot.scales = {"x": {"time": False, "range": (0.0, float(t[-1]))},
+                            "y": {"range": (lo - pad, hi + pad)}}
         self.plot.data = (t, j2, j3, e2, e3)
 
     def _lease_loop(self) -> None:
