@@ -16,6 +16,7 @@ import pytest
 from browser import click, fill_number, launch, open_console, wait_for
 from live_server import Server
 from playwright.sync_api import Browser, Page, expect, sync_playwright
+from proxy import FreezableProxy
 
 from app.console.console import ConsoleOptions, OperatorConsole
 from app.console.launch import start_console
@@ -256,3 +257,27 @@ def test_closing_the_controlling_tab_stops_the_motion(rig: Rig, operator: Page) 
     log = rig.http.get("/api/log", params={"limit": 20}).json()
     stops = [e for e in log["records"] if e["kind"] == "stop"]
     assert stops, "no stop in the audit log"
+
+
+def test_a_silent_network_drop_of_the_controlling_browser_stops_the_motion(rig: Rig) -> None:
+    """The browser's connection goes silent (no close, no reset): the console's pings notice,
+    it stops renewing the lease and commands a stop."""
+    proxy = FreezableProxy(rig.console.port)
+    try:
+        page = open_console(rig.browser, f"http://127.0.0.1:{proxy.port}/")
+        click(page, "Take control")
+        expect(page.get_by_text(re.compile(r"^You hold control \(browser"))).to_be_visible()
+        start = _joints(rig)
+        target = (0.0, 0.0) if np.abs(start).max() > 20 else PAPER_TARGET_DEG
+        _plan_and_approve(page, rig, _target_mm(*target))
+        click(page, "Execute")
+        wait_for(lambda: rig.state()["state"] == "EXECUTING", 30, "EXECUTING")
+        wait_for(lambda: np.abs(_joints(rig) - start).max() > 2.0, 30, "motion")
+        proxy.freeze()
+        st = wait_for(lambda: (s := rig.state())["state"] == "STOPPED" and s, 10, "STOPPED")
+        assert st["state"] == "STOPPED"
+        records = rig.http.get("/api/log", params={"limit": 20}).json()["records"]
+        assert any(r["kind"] == "stop" for r in records)
+        page.close()
+    finally:
+        proxy.close()
