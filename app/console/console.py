@@ -218,6 +218,8 @@ class OperatorConsole:
             self.plan_md = gui.add_markdown("No plan yet.")
             self.scrub = gui.add_slider("Preview t [%]", min=0, max=100, step=1,
                                         initial_value=100, disabled=True)
+            self.play_btn = gui.add_button("Play preview", disabled=True,
+                                           icon=viser.Icon.PLAYER_TRACK_NEXT)
             self.approve_btn = gui.add_button("Approve...", disabled=True,
                                               icon=viser.Icon.CIRCLE_CHECK)
             self.execute_btn = gui.add_button("Execute", disabled=True, color="green",
@@ -275,6 +277,10 @@ class OperatorConsole:
         self.res_dd.on_update(lambda ev: self._request_heatmap())
         self.plan_btn.on_click(lambda ev: self._command(ev, self._do_plan))
         self.scrub.on_update(self._on_scrub)
+        self.play_btn.on_click(lambda ev: self._play_preview())
+        self.zone_gizmo = self.server.scene.add_transform_controls(
+            "/zone_gizmo", scale=0.12, disable_rotations=True, depth_test=False, visible=False)
+        self.zone_gizmo.on_update(self._on_zone_gizmo)
         self.approve_btn.on_click(lambda ev: self._command(ev, self._do_approve_dialog))
         self.execute_btn.on_click(lambda ev: self._command(ev, self._do_execute))
         self.zone_add.on_click(lambda ev: self._command(ev, self._do_zone_add))
@@ -561,6 +567,7 @@ class OperatorConsole:
         self.approve_btn.disabled = True
         self.execute_btn.disabled = True
         self.scrub.disabled = True
+        self.play_btn.disabled = True
 
     def _resolution(self) -> float:
         return math.radians(0.5 if self.res_dd.value == "0.5 deg" else 1.0)
@@ -613,6 +620,7 @@ class OperatorConsole:
             f"3D check passed: min clearance **{v['min_cross_arm_clearance_mm']:.1f} mm** "
             f"({v['closest_pair'][0]} / {v['closest_pair'][1]})")
         self.scrub.disabled = False
+        self.play_btn.disabled = False
         self.scrub.value = 100
         self.approve_btn.disabled = False
         self.execute_btn.disabled = True
@@ -629,6 +637,24 @@ class OperatorConsole:
         ghost = self.joint_state()
         ghost[f"{arm}_j2_shoulder"], ghost[f"{arm}_j3_elbow"] = pv.q[k]
         self.scene.show_ghost(arm, ghost, ok=True)
+
+    def _play_preview(self) -> None:
+        """Animate the ghost along the previewed plan (display only: any browser may)."""
+        with self._state_lock:
+            pv = self.preview
+        if pv is None:
+            return
+        span = min(4.0, max(1.5, float(pv.times[-1])))  # seconds the animation takes
+        t0 = time.monotonic()
+        while not self._quit.is_set():
+            with self._state_lock:
+                if self.preview is not pv:
+                    return  # re-planned or invalidated meanwhile
+            frac = min(1.0, (time.monotonic() - t0) / span)
+            self.scrub.value = round(100 * frac)
+            if frac >= 1.0:
+                return
+            time.sleep(0.05)
 
     def _do_approve_dialog(self, cid: int) -> None:
         with self._state_lock:
@@ -725,7 +751,40 @@ class OperatorConsole:
             for z in self._zones) or "No keep-out zones."
 
     def _on_zone_select(self) -> None:
-        self.scene.show_zones(self._zones, str(self.zone_dd.value))
+        sel = str(self.zone_dd.value)
+        self.scene.show_zones(self._zones, sel)
+        zone = next((z for z in self._zones if z["id"] == sel), None)
+        if zone is None:
+            self.zone_gizmo.visible = False
+            return
+        spec = zone["zone"]
+        self.zone_kind.value = spec["shape"]
+        self.zone_center.value = tuple(round(v * 1e3, 1) for v in spec["center_m"])
+        if spec["shape"] == "box":
+            self.zone_size.value = tuple(round(v * 1e3, 1) for v in spec["size_m"])
+        else:
+            r = round(spec["radius_m"] * 1e3, 1)
+            self.zone_size.value = (r, r, round(spec.get("height_m", 2 * spec["radius_m"]) * 1e3,
+                                                1))
+        self.zone_gizmo.position = tuple(spec["center_m"])
+        self.zone_gizmo.visible = True
+
+    def _on_zone_gizmo(self, ev: Any) -> None:
+        if ev.client_id is None:
+            return
+        sel = str(self.zone_dd.value)
+        zone = next((z for z in self._zones if z["id"] == sel), None)
+        if self.control.holder != ev.client_id or zone is None:
+            if getattr(ev, "phase", "") == "start":
+                self._notify(ev.client, "Not in control", "only the controlling browser can "
+                             "move a keep-out zone", "yellow")
+            if zone is not None:
+                self.zone_gizmo.position = tuple(zone["zone"]["center_m"])
+            return
+        if getattr(ev, "phase", "end") != "end":
+            return  # the zone moves on release: one audit record and one re-plan per move
+        self.zone_center.value = tuple(round(v * 1e3, 1) for v in self.zone_gizmo.position)
+        self._command(ev, self._do_zone_apply)
 
     def _do_zone_add(self, cid: int) -> None:
         z = self.service.add_zone(self._zone_spec(), self._client_label(cid))
