@@ -472,11 +472,10 @@ class OperatorConsole:
         if target is None or not state:
             return
         try:
-            layers = self.heatmap.get(self.params, state, arm, self._zone_models(),
-                                      self._resolution())
-            last = self.heatmap.last
-            assert last is not None and last[0] is layers
-            a = assess_target(self.params, state, arm, target, last[1], last[2])
+            _, planar, obstacles = self.heatmap.get_scene(self.params, state, arm,
+                                                          self._zone_models(),
+                                                          self._resolution())
+            a = assess_target(self.params, state, arm, target, planar, obstacles)
         except Exception as exc:
             self.target_md.content = f"<span style='color:#c00'>Target invalid: {exc}</span>"
             self.scene.show_ghost(None, None)
