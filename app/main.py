@@ -33,11 +33,23 @@ def _unique_id(route: APIRoute) -> str:
 
 
 def _make_bridge(settings: Settings, joint_state: dict[str, float]) -> RobotBridge:
-    if settings.bridge != "sim":  # Settings validates the kind; a hardware bridge comes later
-        raise ValueError(f"unknown bridge kind {settings.bridge!r}; valid: 'sim'")
     params = load_parameters()
     active = {j.name for a in ARM_NAMES for j in params.arm(a).joints if not j.passive}
     initial = {k: v for k, v in joint_state.items() if k in active}
+    if settings.bridge == "canopen":
+        # Imported here: python-can and canopen are only needed for the hardware bridge.
+        from app.bridge.canopen import CanopenBridge, SimulatedDriveBus, load_config
+
+        config = load_config(settings.bridge_config, params)
+        drives = None
+        if settings.can_interface == "virtual":
+            # No hardware can be on an in-process virtual bus: start simulated drives there
+            # (at the preset's joint positions), owned and stopped by the bridge.
+            drives = SimulatedDriveBus(config, settings.can_channel, "virtual", initial)
+        return CanopenBridge(config, settings.can_interface, settings.can_channel,
+                             simulated_drives=drives)
+    if settings.bridge != "sim":  # Settings validates the kind
+        raise ValueError(f"unknown bridge kind {settings.bridge!r}; valid: 'sim', 'canopen'")
     return SimulatedBridge(params, SimOptions(initial_positions=initial))
 
 

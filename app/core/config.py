@@ -20,7 +20,13 @@ class Settings(BaseSettings):
     Attributes:
         host: Interface to bind (default loopback only).
         port: TCP port, 1-65535.
-        bridge: Robot bridge kind; only ``"sim"`` (the simulated robot) exists so far.
+        bridge: Robot bridge kind: ``"sim"`` (the simulated robot, default) or ``"canopen"``
+            (CiA 402 drives over CANopen, app.bridge.canopen).
+        can_interface: python-can interface of the CANopen bridge, e.g. ``"socketcan"``;
+            ``"virtual"`` runs simulated drives in-process on python-can's virtual bus (demo).
+        can_channel: CAN channel of the CANopen bridge, e.g. ``"can0"``.
+        bridge_config: Drive configuration (TOML) of the CANopen bridge; None: the shipped
+            app/bridge/canopen/drives.toml.
         data_dir: Directory of the audit log (``audit.sqlite3``).
         token: Bearer token of the command endpoints (``MANDIBLE_TOKEN``).
         token_file: File holding the token (first line), used when ``token`` is not set.
@@ -36,7 +42,10 @@ class Settings(BaseSettings):
 
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
-    bridge: Literal["sim"] = "sim"
+    bridge: Literal["sim", "canopen"] = "sim"
+    can_interface: str = "socketcan"
+    can_channel: str = "can0"
+    bridge_config: Path | None = None
     data_dir: Path = Path("data")
     token: SecretStr | None = None
     token_file: Path | None = None

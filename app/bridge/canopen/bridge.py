@@ -1,0 +1,1110 @@
+"""CanopenBridge: the RobotBridge on CiA 402 servo drives over CANopen (python-can + canopen).
+
+Start-up (:meth:`CanopenBridge.connect`): NMT Pre-Operational, identity and device type of
+every drive over SDO, heartbeat time, CSP mode, quick-stop deceleration and the PDO layout
+(see :mod:`app.bridge.canopen.commissioning`), one heartbeat from every drive, NMT Operational,
+then the CiA 402 enable sequence (shutdown, switch on, enable operation; a fault reset first
+where allowed) through the cyclic controlword. connect() returns only when all drives are in
+Operation Enabled, and raises CanopenStartupError naming the drives that are not.
+
+Control loop (one thread, ``rate_hz`` of the configuration, 100 Hz by default): each period it
+takes the latest TPDOs (statusword, actual position, error code), supervises (heartbeat age,
+TPDO age, EMCY, drive fault state, a drive leaving Operation Enabled, following error against
+the command that SYNC latched), advances the running trajectory, then sends one RPDO per drive
+(controlword, target position) and one SYNC. The drives latch the RPDO at the SYNC and answer
+with their TPDO, which the loop reads in the next period.
+
+Stop: CiA 402 quick stop on every drive of the arm(s) of the running trajectory; each ramps
+down on its quick-stop deceleration (the joint's acceleration limit), holds in Quick Stop
+Active, and is re-enabled (transition 16) at rest; then the execution ends STOPPED. The joints
+decelerate independently, so the tool leaves the planned path by up to the stopping distance.
+E-stop: quick stop on all drives, then disable voltage once each is at rest; latched.
+Faults: the faulted drive is left in its fault state, every other drive gets a quick stop,
+the execution ends in FAULT; the Fault names the node, the joint and the error code.
+
+Threads: the control loop; the CAN notifier (TPDO, heartbeat and EMCY callbacks only copy
+into a receive buffer); and an event thread that delivers BridgeEvents to the listeners in
+order, so that a slow or blocking listener never delays a control cycle.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import canopen
+import numpy as np
+from canopen.emcy import EmcyError
+
+from app.bridge.base import (
+    BridgeEvent,
+    EStopLatched,
+    EventKind,
+    ExecutionProgress,
+    ExecutionResult,
+    Fault,
+    FaultLatched,
+    JointStates,
+    MotionBusy,
+    NotConnected,
+    Outcome,
+    RobotBridge,
+    TrajectoryRejected,
+)
+from app.bridge.canopen import cia402, commissioning
+from app.bridge.canopen.cia402 import Controlword, Goal, State
+from app.bridge.canopen.commissioning import DriveIdentity
+from app.bridge.canopen.config import CanopenConfig
+from app.bridge.canopen.errors import CanopenStartupError
+from app.bridge.canopen.simulated_drives import SimulatedDriveBus
+from app.bridge.sim import LoopStats
+from robot_description.parameters import ARM_NAMES
+
+log = logging.getLogger(__name__)
+
+_LIMIT_TOL = 1e-9  # [m or rad] slack on position limits (float round-off)
+_HISTORY = 32  # commands remembered per SYNC, to match a late TPDO with what it answered
+_NMT_OPERATIONAL = 5
+
+_Item = list[BridgeEvent] | threading.Event | None  # dispatcher queue: events, marker, end
+
+
+@dataclass(frozen=True)
+class CanopenOptions:
+    """Options of the CANopen bridge that are not properties of the drives.
+
+    Attributes:
+        start_tolerance: Largest gap between a trajectory's first sample and the current
+            joint positions [m or rad].
+        velocity_tolerance: Relative slack on the velocity limits when a trajectory is checked.
+        settle_timeout: Time after the trajectory's end for every joint to get within its
+            in-position window before it is a fault [s].
+        stop_margin: Extra time over the computed stopping time before a stop that has not
+            come to rest is a fault [s].
+    """
+
+    start_tolerance: float = 1e-3
+    velocity_tolerance: float = 1e-6
+    settle_timeout: float = 1.0
+    stop_margin: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("start_tolerance", "velocity_tolerance", "settle_timeout", "stop_margin"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class DriveStatus:
+    """One drive as the bridge sees it (for the console and diagnostics).
+
+    Attributes:
+        node_id, joint: Which drive.
+        state: CiA 402 power state name, or ``"unknown"``.
+        statusword: Last statusword received.
+        error_code: Last 0x603F error code received (0: none).
+        position: Actual position [m or rad].
+        heartbeat_age: Time since the last heartbeat [s] (inf before the first).
+        identity: What the drive reported at start-up.
+    """
+
+    node_id: int
+    joint: str
+    state: str
+    statusword: int
+    error_code: int
+    position: float
+    heartbeat_age: float
+    identity: DriveIdentity | None
+
+
+@dataclass
+class _Execution:
+    """A running trajectory (mutated only under the bridge lock)."""
+
+    id: int
+    times: np.ndarray  # (K,) [s]
+    positions: np.ndarray  # (K, n) [m or rad]
+    idx: np.ndarray  # (n,) int, columns -> bridge joint indices
+    arm_idx: np.ndarray  # drive indices of every arm the trajectory moves
+    tau: float  # trajectory clock [s]
+    stopping: bool = False
+    resuming: bool = False  # stopped drives at rest, being re-enabled
+    stop_deadline: float = math.inf
+    done_deadline: float = math.inf
+
+    def command(self) -> np.ndarray:
+        """Linear interpolation of the positions at tau; (n,)."""
+        t = self.times
+        if self.tau >= t[-1]:
+            return self.positions[-1].copy()
+        k = int(np.searchsorted(t, self.tau, side="right")) - 1
+        k = min(max(k, 0), len(t) - 2)
+        s = (self.tau - t[k]) / (t[k + 1] - t[k])
+        return self.positions[k] + s * (self.positions[k + 1] - self.positions[k])
+
+
+@dataclass
+class _Rx:
+    """Latest frames from the drives, written by the CAN notifier thread (under ``lock``)."""
+
+    n: int
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    statusword: np.ndarray = field(init=False)
+    counts: np.ndarray = field(init=False)
+    error_code: np.ndarray = field(init=False)
+    t_pdo: np.ndarray = field(init=False)  # perf_counter [s] of the last TPDO
+    seq: np.ndarray = field(init=False)  # SYNC counter the last TPDO answered
+    t_hb: np.ndarray = field(init=False)  # perf_counter [s] of the last heartbeat
+    hb_state: np.ndarray = field(init=False)  # NMT state in the last heartbeat
+    emcy: list[tuple[int, EmcyError]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.statusword = np.zeros(self.n, dtype=np.int64)
+        self.counts = np.zeros(self.n, dtype=np.int64)
+        self.error_code = np.zeros(self.n, dtype=np.int64)
+        self.t_pdo = np.full(self.n, -math.inf)
+        self.seq = np.full(self.n, -1, dtype=np.int64)
+        self.t_hb = np.full(self.n, -math.inf)
+        self.hb_state = np.full(self.n, -1, dtype=np.int64)
+
+
+class CanopenBridge(RobotBridge):
+    """The three-arm robot on 18 CiA 402 drives over one CANopen bus.
+
+    Args:
+        config: The validated drive configuration (:func:`~app.bridge.canopen.config.load_config`).
+        interface: python-can interface, e.g. ``"socketcan"`` or ``"virtual"``.
+        channel: Bus channel, e.g. ``"can0"``.
+        options: Tolerances and timeouts (default: CanopenOptions()).
+        simulated_drives: Simulated drives to start with the bridge and stop with it (a demo
+            or a test on the virtual bus); None for real drives.
+        bus_kwargs: Extra arguments for ``can.Bus`` (e.g. ``bitrate``).
+    """
+
+    def __init__(self, config: CanopenConfig, interface: str, channel: str,
+                 options: CanopenOptions | None = None,
+                 simulated_drives: SimulatedDriveBus | None = None,
+                 bus_kwargs: Mapping[str, Any] | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.options = options if options is not None else CanopenOptions()
+        self.interface = interface
+        self.channel = channel
+        self.simulated_drives = simulated_drives
+        self._bus_kwargs = dict(bus_kwargs or {})
+        drives = config.drives
+        self._drives = drives
+        self._names = tuple(d.joint for d in drives)
+        self._index = {n: i for i, n in enumerate(self._names)}
+        n = len(drives)
+        self._n = n
+        self._scale = np.array([d.scale for d in drives])
+        self._lower = np.array([d.lower for d in drives])
+        self._upper = np.array([d.upper for d in drives])
+        self._vmax = np.array([d.velocity for d in drives])
+        self._amax = np.array([d.acceleration for d in drives])
+        self._ferr = np.array([d.following_error for d in drives])
+        self._inpos = np.array([d.in_position for d in drives])
+        self._arm_of = {name: next(a for a in ARM_NAMES if name.startswith(f"{a}_"))
+                        for name in self._names}
+        self._period = config.bus.period
+
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)  # signalled every cycle and at the end
+        self._rx = _Rx(n)
+        self._network: canopen.Network | None = None
+        self._nodes: list[canopen.RemoteNode] = []
+        self._identity: list[DriveIdentity | None] = [None] * n
+        self._thread: threading.Thread | None = None
+        self._quit = threading.Event()
+        self._connected = False  # ready: all drives were enabled
+        self._running = False  # the loop supervises (after start-up)
+        self._cycle_no = 0
+
+        self._q = np.zeros(n)  # actual positions [m or rad]
+        self._v = np.zeros(n)  # velocities [m/s or rad/s]
+        self._cmd = np.zeros(n)  # commanded positions [m or rad]
+        self._status = np.zeros(n, dtype=np.int64)
+        self._states: list[State | None] = [None] * n
+        self._goal: list[Goal] = [Goal.DISABLED] * n
+        self._armed = np.zeros(n, dtype=bool)  # reached OE under goal ENABLED: leaving it trips
+        self._reset_pulse = np.zeros(n, dtype=bool)  # send a fault-reset edge next cycle
+        self._ferr_count = np.zeros(n, dtype=np.int64)
+        self._last_seq = np.full(n, -1, dtype=np.int64)
+        self._hist = np.zeros((_HISTORY, n))
+        self._seq = 0
+        self._t_state = time.perf_counter()
+
+        self._exec: _Execution | None = None
+        self._next_id = 1
+        self._last_result: ExecutionResult | None = None
+        self._faults: list[Fault] = []
+        self._fault_keys: set[tuple[str, int | None]] = set()
+        self._estop = False
+        self._ticks: deque[float] = deque(maxlen=4096)
+        self._busy: deque[float] = deque(maxlen=4096)
+        # Events go to the listeners from one dispatcher thread, in order. The control loop
+        # must never wait for a listener: the service's listener takes the service's lock,
+        # and the service holds that lock while it calls reset_fault()/reset_estop(), which
+        # wait for control cycles.
+        self._events: queue.SimpleQueue[_Item] = queue.SimpleQueue()
+        self._dispatcher: threading.Thread | None = None
+        self._master_heartbeat: canopen.network.PeriodicMessageTask | None = None
+
+    # -- helpers -------------------------------------------------------------------------------
+    @staticmethod
+    def now() -> float:
+        """The bridge clock [s] (time.perf_counter)."""
+        return time.perf_counter()
+
+    def _who(self, i: int) -> str:
+        return f"node {self._drives[i].node_id} ({self._names[i]})"
+
+    def _joint_index(self, name: str, exc: type[Exception]) -> int:
+        try:
+            return self._index[name]
+        except KeyError:
+            raise exc(f"unknown joint {name!r}; valid: {', '.join(self._names)}") from None
+
+    # -- life cycle ----------------------------------------------------------------------------
+    def connect(self) -> None:
+        """Bring every drive up to Operation Enabled; idempotent.
+
+        Raises:
+            CanopenStartupError: a drive is missing, misconfigured or does not enable.
+            can.CanError: the bus cannot be opened.
+        """
+        with self._lock:
+            if self._connected:
+                return
+        try:
+            self._start_up()
+        except BaseException:
+            self._shut_down()
+            raise
+
+    def _start_up(self) -> None:
+        bus = self.config.bus
+        with self._lock:
+            # A fresh start-up re-checks every drive: forget what the last connection saw
+            # (the e-stop latch stays; the drives then stay disabled until reset_estop()).
+            self._rx = _Rx(self._n)
+            self._faults.clear()
+            self._fault_keys.clear()
+            self._armed[:] = False
+            self._reset_pulse[:] = False
+            self._ferr_count[:] = 0
+            self._last_seq[:] = -1
+            self._v[:] = 0.0
+        self._events = queue.SimpleQueue()
+        self._dispatcher = threading.Thread(target=self._dispatch, args=(self._events,),
+                                            name="canopen-bridge-events", daemon=True)
+        self._dispatcher.start()
+        if self.simulated_drives is not None:
+            self.simulated_drives.start()
+        network = canopen.Network()
+        self._nodes = []
+        for i, d in enumerate(self._drives):
+            node = canopen.RemoteNode(d.node_id, canopen.import_od(str(bus.eds), d.node_id))
+            node.sdo.RESPONSE_TIMEOUT = bus.sdo_timeout
+            network.add_node(node)
+            node.tpdo[1].add_callback(self._tpdo_callback(i))
+            node.nmt.add_heartbeat_callback(self._heartbeat_callback(i))
+            node.emcy.add_callback(self._emcy_callback(i))
+            self._nodes.append(node)
+        self._network = network
+        network.NOTIFIER_CYCLE = 0.1  # [s] receive-thread wake-up, so that close() is quick
+        network.connect(interface=self.interface, channel=self.channel, **self._bus_kwargs)
+        # NMT: every node to Pre-Operational (SDO only, no PDOs) while we configure it.
+        network.nmt.state = "PRE-OPERATIONAL"
+        # Our own heartbeat (state Operational), which every drive is set up to consume.
+        self._master_heartbeat = network.send_periodic(
+            0x700 + bus.master_node_id, bytes([_NMT_OPERATIONAL]), bus.heartbeat_period)
+        for i, (node, d) in enumerate(zip(self._nodes, self._drives, strict=True)):
+            self._identity[i] = commissioning.read_identity(node, d)
+            commissioning.configure(node, d, bus)
+            log.info("drive %s: vendor 0x%08X product 0x%08X rev 0x%08X serial %d",
+                     self._who(i), *(getattr(self._identity[i], k) for k in
+                                     ("vendor_id", "product_code", "revision", "serial")))
+        positions = [commissioning.read_position(node, d)
+                     for node, d in zip(self._nodes, self._drives, strict=True)]
+        self._wait(lambda: bool(np.all(np.isfinite(self._rx.t_hb))), bus.heartbeat_timeout,
+                   lambda: self._missing("no heartbeat within "
+                                         f"{bus.heartbeat_timeout * 1000:.0f} ms from",
+                                         ~np.isfinite(self._rx.t_hb)), poll=True)
+        with self._lock:
+            for i, (sw, counts) in enumerate(positions):
+                self._q[i] = counts / self._scale[i] + 0.0
+                self._status[i] = sw
+                self._states[i] = cia402.decode_state(sw)
+            with self._rx.lock:
+                self._rx.counts[:] = [c for _, c in positions]
+                self._rx.statusword[:] = [sw for sw, _ in positions]
+            self._cmd[:] = self._q
+            self._goal = [Goal.DISABLED if self._estop else Goal.ENABLED] * self._n
+            self._quit.clear()
+            # NMT Operational first: the first RPDOs (a fault-reset edge) must not be dropped.
+            network.nmt.state = "OPERATIONAL"
+            self._thread = threading.Thread(target=self._run, name="canopen-bridge-loop",
+                                            daemon=True)
+            self._thread.start()
+        self._wait(self._ready if not self._estop else self._all_disabled, bus.enable_timeout,
+                   lambda: self._not_enabled("did not reach Operation Enabled within "
+                                             f"{bus.enable_timeout:g} s"))
+        with self._lock:
+            self._connected = True
+            self._running = True
+        log.info("CANopen bridge up: %d drives enabled on %s/%s at %.0f Hz", self._n,
+                 self.interface, self.channel, bus.rate_hz)
+
+    def _missing(self, what: str, mask: np.ndarray) -> str:
+        return f"{what} " + ", ".join(self._who(i) for i in np.flatnonzero(mask))
+
+    def _not_enabled(self, what: str) -> str:
+        with self._lock:
+            bad = [f"{self._who(i)} is {s.value if s else 'unknown'}"
+                   + (f" (error code 0x{int(self._rx.error_code[i]):04X})"
+                      if s is State.FAULT else "")
+                   for i, s in enumerate(self._states) if s is not State.OPERATION_ENABLED]
+        return f"drives {what}: " + "; ".join(bad)
+
+    def _all_enabled(self) -> bool:
+        return all(s is State.OPERATION_ENABLED for s in self._states)
+
+    def _all_disabled(self) -> bool:
+        return all(s is State.SWITCH_ON_DISABLED for s in self._states)
+
+    def _ready(self) -> bool:
+        """All drives in Operation Enabled and heartbeating as NMT Operational (lock held)."""
+        with self._rx.lock:
+            operational = bool(np.all(self._rx.hb_state == _NMT_OPERATIONAL))
+        return operational and self._all_enabled()
+
+    def _wait(self, predicate: Callable[[], bool], timeout: float,
+              message: Callable[[], str], poll: bool = False) -> None:
+        """Wait until ``predicate`` (read under the lock) holds; CanopenStartupError after
+        ``timeout`` [s]. ``poll``: the loop is not running yet, so poll instead of waiting for
+        its cycles."""
+        deadline = time.perf_counter() + timeout
+        with self._cond:
+            while not predicate():
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    break
+                if poll:
+                    self._cond.release()
+                    try:
+                        time.sleep(min(0.01, left))
+                    finally:
+                        self._cond.acquire()
+                else:
+                    self._cond.wait(min(left, 0.1))
+            ok = predicate()
+        if not ok:
+            raise CanopenStartupError(message())
+
+    def close(self) -> None:
+        """Quick stop and disable every drive, then leave the bus; idempotent."""
+        events: list[BridgeEvent] = []
+        with self._lock:
+            was = self._connected
+            self._connected = False
+            if self._exec is not None:
+                fault = Fault("disconnected", None, "bridge closed during execution", self.now())
+                events += self._end(Outcome.FAULT, fault.reason, fault)
+            if self._thread is not None:
+                self._goal = [Goal.QUICK_STOP] * self._n
+                self._armed[:] = False
+        self._post(events)
+        if was and self._thread is not None:
+            # Let the drives ramp down, then switch them off, before the bus goes quiet.
+            limit = float(np.max(np.abs(self._v) / self._amax)) + 0.5
+            self._wait_quietly(self._all_halted, limit)
+            with self._lock:
+                self._goal = [Goal.DISABLED] * self._n
+                target = self._cycle_no + 3
+            self._wait_quietly(lambda: self._cycle_no >= target, 0.5)
+            self._stop_consumers()
+        self._shut_down()
+
+    def _stop_consumers(self) -> None:
+        """An orderly close: the drives stop consuming our heartbeat before it ends (else
+        each would fault with EMCY 0x8130 a moment later)."""
+        with self._rx.lock:
+            alive = self.now() - self._rx.t_pdo < self.config.bus.pdo_timeout
+        for i, node in enumerate(self._nodes):
+            if not alive[i]:
+                continue  # a drive that is gone would only cost SDO timeouts
+            try:
+                node.sdo[cia402.HEARTBEAT_CONSUMER][1].raw = 0
+            except Exception as exc:  # closing goes on; the drive will fault, which is safe
+                log.warning("drive %s: disabling its heartbeat consumer failed: %s",
+                            self._who(i), exc)
+
+    def _wait_quietly(self, predicate: Callable[[], bool], timeout: float) -> None:
+        try:
+            self._wait(predicate, timeout, lambda: "")
+        except CanopenStartupError:
+            log.warning("CANopen bridge closing: drives did not come to rest in %.2f s",
+                        timeout)
+
+    def _shut_down(self) -> None:
+        self._quit.set()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(timeout=2.0)
+        dispatcher, self._dispatcher = self._dispatcher, None
+        if dispatcher is not None:
+            self._events.put(None)  # after the events already queued
+            if dispatcher is not threading.current_thread():
+                dispatcher.join(timeout=2.0)
+        with self._lock:
+            self._running = False
+            self._connected = False
+        beat, self._master_heartbeat = self._master_heartbeat, None
+        if beat is not None:
+            beat.stop()
+            # python-can's cyclic sender notices the stop after its sleep: wait for it, or it
+            # may send once more on the closed bus.
+            sender = getattr(getattr(beat, "_task", None), "thread", None)
+            if isinstance(sender, threading.Thread):
+                sender.join(timeout=2.0)
+        network, self._network = self._network, None
+        if network is not None:
+            try:
+                if network.bus is not None:
+                    network.nmt.state = "PRE-OPERATIONAL"  # no more PDOs from the drives
+                network.disconnect()
+            except Exception:  # closing must not fail because the bus already went away
+                log.exception("CANopen bridge: disconnecting from the bus failed")
+        if self.simulated_drives is not None:
+            self.simulated_drives.stop()
+
+    # -- events --------------------------------------------------------------------------------
+    def _post(self, events: Sequence[BridgeEvent]) -> None:
+        """Hand events to the dispatcher thread (synchronously when it is not running)."""
+        if not events:
+            return
+        dispatcher = self._dispatcher
+        if dispatcher is not None and dispatcher.is_alive():
+            self._events.put(list(events))
+        else:
+            self._emit(events)
+
+    def _dispatch(self, items: queue.SimpleQueue[_Item]) -> None:
+        while (item := items.get()) is not None:
+            if isinstance(item, threading.Event):
+                item.set()  # flush_events() marker
+            else:
+                self._emit(item)
+
+    def flush_events(self, timeout: float = 2.0) -> bool:
+        """Block until every event posted so far has reached the listeners; False on timeout."""
+        dispatcher = self._dispatcher
+        if dispatcher is None or not dispatcher.is_alive():
+            return True
+        marker = threading.Event()
+        self._events.put(marker)
+        return marker.wait(timeout)
+
+    # -- CAN callbacks (notifier thread: short, only the receive lock) ------------------------
+    def _tpdo_callback(self, i: int) -> Callable[[canopen.pdo.PdoMap], None]:
+        rx = self._rx
+
+        def on_tpdo(pdo: canopen.pdo.PdoMap) -> None:
+            sw, counts, err = int(pdo[0].raw), int(pdo[1].raw), int(pdo[2].raw)
+            with rx.lock:
+                rx.statusword[i] = sw
+                rx.counts[i] = counts
+                rx.error_code[i] = err
+                rx.t_pdo[i] = time.perf_counter()
+                rx.seq[i] = self._seq
+
+        return on_tpdo
+
+    def _heartbeat_callback(self, i: int) -> Callable[[int], None]:
+        rx = self._rx
+
+        def on_heartbeat(state: int) -> None:
+            with rx.lock:
+                rx.t_hb[i] = time.perf_counter()
+                rx.hb_state[i] = state
+
+        return on_heartbeat
+
+    def _emcy_callback(self, i: int) -> Callable[[EmcyError], None]:
+        rx = self._rx
+
+        def on_emcy(error: EmcyError) -> None:
+            with rx.lock:
+                rx.emcy.append((i, error))
+
+        return on_emcy
+
+    # -- state ---------------------------------------------------------------------------------
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self._names
+
+    @property
+    def control_period(self) -> float:
+        return self._period
+
+    def read_state(self) -> JointStates:
+        with self._lock:
+            if not self._connected:
+                raise NotConnected("read_state() before connect() or after close()")
+            return JointStates(
+                time=self._t_state,
+                positions=MappingProxyType(dict(zip(self._names, self._q.tolist(), strict=True))),
+                velocities=MappingProxyType(dict(zip(self._names, self._v.tolist(),
+                                                     strict=True))),
+                moving=self._moving(),
+                fault=self._faults[0] if self._faults else None,
+                estop_latched=self._estop,
+            )
+
+    def _moving(self) -> bool:
+        """A trajectory runs, or a drive told to stop has not reported rest yet (lock held).
+
+        A drive that sends no TPDOs any more is left out: nothing is known about it (and a
+        fault is latched for it)."""
+        if self._exec is not None:
+            return True
+        with self._rx.lock:
+            alive = self.now() - self._rx.t_pdo < self.config.bus.pdo_timeout
+        return any(alive[i] and self._goal[i] is not Goal.ENABLED and not self._halted(i)
+                   for i in range(self._n))
+
+    def faults(self) -> tuple[Fault, ...]:
+        with self._lock:
+            return tuple(self._faults)
+
+    def progress(self) -> ExecutionProgress | None:
+        with self._lock:
+            ex = self._exec
+            if ex is None:
+                return None
+            t0 = float(ex.times[0])
+            return ExecutionProgress(ex.id, ex.tau - t0, float(ex.times[-1]) - t0, ex.stopping)
+
+    def drive_status(self) -> tuple[DriveStatus, ...]:
+        """Every drive's state, last statusword and error code, position and heartbeat age."""
+        now = self.now()
+        with self._lock:
+            with self._rx.lock:
+                t_hb = self._rx.t_hb.copy()
+                err = self._rx.error_code.copy()
+            return tuple(
+                DriveStatus(d.node_id, d.joint, s.value if s else "unknown",
+                            int(self._status[i]), int(err[i]), float(self._q[i]),
+                            float(now - t_hb[i]), self._identity[i])
+                for i, (d, s) in enumerate(zip(self._drives, self._states, strict=True)))
+
+    def loop_stats(self) -> LoopStats:
+        """Timing of the last (up to 4095) control cycles; zeros before two cycles."""
+        with self._lock:
+            ticks = np.array(self._ticks)
+        if len(ticks) < 2:
+            return LoopStats(0, 0.0, 0.0, 0.0, 0.0)
+        d = np.diff(ticks)
+        return LoopStats(len(d), float(np.median(d)), float(np.percentile(d, 99)),
+                         float(d.max()), float(1.0 / d.mean()))
+
+    def tick_times(self) -> np.ndarray:
+        """Start times [s] of the last (up to 4096) control cycles, bridge clock."""
+        with self._lock:
+            return np.array(self._ticks)
+
+    def cycle_busy_times(self) -> np.ndarray:
+        """Work time of the last (up to 4096) control cycles [s]: supervision, trajectory,
+        RPDOs and SYNC, without the sleep."""
+        with self._lock:
+            return np.array(self._busy)
+
+    # -- motion --------------------------------------------------------------------------------
+    def execute(
+        self,
+        trajectory_times: np.ndarray,
+        positions: np.ndarray,
+        joint_names: Sequence[str],
+    ) -> int:
+        times = np.array(trajectory_times, dtype=float)
+        pos = np.array(positions, dtype=float)
+        names = list(joint_names)
+        if times.ndim != 1 or len(times) < 2:
+            raise TrajectoryRejected(
+                f"trajectory_times must have shape (K,) with K >= 2, got {times.shape}")
+        if not np.all(np.isfinite(times)):
+            raise TrajectoryRejected("trajectory_times contains NaN or inf")
+        dts = np.diff(times)
+        if np.any(dts <= 0):
+            k = int(np.argmax(dts <= 0))
+            raise TrajectoryRejected(
+                f"trajectory_times must be strictly increasing; times[{k + 1}]={times[k + 1]} "
+                f"<= times[{k}]={times[k]}")
+        if pos.shape != (len(times), len(names)):
+            raise TrajectoryRejected(
+                f"positions must have shape (K, n) = ({len(times)}, {len(names)}) for "
+                f"{len(times)} times and {len(names)} joint names, got {pos.shape}")
+        if len(names) == 0:
+            raise TrajectoryRejected("joint_names is empty")
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise TrajectoryRejected(f"joint_names repeats {dup}")
+        idx = np.array([self._joint_index(n, TrajectoryRejected) for n in names])
+        if not np.all(np.isfinite(pos)):
+            raise TrajectoryRejected("positions contains NaN or inf")
+        lo, hi = self._lower[idx], self._upper[idx]
+        bad = (pos < lo - _LIMIT_TOL) | (pos > hi + _LIMIT_TOL)
+        if bad.any():
+            k, c = (int(a[0]) for a in np.nonzero(bad))
+            raise TrajectoryRejected(
+                f"joint {names[c]} sample {k} (t={times[k]:.4f} s): {pos[k, c]:.6g} outside "
+                f"its drive limits [{lo[c]:.6g}, {hi[c]:.6g}]")
+        speed = np.abs(np.diff(pos, axis=0)) / dts[:, None]
+        fast = speed > self._vmax[idx] * (1.0 + self.options.velocity_tolerance)
+        if fast.any():
+            k, c = (int(a[0]) for a in np.nonzero(fast))
+            raise TrajectoryRejected(
+                f"joint {names[c]} between samples {k} and {k + 1}: speed {speed[k, c]:.6g} "
+                f"exceeds its velocity limit {self._vmax[idx][c]:.6g}")
+        arms = {self._arm_of[n] for n in names}
+        arm_idx = np.array([i for i, n in enumerate(self._names) if self._arm_of[n] in arms])
+        with self._lock:
+            if not self._connected:
+                raise NotConnected("execute() before connect() or after close()")
+            if self._estop:
+                raise EStopLatched("e-stop is latched; call reset_estop() before executing")
+            if self._faults:
+                raise FaultLatched(
+                    f"fault latched ({self._faults[0].reason}); clear it with reset_fault()")
+            if self._exec is not None:
+                raise MotionBusy(f"execution {self._exec.id} is still running")
+            not_ready = [self._who(int(i)) for i in arm_idx
+                         if self._states[i] is not State.OPERATION_ENABLED
+                         or self._goal[i] is not Goal.ENABLED]
+            if not_ready:
+                raise MotionBusy(f"drives not in Operation Enabled yet: {', '.join(not_ready)}")
+            gap = np.abs(pos[0] - self._q[idx])
+            if np.any(gap > self.options.start_tolerance):
+                c = int(np.argmax(gap))
+                raise TrajectoryRejected(
+                    f"trajectory starts at {names[c]} = {pos[0, c]:.6g} but the joint is at "
+                    f"{self._q[idx][c]:.6g} (gap {gap[c]:.3g} > start tolerance "
+                    f"{self.options.start_tolerance:.3g})")
+            ex = _Execution(self._next_id, times, pos, idx, arm_idx, tau=float(times[0]))
+            self._next_id += 1
+            self._exec = ex
+            self._last_result = None
+            event = BridgeEvent(EventKind.EXECUTION_STARTED, self.now(), ex.id,
+                                f"{len(times)} samples, {times[-1] - times[0]:.3f} s")
+        self._post([event])
+        return ex.id
+
+    def stop(self) -> None:
+        events: list[BridgeEvent] = []
+        with self._lock:
+            ex = self._exec
+            if ex is not None and not ex.stopping:
+                ex.stopping = True
+                t_stop = float(np.max(np.abs(self._v[ex.arm_idx]) / self._amax[ex.arm_idx]))
+                ex.stop_deadline = self.now() + t_stop + self.options.stop_margin
+                for i in ex.arm_idx:
+                    self._goal[i] = Goal.QUICK_STOP
+                    self._armed[i] = False
+                arms = sorted({self._arm_of[self._names[i]] for i in ex.arm_idx})
+                events.append(BridgeEvent(EventKind.STOPPING, self.now(), ex.id,
+                                          f"controlled stop: CiA 402 quick stop on the drives "
+                                          f"of the {', '.join(arms)} arm"))
+        self._post(events)
+
+    def estop(self) -> None:
+        events: list[BridgeEvent] = []
+        with self._lock:
+            self._estop = True
+            self._goal = [Goal.QUICK_STOP] * self._n  # then DISABLED once at rest (the loop)
+            self._armed[:] = False
+            t = self.now()
+            events.append(BridgeEvent(EventKind.ESTOP, t, self._exec.id if self._exec else None,
+                                      "e-stop: quick stop and disable on all drives"))
+            if self._exec is not None:
+                events += self._end(Outcome.ESTOP, "e-stop: all arms halted")
+        self._post(events)
+
+    def reset_estop(self) -> None:
+        """Release the e-stop latch and re-enable the drives (unless a fault is latched).
+
+        Blocks until the drives are in Operation Enabled again (a few periods); a drive that
+        does not enable within the configuration's enable timeout latches a fault."""
+        with self._lock:
+            was = self._estop
+            self._estop = False
+            if was and not self._faults:
+                self._enable_all()
+        if not was:
+            return
+        self._post([BridgeEvent(EventKind.ESTOP_RESET, self.now(), None, "e-stop reset")])
+        if not self.faults():
+            self._await_enabled("after the e-stop reset")
+
+    def _enable_all(self) -> None:
+        """Hold every drive where it is and run the enable sequence (lock held)."""
+        self._cmd[:] = self._q
+        self._goal = [Goal.ENABLED] * self._n
+        self._ferr_count[:] = 0
+
+    def _await_enabled(self, when: str) -> None:
+        self._wait_cycles(3)
+        try:
+            self._wait(lambda: self._ready() or bool(self._faults),
+                       self.config.bus.enable_timeout, lambda: "")
+        except CanopenStartupError:
+            reason = self._not_enabled(f"did not reach Operation Enabled {when}")
+            with self._lock:
+                events = self._fault("drive_enable", None, reason, self.now())
+            self._post(events)
+
+    def _wait_cycles(self, k: int) -> None:
+        """Block until the loop has run ``k`` more periods, so the TPDOs show the drives'
+        reaction to what was just commanded (and not a state from before)."""
+        with self._lock:
+            target = self._cycle_no + k
+        self._wait(lambda: self._cycle_no >= target or not self._thread,
+                   max(1.0, 50 * k * self._period), lambda: "the control loop is not running")
+
+    def reset_fault(self) -> None:
+        """Clear the latched faults: refused while a drive has no heartbeat; a drive that
+        rebooted is set up again over SDO, a drive in FAULT gets fault resets (controlword
+        bit 7), then every drive is enabled again. Blocks for a few periods.
+
+        Raises:
+            FaultLatched: a cause is still present; the message names node, joint and code.
+        """
+        with self._lock:
+            if not self._faults:
+                return
+        bus = self.config.bus
+        deadline = self.now() + bus.enable_timeout
+        self._wait_cycles(2)
+        with self._lock:
+            now = self.now()
+            with self._rx.lock:
+                hb_age = now - self._rx.t_hb
+                pdo_age = now - self._rx.t_pdo
+                hb_state = self._rx.hb_state.copy()
+            lost = [f"{self._who(i)}: no heartbeat for {hb_age[i] * 1000:.0f} ms"
+                    for i in range(self._n) if hb_age[i] > bus.heartbeat_timeout]
+            if lost:
+                raise FaultLatched("cannot reset: " + "; ".join(lost))
+            reboot = [i for i in range(self._n) if hb_state[i] != _NMT_OPERATIONAL
+                      or pdo_age[i] > bus.pdo_timeout]
+        for i in reboot:  # a drive that rebooted (or stopped its PDOs) is set up again
+            self._recommission(i)
+        if reboot:
+            self._wait_cycles(2)
+        while True:
+            with self._lock:
+                faulted = [i for i, s in enumerate(self._states)
+                           if s in (State.FAULT, State.FAULT_REACTION_ACTIVE)]
+                for i in faulted:
+                    if self._states[i] is State.FAULT:
+                        self._reset_pulse[i] = True  # a fresh rising edge of bit 7
+                still = [f"{self._who(i)} error code 0x{int(self._rx.error_code[i]):04X}"
+                         for i in faulted]
+            if not faulted:
+                break
+            if self.now() > deadline:
+                raise FaultLatched("cannot reset: drive fault still present on "
+                                   + "; ".join(still))
+            self._wait_cycles(3)
+        with self._lock:
+            enable = not self._estop  # under a latched e-stop the drives stay disabled
+            if enable:
+                self._enable_all()
+        if enable:
+            self._wait_cycles(3)
+            try:
+                self._wait(self._ready, max(0.1, deadline - self.now()), lambda: "")
+            except CanopenStartupError:
+                raise FaultLatched("cannot reset: " + self._not_enabled(
+                    "did not reach Operation Enabled")) from None
+        with self._lock:
+            self._faults.clear()
+            self._fault_keys.clear()
+            self._ferr_count[:] = 0
+            with self._rx.lock:
+                self._rx.emcy.clear()
+        self._post([BridgeEvent(EventKind.FAULT_RESET, self.now(), None, "fault reset")])
+
+    def _recommission(self, i: int) -> None:
+        """Configure drive i again over SDO and start it (after a reboot)."""
+        node, d = self._nodes[i], self._drives[i]
+        try:
+            node.nmt.state = "PRE-OPERATIONAL"
+            commissioning.read_identity(node, d)
+            commissioning.configure(node, d, self.config.bus)
+            sw, counts = commissioning.read_position(node, d)
+        except CanopenStartupError as exc:
+            raise FaultLatched(f"cannot reset: {exc}") from None
+        with self._lock:
+            self._q[i] = counts / self._scale[i]
+            self._cmd[i] = self._q[i]
+            with self._rx.lock:
+                self._rx.counts[i] = counts
+                self._rx.statusword[i] = sw
+        node.nmt.state = "OPERATIONAL"
+        log.info("drive %s set up again after a reboot", self._who(i))
+
+    def wait(self, timeout: float | None = None) -> ExecutionResult | None:
+        with self._cond:
+            if self._exec is None:
+                return self._last_result
+            self._cond.wait_for(lambda: self._exec is None, timeout)
+            return self._last_result if self._exec is None else None
+
+    # -- control loop --------------------------------------------------------------------------
+    def _run(self) -> None:
+        period = self._period
+        last = self.now()
+        deadline = last + period
+        failing = False
+        while not self._quit.is_set():
+            delay = deadline - self.now()
+            if delay > 0:
+                time.sleep(delay)
+            now = self.now()
+            try:
+                events = self._cycle(now, now - last)
+                failing = False
+            except Exception as exc:  # e.g. the CAN interface went down: fault, keep trying
+                if not failing:
+                    log.exception("CANopen bridge: control cycle failed")
+                failing = True
+                with self._lock:
+                    events = self._fault("bus_error", None, f"CAN bus error: {exc}", now)
+            self._post(events)
+            last = now
+            deadline += period
+            if now - deadline > period:  # fell more than a period behind: resynchronise
+                deadline = now + period
+
+    def _cycle(self, now: float, dt: float) -> list[BridgeEvent]:
+        """One control period: feedback, supervision, trajectory, RPDOs and SYNC."""
+        with self._lock:
+            self._ticks.append(now)
+            rx = self._rx
+            with rx.lock:
+                sw = rx.statusword.copy()
+                counts = rx.counts.copy()
+                seq = rx.seq.copy()
+                t_pdo = rx.t_pdo.copy()
+                t_hb = rx.t_hb.copy()
+                hb_state = rx.hb_state.copy()
+                emcy, rx.emcy = rx.emcy, []
+            self._t_state = now
+            q = counts / self._scale + 0.0  # + 0.0: no "-0.0" for the sign -1 joints
+            fresh = seq > self._last_seq
+            if fresh.any():
+                steps = np.maximum(seq - self._last_seq, 1)
+                v = np.where(fresh & (self._last_seq >= 0),
+                             (q - self._q) / (steps * self._period), self._v)
+                self._v = np.where(fresh, v, self._v)
+                self._last_seq = np.where(fresh, seq, self._last_seq)
+            self._q = q
+            self._status = sw
+            self._states = [cia402.decode_state(int(s)) for s in sw]
+            events: list[BridgeEvent] = []
+            if self._running:
+                events += self._supervise(now, seq, t_pdo, t_hb, hb_state, emcy)
+            events += self._advance(now, dt)
+            cw = self._controlwords()
+            self._seq += 1
+            self._hist[self._seq % _HISTORY] = self._cmd
+            targets = np.round(self._cmd * self._scale).astype(np.int64).tolist()
+            self._cycle_no += 1
+            self._cond.notify_all()
+        # Send outside the lock: only this thread writes RPDOs and SYNC, in this order.
+        for node, c, t in zip(self._nodes, cw, targets, strict=True):
+            pdo = node.rpdo[1]
+            pdo[0].raw = c
+            pdo[1].raw = t
+            pdo.transmit()
+        assert self._network is not None
+        self._network.sync.transmit()
+        with self._lock:
+            self._busy.append(self.now() - now)
+        return events
+
+    def _halted(self, i: int) -> bool:
+        """Drive i is at rest after a quick stop, or not powered (lock held)."""
+        s = self._states[i]
+        if s is State.QUICK_STOP_ACTIVE:
+            return bool(self._status[i] & cia402.SW_TARGET_REACHED)
+        return s is not State.OPERATION_ENABLED
+
+    def _all_halted(self) -> bool:
+        """Every drive that still sends TPDOs is at rest or off (lock held)."""
+        with self._rx.lock:
+            alive = self.now() - self._rx.t_pdo < self.config.bus.pdo_timeout
+        return all(self._halted(i) for i in range(self._n) if alive[i])
+
+    def _controlwords(self) -> list[int]:
+        """This period's controlword per drive, and the hold targets (lock held)."""
+        out: list[int] = []
+        for i, (s, g) in enumerate(zip(self._states, self._goal, strict=True)):
+            if self._estop and g is Goal.QUICK_STOP and self._halted(i):
+                self._goal[i] = g = Goal.DISABLED  # e-stop: disable once at rest
+            if s is not State.OPERATION_ENABLED or g is not Goal.ENABLED:
+                self._cmd[i] = self._q[i]  # not following: track, so enabling does not jump
+            if g is Goal.ENABLED and s is State.OPERATION_ENABLED:
+                self._armed[i] = True
+            if (not self._running and s is State.FAULT and self._cycle_no % 10 == 0
+                    and self.config.bus.fault_reset_at_startup):
+                self._reset_pulse[i] = True  # start-up: "fault reset where allowed", 10 Hz
+            if self._reset_pulse[i]:
+                self._reset_pulse[i] = False
+                out.append(int(Controlword.FAULT_RESET))  # rising edge of bit 7
+            else:
+                out.append(int(cia402.next_controlword(s, g)))
+        return out
+
+    def _supervise(self, now: float, seq: np.ndarray, t_pdo: np.ndarray, t_hb: np.ndarray,
+                   hb_state: np.ndarray, emcy: list[tuple[int, EmcyError]]) -> list[BridgeEvent]:
+        """Heartbeat, TPDO, EMCY, drive state and following-error checks (lock held)."""
+        bus = self.config.bus
+        events: list[BridgeEvent] = []
+        for i, error in emcy:
+            if error.code & 0xFF00 == 0:
+                continue  # "error reset / no error": the drive left its fault
+            events += self._fault(
+                "drive_fault", i, f"{self._who(i)}: EMCY error code 0x{error.code:04X} "
+                f"({cia402.describe_error(error.code)}), error register "
+                f"0x{error.register:02X}",
+                now)
+        for i in range(self._n):
+            hb_age = now - t_hb[i]
+            if hb_age > bus.heartbeat_timeout:
+                events += self._fault(
+                    "heartbeat_lost", i, f"{self._who(i)}: heartbeat lost (none for "
+                    f"{hb_age * 1000:.0f} ms, timeout {bus.heartbeat_timeout * 1000:.0f} ms)",
+                    now)
+            elif hb_state[i] != _NMT_OPERATIONAL:
+                state = canopen.nmt.NMT_STATES.get(int(hb_state[i]), str(hb_state[i]))
+                events += self._fault("nmt_state", i, f"{self._who(i)}: NMT state {state} "
+                                      "(rebooted or stopped)", now)
+            pdo_age = now - t_pdo[i]
+            if pdo_age > bus.pdo_timeout:
+                events += self._fault(
+                    "pdo_timeout", i, f"{self._who(i)}: no TPDO for {pdo_age * 1000:.0f} ms "
+                    f"(timeout {bus.pdo_timeout * 1000:.0f} ms)", now)
+            s = self._states[i]
+            if s in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                code = int(self._rx.error_code[i])
+                events += self._fault("drive_fault", i, f"{self._who(i)}: drive fault, error "
+                                      f"code 0x{code:04X} ({cia402.describe_error(code)})",
+                                      now)
+            elif self._armed[i] and s is not State.OPERATION_ENABLED:
+                events += self._fault("drive_disabled", i, f"{self._who(i)} left Operation "
+                                      f"Enabled by itself (now {s.value if s else 'unknown'}, "
+                                      f"statusword 0x{int(self._status[i]):04X})", now)
+        # Following error: the actual position reported after SYNC k against the target that
+        # SYNC k latched (not the newest command: that would count the bus delay as error).
+        ok = (seq >= 0) & (self._seq - seq < _HISTORY)
+        for i in np.flatnonzero(ok & self._armed):
+            err = abs(self._q[i] - self._hist[seq[i] % _HISTORY, i])
+            if err > self._ferr[i]:
+                self._ferr_count[i] += 1
+                if self._ferr_count[i] >= bus.following_error_cycles:
+                    events += self._fault(
+                        "following_error", int(i), f"{self._who(int(i))}: following error "
+                        f"{err:.4g} > window {self._ferr[i]:.4g} for "
+                        f"{int(self._ferr_count[i])} periods (joint not following)", now)
+            else:
+                self._ferr_count[i] = 0
+        return events
+
+    def _advance(self, now: float, dt: float) -> list[BridgeEvent]:
+        """Advance the running execution (lock held)."""
+        ex = self._exec
+        if ex is None or dt <= 0:
+            return []
+        if ex.stopping:
+            if not ex.resuming:
+                if all(self._halted(int(i)) for i in ex.arm_idx):
+                    ex.resuming = True
+                    for i in ex.arm_idx:
+                        self._goal[i] = Goal.ENABLED  # transition 16 back to OE, at rest
+            elif all(self._states[i] is State.OPERATION_ENABLED for i in ex.arm_idx):
+                return self._end(Outcome.STOPPED, "controlled stop: at rest (quick stop)")
+            if now > ex.stop_deadline:
+                return self._fault("stop_timeout", None, "controlled stop did not come to rest "
+                                   "in time", now)
+            return []
+        # After a stall of the host the trajectory clock slows down instead of jumping: the
+        # drives never get a step of more than two periods' worth of path at once.
+        ex.tau = min(ex.tau + min(dt, 2.0 * self._period), float(ex.times[-1]))
+        cmd = ex.command()
+        lo, hi = self._lower[ex.idx], self._upper[ex.idx]
+        out = (cmd < lo - _LIMIT_TOL) | (cmd > hi + _LIMIT_TOL)
+        if out.any():
+            c = int(np.argmax(out))
+            i = int(ex.idx[c])
+            return self._fault("joint_limit", i, f"command {cmd[c]:.6g} for joint "
+                               f"{self._names[i]} outside its limits [{lo[c]:.6g}, "
+                               f"{hi[c]:.6g}]", now)
+        self._cmd[ex.idx] = cmd
+        if ex.tau >= ex.times[-1]:
+            if not math.isfinite(ex.done_deadline):
+                ex.done_deadline = now + self.options.settle_timeout
+            err = np.abs(self._q[ex.idx] - cmd)
+            if np.all(err <= self._inpos[ex.idx]):
+                return self._end(Outcome.DONE, "trajectory completed")
+            if now > ex.done_deadline:
+                c = int(np.argmax(err / self._inpos[ex.idx]))
+                i = int(ex.idx[c])
+                return self._fault("not_in_position", i, f"{self._who(i)} did not reach its "
+                                   f"goal: off by {err[c]:.4g} > {self._inpos[i]:.4g}", now)
+        return []
+
+    def _fault(self, kind: str, joint: int | None, reason: str, t: float) -> list[BridgeEvent]:
+        """Latch a fault once per (kind, joint), quick-stop the other drives and end the
+        execution (lock held)."""
+        key = (kind, joint)
+        if key in self._fault_keys:
+            return []
+        self._fault_keys.add(key)
+        fault = Fault(kind, self._names[joint] if joint is not None else None, reason, t)
+        self._faults.append(fault)
+        log.error("CANopen bridge fault: %s", reason)
+        for i in range(self._n):
+            if self._goal[i] is Goal.ENABLED:
+                self._goal[i] = Goal.QUICK_STOP
+            self._armed[i] = False
+        events = [BridgeEvent(EventKind.FAULT, t, self._exec.id if self._exec else None,
+                              reason, fault)]
+        if self._exec is not None:
+            events += self._end(Outcome.FAULT, reason, fault)
+        return events
+
+    def _end(self, outcome: Outcome, reason: str,
+             fault: Fault | None = None) -> list[BridgeEvent]:
+        """End the running execution (lock held)."""
+        assert self._exec is not None
+        t = self.now()
+        result = ExecutionResult(self._exec.id, outcome, reason, fault, t)
+        self._exec = None
+        self._last_result = result
+        self._cond.notify_all()
+        return [BridgeEvent(EventKind.EXECUTION_ENDED, t, result.execution_id, reason, fault,
+                            result)]

@@ -1,0 +1,502 @@
+"""Simulated CiA 402 servo drives on the canopen stack, for tests, benches and demos.
+
+Each :class:`SimulatedDrive` is a ``canopen.LocalNode`` whose object dictionary comes from
+``drive.eds``: it answers SDOs from its object dictionary, produces heartbeats (0x1017) with
+canopen's NMT slave, sends EMCYs, receives its RPDO (controlword + target position) and, on
+every SYNC while OPERATIONAL, latches the RPDO, steps the CiA 402 power state machine and a
+first-order position response, and sends its TPDO (statusword, actual position, error code).
+The PDO layout is whatever the master wrote into 0x1400/0x1600/0x1800/0x1A00 by SDO: the drive
+reads its own communication objects back when it is started, as a real drive does.
+
+:class:`SimulatedDriveBus` starts one drive per configured joint on a python-can bus (the
+``virtual`` interface by default, also ``socketcan`` on a vcan device) in its own
+``canopen.Network``, so the bridge's network talks to them only through CAN frames.
+
+Each drive also consumes the master's heartbeat when 0x1016:1 is set (EMCY 0x8130 and FAULT
+when it is overdue), checked at 50 Hz by the bus.
+
+Fault injection: :meth:`SimulatedDrive.drop_out` (stops heartbeat, PDOs and SDO answers),
+:meth:`SimulatedDrive.silence_heartbeat`, :meth:`SimulatedDrive.raise_fault` (EMCY + FAULT
+state + 0x603F), :meth:`SimulatedDrive.stop_following` (the motor stops moving).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+import canopen
+from canopen.sdo import SdoAbortedError
+
+from app.bridge.canopen import cia402
+from app.bridge.canopen.cia402 import Controlword, State
+from app.bridge.canopen.config import CanopenConfig
+
+_SDO_VALUE_RANGE = 0x06090030  # SDO abort: "value range of parameter exceeded"
+_MAX_DT = 0.1  # [s] longest SYNC interval integrated at once (after a pause, do not jump)
+_VOLATILE = (0x1016, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x605A, 0x6060, 0x6085)
+_POWERED = {State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED,
+            State.QUICK_STOP_ACTIVE}
+
+
+@dataclass(frozen=True)
+class DriveSnapshot:
+    """What a simulated drive is doing (for tests and demos).
+
+    Attributes:
+        node_id: CANopen node id.
+        nmt_state: NMT state name, e.g. ``"OPERATIONAL"``.
+        state: CiA 402 power state.
+        position: Actual position [counts] (float, before rounding to the encoder).
+        velocity: Actual velocity [counts/s].
+        target: Latched target position [counts].
+        error_code: 0x603F error code (0 when no fault).
+        syncs: SYNCs processed since start.
+    """
+
+    node_id: int
+    nmt_state: str
+    state: State
+    position: float
+    velocity: float
+    target: int
+    error_code: int
+    syncs: int
+
+
+class SimulatedDrive:
+    """One CiA 402 servo drive in cyclic synchronous position mode on a canopen LocalNode.
+
+    Args:
+        node_id: CANopen node id, 1..127.
+        eds: Object dictionary file.
+        initial_counts: Start position [counts] (an absolute encoder keeps it over reboots).
+        time_constant: First-order position response time constant [s], > 0.
+        serial: Serial number reported in 0x1018:4.
+    """
+
+    def __init__(self, node_id: int, eds: Path, initial_counts: int = 0,
+                 time_constant: float = 0.004, serial: int = 0) -> None:
+        if not time_constant > 0:
+            raise ValueError(f"time_constant must be > 0, got {time_constant}")
+        self.node = canopen.LocalNode(node_id, str(eds))
+        self.node_id = node_id
+        self._tau = time_constant
+        self._serial = serial
+        self._lock = threading.Lock()
+        self._state = State.NOT_READY_TO_SWITCH_ON
+        self._mode = 0
+        self._pos = float(initial_counts)
+        self._vel = 0.0
+        self._target = int(initial_counts)
+        self._halted = False
+        self._error_code = 0
+        self._error_register = 0
+        self._fault_cause: int | None = None
+        self._reset_bit = False
+        self._last_sync: float | None = None
+        self._syncs = 0
+        self._dropped = False
+        self._stuck = False
+        self._pending_emcy_reset = False
+        self._sim_time = 0.0  # [s] integrated motor time (sum of the SYNC intervals used)
+        self._trail: deque[tuple[float, float]] = deque(maxlen=4)  # (motor time, position)
+        # Heartbeat consumer (0x1016:1): the master's node id, timeout [s] (0: off), and the
+        # perf_counter time of its last heartbeat (None: not seen yet, so not monitored).
+        self._consumer_id = 0
+        self._consumer_timeout = 0.0
+        self._master_seen: float | None = None
+        self._qs_decel = 0.0  # 0x6085 [counts/s^2], cached on write (read under our lock)
+        self._qs_option = 2  # 0x605A
+        self._load_defaults()
+        # PDO variables as mapped by the master: (controlword, target), (statusword, position,
+        # error code or None); None until the drive is started with a valid PDO layout.
+        self._rx: tuple[Any, Any] | None = None
+        self._tx: tuple[Any, Any, Any] | None = None
+        self.node.add_read_callback(self._on_read)
+        self.node.add_write_callback(self._on_write)
+
+    # -- network -------------------------------------------------------------------------------
+    def attach(self, network: canopen.Network) -> None:
+        """Join ``network`` (SDO server, NMT slave) and listen for NMT commands and SYNC."""
+        network[self.node_id] = self.node
+        network.subscribe(0, self._on_nmt)
+        network.subscribe(canopen.sync.SyncProducer.cob_id, self._on_sync)
+
+    def boot(self) -> None:
+        """Power on: boot-up message, Pre-Operational, heartbeat at 0x1017, CiA 402 state
+        Switch On Disabled."""
+        self.node.set_data(0x1018, 4, struct.pack("<I", self._serial))
+        with self._lock:
+            self._state = State.SWITCH_ON_DISABLED
+            self._last_sync = None
+        self.node.nmt.send_command(canopen.nmt.NMT_COMMANDS["INITIALISING"])  # boot-up frame
+        self.node.nmt.send_command(canopen.nmt.NMT_COMMANDS["PRE-OPERATIONAL"])
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        cmd, node_id = struct.unpack_from("BB", data)
+        if node_id not in (0, self.node_id) or self._dropped:
+            return
+        if cmd == canopen.nmt.NMT_COMMANDS["OPERATIONAL"]:
+            # Apply the PDO configuration the master wrote by SDO (read back from our own OD).
+            self.node.rpdo.read()
+            self.node.tpdo.read()
+            rpdo, tpdo = self.node.rpdo[1], self.node.tpdo[1]
+            try:
+                self._rx = ((rpdo[cia402.CONTROLWORD], rpdo[cia402.TARGET_POSITION])
+                            if rpdo.enabled else None)
+                err = _mapped(tpdo, cia402.ERROR_CODE)
+                self._tx = ((tpdo[cia402.STATUSWORD], tpdo[cia402.POSITION_ACTUAL], err)
+                            if tpdo.enabled else None)
+            except KeyError:  # a layout without the objects a CSP drive needs: no PDOs
+                self._rx = self._tx = None
+
+    # -- object dictionary access (SDO) --------------------------------------------------------
+    def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
+        with self._lock:
+            match index:
+                case cia402.STATUSWORD:
+                    return self._statusword()
+                case cia402.POSITION_ACTUAL:
+                    return round(self._pos)
+                case cia402.ERROR_CODE:
+                    return self._error_code
+                case cia402.ERROR_REGISTER:
+                    return self._error_register
+                case cia402.MODES_DISPLAY:
+                    return self._mode
+                case cia402.TARGET_POSITION:
+                    return self._target
+        return None
+
+    def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        if index == cia402.MODES_OF_OPERATION:
+            mode = od.decode_raw(data)
+            if mode != cia402.MODE_CSP:
+                raise SdoAbortedError(_SDO_VALUE_RANGE)  # only CSP is implemented
+            with self._lock:
+                self._mode = mode
+        elif index == cia402.CONTROLWORD:
+            with self._lock:
+                self._apply_controlword(od.decode_raw(data))
+        elif index == cia402.TARGET_POSITION:
+            with self._lock:
+                self._target = od.decode_raw(data)
+        elif index == cia402.HEARTBEAT_CONSUMER and subindex == 1:
+            value = int(od.decode_raw(data))
+            with self._lock:
+                self._consumer_id = (value >> 16) & 0x7F
+                self._consumer_timeout = (value & 0xFFFF) / 1000.0
+                self._master_seen = None  # monitoring starts with the first heartbeat
+            if self._consumer_id:
+                self.node.network.subscribe(0x700 + self._consumer_id, self._on_master_heartbeat)
+        elif index == cia402.QUICK_STOP_DECELERATION:
+            with self._lock:
+                self._qs_decel = float(od.decode_raw(data))
+        elif index == cia402.QUICK_STOP_OPTION:
+            with self._lock:
+                self._qs_option = int(od.decode_raw(data))
+
+    def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self._lock:
+            if can_id != 0x700 + self._consumer_id:
+                return
+            self._master_seen = time.perf_counter()
+            if self._fault_cause == cia402.EMCY_HEARTBEAT_ERROR:
+                self._fault_cause = None  # the master is back: a fault reset will work
+
+    def tick(self, now: float) -> None:
+        """The drive's own timers (called at 50 Hz by the bus, also without SYNC): the fault
+        reaction ends (brake on), and the heartbeat consumer faults with EMCY 0x8130 when the
+        master's heartbeat is overdue."""
+        with self._lock:
+            if self._state is State.FAULT_REACTION_ACTIVE:
+                self._state = State.FAULT  # transition 14
+                self._vel = 0.0
+            overdue = (self._consumer_timeout > 0 and self._master_seen is not None
+                       and not self._dropped and now - self._master_seen > self._consumer_timeout
+                       and self._fault_cause is None)
+        if overdue:
+            self.raise_fault(cia402.EMCY_HEARTBEAT_ERROR, register=0x11)  # generic + comm.
+
+    def _load_defaults(self) -> None:
+        od = self.node.object_dictionary
+        self._qs_decel = float(od[cia402.QUICK_STOP_DECELERATION].default or 0)
+        self._qs_option = int(od[cia402.QUICK_STOP_OPTION].default or 0)
+
+    # -- CiA 402 -------------------------------------------------------------------------------
+    def _statusword(self) -> int:
+        sw = cia402.STATE_BITS[self._state] | cia402.SW_REMOTE
+        if self._state in _POWERED:
+            sw |= cia402.SW_VOLTAGE_ENABLED
+        if self._state is State.QUICK_STOP_ACTIVE and self._halted:
+            sw |= cia402.SW_TARGET_REACHED
+        if self._state is State.OPERATION_ENABLED and self._mode == cia402.MODE_CSP:
+            sw |= cia402.SW_FOLLOWS_COMMAND
+            if abs(self._target - self._pos) < 1.0:
+                sw |= cia402.SW_TARGET_REACHED
+        return sw
+
+    def _apply_controlword(self, cw: int) -> None:
+        """Device control (lock held): CiA 402 transitions 2-12, 15, 16."""
+        reset_edge = bool(cw & 0x80) and not self._reset_bit
+        self._reset_bit = bool(cw & 0x80)
+        if self._state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            if reset_edge and self._state is State.FAULT and self._fault_cause is None:
+                self._state = State.SWITCH_ON_DISABLED  # transition 15
+                self._error_code = 0
+                self._error_register = 0
+                self._pending_emcy_reset = True
+            return
+        cmd = cia402.command_of(cw)
+        s = self._state
+        if cmd is None or cmd is Controlword.FAULT_RESET:
+            return
+        if cmd is Controlword.DISABLE_VOLTAGE or (
+                cmd is Controlword.QUICK_STOP and s is not State.OPERATION_ENABLED
+                and s is not State.QUICK_STOP_ACTIVE):
+            self._state = State.SWITCH_ON_DISABLED  # transitions 7, 9, 10, 12
+        elif s is State.SWITCH_ON_DISABLED and cmd is Controlword.SHUTDOWN:
+            self._state = State.READY_TO_SWITCH_ON  # 2
+        elif s is State.READY_TO_SWITCH_ON and cmd is Controlword.SWITCH_ON:
+            self._state = State.SWITCHED_ON  # 3
+        elif s is State.SWITCHED_ON and cmd is Controlword.ENABLE_OPERATION:
+            self._state = State.OPERATION_ENABLED  # 4
+            self._target = round(self._pos)  # no jump until the next RPDO
+        elif s is State.SWITCHED_ON and cmd is Controlword.SHUTDOWN:
+            self._state = State.READY_TO_SWITCH_ON  # 6
+        elif s is State.OPERATION_ENABLED and cmd is Controlword.SWITCH_ON:
+            self._state = State.SWITCHED_ON  # 5
+        elif s is State.OPERATION_ENABLED and cmd is Controlword.SHUTDOWN:
+            self._state = State.READY_TO_SWITCH_ON  # 8
+        elif s is State.OPERATION_ENABLED and cmd is Controlword.QUICK_STOP:
+            self._state = State.QUICK_STOP_ACTIVE  # 11
+            self._halted = False
+        elif s is State.QUICK_STOP_ACTIVE and cmd is Controlword.ENABLE_OPERATION:
+            self._state = State.OPERATION_ENABLED  # 16 (quick stop option code 5-8)
+        if self._state not in _POWERED:
+            self._vel = 0.0  # power stage off: the holding brake keeps the axis still
+
+    def _step(self, dt: float) -> None:
+        """Advance the motor by ``dt`` [s] (lock held)."""
+        s = self._state
+        if s is State.FAULT_REACTION_ACTIVE:
+            self._state = State.FAULT  # transition 14: the reaction (brake on) has ended
+            self._vel = 0.0
+            return
+        if dt <= 0:
+            return
+        self._sim_time += dt
+        now = self._sim_time  # motor time: consistent with the integrated motion
+        if s is State.OPERATION_ENABLED and self._mode == cia402.MODE_CSP and not self._stuck:
+            # First-order response to the latched target (the drive's own position loop).
+            self._pos += (self._target - self._pos) * (1.0 - math.exp(-dt / self._tau))
+            # Velocity over the last few SYNCs: a single interval can be very short when
+            # SYNCs arrive bunched on a loaded host, and the quick stop ramps from this value.
+            self._trail.append((now, self._pos))
+            t0, p0 = self._trail[0]
+            self._vel = (self._pos - p0) / (now - t0) if now > t0 else 0.0
+        elif s is State.QUICK_STOP_ACTIVE:
+            decel = self._qs_decel
+            v0 = self._vel
+            v1 = math.copysign(max(abs(v0) - decel * dt, 0.0), v0) if decel > 0 else 0.0
+            self._pos += 0.5 * (v0 + v1) * dt
+            self._vel = v1
+            if v1 == 0.0:
+                self._halted = True
+                if self._qs_option in (1, 2, 3, 4):
+                    self._state = State.SWITCH_ON_DISABLED  # option codes 1-4: then disable
+        else:
+            self._vel = 0.0
+        if s is not State.OPERATION_ENABLED:
+            self._trail.clear()
+            self._trail.append((now, self._pos))
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self._dropped or self.node.nmt.state != "OPERATIONAL":
+            return
+        now = time.perf_counter()
+        rx, tx = self._rx, self._tx
+        with self._lock:
+            if rx is not None and rx[0].pdo_parent.is_received:
+                # Synchronous RPDO: the values received before this SYNC take effect now.
+                self._apply_controlword(int(rx[0].raw))
+                if self._state is State.OPERATION_ENABLED:
+                    self._target = int(rx[1].raw)
+            dt = 0.0 if self._last_sync is None else min(now - self._last_sync, _MAX_DT)
+            self._last_sync = now
+            self._syncs += 1
+            self._step(dt)
+            sw, pos, err = self._statusword(), round(self._pos), self._error_code
+            emcy_reset, self._pending_emcy_reset = self._pending_emcy_reset, False
+        if emcy_reset:
+            self.node.emcy.reset()  # EMCY "error reset / no error" after a fault reset
+        if tx is not None:
+            tx[0].raw = sw
+            tx[1].raw = pos
+            if tx[2] is not None:
+                tx[2].raw = err
+            tx[0].pdo_parent.transmit()
+
+    # -- fault injection -----------------------------------------------------------------------
+    def raise_fault(self, error_code: int, register: int = 0x01) -> None:
+        """Trip a drive fault: EMCY with ``error_code`` (CiA 301/402, e.g. 0x7305 encoder),
+        0x603F = error_code, Fault Reaction Active then FAULT. It stays until
+        :meth:`clear_fault` and a fault reset (controlword bit 7) from the master."""
+        with self._lock:
+            self._fault_cause = error_code
+            self._error_code = error_code
+            self._error_register = register
+            self._state = State.FAULT_REACTION_ACTIVE
+            self._vel = 0.0
+        self.node.emcy.send(error_code, register)
+
+    def clear_fault(self) -> None:
+        """Remove the cause of an injected fault (the drive stays in FAULT until reset)."""
+        with self._lock:
+            self._fault_cause = None
+
+    def drop_out(self) -> None:
+        """The drive disappears (cable cut, power loss): no heartbeat, no PDOs, no SDO answers."""
+        self._dropped = True
+        self.node.nmt.stop_heartbeat()
+        self.node.network.unsubscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
+
+    def silence_heartbeat(self) -> None:
+        """Stop only the heartbeat (PDOs keep flowing)."""
+        self.node.nmt.stop_heartbeat()
+
+    def stop_following(self, stuck: bool = True) -> None:
+        """Make the motor ignore its target (mechanically blocked), or follow again."""
+        with self._lock:
+            self._stuck = stuck
+
+    def power_cycle(self) -> None:
+        """Come back after :meth:`drop_out` (or restart): volatile settings (PDO layout, mode,
+        heartbeat time) revert to the EDS defaults, the absolute position is kept, and the
+        drive boots into Pre-Operational / Switch On Disabled."""
+        self.node.nmt.stop_heartbeat()
+        for index in _VOLATILE:
+            self.node.data_store.pop(index, None)
+        with self._lock:
+            self._load_defaults()
+            self._consumer_id = 0
+            self._consumer_timeout = 0.0
+            self._master_seen = None
+            self._mode = 0
+            self._vel = 0.0
+            self._target = round(self._pos)
+            self._stuck = False
+            self._rx = self._tx = None
+        if self._dropped:
+            self._dropped = False
+            self.node.network.subscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
+        self.boot()
+
+    def heartbeat_thread(self) -> threading.Thread | None:
+        """The thread of python-can's cyclic task sending our heartbeat, if any."""
+        task = getattr(self.node.nmt, "_send_task", None)
+        return getattr(getattr(task, "_task", None), "thread", None)
+
+    def snapshot(self) -> DriveSnapshot:
+        """The drive's current state."""
+        with self._lock:
+            return DriveSnapshot(self.node_id, self.node.nmt.state, self._state, self._pos,
+                                 self._vel, self._target, self._error_code, self._syncs)
+
+
+def _mapped(pdo: canopen.pdo.PdoMap, index: int) -> Any:
+    """The PDO variable of object ``index`` in ``pdo``, or None when it is not mapped."""
+    try:
+        return pdo[index]
+    except KeyError:
+        return None
+
+
+class SimulatedDriveBus:
+    """One simulated drive per configured joint, on a python-can bus in its own canopen Network.
+
+    Args:
+        config: The drive configuration (node ids and count scaling per joint).
+        channel: Bus channel (a name of your choice for the virtual interface).
+        interface: python-can interface, ``"virtual"`` by default.
+        initial_positions: Full joint name -> start position [m or rad]; others start at 0
+            (or at the limit nearest to 0).
+        time_constant: First-order response of every drive [s].
+    """
+
+    def __init__(self, config: CanopenConfig, channel: str, interface: str = "virtual",
+                 initial_positions: Mapping[str, float] | None = None,
+                 time_constant: float = 0.004) -> None:
+        self.config = config
+        self.channel = channel
+        self.interface = interface
+        self.network = canopen.Network()
+        self.drives: dict[str, SimulatedDrive] = {}
+        start = dict(initial_positions or {})
+        for k, d in enumerate(config.drives):
+            q = start.get(d.joint, min(max(0.0, d.lower), d.upper))
+            self.drives[d.joint] = SimulatedDrive(d.node_id, config.bus.eds, d.to_counts(q),
+                                                  time_constant, serial=1000 + k)
+        self._started = False
+        self._quit = threading.Event()
+        self._watch: threading.Thread | None = None
+
+    def _watch_consumers(self) -> None:
+        while not self._quit.wait(0.02):  # 50 Hz: the drives' own timers
+            now = time.perf_counter()
+            for drive in self.drives.values():
+                drive.tick(now)
+
+    def start(self) -> Self:
+        """Connect to the bus and power every drive on; idempotent."""
+        if not self._started:
+            self.network.NOTIFIER_CYCLE = 0.1  # [s] so that disconnect() returns quickly
+            self.network.connect(interface=self.interface, channel=self.channel,
+                                 receive_own_messages=False)
+            for drive in self.drives.values():
+                drive.attach(self.network)
+            for drive in self.drives.values():
+                drive.boot()
+            self._quit.clear()
+            self._watch = threading.Thread(target=self._watch_consumers, daemon=True,
+                                           name="sim-drives-consumer")
+            self._watch.start()
+            self._started = True
+        return self
+
+    def stop(self) -> None:
+        """Power every drive off and leave the bus; idempotent."""
+        if self._started:
+            self._started = False
+            self._quit.set()
+            if self._watch is not None:
+                self._watch.join(timeout=1.0)
+            threads = [drive.heartbeat_thread() for drive in self.drives.values()]
+            for drive in self.drives.values():
+                drive.node.nmt.stop_heartbeat()
+            # python-can's cyclic-send threads notice the stop only after their sleep; wait
+            # for them, or one may send on the closed bus.
+            for thread in threads:
+                if thread is not None:
+                    thread.join(timeout=1.0)
+            self.network.disconnect()
+
+    def drive(self, joint: str) -> SimulatedDrive:
+        """The drive of a joint (full name)."""
+        return self.drives[joint]
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()

@@ -1,0 +1,144 @@
+"""The motion service with the CANopen bridge: the real uvicorn server, driven over HTTP, in
+front of 18 simulated CiA 402 drives on python-can's virtual bus (``--bridge canopen
+--can-interface virtual``: the service starts the simulated drives itself)."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+import uvicorn
+from conftest import fresh_channel
+from live_server import free_port
+
+from app.bridge.canopen import CanopenBridge
+from app.core.config import Settings
+from app.main import create_app
+from robot_description.presets import PAPER_TARGET_DEG
+
+TOKEN = "test-token-canopen-0123456789"
+AUTH = {"Authorization": f"Bearer {TOKEN}", "X-Client": "pytest"}
+TARGET = {"kind": "joints", "j2_deg": PAPER_TARGET_DEG[0], "j3_deg": PAPER_TARGET_DEG[1]}
+SMALL = {"kind": "joints", "j2_deg": -8.0, "j3_deg": 8.0}
+
+
+class CanopenServer:
+    """uvicorn serving create_app() with the CANopen bridge on a fresh virtual channel."""
+
+    def __init__(self, data_dir: Path, bridge_config: Path) -> None:
+        self.port = free_port()
+        self.app = create_app(Settings(
+            data_dir=data_dir, token=TOKEN, port=self.port, lease_timeout_s=60.0,
+            bridge="canopen", can_interface="virtual", can_channel=fresh_channel("service"),
+            bridge_config=bridge_config))
+        self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.port,
+                                                    log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 20
+        while not self.server.started:
+            assert time.monotonic() < deadline, "server did not start"
+            assert self.thread.is_alive(), "server thread died"
+            time.sleep(0.02)
+        self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=30)
+
+    @property
+    def bridge(self) -> CanopenBridge:
+        bridge = self.app.state.bridge
+        assert isinstance(bridge, CanopenBridge)
+        return bridge
+
+    def stop(self) -> None:
+        self.client.close()
+        self.server.should_exit = True
+        self.thread.join(timeout=15)
+        assert not self.thread.is_alive()
+
+
+@pytest.fixture
+def srv(tmp_path: Path, config_path: Path) -> Iterator[CanopenServer]:
+    s = CanopenServer(tmp_path, config_path)
+    yield s
+    s.stop()
+
+
+def _state(c: httpx.Client) -> dict:
+    r = c.get("/api/state")
+    assert r.status_code == 200
+    return r.json()
+
+
+def _wait_state(c: httpx.Client, wanted: set[str], timeout: float) -> dict:
+    deadline = time.monotonic() + timeout
+    while True:
+        st = _state(c)
+        if st["state"] in wanted or time.monotonic() > deadline:
+            return st
+        time.sleep(0.05)
+
+
+def _plan_and_approve(c: httpx.Client, goal: dict) -> dict:
+    r = c.post("/api/plans", json={"arm": "middle", "goal": goal, "velocity_scale": 1.0},
+               headers=AUTH)
+    assert r.status_code == 201, r.text
+    plan = r.json()
+    r = c.post(f"/api/plans/{plan['id']}/approve", json={"hash": plan["hash"]}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    return plan
+
+
+def test_plan_approve_execute_reaches_the_goal_on_the_drives(srv: CanopenServer) -> None:
+    c = srv.client
+    st = _state(c)
+    assert st["state"] == "IDLE" and not st["moving"] and st["fault"] is None
+    assert len(st["positions"]) == 18
+    plan = _plan_and_approve(c, TARGET)
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 202, r.text
+    duration = plan["trajectory"]["duration_s"]
+    st = _wait_state(c, {"DONE", "FAULT", "ESTOP", "STOPPED"}, timeout=duration + 15)
+    assert st["state"] == "DONE", st
+    q = st["positions"]
+    assert math.degrees(q["middle_j2_shoulder"]) == pytest.approx(PAPER_TARGET_DEG[0], abs=0.05)
+    assert math.degrees(q["middle_j3_elbow"]) == pytest.approx(PAPER_TARGET_DEG[1], abs=0.05)
+    assert not st["moving"]
+    # The drives themselves are there too (encoder counts), not only the bridge's view.
+    drive = srv.bridge.simulated_drives
+    assert drive is not None
+    j2 = srv.bridge.config.drive("middle_j2_shoulder")
+    counts = drive.drive("middle_j2_shoulder").snapshot().position
+    assert math.degrees(j2.to_si(round(counts))) == pytest.approx(PAPER_TARGET_DEG[0], abs=0.05)
+    recs = c.get("/api/log").json()["records"]
+    end = next(x for x in recs if x["kind"] == "execute_end")
+    assert end["detail"]["outcome"] == "done"
+
+
+def test_drive_dropping_out_mid_motion_is_a_fault_naming_node_and_joint(
+        srv: CanopenServer) -> None:
+    c = srv.client
+    plan = _plan_and_approve(c, TARGET)
+    assert c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code == 202
+    time.sleep(0.5)
+    assert _state(c)["moving"]
+    drives = srv.bridge.simulated_drives
+    assert drives is not None
+    drives.drive("middle_j3_elbow").drop_out()
+    st = _wait_state(c, {"FAULT", "DONE"}, timeout=10)
+    assert st["state"] == "FAULT", st
+    assert "node 23 (middle_j3_elbow)" in st["fault"]
+    recs = c.get("/api/log").json()["records"]
+    end = next(x for x in recs if x["kind"] == "execute_end")
+    assert end["detail"]["outcome"] == "fault"
+    assert "middle_j3_elbow" in end["detail"]["reason"]
+    # Refused while the drive is gone; new plans are refused while the fault is latched.
+    r = c.post("/api/fault/reset", headers=AUTH)
+    assert r.status_code == 409, r.text
+    assert "cannot reset: node 23 (middle_j3_elbow)" in r.json()["detail"]
+    r = c.post("/api/plans", json={"arm": "middle", "goal": SMALL}, headers=AUTH)
+    assert r.status_code == 409 and "fault" in r.json()["detail"]
+    assert _wait_state(c, {"never"}, timeout=0.3)["moving"] is False  # the others at rest
