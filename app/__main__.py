@@ -1,4 +1,8 @@
-"""``python -m app``: run the motion service with uvicorn.
+"""``python -m app``: run the motion service (uvicorn) and the operator console (viser).
+
+The console is on by default (``--no-console`` for the service alone); it binds
+``--console-host`` (default 127.0.0.1) port ``--console-port`` (default 8080; viser takes the
+next free one if that is busy, and the address is printed).
 
 Flags override the environment (MANDIBLE_HOST, MANDIBLE_PORT, MANDIBLE_BRIDGE,
 MANDIBLE_CAN_INTERFACE, MANDIBLE_CAN_CHANNEL, MANDIBLE_BRIDGE_CONFIG, MANDIBLE_DATA_DIR,
@@ -9,12 +13,12 @@ MANDIBLE_TELEMETRY_HZ), which overrides the defaults.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-import uvicorn
+from pydantic import ValidationError
 
 from app.core.config import Settings
-from app.main import create_app
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -37,11 +41,33 @@ def main(argv: list[str] | None = None) -> None:
                         help="operator-presence lease timeout [s] (default 0.6)")
     parser.add_argument("--telemetry-hz", type=float,
                         help="telemetry joint-state rate [Hz] (default 60)")
+    parser.add_argument("--no-console", action="store_true",
+                        help="serve the API only, without the operator console")
+    parser.add_argument("--console-host", default="127.0.0.1",
+                        help="interface of the console (default 127.0.0.1)")
+    parser.add_argument("--console-port", type=int, default=8080,
+                        help="port of the console (default 8080)")
     args = parser.parse_args(argv)
-    overrides = {k: v for k, v in vars(args).items() if v is not None}
-    settings = Settings(**overrides)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port,
-                log_level="info")
+    console_args = ("no_console", "console_host", "console_port")
+    overrides = {k: v for k, v in vars(args).items() if v is not None and k not in console_args}
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as exc:
+        lines = [f"  {'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors()]
+        parser.exit(2, "python -m app: invalid settings\n" + "\n".join(lines) + "\n")
+    if not 0 <= args.console_port <= 65535:
+        parser.exit(2, f"python -m app: --console-port {args.console_port} is not a port\n")
+    # Imported after the flags are checked: the launcher pulls in the whole stack.
+    from app.console.console import ConsoleOptions
+    from app.launcher import StartupFailed, run
+
+    console = None if args.no_console else ConsoleOptions(host=args.console_host,
+                                                          port=args.console_port)
+    try:
+        run(settings, console)
+    except StartupFailed as exc:
+        print(f"python -m app: {exc}", file=sys.stderr)
+        raise SystemExit(1) from None
 
 
 if __name__ == "__main__":

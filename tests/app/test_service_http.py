@@ -409,7 +409,8 @@ def test_commands_need_the_token_reads_do_not(srv: Server) -> None:
 def _spawn(data_dir: Path, port: int) -> subprocess.Popen:
     env = {**os.environ, "MANDIBLE_TOKEN": TOKEN, "PYTHONPATH": str(REPO)}
     return subprocess.Popen(
-        [sys.executable, "-m", "app", "--port", str(port), "--data-dir", str(data_dir)],
+        [sys.executable, "-m", "app", "--no-console", "--port", str(port), "--data-dir",
+         str(data_dir)],
         cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 

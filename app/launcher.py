@@ -1,0 +1,78 @@
+"""Run the motion service and, unless told not to, the operator console in one process.
+
+The service is uvicorn serving :func:`app.main.create_app` (in a thread); the console is a
+client of it over HTTP and its telemetry WebSocket on loopback, exactly as a console on
+another machine would be, with the token the service resolved at start-up. Ctrl-C or SIGTERM
+stop both: the console first (it stops any motion it leads by no longer renewing the lease),
+then the service, which halts the robot in its lifespan.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+import uvicorn
+
+from app.console.console import ConsoleOptions
+from app.core.config import Settings
+from app.main import create_app
+
+
+class StartupFailed(RuntimeError):
+    """The service did not come up (bad settings, busy port, bridge refused)."""
+
+
+def _loopback(host: str) -> str:
+    return "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
+
+
+def run(settings: Settings, console: ConsoleOptions | None,
+        ready: threading.Event | None = None, stop: threading.Event | None = None) -> None:
+    """Serve until interrupted (or until ``stop`` is set).
+
+    Args:
+        settings: Service settings.
+        console: Console options, or None for the service alone.
+        ready: Set once everything is up (tests).
+        stop: Set it to shut down (tests); SIGINT/SIGTERM also do when run in the main thread.
+
+    Raises:
+        StartupFailed: the service did not start.
+    """
+    app = create_app(settings)
+    server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port,
+                                           log_level="info"))
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+    thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60.0
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise StartupFailed("the motion service did not start (see the log above)")
+        time.sleep(0.02)
+    url = f"http://{_loopback(settings.host)}:{settings.port}"
+    print(f"mandible motion service: {url}  (API docs {url}/docs)", flush=True)
+    operator = None
+    try:
+        if console is not None:
+            from app.console.launch import start_console
+
+            operator = start_console(url, app.state.token, console)
+            print(f"mandible operator console: {operator.url}", flush=True)
+        if ready is not None:
+            ready.set()
+        while not stop.wait(0.2):
+            if not thread.is_alive():
+                print("mandible motion service stopped unexpectedly", file=sys.stderr)
+                break
+    finally:
+        if operator is not None:
+            operator.close()
+        server.should_exit = True
+        thread.join(timeout=15.0)
