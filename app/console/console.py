@@ -583,9 +583,13 @@ class OperatorConsole:
         self.plan_md.content = "Planning..."
         goal = {"kind": "position", "position_m": [float(v) for v in target]}
         t0 = time.perf_counter()
-        plan = self.service.plan(arm, goal, float(self.speed.value) / 100.0,
-                                 self._clearance_mm(), self._client_label(cid))
-        traj = self.service.trajectory(plan["id"], 400)
+        try:
+            plan = self.service.plan(arm, goal, float(self.speed.value) / 100.0,
+                                     self._clearance_mm(), self._client_label(cid))
+            traj = self.service.trajectory(plan["id"], 400)
+        except ConsoleServiceError as exc:
+            self.plan_md.content = f"<span style='color:#c00'>**No plan**</span>: {exc}"
+            raise
         self._show_preview(plan, traj, (time.perf_counter() - t0) * 1e3)
 
     def _show_preview(self, plan: dict[str, Any], traj: dict[str, Any], wall_ms: float) -> None:
