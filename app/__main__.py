@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> None:
                         "(default: app/bridge/canopen/drives.toml)")
     parser.add_argument("--data-dir", type=Path, help="directory of the audit log")
     parser.add_argument("--token-file", type=Path, help="file holding the bearer token")
+    parser.add_argument("--tokens-file", type=Path,
+                        help="file of named tokens, '<name> <token>' per line (audit identity)")
     parser.add_argument("--lease-timeout-s", type=float,
                         help="operator-presence lease timeout [s] (default 0.6)")
     parser.add_argument("--telemetry-hz", type=float,

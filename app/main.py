@@ -20,6 +20,7 @@ from app.audit import AuditLog
 from app.bridge.base import RobotBridge
 from app.bridge.sim import SimOptions, SimulatedBridge
 from app.core.config import Settings, get_settings, resolve_token
+from app.core.tokens import load_named_tokens
 from app.service.motion import MotionService, ServiceOptions
 from app.service.telemetry import TelemetryHub
 from robot_description.parameters import ARM_NAMES, load_parameters
@@ -77,6 +78,8 @@ def create_app(settings: Settings | None = None,
         telemetry = TelemetryHub(bridge, service, settings.telemetry_hz)
         telemetry.start()
         app.state.token = token
+        app.state.named_tokens = (load_named_tokens(settings.tokens_file)
+                                  if settings.tokens_file is not None else {})
         app.state.audit = audit
         app.state.bridge = bridge
         app.state.service = service

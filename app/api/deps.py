@@ -53,22 +53,39 @@ def require_token(
 
     The name is the ``X-Client`` header when given (e.g. "console-1"), else the peer address.
     """
-    refusal = _token_refusal(request, credentials.scheme if credentials else None,
-                             credentials.credentials if credentials else None)
+    token = credentials.credentials if credentials else None
+    refusal = _token_refusal(request, credentials.scheme if credentials else None, token)
     if refusal is not None:
         raise refusal
     host = request.client.host if request.client else None
-    return client_name(request.headers.get("x-client"), host)
+    label = client_name(request.headers.get("x-client"), host)
+    owner = _token_owner(request, token or "")
+    if owner is None:  # the service's main token: the label names the client
+        return label
+    # A named token: its name is the identity; the label only says from where.
+    return owner if request.headers.get("x-client") is None else f"{owner}/{label}"
+
+
+def _token_owner(request: Request, token: str) -> str | None:
+    """The name of a named token (app.core.tokens), or None for the main token."""
+    named: dict[str, str] = getattr(request.app.state, "named_tokens", {})
+    owner = None
+    for candidate, name in named.items():  # compare with every one: no early-exit timing
+        if secrets.compare_digest(token.encode(), candidate.encode()):
+            owner = name
+    return owner
 
 
 def _token_refusal(request: Request, scheme: str | None, token: str | None) -> ServiceError | None:
-    """AuthMissing / AuthInvalid for a request without the service's bearer token, else None."""
+    """AuthMissing / AuthInvalid for a request without a valid bearer token, else None."""
     if not token or (scheme or "").lower() != "bearer":
         return AuthMissing("this command needs 'Authorization: Bearer <token>'")
     expected: str = request.app.state.token
-    if not secrets.compare_digest(token.encode(), expected.encode()):
-        return AuthInvalid("the bearer token is not valid")
-    return None
+    if secrets.compare_digest(token.encode(), expected.encode()):
+        return None
+    if _token_owner(request, token) is not None:
+        return None
+    return AuthInvalid("the bearer token is not valid")
 
 
 COMMAND_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})

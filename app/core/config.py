@@ -30,6 +30,8 @@ class Settings(BaseSettings):
         data_dir: Directory of the audit log (``audit.sqlite3``).
         token: Bearer token of the command endpoints (``MANDIBLE_TOKEN``).
         token_file: File holding the token (first line), used when ``token`` is not set.
+        tokens_file: Optional file of named tokens (app.core.tokens), one per person or
+            device; a command with one is audit-logged under its name.
         preset: Joint state the simulated robot starts in (robot_description.presets).
         title: API title shown on /docs.
         lease_timeout_s: Operator-presence (dead-man) lease of an execution [s]: the commanding
@@ -49,6 +51,7 @@ class Settings(BaseSettings):
     data_dir: Path = Path("data")
     token: SecretStr | None = None
     token_file: Path | None = None
+    tokens_file: Path | None = None
     preset: str = "paper_v_a"
     title: str = "Mandible robot motion service"
     lease_timeout_s: float = Field(0.6, gt=0.05, le=3600.0)

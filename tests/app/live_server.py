@@ -10,6 +10,7 @@ import socket
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import uvicorn
@@ -29,10 +30,11 @@ def free_port() -> int:
 class Server:
     """uvicorn serving create_app() in a background thread, with an httpx client."""
 
-    def __init__(self, data_dir: Path, token: str, lease_timeout_s: float = 60.0) -> None:
+    def __init__(self, data_dir: Path, token: str, lease_timeout_s: float = 60.0,
+                 **settings: Any) -> None:
         self.port = free_port()
         self.app = create_app(Settings(data_dir=data_dir, token=token, port=self.port,
-                                       lease_timeout_s=lease_timeout_s))
+                                       lease_timeout_s=lease_timeout_s, **settings))
         config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning")
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
