@@ -94,11 +94,7 @@ def _jitter(bridge: RobotBridge, rate: float) -> tuple[float, float]:
 
 def _grab_ticks(bridge: SimulatedBridge | CanopenBridge) -> Callable[[], LoopStats]:
     def stats() -> LoopStats:
-        if isinstance(bridge, CanopenBridge):
-            _last_ticks[id(bridge)] = bridge.tick_times()
-        else:  # SimulatedBridge has no public tick log (only loop_stats()): read its deque
-            with bridge._lock:
-                _last_ticks[id(bridge)] = np.array(bridge._ticks)
+        _last_ticks[id(bridge)] = bridge.tick_times()  # both bridges: a copy under their lock
         return bridge.loop_stats()
 
     return stats

@@ -272,6 +272,14 @@ class SimulatedBridge(RobotBridge):
         return LoopStats(len(d), float(np.median(d)), float(np.percentile(d, 99)),
                          float(d.max()), float(1.0 / d.mean()))
 
+    def tick_times(self) -> np.ndarray:
+        """Start times [s] of the last (up to 4096) control ticks, bridge clock (now()).
+
+        A copy taken under the bridge lock: read-only for the caller, safe while the loop runs.
+        """
+        with self._lock:
+            return np.array(self._ticks)
+
     # -- motion --------------------------------------------------------------------------------
     def execute(
         self,

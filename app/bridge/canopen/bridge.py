@@ -14,11 +14,21 @@ the command that SYNC latched), advances the running trajectory, then sends one 
 (controlword, target position) and one SYNC. The drives latch the RPDO at the SYNC and answer
 with their TPDO, which the loop reads in the next period.
 
-Stop: CiA 402 quick stop on every drive of the arm(s) of the running trajectory; each ramps
-down on its quick-stop deceleration (the joint's acceleration limit), holds in Quick Stop
-Active, and is re-enabled (transition 16) at rest; then the execution ends STOPPED. The joints
-decelerate independently, so the tool leaves the planned path by up to the stopping distance.
-E-stop: quick stop on all drives, then disable voltage once each is at rest; latched.
+Stop (controlled, path-preserving): the planned path was collision-checked, a per-joint stop
+trajectory was not, so the command stream keeps following the path and only the trajectory
+clock slows down (time-scaling, as in SimulatedBridge) while the CSP targets stream as usual.
+Each period the clock step is the smallest one for which every joint's commanded acceleration
+over the last three SYNC targets, ``|c[k] - 2 c[k-1] + c[k-2]| / T**2``, is the path's own
+acceleration plus at most ``stop_accel_fraction`` of the joint's acceleration limit for the
+braking, and never more than the limit itself: see :func:`stop_step`.
+Every target lies on the path, and the commanded velocity reaches zero in about
+``v / (stop_accel_fraction * acceleration limit)``, within the bound of SimulatedBridge's stop
+(1 / rho from the remaining samples' peak speeds). Once the commanded motion is at rest, every
+drive of the arm(s) of the running trajectory gets a CiA 402 quick stop and holds in Quick Stop
+Active; once each reports rest it is re-enabled (transition 16); then the execution ends
+STOPPED and the next execute() can start.
+E-stop: quick stop on all drives at once (a halt, not a path-following stop), then disable
+voltage once each is at rest; latched.
 Faults: the faulted drive is left in its fault state, every other drive gets a quick stop,
 the execution ends in FAULT; the Fault names the node, the joint and the error code.
 
@@ -89,18 +99,76 @@ class CanopenOptions:
             in-position window before it is a fault [s].
         stop_margin: Extra time over the computed stopping time before a stop that has not
             come to rest is a fault [s].
+        stop_accel_fraction: Fraction (0, 1] of each joint's acceleration limit the controlled
+            stop decelerates with where the path allows (SimOptions' default, 0.5); the limit
+            itself is the hard bound.
     """
 
     start_tolerance: float = 1e-3
     velocity_tolerance: float = 1e-6
     settle_timeout: float = 1.0
     stop_margin: float = 1.0
+    stop_accel_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("start_tolerance", "velocity_tolerance", "settle_timeout", "stop_margin"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not 0 < self.stop_accel_fraction <= 1:
+            raise ValueError(
+                f"stop_accel_fraction must lie in (0, 1], got {self.stop_accel_fraction}")
+
+
+def stop_step(times: np.ndarray, positions: np.ndarray, tau: float, c1: np.ndarray,
+              c2: np.ndarray, last_step: float, soft: np.ndarray, hard: np.ndarray) -> float:
+    """One period of the path-preserving controlled stop: the trajectory-clock step [s].
+
+    The next command is ``c = path(tau + step)``, the linear interpolation of the samples
+    (``times`` (K,), ``positions`` (K, n)), so it stays on the planned path. ``c1`` and ``c2``
+    are the last two commands; the second difference ``c - 2 c1 + c2`` is the commanded
+    acceleration times T**2 (T: the period). Keeping the clock rate (``step = last_step``)
+    gives the path's own second difference ``e``; braking adds to it. Returned is the smallest
+    step in [0, last_step] (never past the trajectory's end) with, for every joint,
+    ``|c - 2 c1 + c2| <= min(hard, |e| + soft)``: braking adds at most ``soft`` (e.g. half the
+    acceleration limit times T**2, as SimulatedBridge's stop) to the path's own acceleration,
+    and the sum stays within ``hard`` (the limit times T**2). Else the smallest step within
+    ``hard``; else ``last_step`` (the path's own acceleration at this rate already exceeds the
+    limit, which a feasible trajectory's does not: keep the rate for this period).
+
+    The stop is at rest when the step is 0.0, which happens exactly when ``|c1 - c2|`` is
+    within the bound: the last period's velocity can be taken out in one period.
+
+    The path is piecewise linear in the step between the sample times, so each piece gives an
+    exact interval of feasible steps; the first non-empty one is taken.
+    """
+    hi = min(last_step, float(times[-1]) - tau)
+    if hi <= 0.0:
+        return 0.0
+    k0 = int(np.searchsorted(times, tau, side="right"))
+    k1 = int(np.searchsorted(times, tau + hi, side="left"))
+    knots = np.concatenate(([tau], times[k0:k1], [tau + hi]))
+    pts = np.column_stack([np.interp(knots, times, positions[:, j])
+                           for j in range(positions.shape[1])])
+    g = pts - (2.0 * c1 - c2)  # (m, n): acceleration * T**2 if the next command were there
+    own = np.abs(g[-1])  # the path's own, at the current clock rate
+    for bound in (np.minimum(hard, own + soft), hard):
+        for p in range(len(knots) - 1):
+            a, d = g[p], g[p + 1] - g[p]  # g(s) = a + s d on this piece, s in [0, 1]
+            lo, up = 0.0, 1.0
+            moving = d != 0.0
+            if np.any(~moving & (np.abs(a) > bound)):
+                continue
+            if moving.any():
+                s1 = (-bound[moving] - a[moving]) / d[moving]
+                s2 = (bound[moving] - a[moving]) / d[moving]
+                lo = max(lo, float(np.max(np.minimum(s1, s2))))
+                up = min(up, float(np.min(np.maximum(s1, s2))))
+            if lo <= up:
+                if p == 0 and lo == 0.0:
+                    return 0.0
+                return min(float(knots[p] - tau) + lo * float(knots[p + 1] - knots[p]), hi)
+    return hi
 
 
 @dataclass(frozen=True)
@@ -137,19 +205,34 @@ class _Execution:
     idx: np.ndarray  # (n,) int, columns -> bridge joint indices
     arm_idx: np.ndarray  # drive indices of every arm the trajectory moves
     tau: float  # trajectory clock [s]
+    c1: np.ndarray = field(init=False)  # (n,) last command sent (on the path at tau)
+    c2: np.ndarray = field(init=False)  # (n,) the command before it
+    step: float = 0.0  # [s] trajectory-clock step of the last period
     stopping: bool = False
+    rest_sent: bool = False  # controlled stop: the last target equals the one before
+    at_rest: bool = False  # controlled stop: the commanded motion is at rest, drives quick-stopped
     resuming: bool = False  # stopped drives at rest, being re-enabled
     stop_deadline: float = math.inf
     done_deadline: float = math.inf
 
-    def command(self) -> np.ndarray:
-        """Linear interpolation of the positions at tau; (n,)."""
+    def __post_init__(self) -> None:
+        self.c1 = self.positions[0].copy()
+        self.c2 = self.positions[0].copy()
+
+    def sent(self, cmd: np.ndarray, step: float) -> None:
+        """Remember the command of this period and the clock step that led to it."""
+        self.c2, self.c1 = self.c1, cmd.copy()
+        self.step = step
+
+    def command(self, tau: float | None = None) -> np.ndarray:
+        """Linear interpolation of the positions at tau (default: the clock); (n,)."""
         t = self.times
-        if self.tau >= t[-1]:
+        tau = self.tau if tau is None else tau
+        if tau >= t[-1]:
             return self.positions[-1].copy()
-        k = int(np.searchsorted(t, self.tau, side="right")) - 1
+        k = int(np.searchsorted(t, tau, side="right")) - 1
         k = min(max(k, 0), len(t) - 2)
-        s = (self.tau - t[k]) / (t[k + 1] - t[k])
+        s = (tau - t[k]) / (t[k + 1] - t[k])
         return self.positions[k] + s * (self.positions[k + 1] - self.positions[k])
 
 
@@ -717,17 +800,33 @@ class CanopenBridge(RobotBridge):
         with self._lock:
             ex = self._exec
             if ex is not None and not ex.stopping:
+                # The drives keep following the stream: the loop slows the trajectory clock
+                # down along the path (stop_step) and quick-stops the arm once at rest.
                 ex.stopping = True
-                t_stop = float(np.max(np.abs(self._v[ex.arm_idx]) / self._amax[ex.arm_idx]))
-                ex.stop_deadline = self.now() + t_stop + self.options.stop_margin
-                for i in ex.arm_idx:
-                    self._goal[i] = Goal.QUICK_STOP
-                    self._armed[i] = False
+                # The stop decelerates from at most the nominal clock rate: a period that
+                # caught up after a stall (a step of up to two periods) is not a velocity.
+                if ex.step > self._period:
+                    ex.step = self._period
+                    ex.c2 = ex.command(ex.tau - ex.step)
+                # The ramp takes a bounded number of periods; twice its time in the deadline
+                # lets a loaded host run them late without calling that a drive fault.
+                ex.stop_deadline = self.now() + 2.0 * self._stop_time_bound(ex) \
+                    + self.options.stop_margin
                 arms = sorted({self._arm_of[self._names[i]] for i in ex.arm_idx})
                 events.append(BridgeEvent(EventKind.STOPPING, self.now(), ex.id,
-                                          f"controlled stop: CiA 402 quick stop on the drives "
-                                          f"of the {', '.join(arms)} arm"))
+                                          "controlled stop: decelerating along the planned "
+                                          "path, then CiA 402 quick stop on the drives of the "
+                                          f"{', '.join(arms)} arm"))
         self._post(events)
+
+    def _stop_time_bound(self, ex: _Execution) -> float:
+        """Upper bound [s] of the controlled stop's time to rest (lock held): SimulatedBridge's
+        1 / rho from the peak path speeds of the remaining samples, plus two periods."""
+        k = int(np.searchsorted(ex.times, ex.tau, side="right")) - 1
+        k = min(max(k, 0), len(ex.times) - 2)
+        seg = np.abs(np.diff(ex.positions[k:], axis=0)) / np.diff(ex.times[k:])[:, None]
+        amax = self._amax[ex.idx] * self.options.stop_accel_fraction
+        return float(np.max(seg.max(axis=0) / amax)) + 2.0 * self._period
 
     def estop(self) -> None:
         events: list[BridgeEvent] = []
@@ -1039,6 +1138,32 @@ class CanopenBridge(RobotBridge):
         ex = self._exec
         if ex is None or dt <= 0:
             return []
+        if ex.stopping and not ex.at_rest:
+            # Controlled stop, first phase: slow the clock down along the path; the drives
+            # keep following the CSP stream (and the following-error supervision stays on).
+            if ex.rest_sent:
+                # Last period's target equalled the one before (zero commanded velocity), and
+                # the drives have latched it: quick stop, hold in Quick Stop Active.
+                ex.at_rest = True
+                ex.stop_deadline = now + self.options.stop_margin  # for the drives to hold
+                for i in ex.arm_idx:
+                    self._goal[i] = Goal.QUICK_STOP
+                    self._armed[i] = False  # leaving Operation Enabled is intended now
+                log.info("execution %d: commanded motion at rest on the path; CiA 402 quick "
+                         "stop on %d drives", ex.id, len(ex.arm_idx))
+            else:
+                bound = self._amax[ex.idx] * self._period ** 2
+                step = stop_step(ex.times, ex.positions, ex.tau, ex.c1, ex.c2, ex.step,
+                                 bound * self.options.stop_accel_fraction, bound)
+                ex.tau = min(ex.tau + step, float(ex.times[-1]))
+                cmd = ex.command()
+                self._cmd[ex.idx] = cmd
+                ex.sent(cmd, step)
+                ex.rest_sent = step == 0.0
+            if now > ex.stop_deadline:
+                return self._fault("stop_timeout", None, "controlled stop did not come to rest "
+                                   "in time", now)
+            return []
         if ex.stopping:
             if not ex.resuming:
                 if all(self._halted(int(i)) for i in ex.arm_idx):
@@ -1053,6 +1178,7 @@ class CanopenBridge(RobotBridge):
             return []
         # After a stall of the host the trajectory clock slows down instead of jumping: the
         # drives never get a step of more than two periods' worth of path at once.
+        tau0 = ex.tau
         ex.tau = min(ex.tau + min(dt, 2.0 * self._period), float(ex.times[-1]))
         cmd = ex.command()
         lo, hi = self._lower[ex.idx], self._upper[ex.idx]
@@ -1064,6 +1190,7 @@ class CanopenBridge(RobotBridge):
                                f"{self._names[i]} outside its limits [{lo[c]:.6g}, "
                                f"{hi[c]:.6g}]", now)
         self._cmd[ex.idx] = cmd
+        ex.sent(cmd, ex.tau - tau0)
         if ex.tau >= ex.times[-1]:
             if not math.isfinite(ex.done_deadline):
                 ex.done_deadline = now + self.options.settle_timeout

@@ -7,12 +7,15 @@ import itertools
 import math
 import os
 import shutil
+import struct
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
@@ -110,3 +113,72 @@ def wait_for(predicate: Callable[[], bool], timeout: float, poll: float = 0.005)
             return True
         time.sleep(poll)
     return predicate()
+
+
+@dataclass
+class BusCycle:
+    """One control period as seen on the wire: the RPDOs before a SYNC and the TPDOs after it.
+
+    Attributes:
+        sync_time: time.time() at which the SYNC was sent (python-can virtual bus timestamp).
+        rpdo: node id -> (controlword, target position [counts]) latched at this SYNC.
+        tpdo: node id -> (statusword, actual position [counts]) the drive answered with.
+    """
+
+    sync_time: float
+    rpdo: dict[int, tuple[int, int]] = field(default_factory=dict)
+    tpdo: dict[int, tuple[int, int]] = field(default_factory=dict)
+
+
+class BusMonitor:
+    """A passive listener on a virtual CAN channel (a bus analyser): records every frame in
+    the order it was sent and splits the stream into control periods at each SYNC."""
+
+    def __init__(self, channel: str) -> None:
+        self._bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        self._frames: list[can.Message] = []
+        self._quit = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bus-monitor", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._quit.is_set():
+            msg = self._bus.recv(0.05)
+            if msg is not None:
+                self._frames.append(msg)
+
+    def stop(self) -> None:
+        """Stop listening; the frames still queued are kept."""
+        self._quit.set()
+        self._thread.join(timeout=2.0)
+        while (msg := self._bus.recv(0.0)) is not None:
+            self._frames.append(msg)
+        self._bus.shutdown()
+
+    def cycles(self) -> list[BusCycle]:
+        """The recorded control periods, oldest first (frames before the first SYNC dropped)."""
+        out: list[BusCycle] = []
+        pending: dict[int, tuple[int, int]] = {}
+        for msg in list(self._frames):
+            cob = msg.arbitration_id
+            if cob == 0x080:
+                out.append(BusCycle(msg.timestamp, pending))
+                pending = {}
+            elif 0x201 <= cob <= 0x27F and len(msg.data) >= 6:
+                cw, target = struct.unpack_from("<Hi", bytes(msg.data))
+                pending[cob - 0x200] = (cw, target)
+            elif 0x181 <= cob <= 0x1FF and len(msg.data) >= 6 and out:
+                sw, counts = struct.unpack_from("<Hi", bytes(msg.data))
+                out[-1].tpdo[cob - 0x180] = (sw, counts)
+        return out
+
+
+def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Euclidean distance of each point (M, d) to a polyline (K, d); (M,)."""
+    a, b = polyline[:-1], polyline[1:]  # (S, d)
+    ab = b - a
+    den = np.maximum(np.einsum("sd,sd->s", ab, ab), 1e-300)
+    ap = points[:, None, :] - a[None, :, :]  # (M, S, d)
+    u = np.clip(np.einsum("msd,sd->ms", ap, ab) / den, 0.0, 1.0)
+    nearest = a[None] + u[..., None] * ab[None]
+    return np.min(np.linalg.norm(points[:, None, :] - nearest, axis=2), axis=1)

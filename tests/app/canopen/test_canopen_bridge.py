@@ -7,23 +7,37 @@ over the virtual CAN channel: NMT, SDO, RPDO/TPDO on SYNC, heartbeats and EMCY.
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import canopen
 import numpy as np
 import pytest
-from conftest import Rig, fresh_channel, smooth_move, wait_for
+from conftest import (
+    BusCycle,
+    BusMonitor,
+    Rig,
+    fresh_channel,
+    polyline_distance,
+    smooth_move,
+    wait_for,
+)
 
 from app.bridge import BridgeEvent, EStopLatched, EventKind, FaultLatched, Outcome
-from app.bridge.base import MotionBusy, NotConnected, TrajectoryRejected
+from app.bridge.base import ExecutionResult, MotionBusy, NotConnected, TrajectoryRejected
 from app.bridge.canopen import (
     CanopenBridge,
     CanopenConfig,
     CanopenStartupError,
     SimulatedDriveBus,
 )
-from app.bridge.canopen.cia402 import State
+from app.bridge.canopen.bridge import stop_step
+from app.bridge.canopen.cia402 import SW_TARGET_REACHED, Controlword, State, decode_state
+from app.motion.trajectory import parameterise
+from robot_description.parameters import load_parameters
 
 J2 = "middle_j2_shoulder"
 J3 = "middle_j3_elbow"
@@ -161,31 +175,261 @@ def test_bad_trajectories_are_rejected(rig: Rig) -> None:
         bridge.execute(t, np.array([[0.0], [0.0]]), ["middle_passive_slide"])
 
 
-def test_stop_quick_stops_the_moving_arm_and_ends_stopped(rig: Rig) -> None:
+@dataclass
+class StopRecord:
+    """What a controlled stop put on the wire (see _stop_mid_motion)."""
+
+    result: ExecutionResult
+    events: list[BridgeEvent]
+    cycles: list[BusCycle]
+    first: int  # first period computed after stop() (or the one in flight then)
+    quick_stop: int  # first period with the quick stop controlword on the moving arm
+    enabled: int  # first period after it with every moving-arm drive told to enable again
+    od: list[dict[int, tuple[int, int]]]  # per SYNC: node -> (0x6041, 0x607A) of the arm
+
+
+def _od_probe(rig: Rig, joints: list[str]) -> tuple[list[dict[int, tuple[int, int]]],
+                                                     Callable[..., None]]:
+    """A SYNC listener on the drives' own network, after the drives' (it subscribed later,
+    and canopen calls the subscribers in order): right after every drive has processed a
+    SYNC it reads statusword 0x6041 and latched target 0x607A from their object dictionaries."""
+    drives = [rig.drives.drive(n) for n in joints]
+    records: list[dict[int, tuple[int, int]]] = []
+
+    def on_sync(can_id: int, data: bytearray, timestamp: float) -> None:
+        records.append({
+            d.node_id: (struct.unpack("<H", d.node.sdo.upload(0x6041, 0))[0],
+                        struct.unpack("<i", d.node.sdo.upload(0x607A, 0))[0])
+            for d in drives})
+
+    return records, on_sync
+
+
+def _stop_mid_motion(rig: Rig, times: np.ndarray, positions: np.ndarray, names: list[str],
+                     stop_after: float) -> StopRecord:
+    """Execute, stop() once the trajectory clock has passed ``stop_after`` [s], wait for the
+    end; the bus analyser records every frame meanwhile, the OD probe the drives' state."""
     bridge = rig.bridge
     events: list[BridgeEvent] = []
     bridge.add_listener(events.append)
+    monitor = BusMonitor(bridge.channel)
+    od, on_sync = _od_probe(rig, MIDDLE)
+    rig.drives.network.subscribe(0x080, on_sync)
+    try:
+        bridge.execute(times, positions, names)
+
+        def passed() -> bool:
+            p = bridge.progress()
+            return p is None or p.t >= stop_after
+
+        assert wait_for(passed, 10.0)
+        assert bridge.progress() is not None, "the trajectory ended before the stop"
+        bridge.stop()
+        mark = time.time()  # the virtual bus stamps frames with time.time()
+        result = bridge.wait(10.0)
+        assert result is not None and result.outcome is Outcome.STOPPED, result
+        assert wait_for(lambda: len([c for c in monitor.cycles() if c.sync_time > mark]) > 0,
+                        1.0)
+    finally:
+        rig.drives.network.unsubscribe(0x080, on_sync)
+        monitor.stop()
+    assert bridge.flush_events()
+    cycles = monitor.cycles()
+    arm = [rig.config.drive(n).node_id for n in MIDDLE]
+    first = next(k for k, c in enumerate(cycles) if c.sync_time > mark)
+    qs = next(k for k in range(first, len(cycles))
+              if any(cycles[k].rpdo[i][0] == Controlword.QUICK_STOP for i in arm))
+    enabled = next(k for k in range(qs + 1, len(cycles))
+                   if all(cycles[k].rpdo[i][0] == Controlword.ENABLE_OPERATION for i in arm))
+    return StopRecord(result, events, cycles, first, qs, enabled, list(od))
+
+
+def _check_stop_on_path(rig: Rig, rec: StopRecord, times: np.ndarray, positions: np.ndarray,
+                        names: list[str], path: list[str]) -> tuple[float, float, float]:
+    """The stop's wire record against the planned path; returns the largest distance of the
+    commanded and of the actual (path-joint) positions from the path polyline, and the largest
+    commanded acceleration while stopping as a fraction of the joint's limit."""
+    cfg = [rig.config.drive(n) for n in names]
+    nodes = [d.node_id for d in cfg]
+    scale = np.array([d.scale for d in cfg])
+    amax = np.array([d.acceleration for d in cfg])
+    period = rig.bridge.control_period
+    cols = [names.index(n) for n in path]
+    held = [c for c in range(len(names)) if c not in cols]
+    polyline = positions[:, cols]
+    cyc = rec.cycles
+
+    def targets(k: int) -> np.ndarray:
+        return np.array([cyc[k].rpdo[i][1] for i in nodes]) / scale
+
+    # 1. Every target streamed from stop() until the quick stop lies on the path.
+    streamed = np.array([targets(k) for k in range(rec.first - 2, rec.quick_stop)])
+    cmd_dev = polyline_distance(streamed[:, cols], polyline)
+    assert cmd_dev.max() <= 1e-6, cmd_dev.max()
+    if held:
+        assert np.all(np.abs(streamed[:, held] - positions[0, held]) <= 0.5 / np.abs(
+            scale[held]) + 1e-12)
+    # 2. Within every joint's acceleration limit (second difference of the SYNC targets over
+    # the period squared; 2 counts of rounding), down to zero velocity before the quick stop.
+    worst = 0.0
+    for k in range(rec.first + 2, rec.quick_stop):
+        acc = targets(k) - 2 * targets(k - 1) + targets(k - 2)
+        assert np.all(np.abs(acc) <= amax * period**2 + 2.0 / np.abs(scale)), (k, acc)
+        worst = max(worst, float(np.max(np.abs(acc) / (amax * period**2))))
+    assert np.array_equal(targets(rec.quick_stop - 1), targets(rec.quick_stop - 2))
+    # ... within SimulatedBridge's bound: 1 / rho, rho from the path's peak speeds.
+    peak = np.max(np.abs(np.diff(positions, axis=0)) / np.diff(times)[:, None], axis=0)
+    with np.errstate(divide="ignore"):
+        rho = float(np.min(np.where(peak > 0, 0.5 * amax / peak, np.inf)))
+    assert rec.quick_stop - rec.first <= math.ceil(1.0 / (rho * period)) + 3
+    # 3. The moving arm followed the stream in Operation Enabled until then (no per-joint
+    # quick stop while moving), then held in Quick Stop Active at rest, then was re-enabled.
+    arm = [rig.config.drive(n).node_id for n in MIDDLE]
+    others = [d.node_id for d in rig.config.drives if d.node_id not in arm]
+    for k in range(rec.first, rec.quick_stop):
+        assert all(cyc[k].rpdo[i][0] == Controlword.ENABLE_OPERATION for i in arm), k
+        assert all(decode_state(sw) is State.OPERATION_ENABLED
+                   for i, (sw, _) in cyc[k].tpdo.items() if i in arm), k
+    for i in arm:
+        seen = [sw for k in range(rec.quick_stop, rec.enabled + 1)
+                for j, (sw, _) in cyc[k].tpdo.items() if j == i]
+        assert any(decode_state(sw) is State.QUICK_STOP_ACTIVE and sw & SW_TARGET_REACHED
+                   for sw in seen), (i, [hex(sw) for sw in seen])
+    # ... and so did the drives' object dictionaries, SYNC by SYNC: Operation Enabled, then
+    # Quick Stop Active at rest, on a latched target that had stopped changing, then enabled.
+    moving = {rig.config.drive(n).node_id for n in names}
+    for i in arm:
+        states = [decode_state(r[i][0]) for r in rec.od]
+        k_qs = states.index(State.QUICK_STOP_ACTIVE)
+        assert set(states[:k_qs]) == {State.OPERATION_ENABLED}, (i, states[:k_qs])
+        held = [k for k in range(k_qs, len(states)) if states[k] is State.QUICK_STOP_ACTIVE]
+        assert held == list(range(k_qs, k_qs + len(held))), (i, held)
+        assert any(rec.od[k][i][0] & SW_TARGET_REACHED for k in held), i  # at rest in QSA
+        assert set(states[held[-1] + 1:]) <= {State.OPERATION_ENABLED}, i  # then enabled
+        if i in moving:
+            assert rec.od[k_qs - 2][i][1] == rec.od[k_qs - 1][i][1] == rec.od[k_qs][i][1], i
+    for k in range(rec.first, rec.enabled + 1):  # the other arms never noticed
+        assert all(cyc[k].rpdo[i][0] == Controlword.ENABLE_OPERATION for i in others), k
+        assert all(decode_state(sw) is State.OPERATION_ENABLED
+                   for i, (sw, _) in cyc[k].tpdo.items() if i in others), k
+    # 4. The drives' actual positions stayed on the path within their following window.
+    actual = np.array([[cyc[k].tpdo[i][1] for i in nodes] for k in range(rec.first, rec.enabled)
+                       if all(i in cyc[k].tpdo for i in nodes)]) / scale
+    act_dev = polyline_distance(actual[:, cols], polyline)
+    window = min(d.following_error for d in cfg)
+    assert act_dev.max() <= window, act_dev.max()
+    return float(cmd_dev.max()), float(act_dev.max()), worst
+
+
+def test_stop_decelerates_along_the_path_then_quick_stops_the_arm(rig: Rig) -> None:
+    bridge = rig.bridge
     q0 = bridge.read_state().positions
-    _, _, q = _start_move(rig, J2, 0.5)
-    time.sleep(0.6)  # well into the cruise phase
-    bridge.stop()
-    seen = wait_for(lambda: _states(rig, [J2]) == {State.QUICK_STOP_ACTIVE}, 1.0)
-    assert seen, _states(rig, [J2])
-    assert State.QUICK_STOP_ACTIVE in _states(rig, MIDDLE[2:])  # the whole arm, not one drive
-    assert _states(rig, ["left_j2_shoulder", "right_j2_shoulder"]) == {State.OPERATION_ENABLED}
-    result = bridge.wait(5.0)
-    assert result is not None and result.outcome is Outcome.STOPPED, result
+    t, s = smooth_move(0.0, 0.5)  # a straight line in (J2, J3): J3 moves 0.6 times as far
+    positions = np.column_stack([q0[J2] + s, q0[J3] - 0.6 * s])
+    rec = _stop_mid_motion(rig, t, positions, [J2, J3], stop_after=0.6)  # in the cruise
+    cmd_dev, act_dev, acc = _check_stop_on_path(rig, rec, t, positions, [J2, J3], [J2, J3])
+    print(f"path deviation after stop(): commands {cmd_dev:.3g} rad, drives {act_dev:.3g} rad;"
+          f" peak acceleration {acc:.2f} of the limit; {rec.quick_stop - rec.first} periods")
     after = bridge.read_state()
     assert not after.moving
-    assert q0[J2] + 0.05 < after.positions[J2] < q[-1] - 0.05  # halted on the way
+    assert q0[J2] + 0.05 < after.positions[J2] < q0[J2] + 0.48  # halted on the way
     assert _states(rig, MIDDLE) == {State.OPERATION_ENABLED}  # re-enabled at rest
-    assert bridge.flush_events()
-    assert [e.kind for e in events] == [EventKind.EXECUTION_STARTED, EventKind.STOPPING,
-                                        EventKind.EXECUTION_ENDED]
-    assert "quick stop" in events[1].reason and "middle" in events[1].reason
+    assert [e.kind for e in rec.events] == [EventKind.EXECUTION_STARTED, EventKind.STOPPING,
+                                            EventKind.EXECUTION_ENDED]
+    reason = rec.events[1].reason
+    assert "path" in reason and "quick stop" in reason and "middle" in reason
     _start_move(rig, J2, -0.05)  # and it moves again
     result = bridge.wait(5.0)
-    assert result is not None and result.outcome is Outcome.DONE
+    assert result is not None and result.outcome is Outcome.DONE, result
+
+
+def test_stop_on_a_planned_path_keeps_every_joint_of_the_arm_on_it(rig: Rig) -> None:
+    bridge = rig.bridge
+    q0 = bridge.read_state().positions
+    a = (q0[J2], q0[J3])
+    path = [a, (a[0] + 0.3, a[1] + 0.25), (a[0] + 0.5, a[1] - 0.1)]
+    held = {n: q0[n] for n in MIDDLE}
+    traj = parameterise(load_parameters(), "middle", path, held, velocity_scale=1.0)
+    names = list(traj.joint_names)
+    stop_after = float(traj.times[-1]) * 0.7  # on the second segment
+    rec = _stop_mid_motion(rig, traj.times, traj.positions, names, stop_after)
+    cmd_dev, act_dev, acc = _check_stop_on_path(rig, rec, traj.times, traj.positions, names,
+                                           [J2, J3])
+    print(f"path deviation after stop(): commands {cmd_dev:.3g} rad, drives {act_dev:.3g} rad;"
+          f" peak acceleration {acc:.2f} of the limit; {rec.quick_stop - rec.first} periods")
+    _start_move(rig, J3, 0.05)
+    result = bridge.wait(5.0)
+    assert result is not None and result.outcome is Outcome.DONE, result
+
+
+def test_estop_during_a_controlled_stop_halts_every_drive_at_once(rig: Rig) -> None:
+    bridge = rig.bridge
+    _start_move(rig, J2, 0.5)
+    monitor = BusMonitor(bridge.channel)
+    try:
+        assert wait_for(lambda: (p := bridge.progress()) is None or p.t >= 0.5, 10.0)
+        bridge.stop()  # decelerating along the path ...
+        begun = bridge.progress()
+        assert begun is not None and begun.stopping
+        assert wait_for(lambda: (p := bridge.progress()) is None or p.t >= begun.t + 0.05,
+                        10.0)
+        progress = bridge.progress()
+        assert progress is not None and progress.stopping
+        bridge.estop()  # ... when the e-stop comes: it does not wait for the ramp
+        mark = time.time()
+        result = bridge.wait(1.0)
+        assert result is not None and result.outcome is Outcome.ESTOP
+        assert wait_for(lambda: _states(rig) == {State.SWITCH_ON_DISABLED}, 2.0), _states(rig)
+    finally:
+        monitor.stop()
+    after = [c for c in monitor.cycles() if c.sync_time > mark]
+    assert len(after) >= 2
+    # The first period computed after estop() (the one after the one in flight) tells every
+    # drive to quick stop (or already to disable voltage, once at rest).
+    assert {cw for cw, _ in after[1].rpdo.values()} <= {Controlword.QUICK_STOP,
+                                                        Controlword.DISABLE_VOLTAGE}
+    assert len(after[1].rpdo) == 18
+    bridge.reset_estop()
+    _start_move(rig, J2, -0.05)
+    result = bridge.wait(5.0)
+    assert result is not None and result.outcome is Outcome.DONE, result
+
+
+def test_stop_step_brakes_along_a_curved_path_within_the_limits() -> None:
+    # The clock step alone (no bus, no clock): a stop at many points of a circular arc
+    # traversed with a cosine profile (its own acceleration well within the limits).
+    period = 0.01
+    t = np.arange(0.0, 2.0 + period / 2, period)
+    theta = 1.5 * (1 - np.cos(np.pi * t / 2.0)) / 2
+    arc = 0.3 * np.column_stack([np.cos(theta), np.sin(theta)])
+    amax = np.array([1.0, 1.2])
+    soft, hard = 0.5 * amax * period**2, amax * period**2
+    for k_stop in range(1, 200, 9):
+        tau, step = 0.0, 0.0
+        c1 = c2 = arc[0]
+        cmds = [c1]
+        for k in range(10_000):
+            if k < k_stop:
+                step = min(period, float(t[-1]) - tau)  # running at the nominal rate
+            else:
+                step = stop_step(t, arc, tau, c1, c2, step, soft, hard)
+                assert step >= 0.0
+            tau = min(tau + step, float(t[-1]))
+            c = np.array([np.interp(tau, t, arc[:, j]) for j in range(2)])
+            c2, c1 = c1, c
+            cmds.append(c)
+            if k >= k_stop and step == 0.0:
+                break
+        else:
+            raise AssertionError(f"stop at period {k_stop} never came to rest")
+        c = np.array(cmds)
+        assert polyline_distance(c, arc).max() <= 1e-12  # on the sampled path
+        acc = np.abs(np.diff(c[k_stop - 1:], 2, axis=0))  # from the first stopping period
+        assert np.all(acc <= hard * (1 + 1e-9)), (k_stop, acc.max(axis=0) / period**2)
+        assert np.array_equal(c[-1], c[-2])  # at rest
+        k0 = min(k_stop, len(t) - 2)
+        peak = np.max(np.abs(np.diff(arc[k0:], axis=0)) / period, axis=0)
+        assert len(c) - 1 - k_stop <= math.ceil(np.max(peak / (0.5 * amax)) / period) + 2
 
 
 def test_estop_quick_stops_and_disables_every_drive_and_latches(rig: Rig) -> None:
