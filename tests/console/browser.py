@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from typing import Any
+from urllib.parse import urlsplit
 
 from playwright.sync_api import Browser, Page, Playwright
 
@@ -20,10 +21,24 @@ def launch(pw: Playwright) -> Browser:
               "--disable-component-update", "--no-first-run"])
 
 
-def open_console(browser: Browser, url: str) -> Page:
-    """A new page showing the console, with the software-WebGL alert dismissed."""
+def open_console(browser: Browser, url: str, external: list[str] | None = None) -> Page:
+    """A new page showing the console, with the software-WebGL alert dismissed.
+
+    Args:
+        external: When given, every request to a host other than 127.0.0.1 is aborted and its
+            URL appended here (the console must work offline).
+    """
     page = browser.new_page(viewport={"width": 1280, "height": 860})
     page.set_default_timeout(TIMEOUT_MS)
+    if external is not None:
+        def guard(route: Any) -> None:
+            host = urlsplit(route.request.url).hostname
+            if route.request.url.startswith(("data:", "blob:")) or host == "127.0.0.1":
+                route.continue_()
+            else:
+                external.append(route.request.url)
+                route.abort()
+        page.route("**/*", guard)
     page.goto(url)
     page.get_by_role("button", name="Take control").wait_for()
     page.locator("canvas[data-engine]").wait_for()

@@ -114,7 +114,8 @@ def _joints(rig: Rig) -> np.ndarray:
 
 
 def test_page_loads_and_the_scene_and_heatmap_render(rig: Rig) -> None:
-    page = open_console(rig.browser, rig.console.url)
+    external: list[str] = []
+    page = open_console(rig.browser, rig.console.url, external)
     page.wait_for_timeout(2500)  # meshes arrive after the canvas
     canvas = page.locator("canvas[data-engine]").first
     shot = _decode(canvas.screenshot())
@@ -126,6 +127,8 @@ def test_page_loads_and_the_scene_and_heatmap_render(rig: Rig) -> None:
     img = _decode(heat.screenshot())
     assert img.std() > 20.0, "the C-space heatmap is blank"
     expect(page.get_by_role("button", name="EMERGENCY STOP")).to_be_enabled()
+    assert external == [], f"the console tried to load from outside: {external}"
+    assert page.get_by_role("button", name="Share").count() == 0
     page.close()
 
 
