@@ -13,8 +13,10 @@ integration tests do: ``tests/app/live_server.Server``) and measures:
    this part, so the scene is identical): the same plan through ``MotionService.plan``
    in-process (no HTTP), and a bare ``planner.plan`` call at the clearance margin the service
    chose, and the service's two other stages on that path through their public APIs (the
-   ruckig time parameterisation, and the RobotCollisionChecker 3D check at the service's
-   verification step). The ratios show the cost of the service (goal checks, time
+   ruckig time parameterisation; the 3D check of the path as the service does it now,
+   certified and adaptive (robot_description.path_check, capped at the service's verification
+   step), and as it used to, RobotCollisionChecker samples every OLD_VERIFY_STEP_RAD; with
+   both sample counts). The ratios show the cost of the service (goal checks, time
    parameterisation, 3D verification, hashing, audit log) and of HTTP (FastAPI, JSON,
    uvicorn) on top of planning.
 2. **Telemetry rate.** A WebSocket client on ``/api/telemetry`` for S seconds (default 10,
@@ -59,6 +61,7 @@ from app.motion.trajectory import parameterise  # noqa: E402
 from app.service.models import JointGoal  # noqa: E402
 from robot_description.collision import RobotCollisionChecker, samples_for_segment  # noqa: E402
 from robot_description.extraction import planar_scene  # noqa: E402
+from robot_description.path_check import check_path  # noqa: E402
 
 TOKEN = "bench-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}", "X-Client": "bench"}
@@ -69,6 +72,7 @@ GOALS_DEG: tuple[tuple[float, float], ...] = (
 # A long motion for the telemetry-under-execution measurement (the paper's target).
 LONG_GOAL_DEG = (-32.13, 130.18)
 LONG_SCALE = 0.05  # 5 % of the joint limits: the motion lasts well over 10 s
+OLD_VERIFY_STEP_RAD = 0.005  # the sampled-only 3D verification the certified check replaced
 
 
 def pct(values: Sequence[float], q: float) -> float:
@@ -116,10 +120,10 @@ def bench_plans(srv: Server, n: int) -> dict[str, list[float]]:
         margins[q] = r.json()["clearance_margin_mm"]
     out: dict[str, list[float]] = {k: [] for k in (
         "http", "service_reported", "planner_reported", "in_process_service", "planner",
-        "parameterise", "verify_3d")}
+        "parameterise", "verify_3d", "verify_3d_old", "samples", "samples_old")}
     held = {j.name: state[j.name] for j in params.arm(ARM).joints if not j.passive}
     checker = RobotCollisionChecker(params)  # its own: the service's is not thread-safe
-    step = service.options.verify_step_rad
+    sopts = service.options
     for i in range(n):
         q = GOALS_DEG[i % len(GOALS_DEG)]
         t0 = time.perf_counter()
@@ -144,14 +148,21 @@ def bench_plans(srv: Server, n: int) -> dict[str, list[float]]:
         parameterise(params, ARM, res.path, held, 0.25, service.options.dt)
         out["parameterise"].append((time.perf_counter() - t0) * 1e3)
         t0 = time.perf_counter()
-        checker.check_trajectory(_verification_states(res.path, state, step))
+        rep = check_path(checker, ARM, state, res.path, max_step_rad=sopts.verify_step_rad,
+                         min_distance_m=sopts.verify_min_distance_m,
+                         min_tol_m=sopts.verify_min_tol_m)
         out["verify_3d"].append((time.perf_counter() - t0) * 1e3)
+        out["samples"].append(rep.n_samples)
+        t0 = time.perf_counter()
+        old = checker.check_trajectory(_verification_states(res.path, state, OLD_VERIFY_STEP_RAD))
+        out["verify_3d_old"].append((time.perf_counter() - t0) * 1e3)
+        out["samples_old"].append(old.n_samples)
     return out
 
 
 def _verification_states(path: np.ndarray, state: dict[str, float],
                          step: float) -> list[dict[str, float]]:
-    """Full joint states along the path at the service's verification step (as it samples)."""
+    """Full joint states along the path every ``step`` [rad] (as the old check sampled)."""
     n2, n3 = f"{ARM}_j2_shoulder", f"{ARM}_j3_elbow"
     states: list[dict[str, float]] = []
     for a, b in itertools.pairwise(path):
@@ -279,7 +290,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "in_process_service": "MotionService.plan in-process",
         "planner": "planner.plan in-process",
         "parameterise": "  + time parameterisation (ruckig)",
-        "verify_3d": "  + 3D check of the path (RobotCollisionChecker)",
+        "verify_3d": "  + 3D check of the path (certified, path_check)",
+        "verify_3d_old": f"  (old: sampled every {OLD_VERIFY_STEP_RAD} rad, not used)",
+        "samples": "  3D check samples, certified [count]",
+        "samples_old": "  3D check samples, old [count]",
     }
     rows = []
     for key, label in names.items():

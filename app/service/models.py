@@ -69,7 +69,13 @@ class TrajectorySummary(BaseModel):
 
 
 class Verification(BaseModel):
-    """3D check (RobotCollisionChecker, every link of every arm) at dense samples of the path."""
+    """3D check of the path (RobotCollisionChecker geometry, every link of every arm).
+
+    ``certified``: the continuous motion was proven collision-free (robot_description.path_check:
+    adaptive samples whose displacement bound stays below the sampled clearance), not only the
+    samples. It defaults to False (nothing claimed) for a Verification built without it.
+    ``step_deg`` is the largest joint step allowed between two samples [deg].
+    """
 
     model_config = _CONFIG
     passed: bool
@@ -78,6 +84,7 @@ class Verification(BaseModel):
     min_cross_arm_clearance_mm: float
     min_distance_mm: float
     closest_pair: tuple[str, str]
+    certified: bool = False
 
 
 class Candidate(BaseModel):

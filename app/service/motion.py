@@ -34,7 +34,6 @@ Units: SI inside (m, rad, s); degrees and millimetres only in the Plan model (th
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import logging
 import math
@@ -89,11 +88,12 @@ from app.service.zones import (
     zone_meshes,
     zones_payload,
 )
-from robot_description.collision import RobotCollisionChecker, samples_for_segment
+from robot_description.collision import EnvironmentReport, RobotCollisionChecker
 from robot_description.errors import RobotDescriptionError
 from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import IKSolution, cspace_frame, rpy_matrix, solve_ik
 from robot_description.parameters import ArmParams, RobotParams
+from robot_description.path_check import PathCheckReport, check_path
 from robot_description.position_ik import solve_tool_position
 
 log = logging.getLogger(__name__)
@@ -115,7 +115,12 @@ class ServiceOptions:
         clearance_ladder_mm: Margins tried in order when a request gives none [mm]; the first
             (largest) at which a path exists wins.
         resolution_deg: Planner grid resolution [deg].
-        verify_step_rad: Largest joint step between two 3D-verification samples [rad].
+        verify_step_rad: Largest joint step between two 3D-verification samples [rad]; the
+            certified check (robot_description.path_check) takes smaller steps near obstacles.
+        verify_min_distance_m: Below this distance to anything the moving links can hit [m]
+            a path is not certified (the adaptive steps would shrink towards zero).
+        verify_min_tol_m: The reported minimum distances are refined to within this of their
+            certified lower bounds [m].
         state_tolerance: Largest change of any joint [m or rad] between planning and
             approve/execute before the plan counts as stale.
         held_tolerance: How close an IK solution's J1/J4-J6 must be to the current values
@@ -128,7 +133,9 @@ class ServiceOptions:
 
     clearance_ladder_mm: tuple[float, ...] = (20.0, 10.0, 5.0, 2.0, 0.0)
     resolution_deg: float = 1.0
-    verify_step_rad: float = 0.005
+    verify_step_rad: float = 0.05
+    verify_min_distance_m: float = 5e-5
+    verify_min_tol_m: float = 5e-4
     state_tolerance: float = 1e-4
     held_tolerance: float = 1e-4
     dt: float = 0.01
@@ -141,6 +148,10 @@ class ServiceOptions:
             raise ValueError(f"lease_timeout_s must be finite and > 0, got {self.lease_timeout_s}")
         if not (math.isfinite(self.lease_check_hz) and self.lease_check_hz >= 20):
             raise ValueError(f"lease_check_hz must be >= 20 Hz, got {self.lease_check_hz}")
+        for name in ("verify_step_rad", "verify_min_distance_m", "verify_min_tol_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):  # else every plan would fail in _verify
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
 
 
 @dataclass(frozen=True)
@@ -396,20 +407,33 @@ class MotionService:
         return out
 
     def _verify(self, arm: str, path: np.ndarray, state: Mapping[str, float],
-                zones: tuple[Zone, ...] = ()) -> tuple[Any, Any, int]:
-        n2, n3 = f"{arm}_j2_shoulder", f"{arm}_j3_elbow"
-        states: list[dict[str, float]] = []
-        for a, b in itertools.pairwise(path):
-            seg = samples_for_segment({n2: a[0], n3: a[1]}, {n2: b[0], n3: b[1]},
-                                      self.options.verify_step_rad)
-            for s in seg[1:] if states else seg:
-                full = dict(state)
-                full.update(s)
-                states.append(full)
+                zones: tuple[Zone, ...] = ()) -> tuple[PathCheckReport, EnvironmentReport, int]:
+        """Certified 3D check of the (J2, J3) polyline ``path`` (N, 2) [rad] of ``arm``.
+
+        robot_description.path_check: adaptive steps whose displacement bound stays below the
+        sampled distance to everything that can be hit (the other arms, the arm's own checked
+        links, the keep-out zones), so the continuous motion is covered, not only the samples;
+        ``verify_step_rad`` caps the step. A path that is not certified (a contact, a distance
+        below ``verify_min_distance_m``, or the sample budget) comes back ``in_collision``
+        (robot) or with ``env.in_collision`` (zone), which ``_plan`` rejects.
+
+        Returns:
+            (robot report, zone report in the shape of ``check_environment``, samples checked).
+        """
+        opts = self.options
         with self._checker_lock:
-            report = self._checker.check_trajectory(states)
-            env = self._check_zones(arm, states, zones)
-        return report, env, len(states)
+            self._check_zones(arm, [], zones)  # the checker's environment = these zones
+            report = check_path(self._checker, arm, state, np.asarray(path, dtype=float),
+                                max_step_rad=opts.verify_step_rad,
+                                min_distance_m=opts.verify_min_distance_m,
+                                min_tol_m=opts.verify_min_tol_m)
+        if not report.certified:
+            # _plan names only the sample index and pairs; keep the full reason in the log.
+            log.warning("%s path not certified: %s at sample %s of %d (arc %.4f rad, q = %s, "
+                        "pairs %s)", arm, report.reason, report.first_collision_index,
+                        report.n_samples, report.first_collision_s or 0.0,
+                        report.first_collision_q, report.first_collision_pairs)
+        return report, report.environment_report(), report.n_samples
 
     def _moving_links(self, arm: str) -> list[str]:
         """The links of ``arm`` that J2 and J3 carry (everything but column and carriage)."""
@@ -417,11 +441,14 @@ class MotionService:
         return [lk for lk in self._checker.links if lk.startswith(f"{arm}_") and lk not in fixed]
 
     def _check_zones(self, arm: str, states: list[dict[str, float]],
-                     zones: tuple[Zone, ...]) -> Any:
-        """3D check of the moving arm against ``zones`` (checker lock held)."""
+                     zones: tuple[Zone, ...]) -> EnvironmentReport:
+        """Give the checker ``zones`` as its environment, then check the moving arm against
+        them at ``states`` (checker lock held); no states: only the former (an empty report)."""
         if self._zones_env != zones:
             self._checker.set_environment(zone_meshes(zones))
             self._zones_env = zones
+        if not states:
+            return EnvironmentReport(0, None, (), math.inf, 0, ("", ""))
         return self._checker.check_environment(states, self._moving_links(arm))
 
     @staticmethod
@@ -648,7 +675,7 @@ class MotionService:
                 waypoint_times_s=tuple(float(t) for t in traj.waypoint_times),
                 peak_speeds=speeds, speed_limits=limits),
             verification=Verification(
-                passed=True, n_samples=n_samples,
+                passed=True, certified=bool(report.certified), n_samples=n_samples,
                 step_deg=math.degrees(self.options.verify_step_rad),
                 min_cross_arm_clearance_mm=report.min_cross_arm_distance * 1e3,
                 min_distance_mm=report.min_distance * 1e3,

@@ -94,7 +94,7 @@ def test_plan_approve_execute_done_to_the_paper_target(srv: Server) -> None:
     assert plan["goal_deg"] == pytest.approx(PAPER_TARGET_DEG, abs=1e-9)
     assert plan["path_deg"][0] == pytest.approx([0.0, 0.0])
     assert plan["clearance_margin_mm"] in (20.0, 10.0, 5.0, 2.0, 0.0)
-    assert plan["verification"]["passed"]
+    assert plan["verification"]["passed"] and plan["verification"]["certified"]
     assert plan["verification"]["min_cross_arm_clearance_mm"] > 0
     traj = plan["trajectory"]
     assert traj["velocity_scale"] == 1.0 and traj["duration_s"] > 0

@@ -1,0 +1,706 @@
+"""Certified, adaptive 3D check of a joint-space polyline in which only J2 and J3 of one arm move.
+
+``RobotCollisionChecker.check_trajectory`` tests the samples it is given and nothing in between.
+This module certifies the *continuous* motion along straight (J2, J3) segments, everything else
+(the other arms, the moving arm's J1 and J4-J6 and passive joints, the environment objects)
+held still.
+
+Displacement bound. J2 and J3 are revolute joints about parallel axes (vertical for these SCARA
+arms; :func:`motion_bound` checks that they are parallel). Let ``r3`` be the largest distance of
+any vertex of the links J3 carries from the J3 axis and ``r2`` the largest distance of any point
+J2 carries from the J2 axis: the upper arm's vertices directly, the J3-carried ones through
+``dist(p, axis2) <= dist(axis2, axis3) + dist(p, axis3)`` (which holds at every J3 value). Both are
+constant along the path (the held joints fix the links' shapes relative to the axes). A point
+turning about an axis at distance rho moves at speed rho |dq/dt|, so along a straight joint
+segment a step (dq2, dq3) moves every point carried by J2 by at most::
+
+    B(dq2, dq3) = r2 |dq2| + r3 |dq3|                                   [m]
+
+(path length, hence also straight-line displacement). The links' parts are convex hulls of their
+vertices (fcl ``Convex``), so the vertex maximum is the maximum over the solid. The same bound
+holds for the moving arm's links relative to one another (a J3-carried link relative to the upper
+arm moves by at most ``r3 |dq3|``; relative to the column by at most ``B``), and the static links
+(other arms, the moving arm's base and carriage, the environment) do not move.
+
+Certification. The distance between two solids changes by at most the largest displacement of
+their points, so if ``d`` is the smallest distance over the pairs whose distance can change (the
+moving links against the other arms, the checked same-arm pairs whose links move relative to each
+other, the moving links against the environment) at a sample, every pose up to a step with
+``B < d`` is collision-free. The check steps by ``B = safety * d`` (0.9: fcl's GJK distances are
+exact up to its 1e-6 m tolerance, the floor below keeps 10 % of d above that), capped by
+``max_step_rad`` per joint and by the segment end, and fails when a sample collides (``d <= 0``;
+all distances here are fcl's *unsigned* ones, -1 for intersecting parts: see
+:func:`_min_distance`), when ``d`` falls below ``min_distance_m`` (0.05 mm: the steps would
+shrink towards zero at a grazing contact and the float error of fcl would matter), or after
+``max_samples`` samples. Pairs whose distance is constant along the path (both links static, or
+both carried by J3, or both by J2 alone) are checked once, at the start, on the checker's
+per-link managers; like the sampled check they fail only on contact.
+
+Exact touching counts as contact: e.g. with all arms at the same lift, the middle forearm's
+bottom face lies in the plane of the left wrist housing's top face, so where their footprints
+overlap the distance is exactly 0 and the path is refused.
+
+Reported minimum. The smallest sampled distance is attained by a real pose, so it is an upper
+bound on the true minimum over the path; between two samples ``i, i+1`` of a segment the true
+distance is at least ``max(d_i - k (t - t_i), d_{i+1} - k (t_{i+1} - t))`` (``k`` the bound per
+unit segment parameter), whose minimum is a certified lower bound. After a certified pass the
+intervals whose lower bound lies more than ``min_tol_m`` below the sampled minimum are bisected
+until none does, so the reported minimum (sampled) and its certified lower bound are within
+``min_tol_m`` of each other and of the true minimum (for each of: robot pairs, cross-arm pairs,
+environment).
+
+Not thread-safe (the fcl managers hold the last checked pose): use it under the same lock as its
+``RobotCollisionChecker``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import weakref
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import fcl
+import numpy as np
+import trimesh
+from trimesh.collision import CollisionManager
+
+from robot_description.collision import EnvironmentReport, LinkPair, RobotCollisionChecker
+from robot_description.errors import InvalidPose, UnknownName
+from robot_description.kinematics import forward_kinematics, joint_transform
+from robot_description.structure import JointSpec, arm_joints
+
+RADIUS_EPS_M = 1e-6
+"""Absolute margin added to both radii [m] (float rounding of the vertex transforms)."""
+
+_PARALLEL_TOL = 1e-9
+"""Largest |u2 x u3| for the J2 and J3 axes to count as parallel."""
+
+_STATIC, _J2, _J3 = 0, 2, 3
+"""Motion groups of a link: static, carried by J2 only (upper arm), carried by J3."""
+
+
+@dataclass(frozen=True)
+class MotionBound:
+    """Displacement bound of the links J2 carries, for one arm with its held joints.
+
+    Attributes:
+        r2: Largest distance of any point carried by J2 from the J2 axis [m].
+        r3: Largest distance of any point carried by J3 from the J3 axis [m].
+        j2_axis, j3_axis: Unit axis directions in the robot frame (3,).
+        axis_distance: Distance between the (parallel) J2 and J3 axes [m].
+    """
+
+    r2: float
+    r3: float
+    j2_axis: tuple[float, float, float]
+    j3_axis: tuple[float, float, float]
+    axis_distance: float
+
+    def displacement(self, dq2: float, dq3: float) -> float:
+        """Upper bound [m] on any J2-carried point's motion for a straight step (dq2, dq3) [rad]."""
+        return self.r2 * abs(dq2) + self.r3 * abs(dq3)
+
+
+@dataclass(frozen=True)
+class PathSample:
+    """One checked pose along the path.
+
+    Attributes:
+        segment: Index of the path segment (path[segment] -> path[segment + 1]).
+        t: Segment parameter in [0, 1].
+        q: (J2, J3) [rad].
+        s: Joint-space arc length from the path start, sqrt(dq2^2 + dq3^2) summed [rad].
+        d_robot: Smallest distance of the varying robot pairs (cross-arm and same-arm) [m];
+            this and the other distances are -1 when two parts intersect (unsigned query).
+        robot_pair: The pair realising it.
+        d_cross: Smallest distance between the moving arm and the other arms [m].
+        cross_pair: The pair realising it.
+        d_env: Smallest distance between the moving links and the environment [m] (inf: none).
+        env_pair: (link, object) realising it.
+    """
+
+    segment: int
+    t: float
+    q: tuple[float, float]
+    s: float
+    d_robot: float
+    robot_pair: LinkPair
+    d_cross: float
+    cross_pair: LinkPair
+    d_env: float
+    env_pair: tuple[str, str]
+
+    @property
+    def d(self) -> float:
+        """The distance that limits the next step [m]."""
+        return min(self.d_robot, self.d_env)
+
+
+@dataclass(frozen=True)
+class PathCheckReport:
+    """Result of :meth:`PathChecker.check_path`.
+
+    The robot fields follow ``collision.TrajectoryReport`` (``in_collision``,
+    ``first_collision_index``, ``first_collision_pairs``, ``min_distance``, ``closest_pair``,
+    ``min_cross_arm_distance``); :meth:`environment_report` gives the environment part as a
+    ``collision.EnvironmentReport``. Sample indices refer to ``samples`` (path order).
+
+    Attributes:
+        certified: True when the whole continuous path is collision-free (robot and environment).
+        reason: Why not: ``""`` (certified), ``"collision"`` (a sample in contact),
+            ``"too_close"`` (a varying distance below ``min_distance_m``), ``"budget"`` (more
+            than ``max_samples`` samples were needed).
+        failure_in_environment: The failure is against an environment object (else the robot).
+        n_samples: Poses checked (the start counts once).
+        max_step_rad: Largest per-joint step between two consecutive samples [rad].
+        min_distance: Smallest sampled distance over every checked robot pair [m] (constant
+            pairs included); an attained value, so >= the true minimum; -1 when the failure is
+            an intersection (unsigned distances: no penetration depth).
+        min_distance_bound: Certified lower bound on the robot pairs' distance over the path [m]
+            (only meaningful when certified).
+        closest_pair: The pair realising ``min_distance``.
+        min_distance_index, min_distance_s: Its sample and arc position [rad] (0 for a constant
+            pair).
+        min_cross_arm_distance, min_cross_arm_bound, cross_arm_pair, min_cross_arm_index: The
+            same for pairs of links of different arms [m].
+        env_min_distance, env_min_bound, env_closest_pair, env_min_index: The same for the
+            moving links against the environment [m] (inf without objects).
+        first_collision_index: Sample of the failure (None when certified, or for ``"budget"``:
+            the last sample).
+        first_collision_s, first_collision_q: Its arc position [rad] and (J2, J3) [rad].
+        first_collision_pairs: Pairs in contact there, or the closest pair for ``"too_close"``.
+        bound: The displacement bound used.
+        samples: Every checked pose, in path order.
+    """
+
+    certified: bool
+    reason: str
+    failure_in_environment: bool
+    n_samples: int
+    max_step_rad: float
+    min_distance: float
+    min_distance_bound: float
+    closest_pair: LinkPair
+    min_distance_index: int
+    min_distance_s: float
+    min_cross_arm_distance: float
+    min_cross_arm_bound: float
+    cross_arm_pair: LinkPair
+    min_cross_arm_index: int
+    env_min_distance: float
+    env_min_bound: float
+    env_closest_pair: tuple[str, str]
+    env_min_index: int
+    first_collision_index: int | None
+    first_collision_s: float | None
+    first_collision_q: tuple[float, float] | None
+    first_collision_pairs: tuple[tuple[str, str], ...]
+    bound: MotionBound
+    samples: tuple[PathSample, ...] = field(repr=False)
+
+    @property
+    def in_collision(self) -> bool:
+        """True when the path is not certified because of the robot (as TrajectoryReport)."""
+        return not self.certified and not self.failure_in_environment
+
+    def environment_report(self) -> EnvironmentReport:
+        """The environment part in the shape ``check_environment`` returns."""
+        bad = not self.certified and self.failure_in_environment
+        return EnvironmentReport(
+            self.n_samples, self.first_collision_index if bad else None,
+            self.first_collision_pairs if bad else (), self.env_min_distance,
+            self.env_min_index, self.env_closest_pair)
+
+
+def _pair(a: str, b: str) -> LinkPair:
+    return (a, b) if a <= b else (b, a)
+
+
+def _min_distance(m1: CollisionManager, m2: CollisionManager) -> tuple[float, tuple[str, str]]:
+    """Smallest unsigned distance [m] between the objects of two managers, and their names
+    (first from ``m1``); -1 when two objects intersect.
+
+    Unsigned on purpose: certification needs only "d > floor", and fcl's signed distance runs
+    EPA on touching convex pairs, which can throw a C++ logic_error (abort of the process, seen
+    with libccd at exact-touch poses); GJK alone does not. Uses trimesh's fcl handles (the same
+    query as ``CollisionManager.min_distance_other`` without ``enable_signed_distance``).
+    """
+    data = fcl.DistanceData(fcl.DistanceRequest(enable_signed_distance=False))
+    m1._manager.distance(m2._manager, data, fcl.defaultDistanceCallback)
+    r = data.result
+    names = (m1._extract_name(r.o1), m2._extract_name(r.o2))
+    if names[0] is None:  # fcl may hand the pair back in the other order
+        names = (m1._extract_name(r.o2), m2._extract_name(r.o1))
+    return float(r.min_distance), names  # type: ignore[return-value]
+
+
+def _rotation(axis: tuple[float, float, float], angle: float) -> np.ndarray:
+    """(4, 4) rotation about a unit axis through the origin [rad] (Rodrigues, as kinematics)."""
+    k = np.asarray(axis, dtype=float)
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    M = np.eye(4)
+    M[:3, :3] = np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+    return M
+
+
+def _axis(frames: Mapping[str, np.ndarray], j: JointSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(point, unit direction) of revolute joint ``j``'s axis in the robot frame, shapes (3,)."""
+    T = frames[j.child]  # the child frame turns about its own origin along ``axis``
+    u = T[:3, :3] @ np.asarray(j.axis, dtype=float)
+    return T[:3, 3].copy(), u / np.linalg.norm(u)
+
+
+def _axis_distances(points: np.ndarray, c: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(N,) distances [m] of points (N, 3) from the line through c along unit u."""
+    v = points - c
+    return np.linalg.norm(v - np.outer(v @ u, u), axis=1)
+
+
+class PathChecker:
+    """Certified check of (J2, J3) paths of one arm, on the geometry of ``checker``.
+
+    Builds its own fcl managers from the checker's convex parts (the very meshes whose distances
+    it measures and whose vertices give the radii), so that one sample only moves the moving
+    arm's parts. Use :func:`path_checker` to get a cached instance.
+
+    Args:
+        checker: The robot's collision checker (its allowed pairs decide what is checked; its
+            environment objects, ``set_environment``, are read at every check).
+        arm: The moving arm.
+
+    Raises:
+        UnknownName: an unknown arm.
+    """
+
+    def __init__(self, checker: RobotCollisionChecker, arm: str) -> None:
+        self.checker = checker
+        self.arm = arm
+        arm_params = checker.params.arm(arm)  # raises UnknownName
+        joints = arm_joints(arm_params)
+        by_name = {j.name: j for j in joints}
+        self._j2: JointSpec = by_name[f"{arm}_j2_shoulder"]
+        self._j3: JointSpec = by_name[f"{arm}_j3_elbow"]
+        children: dict[str, list[str]] = {}
+        for j in joints:
+            children.setdefault(j.parent, []).append(j.child)
+
+        def carried(root: str) -> set[str]:
+            out, todo = set(), [root]
+            while todo:
+                link = todo.pop()
+                out.add(link)
+                todo += children.get(link, [])
+            return out
+
+        # Package-internal: the checker's own convex parts ("<link>#<k>" -> mesh), so that the
+        # distances and the radii come from one and the same geometry.
+        parts: dict[str, list[tuple[str, trimesh.Trimesh]]] = checker._parts
+        by_j2, by_j3 = carried(self._j2.child), carried(self._j3.child)
+        own = [lk for lk in checker.links if lk.startswith(f"{arm}_")]
+        self.group: dict[str, int] = {
+            lk: _J3 if lk in by_j3 else _J2 if lk in by_j2 else _STATIC for lk in own}
+        self.moving: tuple[str, ...] = tuple(lk for lk in own if self.group[lk] != _STATIC)
+        self._parts = {lk: parts[lk] for lk in self.moving}
+        others = [lk for lk in checker.links if not lk.startswith(f"{arm}_")]
+
+        def manager(links: list[str] | tuple[str, ...]) -> CollisionManager:
+            m = CollisionManager()
+            for lk in links:
+                for name, mesh in parts[lk]:
+                    m.add_object(name, mesh)
+            return m
+
+        self._moving_mgr = manager(self.moving)
+        self._others = others
+        self._others_mgr = manager(others)
+        # Same-arm checked pairs whose distance changes: links in different motion groups.
+        # For each lower-group link, one query against all its higher-group partners.
+        partners: dict[str, list[str]] = {}
+        constant: list[LinkPair] = []
+        for a, b in checker.same_arm_checked:
+            if not a.startswith(f"{arm}_"):
+                constant.append((a, b))
+                continue
+            if self.group[a] == self.group[b]:
+                constant.append((a, b))
+                continue
+            lo, hi = (a, b) if self.group[a] < self.group[b] else (b, a)
+            partners.setdefault(lo, []).append(hi)
+        self._same: list[tuple[str, CollisionManager, CollisionManager]] = [
+            (lo, manager([lo]), manager(sorted(his))) for lo, his in sorted(partners.items())]
+        # Cross-arm pairs between static links never change either: between the other arms,
+        # and the moving arm's own column and carriage against the other arms.
+        constant += [_pair(a, b) for i, a in enumerate(others) for b in others[i + 1:]
+                     if a.split("_", 1)[0] != b.split("_", 1)[0]]
+        constant += [_pair(a, b) for a in own if self.group[a] == _STATIC for b in others]
+        self._constant: tuple[LinkPair, ...] = tuple(sorted(constant))
+        # Every manager holding a moving part, to move it at each sample.
+        self._holders: dict[str, list[CollisionManager]] = {lk: [self._moving_mgr]
+                                                            for lk in self.moving}
+        self._static_mgrs: list[tuple[str, CollisionManager]] = []
+        for lo, lo_mgr, hi_mgr in self._same:
+            (self._holders[lo].append(lo_mgr) if lo in self._holders
+             else self._static_mgrs.append((lo, lo_mgr)))
+            for hi in partners[lo]:
+                self._holders[hi].append(hi_mgr)
+        self._link_of = {name: lk for lk, ps in parts.items() for name, _ in ps}
+        self._partners = {lo: tuple(sorted(his)) for lo, his in partners.items()}
+        self._o2 = joint_transform(self._j2, 0.0)  # (4, 4) joint origins (rotation at q = 0)
+        self._o3 = joint_transform(self._j3, 0.0)
+
+    # -- geometry -------------------------------------------------------------------------------
+    def motion_bound(self, state: Mapping[str, float]) -> MotionBound:
+        """The displacement bound for the held joints of ``state`` (see the module docstring).
+
+        Raises:
+            InvalidPose: the J2 and J3 axes are not parallel (the bound assumes they are).
+        """
+        frames = forward_kinematics(self.checker.params, state)
+        return self._bound(frames)
+
+    def _bound(self, frames: Mapping[str, np.ndarray]) -> MotionBound:
+        c2, u2 = _axis(frames, self._j2)
+        c3, u3 = _axis(frames, self._j3)
+        if np.linalg.norm(np.cross(u2, u3)) > _PARALLEL_TOL:
+            raise InvalidPose(f"{self.arm}: the J2 and J3 axes are not parallel; the "
+                              "displacement bound needs them parallel")
+        axis_dist = float(_axis_distances(c3[None, :], c2, u2)[0])
+        r_up, r3 = 0.0, 0.0
+        for lk in self.moving:
+            T = frames[lk]
+            for _, mesh in self._parts[lk]:
+                v = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
+                if self.group[lk] == _J3:
+                    r3 = max(r3, float(_axis_distances(v, c3, u3).max()))
+                else:
+                    r_up = max(r_up, float(_axis_distances(v, c2, u2).max()))
+        # Conservative: relative rounding plus an absolute margin on both radii.
+        r3 = r3 * (1 + 1e-9) + RADIUS_EPS_M
+        r2 = max(r_up, axis_dist + r3) * (1 + 1e-9) + RADIUS_EPS_M
+        return MotionBound(r2, r3, tuple(map(float, u2)), tuple(map(float, u3)), axis_dist)
+
+    # -- one sample -----------------------------------------------------------------------------
+    def _prepare(self, state: Mapping[str, float]) -> tuple[dict[str, np.ndarray], MotionBound]:
+        """Pose the static managers at ``state``; relative transforms of the moving links."""
+        frames = forward_kinematics(self.checker.params, state)
+        for lk in self._others:
+            for name, _ in self.checker._parts[lk]:
+                self._others_mgr.set_transform(name, frames[lk])
+        for lk, mgr in self._static_mgrs:
+            for name, _ in self.checker._parts[lk]:
+                mgr.set_transform(name, frames[lk])
+        up, fore = frames[self._j2.child], frames[self._j3.child]
+        rel = {lk: np.linalg.inv(fore if self.group[lk] == _J3 else up) @ frames[lk]
+               for lk in self.moving}
+        self._carriage = frames[self._j2.parent]
+        return rel, self._bound(frames)
+
+    def _sample(self, rel: Mapping[str, np.ndarray], q2: float, q3: float,
+                env: CollisionManager | None) -> tuple[float, LinkPair, float, LinkPair, float,
+                                                       tuple[str, str]]:
+        """Distances [m] at (q2, q3) [rad]: (robot, pair, cross-arm, pair, environment, pair)."""
+        # joint_transform(j, q) = origin @ rotation(axis, q); the origins are precomputed.
+        up = self._carriage @ self._o2 @ _rotation(self._j2.axis, q2)
+        fore = up @ self._o3 @ _rotation(self._j3.axis, q3)
+        for lk in self.moving:
+            T = (fore if self.group[lk] == _J3 else up) @ rel[lk]
+            for name, _ in self._parts[lk]:
+                for mgr in self._holders[lk]:
+                    mgr.set_transform(name, T)
+        d, (na, nb) = _min_distance(self._moving_mgr, self._others_mgr)
+        cross, cross_pair = float(d), _pair(self._link_of[na], self._link_of[nb])
+        robot, robot_pair = cross, cross_pair
+        for lo, lo_mgr, hi_mgr in self._same:
+            d, (_, nb) = _min_distance(lo_mgr, hi_mgr)
+            if d < robot:
+                robot, robot_pair = float(d), _pair(lo, self._link_of[nb])
+        d_env, env_pair = math.inf, ("", "")
+        if env is not None:
+            d, (na, obj) = _min_distance(self._moving_mgr, env)
+            d_env, env_pair = float(d), (self._link_of[na], obj)
+        return robot, robot_pair, cross, cross_pair, d_env, env_pair
+
+    # -- the path -------------------------------------------------------------------------------
+    def check_path(
+        self,
+        state: Mapping[str, float],
+        path: np.ndarray,
+        max_step_rad: float = 0.05,
+        safety: float = 0.9,
+        min_distance_m: float = 5e-5,
+        min_tol_m: float | None = 5e-4,
+        max_samples: int = 20000,
+    ) -> PathCheckReport:
+        """Certify the straight (J2, J3) segments through the rows of ``path``.
+
+        Args:
+            state: Full joint state [m or rad]; its values hold every joint but the arm's J2 and
+                J3 (whose values here are ignored: the path gives them).
+            path: (N, 2) waypoints (J2, J3) [rad], N >= 1.
+            max_step_rad: Largest per-joint step between two samples [rad].
+            safety: Fraction (0, 1) of the sampled distance a step may use up.
+            min_distance_m: Below this varying distance [m] the path is not certified.
+            min_tol_m: Refine until the reported minima are within this of their certified
+                lower bounds [m] (None: no refinement).
+            max_samples: Sample budget: a path that needs more to be certified is not (reason
+                ``"budget"``); the refinement of the minima stops at it (still certified).
+
+        Raises:
+            InvalidPose: a bad path or option, a NaN joint value, non-parallel J2/J3 axes.
+            UnknownName: a joint the robot does not have.
+        """
+        q = np.asarray(path, dtype=float)
+        if q.ndim != 2 or q.shape[1] != 2 or len(q) < 1 or not np.all(np.isfinite(q)):
+            raise InvalidPose(f"path must be a finite (N >= 1, 2) array, got shape {q.shape}")
+        for name, v, ok in (("max_step_rad", max_step_rad, max_step_rad > 0),
+                            ("safety", safety, 0 < safety < 1),
+                            ("min_distance_m", min_distance_m, min_distance_m > 0),
+                            ("max_samples", max_samples, max_samples >= 1)):
+            if not (math.isfinite(v) and ok):
+                raise InvalidPose(f"{name} out of range: {v!r}")
+        n2, n3 = f"{self.arm}_j2_shoulder", f"{self.arm}_j3_elbow"
+        for name in state:
+            if name not in self.checker._joint_set:
+                raise UnknownName(f"unknown joint {name!r}")
+        start = {**state, n2: float(q[0, 0]), n3: float(q[0, 1])}
+        rel, bound = self._prepare(start)
+        env = self.checker._env  # the checker's environment objects (set_environment)
+        self._rel, self._env, self._start = rel, env, start
+        # Constant pairs: once, exactly; they fail only on contact (as the sampled check).
+        # Unsigned, on the checker's per-link managers (see _min_distance for why not signed).
+        self.checker._pose(start)  # package-internal: poses the checker's per-link managers
+        links = self.checker._link_mgr
+        const = {(a, b): _min_distance(links[a], links[b])[0] for a, b in self._constant}
+        const_pair = min(const, key=const.__getitem__) if const else ("", "")
+        const_min = const.get(const_pair, math.inf)
+        cross_const = {p: v for p, v in const.items()
+                       if p[0].split("_", 1)[0] != p[1].split("_", 1)[0]}
+        cross_const_pair = (min(cross_const, key=cross_const.__getitem__) if cross_const
+                            else ("", ""))
+        cross_const_min = cross_const.get(cross_const_pair, math.inf)
+
+        seg_len = np.linalg.norm(np.diff(q, axis=0), axis=1)
+        s0 = np.concatenate([[0.0], np.cumsum(seg_len)])
+
+        def sample(i: int, t: float) -> PathSample:
+            a, b = q[i], q[i + 1] if i + 1 < len(q) else q[i]
+            p = a + (b - a) * t
+            vals = self._sample(rel, float(p[0]), float(p[1]), env)
+            s = float(s0[i] + (seg_len[i] * t if i < len(seg_len) else 0.0))
+            return PathSample(i, t, (float(p[0]), float(p[1])), s, *vals)
+
+        samples = [sample(0, 0.0)]
+        # A sample's worst problem: (reason, in_env) or None.
+        touching = [(p, v) for p, v in const.items() if v <= 0.0]
+
+        def problem(x: PathSample) -> tuple[str, bool] | None:
+            if x.d_robot <= 0.0 or x.d_env <= 0.0:
+                return "collision", x.d_robot > 0.0
+            if x.d < min_distance_m:
+                return "too_close", x.d_env < x.d_robot
+            return None
+
+        failure: tuple[str, bool, int] | None = None
+        if touching:
+            failure = ("collision", False, 0)
+        elif (pr := problem(samples[0])) is not None:
+            failure = (*pr, 0)
+        ks = [bound.displacement(*(q[i + 1] - q[i])) for i in range(len(q) - 1)]
+        spans = [float(np.max(np.abs(q[i + 1] - q[i]))) for i in range(len(q) - 1)]
+        i = 0
+        while failure is None and i < len(q) - 1:
+            k, span = ks[i], spans[i]
+            if span == 0.0:  # a repeated waypoint: nothing moves
+                i += 1
+                continue
+            t = 0.0
+            while t < 1.0:
+                d = samples[-1].d
+                # h = min(1 - t, max_step / span, safety d / k), dividing only where the cap
+                # binds (a segment of a few ulp would overflow the quotients).
+                h = 1.0 - t
+                if span * h > max_step_rad:
+                    h = max_step_rad / span
+                if k * h > safety * d:
+                    h = safety * d / k
+                # Land exactly on the segment end rather than leave a sliver.
+                t = 1.0 if t + h >= 1.0 - 1e-12 else t + h
+                samples.append(sample(i, t))
+                if (pr := problem(samples[-1])) is not None:
+                    failure = (*pr, len(samples) - 1)
+                    break
+                if len(samples) >= max_samples and not (i == len(q) - 2 and t == 1.0):
+                    failure = ("budget", False, len(samples) - 1)
+                    break
+            i += 1
+
+        if failure is None and min_tol_m is not None:
+            samples, failure = self._refine(samples, ks, sample, min_tol_m, max_samples,
+                                            problem)
+        return self._report(samples, ks, q, bound, failure, const_min, const_pair,
+                            cross_const_min, cross_const_pair, touching)
+
+    @staticmethod
+    def _interval_bound(x0: float, x1: float, kh: float) -> float:
+        """Smallest value [m] a function with |slope| <= kh / h can take between x0 and x1."""
+        if not (math.isfinite(x0) and math.isfinite(x1)):
+            return min(x0, x1)
+        return min(x0, x1) if abs(x0 - x1) >= kh else (x0 + x1 - kh) / 2
+
+    def _bounds(self, samples: list[PathSample], ks: list[float]
+                ) -> list[tuple[int, float, float, float]]:
+        """Per interval j (samples j, j + 1 of one segment): (j, lb robot, lb cross, lb env)."""
+        out = []
+        for j in range(len(samples) - 1):
+            a, b = samples[j], samples[j + 1]
+            if a.segment != b.segment:  # (i, t=1) -> (i + 1, t > 0) is measured on i + 1
+                a = PathSample(b.segment, 0.0, *(getattr(a, f) for f in _FIELDS))
+            kh = ks[a.segment] * (b.t - a.t)
+            out.append((j, self._interval_bound(a.d_robot, b.d_robot, kh),
+                        self._interval_bound(a.d_cross, b.d_cross, kh),
+                        self._interval_bound(a.d_env, b.d_env, kh)))
+        return out
+
+    def _refine(self, samples: list[PathSample], ks: list[float],
+                sample: Callable[[int, float], PathSample], tol: float, max_samples: int,
+                problem: Callable[[PathSample], tuple[str, bool] | None],
+                ) -> tuple[list[PathSample], tuple[str, bool, int] | None]:
+        """Bisect the intervals whose lower bound is > ``tol`` [m] below the sampled minimum.
+
+        Args:
+            ks: Displacement bound per unit segment parameter of each segment [m].
+            sample: (segment, t) -> the checked pose.
+            problem: A sample's failure (reason, in environment) or None.
+
+        Returns:
+            The samples in path order, and a failure (reason, in environment, sample index) or
+            None. Running out of ``max_samples`` here only stops the refinement: the path is
+            already certified, its reported minima are then less tight.
+        """
+        while True:
+            lo = (min(x.d_robot for x in samples), min(x.d_cross for x in samples),
+                  min(x.d_env for x in samples))
+            todo = [j for j, *lbs in self._bounds(samples, ks)
+                    if any(lb < m - tol for lb, m in zip(lbs, lo, strict=True))]
+            if not todo:
+                return samples, None
+            if len(samples) + len(todo) > max_samples:
+                return samples, None
+            new = {}
+            for j in todo:
+                a, b = samples[j], samples[j + 1]
+                t0 = a.t if a.segment == b.segment else 0.0  # a ends the previous segment
+                new[j] = sample(b.segment, (t0 + b.t) / 2)
+            merged: list[PathSample] = []
+            for j, x in enumerate(samples):
+                merged.append(x)
+                if j in new:
+                    merged.append(new[j])
+            samples = merged
+            for idx, x in enumerate(samples):
+                if (pr := problem(x)) is not None:  # a midpoint below the floor: as in the pass
+                    return samples, (*pr, idx)
+
+    def _report(self, samples: list[PathSample], ks: list[float], q: np.ndarray,
+                bound: MotionBound, failure: tuple[str, bool, int] | None, const_min: float,
+                const_pair: LinkPair, cross_const_min: float, cross_const_pair: LinkPair,
+                touching: list[tuple[LinkPair, float]]) -> PathCheckReport:
+        def arg(key: Callable[[PathSample], float]) -> int:
+            return min(range(len(samples)), key=lambda j: key(samples[j]))
+
+        ir, ic, ie = (arg(lambda x: x.d_robot), arg(lambda x: x.d_cross),
+                      arg(lambda x: x.d_env))
+        lbs = self._bounds(samples, ks)
+        lb_r = min([x[1] for x in lbs], default=samples[0].d_robot)
+        lb_c = min([x[2] for x in lbs], default=samples[0].d_cross)
+        lb_e = min([x[3] for x in lbs], default=samples[0].d_env)
+        rob = samples[ir]
+        if const_min < rob.d_robot:
+            min_d, pair, idx, s_min = const_min, const_pair, 0, 0.0
+        else:
+            min_d, pair, idx, s_min = rob.d_robot, rob.robot_pair, ir, rob.s
+        cro = samples[ic]
+        if cross_const_min < cro.d_cross:
+            min_c, cpair, cidx = cross_const_min, cross_const_pair, 0
+        else:
+            min_c, cpair, cidx = cro.d_cross, cro.cross_pair, ic
+        steps = [float(np.max(np.abs(np.subtract(b.q, a.q))))
+                 for a, b in itertools.pairwise(samples)]
+        first_idx = first_s = first_q = None
+        pairs: tuple[tuple[str, str], ...] = ()
+        reason, in_env = "", False
+        if failure is not None:
+            reason, in_env, first_idx = failure
+            x = samples[first_idx]
+            first_s, first_q = x.s, x.q
+            if touching and first_idx == 0 and not in_env:
+                pairs = tuple(sorted(p for p, v in touching))
+            else:
+                pairs = self._failure_pairs(x, in_env, reason)
+        return PathCheckReport(
+            certified=failure is None, reason=reason, failure_in_environment=in_env,
+            n_samples=len(samples), max_step_rad=max(steps, default=0.0),
+            min_distance=min_d, min_distance_bound=float(min(const_min, lb_r)), closest_pair=pair,
+            min_distance_index=idx, min_distance_s=s_min,
+            min_cross_arm_distance=min_c, min_cross_arm_bound=float(min(cross_const_min, lb_c)),
+            cross_arm_pair=cpair, min_cross_arm_index=cidx,
+            env_min_distance=samples[ie].d_env, env_min_bound=float(lb_e),
+            env_closest_pair=samples[ie].env_pair, env_min_index=ie,
+            first_collision_index=first_idx, first_collision_s=first_s,
+            first_collision_q=first_q, first_collision_pairs=pairs, bound=bound,
+            samples=tuple(samples))
+
+    def _failure_pairs(self, x: PathSample, in_env: bool, reason: str
+                       ) -> tuple[tuple[str, str], ...]:
+        """The pairs to name for a failing sample: those in contact, or the closest pair for
+        ``"too_close"``.
+
+        Found with unsigned distances per link pair (<= 0: in contact) on the checker's per-link
+        managers, not with fcl's contact query: that one runs EPA, which can abort the process
+        at exact-touch poses (e.g. two arms at the same lift, one's forearm bottom face on the
+        other's wrist housing top face), and a failing sample is often one.
+        """
+        if reason != "collision":
+            return (x.env_pair,) if in_env else (x.robot_pair,)
+        full = {**self._start, f"{self.arm}_j2_shoulder": x.q[0],
+                f"{self.arm}_j3_elbow": x.q[1]}
+        self.checker._pose(full)  # package-internal: poses the checker's per-link managers
+        links = self.checker._link_mgr
+        found: set[tuple[str, str]] = set()
+        if in_env:
+            env = self._env
+            if env is not None:
+                for lk in self.moving:
+                    d, (_, obj) = _min_distance(links[lk], env)
+                    if d <= 0.0:
+                        found.add((lk, obj))
+            return tuple(sorted(found)) or (x.env_pair,)
+        pairs = [_pair(a, b) for a in self.moving for b in self._others]
+        pairs += [_pair(lo, hi) for lo, his in self._partners.items() for hi in his]
+        for a, b in pairs:
+            if _min_distance(links[a], links[b])[0] <= 0.0:
+                found.add((a, b))
+        return tuple(sorted(found)) or (x.robot_pair,)
+
+
+_FIELDS = ("q", "s", "d_robot", "robot_pair", "d_cross", "cross_pair", "d_env", "env_pair")
+
+
+_CACHE: weakref.WeakKeyDictionary[RobotCollisionChecker, dict[str, PathChecker]] = (
+    weakref.WeakKeyDictionary())
+
+
+def path_checker(checker: RobotCollisionChecker, arm: str) -> PathChecker:
+    """The (cached) PathChecker of ``arm`` on ``checker`` (same thread-safety as the checker)."""
+    per = _CACHE.setdefault(checker, {})
+    if arm not in per:
+        per[arm] = PathChecker(checker, arm)
+    return per[arm]
+
+
+def check_path(checker: RobotCollisionChecker, arm: str, state: Mapping[str, float],
+               path: np.ndarray, **options: float | int | None) -> PathCheckReport:
+    """Certified check of ``arm``'s (J2, J3) path (:meth:`PathChecker.check_path`)."""
+    return path_checker(checker, arm).check_path(state, path, **options)  # type: ignore[arg-type]
