@@ -17,7 +17,8 @@ from app.bridge.base import (
     RobotBridge,
     TrajectoryRejected,
 )
-from app.bridge.sim import LoopStats, SimOptions, SimulatedBridge
+from app.bridge.sim import SimOptions, SimulatedBridge
+from app.bridge.streaming import LoopStats
 
 __all__ = [
     "BridgeError",

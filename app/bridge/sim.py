@@ -21,36 +21,22 @@ from __future__ import annotations
 
 import math
 import threading
-import time
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Literal
 
 import numpy as np
 
-from app.bridge.base import (
-    BridgeEvent,
-    EStopLatched,
-    EventKind,
-    ExecutionProgress,
-    ExecutionResult,
-    Fault,
-    FaultLatched,
-    JointStates,
-    MotionBusy,
-    NotConnected,
-    Outcome,
-    RobotBridge,
-    TrajectoryRejected,
-)
+from app.bridge.base import BridgeEvent, EventKind, FaultLatched, Outcome
+from app.bridge.streaming import LoopStats, StreamingBridge, TrajectoryCursor, paced_ticks
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 
 FaultKind = Literal["joint_stuck", "drive_dropout"]
 FAULT_KINDS: tuple[str, ...] = ("joint_stuck", "drive_dropout")
 
-_LIMIT_TOL = 1e-9  # [m or rad] slack on position limits (float round-off)
+# LoopStats lives in app.bridge.streaming; it stays importable from here.
+__all__ = ["FAULT_KINDS", "FaultKind", "LoopStats", "SimOptions", "SimulatedBridge"]
+
 _SERVO_SPEED_FACTOR = 1.5  # servo may exceed the velocity limit by this factor to catch up
 
 
@@ -94,48 +80,15 @@ class SimOptions:
             )
 
 
-@dataclass(frozen=True)
-class LoopStats:
-    """Measured control-loop timing over the last ``samples`` ticks.
-
-    Attributes:
-        samples: Number of tick intervals measured.
-        median_period, p99_period, max_period: Tick interval statistics [s].
-        rate_hz: 1 / mean interval [Hz].
-    """
-
-    samples: int
-    median_period: float
-    p99_period: float
-    max_period: float
-    rate_hz: float
-
-
 @dataclass
-class _Execution:
-    """A running trajectory (mutated only under the bridge lock)."""
+class _Execution(TrajectoryCursor):
+    """A running trajectory with the sim's clock rate (mutated only under the bridge lock)."""
 
-    id: int
-    times: np.ndarray  # (K,) [s]
-    positions: np.ndarray  # (K, n) [m or rad]
-    idx: np.ndarray  # (n,) int, columns -> bridge joint indices
-    tau: float  # trajectory clock [s]
     rate: float = 1.0  # trajectory clock rate r, 1 while running, -> 0 in a controlled stop
     rho: float = 0.0  # [1/s] dr/dt magnitude during a controlled stop
-    stopping: bool = False
-
-    def command(self) -> np.ndarray:
-        """Linear interpolation of the positions at tau; (n,)."""
-        t = self.times
-        if self.tau >= t[-1]:
-            return self.positions[-1].copy()
-        k = int(np.searchsorted(t, self.tau, side="right")) - 1
-        k = min(max(k, 0), len(t) - 2)
-        s = (self.tau - t[k]) / (t[k + 1] - t[k])
-        return self.positions[k] + s * (self.positions[k + 1] - self.positions[k])
 
 
-class SimulatedBridge(RobotBridge):
+class SimulatedBridge(StreamingBridge):
     """Simulated three-arm robot: 18 active joints, real-time control loop, fault injection.
 
     Args:
@@ -143,17 +96,21 @@ class SimulatedBridge(RobotBridge):
         options: Loop rate, tolerances and initial positions (default: SimOptions()).
     """
 
+    _exec: _Execution | None
+
     def __init__(self, params: RobotParams | None = None, options: SimOptions | None = None):
-        super().__init__()
         params = params if params is not None else load_parameters()
-        self.options = options if options is not None else SimOptions()
+        options = options if options is not None else SimOptions()
         joints = [j for arm in ARM_NAMES for j in params.arm(arm).joints if not j.passive]
-        self._names: tuple[str, ...] = tuple(j.name for j in joints)
-        self._index = {n: i for i, n in enumerate(self._names)}
-        self._lower = np.array([j.lower for j in joints])
-        self._upper = np.array([j.upper for j in joints])
-        self._vmax = np.array([j.velocity for j in joints])
-        self._amax = np.array([j.acceleration for j in joints])
+        super().__init__(
+            names=[j.name for j in joints],
+            lower=np.array([j.lower for j in joints]),
+            upper=np.array([j.upper for j in joints]),
+            vmax=np.array([j.velocity for j in joints]),
+            amax=np.array([j.acceleration for j in joints]),
+            period=1.0 / options.rate_hz,
+        )
+        self.options = options
         self._ferr = np.array([
             self.options.following_error_prismatic if j.kind == "prismatic"
             else self.options.following_error_revolute
@@ -168,35 +125,11 @@ class SimulatedBridge(RobotBridge):
                     f"[{self._lower[i]:.6g}, {self._upper[i]:.6g}]"
                 )
             self._q[i] = float(value)
-        self._v = np.zeros(len(joints))
-        self._period = 1.0 / self.options.rate_hz
 
-        self._lock = threading.Lock()
-        self._done_cond = threading.Condition(self._lock)
         self._thread: threading.Thread | None = None
         self._quit = threading.Event()
-        self._connected = False
-        self._t_state = time.perf_counter()
-        self._exec: _Execution | None = None
-        self._next_id = 1
-        self._last_result: ExecutionResult | None = None
-        self._faults: list[Fault] = []
-        self._estop = False
         self._stuck: set[int] = set()
         self._dropout: set[int] = set()
-        self._ticks: deque[float] = deque(maxlen=4096)
-
-    # -- helpers -------------------------------------------------------------------------------
-    def _joint_index(self, name: str, exc: type[Exception]) -> int:
-        try:
-            return self._index[name]
-        except KeyError:
-            raise exc(f"unknown joint {name!r}; valid: {', '.join(self._names)}") from None
-
-    @staticmethod
-    def now() -> float:
-        """The bridge clock [s] (time.perf_counter)."""
-        return time.perf_counter()
 
     # -- life cycle ----------------------------------------------------------------------------
     def connect(self) -> None:
@@ -219,66 +152,11 @@ class SimulatedBridge(RobotBridge):
             self._quit.set()
             thread = self._thread
             self._thread = None
-            if self._exec is not None:
-                fault = Fault("disconnected", None, "bridge closed during execution", self.now())
-                events += self._end(Outcome.FAULT, fault.reason, fault)
+            events += self._end_on_close()
             self._v[:] = 0.0
         if thread is not None:
             thread.join(timeout=2.0)
         self._emit(events)
-
-    # -- state ---------------------------------------------------------------------------------
-    @property
-    def joint_names(self) -> tuple[str, ...]:
-        return self._names
-
-    @property
-    def control_period(self) -> float:
-        return self._period
-
-    def read_state(self) -> JointStates:
-        with self._lock:
-            if not self._connected:
-                raise NotConnected("read_state() before connect() or after close()")
-            return JointStates(
-                time=self._t_state,
-                positions=MappingProxyType(dict(zip(self._names, self._q.tolist(), strict=True))),
-                velocities=MappingProxyType(dict(zip(self._names, self._v.tolist(),
-                                                     strict=True))),
-                moving=self._exec is not None,
-                fault=self._faults[0] if self._faults else None,
-                estop_latched=self._estop,
-            )
-
-    def faults(self) -> tuple[Fault, ...]:
-        with self._lock:
-            return tuple(self._faults)
-
-    def progress(self) -> ExecutionProgress | None:
-        with self._lock:
-            ex = self._exec
-            if ex is None:
-                return None
-            t0 = float(ex.times[0])
-            return ExecutionProgress(ex.id, ex.tau - t0, float(ex.times[-1]) - t0, ex.stopping)
-
-    def loop_stats(self) -> LoopStats:
-        """Timing of the last (up to 4095) control ticks; zeros before two ticks."""
-        with self._lock:
-            ticks = np.array(self._ticks)
-        if len(ticks) < 2:
-            return LoopStats(0, 0.0, 0.0, 0.0, 0.0)
-        d = np.diff(ticks)
-        return LoopStats(len(d), float(np.median(d)), float(np.percentile(d, 99)),
-                         float(d.max()), float(1.0 / d.mean()))
-
-    def tick_times(self) -> np.ndarray:
-        """Start times [s] of the last (up to 4096) control ticks, bridge clock (now()).
-
-        A copy taken under the bridge lock: read-only for the caller, safe while the loop runs.
-        """
-        with self._lock:
-            return np.array(self._ticks)
 
     # -- motion --------------------------------------------------------------------------------
     def execute(
@@ -287,77 +165,14 @@ class SimulatedBridge(RobotBridge):
         positions: np.ndarray,
         joint_names: Sequence[str],
     ) -> int:
-        times = np.array(trajectory_times, dtype=float)
-        pos = np.array(positions, dtype=float)
-        names = list(joint_names)
-        if times.ndim != 1 or len(times) < 2:
-            raise TrajectoryRejected(
-                f"trajectory_times must have shape (K,) with K >= 2, got {times.shape}"
-            )
-        if not np.all(np.isfinite(times)):
-            raise TrajectoryRejected("trajectory_times contains NaN or inf")
-        dts = np.diff(times)
-        if np.any(dts <= 0):
-            k = int(np.argmax(dts <= 0))
-            raise TrajectoryRejected(
-                f"trajectory_times must be strictly increasing; times[{k + 1}]={times[k + 1]} "
-                f"<= times[{k}]={times[k]}"
-            )
-        if pos.shape != (len(times), len(names)):
-            raise TrajectoryRejected(
-                f"positions must have shape (K, n) = ({len(times)}, {len(names)}) for "
-                f"{len(times)} times and {len(names)} joint names, got {pos.shape}"
-            )
-        if len(names) == 0:
-            raise TrajectoryRejected("joint_names is empty")
-        if len(set(names)) != len(names):
-            dup = sorted({n for n in names if names.count(n) > 1})
-            raise TrajectoryRejected(f"joint_names repeats {dup}")
-        idx = np.array([self._joint_index(n, TrajectoryRejected) for n in names])
-        if not np.all(np.isfinite(pos)):
-            raise TrajectoryRejected("positions contains NaN or inf")
-        lo, hi = self._lower[idx], self._upper[idx]
-        bad = (pos < lo - _LIMIT_TOL) | (pos > hi + _LIMIT_TOL)
-        if bad.any():
-            k, c = (int(a[0]) for a in np.nonzero(bad))
-            raise TrajectoryRejected(
-                f"joint {names[c]} sample {k} (t={times[k]:.4f} s): {pos[k, c]:.6g} outside "
-                f"its limits [{lo[c]:.6g}, {hi[c]:.6g}]"
-            )
-        speed = np.abs(np.diff(pos, axis=0)) / dts[:, None]  # (K-1, n)
-        vlim = self._vmax[idx] * (1.0 + self.options.velocity_tolerance)
-        fast = speed > vlim
-        if fast.any():
-            k, c = (int(a[0]) for a in np.nonzero(fast))
-            raise TrajectoryRejected(
-                f"joint {names[c]} between samples {k} and {k + 1}: speed {speed[k, c]:.6g} "
-                f"exceeds its velocity limit {self._vmax[idx][c]:.6g}"
-            )
+        tr = self._validate(trajectory_times, positions, joint_names,
+                            self.options.velocity_tolerance)
         with self._lock:
-            if not self._connected:
-                raise NotConnected("execute() before connect() or after close()")
-            if self._estop:
-                raise EStopLatched("e-stop is latched; call reset_estop() before executing")
-            if self._faults:
-                raise FaultLatched(
-                    f"fault latched ({self._faults[0].reason}); clear it with reset_fault()"
-                )
-            if self._exec is not None:
-                raise MotionBusy(f"execution {self._exec.id} is still running")
-            gap = np.abs(pos[0] - self._q[idx])
-            if np.any(gap > self.options.start_tolerance):
-                c = int(np.argmax(gap))
-                raise TrajectoryRejected(
-                    f"trajectory starts at {names[c]} = {pos[0, c]:.6g} but the joint is at "
-                    f"{self._q[idx][c]:.6g} (gap {gap[c]:.3g} > start tolerance "
-                    f"{self.options.start_tolerance:.3g})"
-                )
-            ex = _Execution(self._next_id, times, pos, idx, tau=float(times[0]))
-            self._next_id += 1
-            self._exec = ex
-            self._last_result = None
-            event = BridgeEvent(EventKind.EXECUTION_STARTED, self.now(), ex.id,
-                                f"{len(times)} samples, {times[-1] - times[0]:.3f} s")
+            self._refuse_motion()
+            tr.check_start(self._q, self.options.start_tolerance)
+            ex = _Execution(self._next_id, tr.times, tr.positions, tr.idx,
+                            tau=float(tr.times[0]))
+            event = self._begin(ex)
         self._emit([event])
         return ex.id
 
@@ -367,27 +182,16 @@ class SimulatedBridge(RobotBridge):
             ex = self._exec
             if ex is not None and not ex.stopping:
                 ex.stopping = True
-                k = int(np.searchsorted(ex.times, ex.tau, side="right")) - 1
-                k = min(max(k, 0), len(ex.times) - 2)
-                seg = np.abs(np.diff(ex.positions[k:], axis=0)) / np.diff(ex.times[k:])[:, None]
-                peak = seg.max(axis=0)  # (n,) peak path speed of the remaining samples
-                amax = self._amax[ex.idx] * self.options.stop_accel_fraction
-                with np.errstate(divide="ignore"):
-                    ex.rho = float(np.min(np.where(peak > 0, amax / peak, np.inf)))
+                ex.rho = ex.stop_clock_decel(self._amax[ex.idx]
+                                             * self.options.stop_accel_fraction)
                 events.append(BridgeEvent(EventKind.STOPPING, self.now(), ex.id,
                                           "controlled stop requested"))
         self._emit(events)
 
     def estop(self) -> None:
-        events: list[BridgeEvent] = []
         with self._lock:
-            self._estop = True
             self._v[:] = 0.0
-            t = self.now()
-            events.append(BridgeEvent(EventKind.ESTOP, t, self._exec.id if self._exec else None,
-                                      "e-stop: all arms halted"))
-            if self._exec is not None:
-                events += self._end(Outcome.ESTOP, "e-stop: all arms halted")
+            events = self._latch_estop("e-stop: all arms halted")
         self._emit(events)
 
     def reset_estop(self) -> None:
@@ -409,13 +213,6 @@ class SimulatedBridge(RobotBridge):
             self._faults.clear()
         if had:
             self._emit([BridgeEvent(EventKind.FAULT_RESET, self.now(), None, "fault reset")])
-
-    def wait(self, timeout: float | None = None) -> ExecutionResult | None:
-        with self._done_cond:
-            if self._exec is None:
-                return self._last_result
-            self._done_cond.wait_for(lambda: self._exec is None, timeout)
-            return self._last_result if self._exec is None else None
 
     # -- fault injection -----------------------------------------------------------------------
     def inject_fault(self, kind: FaultKind, joint: str) -> None:
@@ -442,47 +239,18 @@ class SimulatedBridge(RobotBridge):
 
     # -- control loop --------------------------------------------------------------------------
     def _run(self) -> None:
-        period = self._period
-        last = self.now()
-        deadline = last + period
-        while not self._quit.is_set():
-            delay = deadline - self.now()
-            if delay > 0:
-                time.sleep(delay)
-            now = self.now()
+        for now, dt in paced_ticks(self._period, self._quit, self.now):
             with self._lock:
                 if self._quit.is_set():
                     break
                 self._ticks.append(now)
-                events = self._step(now, now - last)
+                events = self._step(now, dt)
             self._emit(events)
-            last = now
-            deadline += period
-            if now - deadline > period:  # fell more than a period behind: resynchronise
-                deadline = now + period
 
     def _fault(self, kind: str, joint: int | None, reason: str, t: float) -> list[BridgeEvent]:
         """Latch a fault, halt all joints and end the execution (lock held)."""
-        fault = Fault(kind, self._names[joint] if joint is not None else None, reason, t)
-        self._faults.append(fault)
         self._v[:] = 0.0
-        events = [BridgeEvent(EventKind.FAULT, t, self._exec.id if self._exec else None,
-                              reason, fault)]
-        if self._exec is not None:
-            events += self._end(Outcome.FAULT, reason, fault)
-        return events
-
-    def _end(self, outcome: Outcome, reason: str,
-             fault: Fault | None = None) -> list[BridgeEvent]:
-        """End the running execution (lock held)."""
-        assert self._exec is not None
-        t = self.now()
-        result = ExecutionResult(self._exec.id, outcome, reason, fault, t)
-        self._exec = None
-        self._last_result = result
-        self._done_cond.notify_all()
-        return [BridgeEvent(EventKind.EXECUTION_ENDED, t, result.execution_id, reason, fault,
-                            result)]
+        return self._latch_fault(kind, joint, reason, t)
 
     def _step(self, now: float, dt: float) -> list[BridgeEvent]:
         """One control tick (lock held); returns the events to emit."""
@@ -501,16 +269,11 @@ class SimulatedBridge(RobotBridge):
         r0 = ex.rate
         if ex.stopping:
             ex.rate = max(0.0, r0 - ex.rho * dt)
-        ex.tau = min(ex.tau + 0.5 * (r0 + ex.rate) * dt, float(ex.times[-1]))
+        ex.tau = min(ex.tau + 0.5 * (r0 + ex.rate) * dt, ex.end)
         cmd = ex.command()
-        lo, hi = self._lower[ex.idx], self._upper[ex.idx]
-        out = (cmd < lo - _LIMIT_TOL) | (cmd > hi + _LIMIT_TOL)
-        if out.any():
-            c = int(np.argmax(out))
-            i = int(ex.idx[c])
-            return events + self._fault(
-                "joint_limit", i, f"command {cmd[c]:.6g} for joint {self._names[i]} outside "
-                f"its limits [{lo[c]:.6g}, {hi[c]:.6g}]", now)
+        outside = self._command_outside_limits(ex, cmd)
+        if outside is not None:
+            return events + self._fault("joint_limit", *outside, now)
         # Velocity-limited servo; stuck joints do not move.
         q_old = self._q.copy()
         step = cmd - self._q[ex.idx]

@@ -47,40 +47,24 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any
 
 import canopen
 import numpy as np
 from canopen.emcy import EmcyError
 
-from app.bridge.base import (
-    BridgeEvent,
-    EStopLatched,
-    EventKind,
-    ExecutionProgress,
-    ExecutionResult,
-    Fault,
-    FaultLatched,
-    JointStates,
-    MotionBusy,
-    NotConnected,
-    Outcome,
-    RobotBridge,
-    TrajectoryRejected,
-)
+from app.bridge.base import BridgeEvent, EventKind, FaultLatched, MotionBusy, Outcome
 from app.bridge.canopen import cia402, commissioning
 from app.bridge.canopen.cia402 import Controlword, Goal, State
 from app.bridge.canopen.commissioning import DriveIdentity
 from app.bridge.canopen.config import CanopenConfig
 from app.bridge.canopen.errors import CanopenStartupError
 from app.bridge.canopen.simulated_drives import SimulatedDriveBus
-from app.bridge.sim import LoopStats
+from app.bridge.streaming import TICK_HISTORY, StreamingBridge, TrajectoryCursor, paced_ticks
 from robot_description.parameters import ARM_NAMES
 
 log = logging.getLogger(__name__)
 
-_LIMIT_TOL = 1e-9  # [m or rad] slack on position limits (float round-off)
 _HISTORY = 32  # commands remembered per SYNC, to match a late TPDO with what it answered
 _NMT_OPERATIONAL = 5
 
@@ -195,20 +179,14 @@ class DriveStatus:
     identity: DriveIdentity | None
 
 
-@dataclass
-class _Execution:
-    """A running trajectory (mutated only under the bridge lock)."""
+@dataclass(kw_only=True)
+class _Execution(TrajectoryCursor):
+    """A running trajectory with the CSP stream's state (mutated only under the bridge lock)."""
 
-    id: int
-    times: np.ndarray  # (K,) [s]
-    positions: np.ndarray  # (K, n) [m or rad]
-    idx: np.ndarray  # (n,) int, columns -> bridge joint indices
     arm_idx: np.ndarray  # drive indices of every arm the trajectory moves
-    tau: float  # trajectory clock [s]
     c1: np.ndarray = field(init=False)  # (n,) last command sent (on the path at tau)
     c2: np.ndarray = field(init=False)  # (n,) the command before it
     step: float = 0.0  # [s] trajectory-clock step of the last period
-    stopping: bool = False
     rest_sent: bool = False  # controlled stop: the last target equals the one before
     at_rest: bool = False  # controlled stop: the commanded motion is at rest, drives quick-stopped
     resuming: bool = False  # stopped drives at rest, being re-enabled
@@ -223,17 +201,6 @@ class _Execution:
         """Remember the command of this period and the clock step that led to it."""
         self.c2, self.c1 = self.c1, cmd.copy()
         self.step = step
-
-    def command(self, tau: float | None = None) -> np.ndarray:
-        """Linear interpolation of the positions at tau (default: the clock); (n,)."""
-        t = self.times
-        tau = self.tau if tau is None else tau
-        if tau >= t[-1]:
-            return self.positions[-1].copy()
-        k = int(np.searchsorted(t, tau, side="right")) - 1
-        k = min(max(k, 0), len(t) - 2)
-        s = (tau - t[k]) / (t[k + 1] - t[k])
-        return self.positions[k] + s * (self.positions[k + 1] - self.positions[k])
 
 
 @dataclass
@@ -261,7 +228,7 @@ class _Rx:
         self.hb_state = np.full(self.n, -1, dtype=np.int64)
 
 
-class CanopenBridge(RobotBridge):
+class CanopenBridge(StreamingBridge):
     """The three-arm robot on 18 CiA 402 drives over one CANopen bus.
 
     Args:
@@ -274,48 +241,47 @@ class CanopenBridge(RobotBridge):
         bus_kwargs: Extra arguments for ``can.Bus`` (e.g. ``bitrate``).
     """
 
+    _exec: _Execution | None
+
     def __init__(self, config: CanopenConfig, interface: str, channel: str,
                  options: CanopenOptions | None = None,
                  simulated_drives: SimulatedDriveBus | None = None,
                  bus_kwargs: Mapping[str, Any] | None = None) -> None:
-        super().__init__()
+        drives = config.drives
+        super().__init__(
+            names=[d.joint for d in drives],
+            lower=np.array([d.lower for d in drives]),
+            upper=np.array([d.upper for d in drives]),
+            vmax=np.array([d.velocity for d in drives]),
+            amax=np.array([d.acceleration for d in drives]),
+            period=config.bus.period,
+        )
         self.config = config
         self.options = options if options is not None else CanopenOptions()
         self.interface = interface
         self.channel = channel
         self.simulated_drives = simulated_drives
         self._bus_kwargs = dict(bus_kwargs or {})
-        drives = config.drives
         self._drives = drives
-        self._names = tuple(d.joint for d in drives)
-        self._index = {n: i for i, n in enumerate(self._names)}
         n = len(drives)
         self._n = n
         self._scale = np.array([d.scale for d in drives])
-        self._lower = np.array([d.lower for d in drives])
-        self._upper = np.array([d.upper for d in drives])
-        self._vmax = np.array([d.velocity for d in drives])
-        self._amax = np.array([d.acceleration for d in drives])
         self._ferr = np.array([d.following_error for d in drives])
         self._inpos = np.array([d.in_position for d in drives])
         self._arm_of = {name: next(a for a in ARM_NAMES if name.startswith(f"{a}_"))
                         for name in self._names}
-        self._period = config.bus.period
 
-        self._lock = threading.Lock()
-        self._cond = threading.Condition(self._lock)  # signalled every cycle and at the end
+        # self._cond (StreamingBridge's) is signalled every cycle and at the end of an execution
         self._rx = _Rx(n)
         self._network: canopen.Network | None = None
         self._nodes: list[canopen.RemoteNode] = []
         self._identity: list[DriveIdentity | None] = [None] * n
         self._thread: threading.Thread | None = None
         self._quit = threading.Event()
-        self._connected = False  # ready: all drives were enabled
+        # self._connected: ready, all drives were enabled
         self._running = False  # the loop supervises (after start-up)
         self._cycle_no = 0
 
-        self._q = np.zeros(n)  # actual positions [m or rad]
-        self._v = np.zeros(n)  # velocities [m/s or rad/s]
         self._cmd = np.zeros(n)  # commanded positions [m or rad]
         self._status = np.zeros(n, dtype=np.int64)
         self._states: list[State | None] = [None] * n
@@ -326,16 +292,9 @@ class CanopenBridge(RobotBridge):
         self._last_seq = np.full(n, -1, dtype=np.int64)
         self._hist = np.zeros((_HISTORY, n))
         self._seq = 0
-        self._t_state = time.perf_counter()
 
-        self._exec: _Execution | None = None
-        self._next_id = 1
-        self._last_result: ExecutionResult | None = None
-        self._faults: list[Fault] = []
         self._fault_keys: set[tuple[str, int | None]] = set()
-        self._estop = False
-        self._ticks: deque[float] = deque(maxlen=4096)
-        self._busy: deque[float] = deque(maxlen=4096)
+        self._busy: deque[float] = deque(maxlen=TICK_HISTORY)
         # Events go to the listeners from one dispatcher thread, in order. The control loop
         # must never wait for a listener: the service's listener takes the service's lock,
         # and the service holds that lock while it calls reset_fault()/reset_estop(), which
@@ -345,19 +304,8 @@ class CanopenBridge(RobotBridge):
         self._master_heartbeat: canopen.network.PeriodicMessageTask | None = None
 
     # -- helpers -------------------------------------------------------------------------------
-    @staticmethod
-    def now() -> float:
-        """The bridge clock [s] (time.perf_counter)."""
-        return time.perf_counter()
-
     def _who(self, i: int) -> str:
         return f"node {self._drives[i].node_id} ({self._names[i]})"
-
-    def _joint_index(self, name: str, exc: type[Exception]) -> int:
-        try:
-            return self._index[name]
-        except KeyError:
-            raise exc(f"unknown joint {name!r}; valid: {', '.join(self._names)}") from None
 
     # -- life cycle ----------------------------------------------------------------------------
     def connect(self) -> None:
@@ -502,9 +450,7 @@ class CanopenBridge(RobotBridge):
         with self._lock:
             was = self._connected
             self._connected = False
-            if self._exec is not None:
-                fault = Fault("disconnected", None, "bridge closed during execution", self.now())
-                events += self._end(Outcome.FAULT, fault.reason, fault)
+            events += self._end_on_close()
             if self._thread is not None:
                 self._goal = [Goal.QUICK_STOP] * self._n
                 self._armed[:] = False
@@ -635,28 +581,6 @@ class CanopenBridge(RobotBridge):
         return on_emcy
 
     # -- state ---------------------------------------------------------------------------------
-    @property
-    def joint_names(self) -> tuple[str, ...]:
-        return self._names
-
-    @property
-    def control_period(self) -> float:
-        return self._period
-
-    def read_state(self) -> JointStates:
-        with self._lock:
-            if not self._connected:
-                raise NotConnected("read_state() before connect() or after close()")
-            return JointStates(
-                time=self._t_state,
-                positions=MappingProxyType(dict(zip(self._names, self._q.tolist(), strict=True))),
-                velocities=MappingProxyType(dict(zip(self._names, self._v.tolist(),
-                                                     strict=True))),
-                moving=self._moving(),
-                fault=self._faults[0] if self._faults else None,
-                estop_latched=self._estop,
-            )
-
     def _moving(self) -> bool:
         """A trajectory runs, or a drive told to stop has not reported rest yet (lock held).
 
@@ -668,18 +592,6 @@ class CanopenBridge(RobotBridge):
             alive = self.now() - self._rx.t_pdo < self.config.bus.pdo_timeout
         return any(alive[i] and self._goal[i] is not Goal.ENABLED and not self._halted(i)
                    for i in range(self._n))
-
-    def faults(self) -> tuple[Fault, ...]:
-        with self._lock:
-            return tuple(self._faults)
-
-    def progress(self) -> ExecutionProgress | None:
-        with self._lock:
-            ex = self._exec
-            if ex is None:
-                return None
-            t0 = float(ex.times[0])
-            return ExecutionProgress(ex.id, ex.tau - t0, float(ex.times[-1]) - t0, ex.stopping)
 
     def drive_status(self) -> tuple[DriveStatus, ...]:
         """Every drive's state, last statusword and error code, position and heartbeat age."""
@@ -694,21 +606,6 @@ class CanopenBridge(RobotBridge):
                             float(now - t_hb[i]), self._identity[i])
                 for i, (d, s) in enumerate(zip(self._drives, self._states, strict=True)))
 
-    def loop_stats(self) -> LoopStats:
-        """Timing of the last (up to 4095) control cycles; zeros before two cycles."""
-        with self._lock:
-            ticks = np.array(self._ticks)
-        if len(ticks) < 2:
-            return LoopStats(0, 0.0, 0.0, 0.0, 0.0)
-        d = np.diff(ticks)
-        return LoopStats(len(d), float(np.median(d)), float(np.percentile(d, 99)),
-                         float(d.max()), float(1.0 / d.mean()))
-
-    def tick_times(self) -> np.ndarray:
-        """Start times [s] of the last (up to 4096) control cycles, bridge clock."""
-        with self._lock:
-            return np.array(self._ticks)
-
     def cycle_busy_times(self) -> np.ndarray:
         """Work time of the last (up to 4096) control cycles [s]: supervision, trajectory,
         RPDOs and SYNC, without the sleep."""
@@ -722,76 +619,21 @@ class CanopenBridge(RobotBridge):
         positions: np.ndarray,
         joint_names: Sequence[str],
     ) -> int:
-        times = np.array(trajectory_times, dtype=float)
-        pos = np.array(positions, dtype=float)
-        names = list(joint_names)
-        if times.ndim != 1 or len(times) < 2:
-            raise TrajectoryRejected(
-                f"trajectory_times must have shape (K,) with K >= 2, got {times.shape}")
-        if not np.all(np.isfinite(times)):
-            raise TrajectoryRejected("trajectory_times contains NaN or inf")
-        dts = np.diff(times)
-        if np.any(dts <= 0):
-            k = int(np.argmax(dts <= 0))
-            raise TrajectoryRejected(
-                f"trajectory_times must be strictly increasing; times[{k + 1}]={times[k + 1]} "
-                f"<= times[{k}]={times[k]}")
-        if pos.shape != (len(times), len(names)):
-            raise TrajectoryRejected(
-                f"positions must have shape (K, n) = ({len(times)}, {len(names)}) for "
-                f"{len(times)} times and {len(names)} joint names, got {pos.shape}")
-        if len(names) == 0:
-            raise TrajectoryRejected("joint_names is empty")
-        if len(set(names)) != len(names):
-            dup = sorted({n for n in names if names.count(n) > 1})
-            raise TrajectoryRejected(f"joint_names repeats {dup}")
-        idx = np.array([self._joint_index(n, TrajectoryRejected) for n in names])
-        if not np.all(np.isfinite(pos)):
-            raise TrajectoryRejected("positions contains NaN or inf")
-        lo, hi = self._lower[idx], self._upper[idx]
-        bad = (pos < lo - _LIMIT_TOL) | (pos > hi + _LIMIT_TOL)
-        if bad.any():
-            k, c = (int(a[0]) for a in np.nonzero(bad))
-            raise TrajectoryRejected(
-                f"joint {names[c]} sample {k} (t={times[k]:.4f} s): {pos[k, c]:.6g} outside "
-                f"its drive limits [{lo[c]:.6g}, {hi[c]:.6g}]")
-        speed = np.abs(np.diff(pos, axis=0)) / dts[:, None]
-        fast = speed > self._vmax[idx] * (1.0 + self.options.velocity_tolerance)
-        if fast.any():
-            k, c = (int(a[0]) for a in np.nonzero(fast))
-            raise TrajectoryRejected(
-                f"joint {names[c]} between samples {k} and {k + 1}: speed {speed[k, c]:.6g} "
-                f"exceeds its velocity limit {self._vmax[idx][c]:.6g}")
-        arms = {self._arm_of[n] for n in names}
+        tr = self._validate(trajectory_times, positions, joint_names,
+                            self.options.velocity_tolerance, limits_name="drive limits")
+        arms = {self._arm_of[n] for n in tr.names}
         arm_idx = np.array([i for i, n in enumerate(self._names) if self._arm_of[n] in arms])
         with self._lock:
-            if not self._connected:
-                raise NotConnected("execute() before connect() or after close()")
-            if self._estop:
-                raise EStopLatched("e-stop is latched; call reset_estop() before executing")
-            if self._faults:
-                raise FaultLatched(
-                    f"fault latched ({self._faults[0].reason}); clear it with reset_fault()")
-            if self._exec is not None:
-                raise MotionBusy(f"execution {self._exec.id} is still running")
+            self._refuse_motion()
             not_ready = [self._who(int(i)) for i in arm_idx
                          if self._states[i] is not State.OPERATION_ENABLED
                          or self._goal[i] is not Goal.ENABLED]
             if not_ready:
                 raise MotionBusy(f"drives not in Operation Enabled yet: {', '.join(not_ready)}")
-            gap = np.abs(pos[0] - self._q[idx])
-            if np.any(gap > self.options.start_tolerance):
-                c = int(np.argmax(gap))
-                raise TrajectoryRejected(
-                    f"trajectory starts at {names[c]} = {pos[0, c]:.6g} but the joint is at "
-                    f"{self._q[idx][c]:.6g} (gap {gap[c]:.3g} > start tolerance "
-                    f"{self.options.start_tolerance:.3g})")
-            ex = _Execution(self._next_id, times, pos, idx, arm_idx, tau=float(times[0]))
-            self._next_id += 1
-            self._exec = ex
-            self._last_result = None
-            event = BridgeEvent(EventKind.EXECUTION_STARTED, self.now(), ex.id,
-                                f"{len(times)} samples, {times[-1] - times[0]:.3f} s")
+            tr.check_start(self._q, self.options.start_tolerance)
+            ex = _Execution(self._next_id, tr.times, tr.positions, tr.idx,
+                            tau=float(tr.times[0]), arm_idx=arm_idx)
+            event = self._begin(ex)
         self._post([event])
         return ex.id
 
@@ -822,23 +664,14 @@ class CanopenBridge(RobotBridge):
     def _stop_time_bound(self, ex: _Execution) -> float:
         """Upper bound [s] of the controlled stop's time to rest (lock held): SimulatedBridge's
         1 / rho from the peak path speeds of the remaining samples, plus two periods."""
-        k = int(np.searchsorted(ex.times, ex.tau, side="right")) - 1
-        k = min(max(k, 0), len(ex.times) - 2)
-        seg = np.abs(np.diff(ex.positions[k:], axis=0)) / np.diff(ex.times[k:])[:, None]
         amax = self._amax[ex.idx] * self.options.stop_accel_fraction
-        return float(np.max(seg.max(axis=0) / amax)) + 2.0 * self._period
+        return ex.stop_ramp_time(amax) + 2.0 * self._period
 
     def estop(self) -> None:
-        events: list[BridgeEvent] = []
         with self._lock:
-            self._estop = True
             self._goal = [Goal.QUICK_STOP] * self._n  # then DISABLED once at rest (the loop)
             self._armed[:] = False
-            t = self.now()
-            events.append(BridgeEvent(EventKind.ESTOP, t, self._exec.id if self._exec else None,
-                                      "e-stop: quick stop and disable on all drives"))
-            if self._exec is not None:
-                events += self._end(Outcome.ESTOP, "e-stop: all arms halted")
+            events = self._latch_estop("e-stop: quick stop and disable on all drives")
         self._post(events)
 
     def reset_estop(self) -> None:
@@ -965,26 +798,12 @@ class CanopenBridge(RobotBridge):
         node.nmt.state = "OPERATIONAL"
         log.info("drive %s set up again after a reboot", self._who(i))
 
-    def wait(self, timeout: float | None = None) -> ExecutionResult | None:
-        with self._cond:
-            if self._exec is None:
-                return self._last_result
-            self._cond.wait_for(lambda: self._exec is None, timeout)
-            return self._last_result if self._exec is None else None
-
     # -- control loop --------------------------------------------------------------------------
     def _run(self) -> None:
-        period = self._period
-        last = self.now()
-        deadline = last + period
         failing = False
-        while not self._quit.is_set():
-            delay = deadline - self.now()
-            if delay > 0:
-                time.sleep(delay)
-            now = self.now()
+        for now, dt in paced_ticks(self._period, self._quit, self.now):
             try:
-                events = self._cycle(now, now - last)
+                events = self._cycle(now, dt)
                 failing = False
             except Exception as exc:  # e.g. the CAN interface went down: fault, keep trying
                 if not failing:
@@ -993,10 +812,6 @@ class CanopenBridge(RobotBridge):
                 with self._lock:
                     events = self._fault("bus_error", None, f"CAN bus error: {exc}", now)
             self._post(events)
-            last = now
-            deadline += period
-            if now - deadline > period:  # fell more than a period behind: resynchronise
-                deadline = now + period
 
     def _cycle(self, now: float, dt: float) -> list[BridgeEvent]:
         """One control period: feedback, supervision, trajectory, RPDOs and SYNC."""
@@ -1179,16 +994,11 @@ class CanopenBridge(RobotBridge):
         # After a stall of the host the trajectory clock slows down instead of jumping: the
         # drives never get a step of more than two periods' worth of path at once.
         tau0 = ex.tau
-        ex.tau = min(ex.tau + min(dt, 2.0 * self._period), float(ex.times[-1]))
+        ex.tau = min(ex.tau + min(dt, 2.0 * self._period), ex.end)
         cmd = ex.command()
-        lo, hi = self._lower[ex.idx], self._upper[ex.idx]
-        out = (cmd < lo - _LIMIT_TOL) | (cmd > hi + _LIMIT_TOL)
-        if out.any():
-            c = int(np.argmax(out))
-            i = int(ex.idx[c])
-            return self._fault("joint_limit", i, f"command {cmd[c]:.6g} for joint "
-                               f"{self._names[i]} outside its limits [{lo[c]:.6g}, "
-                               f"{hi[c]:.6g}]", now)
+        outside = self._command_outside_limits(ex, cmd)
+        if outside is not None:
+            return self._fault("joint_limit", *outside, now)
         self._cmd[ex.idx] = cmd
         ex.sent(cmd, ex.tau - tau0)
         if ex.tau >= ex.times[-1]:
@@ -1211,27 +1021,9 @@ class CanopenBridge(RobotBridge):
         if key in self._fault_keys:
             return []
         self._fault_keys.add(key)
-        fault = Fault(kind, self._names[joint] if joint is not None else None, reason, t)
-        self._faults.append(fault)
         log.error("CANopen bridge fault: %s", reason)
         for i in range(self._n):
             if self._goal[i] is Goal.ENABLED:
                 self._goal[i] = Goal.QUICK_STOP
             self._armed[i] = False
-        events = [BridgeEvent(EventKind.FAULT, t, self._exec.id if self._exec else None,
-                              reason, fault)]
-        if self._exec is not None:
-            events += self._end(Outcome.FAULT, reason, fault)
-        return events
-
-    def _end(self, outcome: Outcome, reason: str,
-             fault: Fault | None = None) -> list[BridgeEvent]:
-        """End the running execution (lock held)."""
-        assert self._exec is not None
-        t = self.now()
-        result = ExecutionResult(self._exec.id, outcome, reason, fault, t)
-        self._exec = None
-        self._last_result = result
-        self._cond.notify_all()
-        return [BridgeEvent(EventKind.EXECUTION_ENDED, t, result.execution_id, reason, fault,
-                            result)]
+        return self._latch_fault(kind, joint, reason, t)
