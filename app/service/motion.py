@@ -607,8 +607,15 @@ class MotionService:
         if inside is not None:
             raise err.StartInCollision(
                 f"the {arm} arm starts inside the footprint of keep-out zone {inside.id}")
+        # The certified checker's unsigned distances, not check_environment: fcl's signed
+        # distance can abort the process at an exact touch (robot_description.path_check).
+        opts = self.options
         with self._checker_lock:
-            env = self._check_zones(arm, [dict(state)], zones)
+            self._check_zones(arm, [], zones)
+            env = check_path(self._checker, arm, state, np.asarray(start, dtype=float)[None, :],
+                             max_step_rad=opts.verify_step_rad,
+                             min_distance_m=opts.verify_min_distance_m,
+                             min_tol_m=None).environment_report()
         if env.in_collision:
             raise err.StartInCollision(
                 f"the {arm} arm's current configuration touches a keep-out zone "
