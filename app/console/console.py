@@ -620,7 +620,8 @@ class OperatorConsole:
             f"{t['velocity_scale'] * 100:.0f} % speed, peak joint speed {peak:.1f} deg/s  \n"
             f"expansions {st['expanded']}, planning {plan['planning_ms']:.0f} ms "
             f"(round trip {wall_ms:.0f} ms), margin {plan['clearance_margin_mm']:.0f} mm  \n"
-            f"3D check passed: min clearance **{v['min_cross_arm_clearance_mm']:.1f} mm** "
+            f"3D check passed{' (certified, continuous motion)' if v.get('certified') else ''}"
+            f": min clearance **{v['min_cross_arm_clearance_mm']:.1f} mm** "
             f"({v['closest_pair'][0]} / {v['closest_pair'][1]})")
         self.scrub.disabled = False
         self.play_btn.disabled = False
