@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-from oracle import collides
+from oracle import arm_obstacle_distance, collides
 
 from planner import (
     InvalidInput,
@@ -126,6 +126,12 @@ def test_bad_arm_is_refused() -> None:
         PlanarArm(0.3, 0.1, 0.3, 0.1, limits=((1.0, -1.0), (-1.0, 1.0)))
 
 
+def _gap(arm: PlanarArm, obstacles: list, q: tuple[float, float]) -> float:
+    """The oracle's smallest distance minus radius over the obstacles [m] (inf without any)."""
+    return min((min(arm_obstacle_distance(arm, ob, *q)) - ob.radius for ob in obstacles),
+               default=math.inf)
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_random_scenes_give_certified_paths_or_a_reason(data: st.DataObject) -> None:
@@ -135,6 +141,10 @@ def test_random_scenes_give_certified_paths_or_a_reason(data: st.DataObject) -> 
     start = (data.draw(st.floats(-lim, lim)), data.draw(st.floats(-lim, lim)))
     goal = (data.draw(st.floats(-lim, lim)), data.draw(st.floats(-lim, lim)))
     opts = PlannerOptions(resolution=math.radians(data.draw(st.sampled_from([2.0, 3.0]))))
+    # Within a nanometre of contact, float rounding alone decides (the oracle and the planner
+    # compute the same distance in different orders); hypothesis finds such ties (e.g. a point
+    # 1e-38 m off a zero-width link), which say nothing about the planner.
+    assume(all(abs(_gap(arm, obstacles, q)) > 1e-9 for q in (start, goal)))
     result = plan(arm, obstacles, start, goal, opts)
     if collides(arm, obstacles, *start):
         assert result.status == "invalid_start"
