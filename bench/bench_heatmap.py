@@ -65,6 +65,7 @@ from app.console.heatmap import (  # noqa: E402
 )
 from app.service.zones import BoxZone, CylinderZone, SphereZone, Zone, planar_zone_obstacles  # noqa: E402
 from bench.baseline import centre_clearance, displacement_bound  # noqa: E402
+from bench.machine import load_average  # noqa: E402
 from planner.grid import build_grid  # noqa: E402
 from robot_description.extraction import moving_arm_model, planar_scene  # noqa: E402
 from robot_description.kinematics import cspace_frame  # noqa: E402
@@ -365,14 +366,6 @@ def check_targets(rows: Sequence[Row]) -> list[dict]:
         print(f"  {r.scene:<14} {r.event:<14} p95 {r.p95:7.2f} ms (median {r.median:6.2f}) "
               f"<= {goal:g} ms: {'PASS' if ok else 'FAIL'}")
     return out
-
-
-def load_average() -> str:
-    """The 1/5/15-minute load averages."""
-    try:
-        return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
-    except OSError:
-        return "?"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -41,6 +41,7 @@ import scipy  # noqa: E402
 
 from bench import baseline  # noqa: E402
 from bench.baseline import path_length  # noqa: E402
+from bench.machine import load_average  # noqa: E402
 from bench.scenes import SCENES, Scene, check_scene  # noqa: E402
 from planner import PlannerOptions, build_grid, plan  # noqa: E402
 
@@ -873,14 +874,6 @@ def check_targets(
         ],
         "llll",
     )
-
-
-def load_average() -> str:
-    """1/5/15-minute load averages, or '?' where unavailable."""
-    try:
-        return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
-    except OSError:
-        return "?"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -59,6 +59,7 @@ from live_server import Server  # noqa: E402
 import planner  # noqa: E402
 from app.motion.trajectory import parameterise  # noqa: E402
 from app.service.models import JointGoal  # noqa: E402
+from bench.machine import load_average  # noqa: E402
 from robot_description.collision import RobotCollisionChecker, samples_for_segment  # noqa: E402
 from robot_description.extraction import planar_scene  # noqa: E402
 from robot_description.path_check import check_path  # noqa: E402
@@ -249,13 +250,6 @@ def ws_during_execution(srv: Server, seconds: float) -> tuple[dict[str, Any], fl
 # --------------------------------------------------------------------------- report
 
 
-def _load() -> str:
-    try:
-        return "{:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
-    except OSError:
-        return "n/a"
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark and print the tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -268,7 +262,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ws_s = args.ws_seconds or (3.0 if args.quick else 10.0)
 
     print(f"bench_service: python {platform.python_version()}, {os.cpu_count()} cpus, "
-          f"load average {_load()}")
+          f"load average {load_average()}")
     print(f"  {n} plan requests, {len(GOALS_DEG)} goals {GOALS_DEG} deg, arm {ARM}, "
           f"1 deg grid; telemetry windows {ws_s:g} s")
     with tempfile.TemporaryDirectory() as tmp:

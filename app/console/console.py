@@ -134,7 +134,6 @@ class OperatorConsole:
         self.approved_id: str | None = None
         self.lease: dict[str, Any] | None = None
         self.executed: list[tuple[float, float, float]] = []
-        self._exec_t0: float | None = None
         self._zones: list[dict[str, Any]] = []
         self._passive: dict[str, float] = {}
         self._step = 0
@@ -447,9 +446,9 @@ class OperatorConsole:
         if not state:
             return
         p = tool_position(self.params, self.arm, state)
-        self._set_target(p, from_gizmo=False)
+        self._set_target(p)
 
-    def _set_target(self, p: np.ndarray, from_gizmo: bool) -> None:
+    def _set_target(self, p: np.ndarray) -> None:
         state = self.joint_state()
         z = float(tool_position(self.params, self.arm, state)[2])
         p = np.array([float(p[0]), float(p[1]), z])
@@ -515,7 +514,7 @@ class OperatorConsole:
             if target is not None:
                 self.gizmo.position = tuple(target)
             return
-        self._set_target(np.asarray(self.gizmo.position, dtype=float), from_gizmo=True)
+        self._set_target(np.asarray(self.gizmo.position, dtype=float))
         if phase == "end" and self.plan_on_release.value:
             self._command(ev, self._do_plan)
 
@@ -529,7 +528,7 @@ class OperatorConsole:
             if not np.all(np.isfinite(p)):
                 self._notify(ev.client, "Invalid target", "x and y must be numbers")
                 return
-            self._set_target(p, from_gizmo=False)
+            self._set_target(p)
         self._guard_input(ev, apply)
 
     def _on_arm(self, ev: Any) -> None:
@@ -717,7 +716,6 @@ class OperatorConsole:
         with self._state_lock:
             self.lease = {**res, "client": cid}
             self.executed = []
-            self._exec_t0 = None
         self.execute_btn.disabled = True
         self.approve_btn.disabled = True
 
@@ -848,7 +846,7 @@ class OperatorConsole:
         state = self.joint_state()
         state[f"{m.arm}_j2_shoulder"] = math.radians(m.j2_deg)
         state[f"{m.arm}_j3_elbow"] = math.radians(m.j3_deg)
-        self._set_target(tool_position(self.params, m.arm, state), from_gizmo=False)
+        self._set_target(tool_position(self.params, m.arm, state))
 
     # =========================================================================================
     # background loops

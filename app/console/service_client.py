@@ -209,7 +209,6 @@ class TelemetryFeed:
         self._quit = threading.Event()
         self._connected = threading.Event()
         self._ws: ClientConnection | None = None
-        self._lease_replies: list[dict[str, Any]] = []
         self._thread = threading.Thread(target=self._run, name="console-telemetry", daemon=True)
 
     def start(self) -> None:

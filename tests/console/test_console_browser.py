@@ -113,6 +113,13 @@ def _joints(rig: Rig) -> np.ndarray:
     return np.degrees([pos["middle_j2_shoulder"], pos["middle_j3_elbow"]])
 
 
+def _execute_until_moving(page: Page, rig: Rig, start: np.ndarray) -> None:
+    """Press Execute and wait until the middle arm has visibly left ``start`` [deg]."""
+    click(page, "Execute")
+    wait_for(lambda: rig.state()["state"] == "EXECUTING", 30, "EXECUTING")
+    wait_for(lambda: np.abs(_joints(rig) - start).max() > 2.0, 30, "motion")
+
+
 def test_page_loads_and_the_scene_and_heatmap_render(rig: Rig) -> None:
     external: list[str] = []
     page = open_console(rig.browser, rig.console.url, external)
@@ -147,9 +154,7 @@ def test_plan_approve_execute_ends_at_the_goal(rig: Rig, operator: Page) -> None
 def test_stop_during_motion_stops_it(rig: Rig, operator: Page) -> None:
     start = _joints(rig)
     plan = _plan_and_approve(operator, rig, _target_mm(0.0, 0.0))
-    click(operator, "Execute")
-    wait_for(lambda: rig.state()["state"] == "EXECUTING", 30, "EXECUTING")
-    wait_for(lambda: np.abs(_joints(rig) - start).max() > 2.0, 30, "motion")
+    _execute_until_moving(operator, rig, start)
     click(operator, "STOP")
     wait_for(lambda: rig.state()["state"] == "STOPPED", 10, "STOPPED")
     wait_for(lambda: not rig.state()["moving"], 10, "at rest")
@@ -251,9 +256,7 @@ def test_estop_latches_until_reset_from_the_console(rig: Rig, operator: Page) ->
 def test_closing_the_controlling_tab_stops_the_motion(rig: Rig, operator: Page) -> None:
     start = _joints(rig)
     _plan_and_approve(operator, rig, _target_mm(*PAPER_TARGET_DEG))
-    click(operator, "Execute")
-    wait_for(lambda: rig.state()["state"] == "EXECUTING", 30, "EXECUTING")
-    wait_for(lambda: np.abs(_joints(rig) - start).max() > 2.0, 30, "motion")
+    _execute_until_moving(operator, rig, start)
     operator.close()
     st = wait_for(lambda: (s := rig.state())["state"] == "STOPPED" and s, 10, "STOPPED")
     assert st["state"] == "STOPPED"
@@ -273,9 +276,7 @@ def test_a_silent_network_drop_of_the_controlling_browser_stops_the_motion(rig: 
         start = _joints(rig)
         target = (0.0, 0.0) if np.abs(start).max() > 20 else PAPER_TARGET_DEG
         _plan_and_approve(page, rig, _target_mm(*target))
-        click(page, "Execute")
-        wait_for(lambda: rig.state()["state"] == "EXECUTING", 30, "EXECUTING")
-        wait_for(lambda: np.abs(_joints(rig) - start).max() > 2.0, 30, "motion")
+        _execute_until_moving(page, rig, start)
         proxy.freeze()
         st = wait_for(lambda: (s := rig.state())["state"] == "STOPPED" and s, 10, "STOPPED")
         assert st["state"] == "STOPPED"
