@@ -9,6 +9,7 @@ import dataclasses
 import logging
 import sys
 from collections.abc import AsyncIterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
@@ -17,8 +18,7 @@ from fastapi.routing import APIRoute
 from app.api.errors import register_error_handlers
 from app.api.main import api_router
 from app.audit import AuditLog
-from app.bridge.base import RobotBridge
-from app.bridge.sim import SimOptions, SimulatedBridge
+from app.control import BridgeSpec, ControlClient, ControlOptions
 from app.core.config import Settings, get_settings, resolve_token
 from app.core.tokens import load_named_tokens
 from app.service.motion import MotionService, ServiceOptions
@@ -33,25 +33,19 @@ def _unique_id(route: APIRoute) -> str:
     return f"{route.tags[0]}-{route.name}" if route.tags else route.name
 
 
-def _make_bridge(settings: Settings, joint_state: dict[str, float]) -> RobotBridge:
-    params = load_parameters()
-    active = {j.name for a in ARM_NAMES for j in params.arm(a).joints if not j.passive}
+def _bridge_spec(settings: Settings, joint_state: dict[str, float]) -> BridgeSpec:
+    """The bridge the control process builds: its kind, channel and start positions."""
+    active = set(active_joint_names())
     initial = {k: v for k, v in joint_state.items() if k in active}
-    if settings.bridge == "canopen":
-        # Imported here: python-can and canopen are only needed for the hardware bridge.
-        from app.bridge.canopen import CanopenBridge, SimulatedDriveBus, load_config
+    return BridgeSpec(kind=settings.bridge, initial_positions=initial,
+                      can_interface=settings.can_interface, can_channel=settings.can_channel,
+                      bridge_config=settings.bridge_config)
 
-        config = load_config(settings.bridge_config, params)
-        drives = None
-        if settings.can_interface == "virtual":
-            # No hardware can be on an in-process virtual bus: start simulated drives there
-            # (at the preset's joint positions), owned and stopped by the bridge.
-            drives = SimulatedDriveBus(config, settings.can_channel, "virtual", initial)
-        return CanopenBridge(config, settings.can_interface, settings.can_channel,
-                             simulated_drives=drives)
-    if settings.bridge != "sim":  # Settings validates the kind
-        raise ValueError(f"unknown bridge kind {settings.bridge!r}; valid: 'sim', 'canopen'")
-    return SimulatedBridge(params, SimOptions(initial_positions=initial))
+
+def active_joint_names() -> tuple[str, ...]:
+    """The 18 active joints in bridge order (left, middle, right; J1-J6)."""
+    params = load_parameters()
+    return tuple(j.name for a in ARM_NAMES for j in params.arm(a).joints if not j.passive)
 
 
 def create_app(settings: Settings | None = None,
@@ -70,18 +64,29 @@ def create_app(settings: Settings | None = None,
         passive = {j.name: state.get(j.name, 0.0)
                    for a in params.arms.values() for j in a.joints if j.passive}
         audit = AuditLog(settings.data_dir / "audit.sqlite3")
-        bridge = _make_bridge(settings, state)
-        bridge.connect()
+        control = ControlClient(
+            _bridge_spec(settings, state), active_joint_names(),
+            ControlOptions(audit_path=settings.data_dir / "audit.sqlite3"),
+            mode=settings.control_mode)
+        try:
+            control.connect()
+        except Exception:
+            audit.close()
+            raise
         options = dataclasses.replace(service_options or ServiceOptions(),
-                                      lease_timeout_s=settings.lease_timeout_s)
-        service = MotionService(params, bridge, audit, passive, options)
-        telemetry = TelemetryHub(bridge, service, settings.telemetry_hz)
+                                      lease_timeout_s=settings.lease_timeout_s,
+                                      plan_workers=settings.plan_workers)
+        service = MotionService(params, control, audit, passive, options)
+        telemetry = TelemetryHub(control, service, settings.telemetry_hz)
         telemetry.start()
+        app.state.safety_pool = ThreadPoolExecutor(max_workers=2,
+                                                   thread_name_prefix="safety")
         app.state.token = token
         app.state.named_tokens = (load_named_tokens(settings.tokens_file)
                                   if settings.tokens_file is not None else {})
         app.state.audit = audit
-        app.state.bridge = bridge
+        app.state.bridge = control  # the robot as the service sees it (a RobotBridge)
+        app.state.control = control
         app.state.service = service
         app.state.telemetry = telemetry
         log.info("motion service up: bridge=%s data_dir=%s", settings.bridge, settings.data_dir)
@@ -90,7 +95,8 @@ def create_app(settings: Settings | None = None,
         finally:
             telemetry.close()
             service.close()
-            bridge.close()
+            control.close()
+            app.state.safety_pool.shutdown(wait=False)
             audit.close()
 
     app = FastAPI(title=settings.title, lifespan=lifespan, generate_unique_id_function=_unique_id)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import secrets
 from typing import Annotated
 
@@ -12,7 +13,7 @@ from fastapi.security.utils import get_authorization_scheme_param
 from app.audit import AuditLog
 from app.core.config import Settings, get_settings
 from app.service.errors import ServiceError
-from app.service.motion import MotionService, client_name
+from app.service.motion import Caller, MotionService, client_name
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
@@ -31,12 +32,12 @@ class AuthInvalid(ServiceError):
     status = 403
 
 
-def get_service(request: Request) -> MotionService:
+async def get_service(request: Request) -> MotionService:
     """The MotionService created by the lifespan."""
     return request.app.state.service
 
 
-def get_audit(request: Request) -> AuditLog:
+async def get_audit(request: Request) -> AuditLog:
     """The AuditLog created by the lifespan."""
     return request.app.state.audit
 
@@ -45,25 +46,50 @@ _bearer = HTTPBearer(auto_error=False, description="the service token (printed a
                      "when none is configured)")
 
 
-def require_token(
-    request: Request,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> str:
-    """Check the bearer token; returns the client name for the audit log.
+def token_identity(token: str) -> str:
+    """The identity a bearer token stands for (its leases are renewable by it alone): a
+    digest, so the token itself is never kept beside the lease."""
+    return hashlib.sha256(b"mandible-lease\0" + token.encode()).hexdigest()[:32]
 
-    The name is the ``X-Client`` header when given (e.g. "console-1"), else the peer address.
+
+def caller_from(request: Request, scheme: str | None, token: str | None) -> Caller:
+    """The Caller of a request with these credentials.
+
+    Raises:
+        AuthMissing, AuthInvalid: no valid bearer token.
     """
-    token = credentials.credentials if credentials else None
-    refusal = _token_refusal(request, credentials.scheme if credentials else None, token)
+    refusal = _token_refusal(request, scheme, token)
     if refusal is not None:
         raise refusal
+    assert token is not None
     host = request.client.host if request.client else None
     label = client_name(request.headers.get("x-client"), host)
-    owner = _token_owner(request, token or "")
+    owner = _token_owner(request, token)
     if owner is None:  # the service's main token: the label names the client
-        return label
-    # A named token: its name is the identity; the label only says from where.
-    return owner if request.headers.get("x-client") is None else f"{owner}/{label}"
+        name = label
+    else:  # a named token: its name is the identity; the label only says from where
+        name = owner if request.headers.get("x-client") is None else f"{owner}/{label}"
+    return Caller(name, token_identity(token))
+
+
+# async: FastAPI runs a sync dependency in its worker-thread pool, and the stop path must not
+# wait for a free thread (app/api/routes/safety.py).
+async def require_caller(
+    request: Request,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> Caller:
+    """Check the bearer token; the caller (audit name and lease identity)."""
+    return caller_from(request, credentials.scheme if credentials else None,
+                       credentials.credentials if credentials else None)
+
+
+async def require_token(caller: Annotated[Caller, Depends(require_caller)]) -> str:
+    """Check the bearer token; returns the client name for the audit log.
+
+    The name is the ``X-Client`` header when given (e.g. "console-1"), else the peer address;
+    with a named token, the token's owner.
+    """
+    return caller.name
 
 
 def _token_owner(request: Request, token: str) -> str | None:
@@ -108,3 +134,4 @@ def command_auth_refusal(request: Request) -> ServiceError | None:
 ServiceDep = Annotated[MotionService, Depends(get_service)]
 AuditDep = Annotated[AuditLog, Depends(get_audit)]
 ClientDep = Annotated[str, Depends(require_token)]
+CallerDep = Annotated[Caller, Depends(require_caller)]

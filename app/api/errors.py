@@ -45,6 +45,9 @@ def register_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
         headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else None
+        retry = getattr(exc, "retry_after_s", None)
+        if retry is not None:  # 503: busy workers or a restarting planner, never queued
+            headers = {"Retry-After": str(retry)}
         return _body(exc.code, exc.message, exc.status, headers)
 
     @app.exception_handler(RequestValidationError)

@@ -245,6 +245,7 @@ class SimulatedBridge(StreamingBridge):
                     break
                 self._ticks.append(now)
                 events = self._step(now, dt)
+                self._observe_tick()
             self._emit(events)
 
     def _fault(self, kind: str, joint: int | None, reason: str, t: float) -> list[BridgeEvent]:

@@ -284,6 +284,14 @@ class TrajectoryCursor:
         return float(np.max(self.remaining_peak_speed() / accel))
 
 
+TickObserver = Callable[[float, np.ndarray, np.ndarray, bool, bool,
+                          "tuple[str, str, str, float] | None",
+                          "tuple[int, float, float, bool] | None"], None]
+"""``observer(t_state, q (N,), v (N,), moving, estop, fault, progress)``: ``fault`` is (kind,
+joint or "", reason, time) or None; ``progress`` is (execution id, t, duration, stopping) or
+None. Called with the bridge lock held; ``q`` and ``v`` are the bridge's own arrays (copy them)."""
+
+
 # ---------------------------------------------------------------------------------------------
 # The shared bookkeeping
 # ---------------------------------------------------------------------------------------------
@@ -328,6 +336,29 @@ class StreamingBridge(RobotBridge):
         self._faults: list[Fault] = []
         self._estop = False
         self._ticks: deque[float] = deque(maxlen=TICK_HISTORY)
+        self._tick_observer: TickObserver | None = None
+
+    # -- tick observer ---------------------------------------------------------------------------
+    def set_tick_observer(self, observer: TickObserver | None) -> None:
+        """Call ``observer`` at the end of every control tick, on the loop's thread with the
+        bridge lock held (the control process publishes the state to shared memory from it).
+        It must be quick and must not call back into the bridge."""
+        with self._lock:
+            self._tick_observer = observer
+
+    def _observe_tick(self) -> None:
+        """Hand this tick's state to the observer (lock held; the loops call it last)."""
+        observer = self._tick_observer
+        if observer is None:
+            return
+        fault = self._faults[0] if self._faults else None
+        ex = self._exec
+        progress = (None if ex is None else
+                    (ex.id, *(lambda p: (p.t, p.duration, p.stopping))(ex.progress())))
+        observer(self._t_state, self._q, self._v, ex is not None, self._estop,
+                 None if fault is None else (fault.kind, fault.joint or "", fault.reason,
+                                             fault.time),
+                 progress)
 
     # -- helpers -------------------------------------------------------------------------------
     @staticmethod

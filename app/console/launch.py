@@ -15,7 +15,7 @@ def start_console(service_url: str, token: str,
     """
     service = ServiceClient(service_url, token, client_name="console")
     ws_url = service.base_url.replace("http://", "ws://").replace("https://", "wss://")
-    feed = TelemetryFeed(f"{ws_url}/api/telemetry", client_name="console")
+    feed = TelemetryFeed(f"{ws_url}/api/telemetry", client_name="console", token=token)
     console = OperatorConsole(service, feed, options)
     try:
         console.start()

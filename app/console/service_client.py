@@ -197,11 +197,16 @@ class TelemetryFeed:
         ws_url: e.g. ``"ws://127.0.0.1:8000/api/telemetry"``.
         on_event: Called with each ``event`` message (on the feed's thread; keep it short).
         client_name: ``X-Client`` of the connection (names the lease renewals in the audit).
+        token: The bearer token, sent on the handshake: only the token that started an
+            execution may renew its lease (None: read-only telemetry).
     """
 
     def __init__(self, ws_url: str, on_event: Callable[[dict[str, Any]], None] | None = None,
-                 client_name: str = "console") -> None:
+                 client_name: str = "console", token: str | None = None) -> None:
         self.ws_url = ws_url
+        self._headers = {"X-Client": client_name}
+        if token:
+            self._headers["Authorization"] = f"Bearer {token}"
         self._on_event = on_event
         self._client_name = client_name
         self._lock = threading.Lock()
@@ -247,7 +252,7 @@ class TelemetryFeed:
     def _run(self) -> None:
         while not self._quit.is_set():
             try:
-                with connect(self.ws_url, additional_headers={"X-Client": self._client_name},
+                with connect(self.ws_url, additional_headers=self._headers,
                              open_timeout=5, close_timeout=1) as ws:
                     self._ws = ws
                     for text in ws:

@@ -38,6 +38,11 @@ class Settings(BaseSettings):
             client renews it (about every 200 ms); when no renewal arrives for this long the
             motion comes to a controlled stop.
         telemetry_hz: Rate of the joint-state messages on the /api/telemetry WebSocket [Hz].
+        plan_workers: Planning worker processes (app.service.planning); a plan request
+            while all are busy gets 503 with Retry-After.
+        control_mode: ``"process"`` (default): the bridge, stop path and lease watchdog run in
+            their own process (app.control); ``"thread"``: the same in a thread of the service
+            (only for tests that must reach the simulated drives themselves).
     """
 
     model_config = SettingsConfigDict(env_prefix="MANDIBLE_", extra="ignore")
@@ -56,6 +61,8 @@ class Settings(BaseSettings):
     title: str = "Mandible robot motion service"
     lease_timeout_s: float = Field(0.6, gt=0.05, le=3600.0)
     telemetry_hz: float = Field(60.0, ge=50.0, le=200.0)
+    plan_workers: int = Field(2, ge=1, le=16)
+    control_mode: Literal["process", "thread"] = "process"
 
     @field_validator("token")
     @classmethod

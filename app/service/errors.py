@@ -136,3 +136,47 @@ class ZoneLimit(ServiceError):
 
     code = "zone_limit"
     status = 409
+
+
+class PlannerBusy(ServiceError):
+    """Every planning worker is busy; the request is refused at once (503, Retry-After)."""
+
+    code = "planner_busy"
+    status = 503
+    retry_after_s = 1
+
+
+class PlannerFailed(ServiceError):
+    """A planning worker died or timed out (the plan was not made; nothing changed)."""
+
+    code = "planner_failed"
+    status = 503
+    retry_after_s = 1
+
+
+class StopRequested(ServiceError):
+    """An execute cancelled by a stop accepted after the plan's approval (nothing moved)."""
+
+    code = "stop_requested"
+    status = 409
+
+
+class ControlUnavailable(ServiceError):
+    """The control process is gone or not answering: nothing can be commanded."""
+
+    code = "control_unavailable"
+    status = 503
+
+
+class RecoveryPending(ServiceError):
+    """The previous run ended uncleanly; an operator must acknowledge it first."""
+
+    code = "recovery_pending"
+    status = 409
+
+
+class LeaseForbidden(ServiceError):
+    """A renewal by another identity than the one that started the execution."""
+
+    code = "lease_not_yours"
+    status = 403

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Request
 
-from app.api.deps import ClientDep, ServiceDep
+from app.api.deps import CallerDep, ServiceDep
+from app.api.routes.safety import on_safety_thread
 from app.service.models import LeaseStatus
 
 router = APIRouter(prefix="/lease", tags=["lease"])
@@ -15,7 +16,9 @@ LeaseId = Annotated[str, Path(min_length=1, max_length=64, pattern="^[0-9a-f]+$"
 
 
 @router.post("/{lease_id}/renew", response_model=LeaseStatus)
-def renew_lease(lease_id: LeaseId, service: ServiceDep, client: ClientDep) -> LeaseStatus:
-    """Renew the lease execute returned (about every 200 ms); unknown ids answer 404, leases that
-    expired or whose execution ended answer 409."""
-    return service.renew(lease_id, client)
+async def renew_lease(request: Request, lease_id: LeaseId, service: ServiceDep,
+                      caller: CallerDep) -> LeaseStatus:
+    """Renew the lease execute returned (about every 200 ms), with the token that executed;
+    unknown ids answer 404, another token 403, leases that expired or whose execution ended
+    409. Served on the safety threads, like stop, so planning load cannot let it lapse."""
+    return await on_safety_thread(request, service.renew, lease_id, caller)

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Query
 
-from app.api.deps import ClientDep, ServiceDep
+from app.api.deps import CallerDep, ClientDep, ServiceDep
 from app.api.schemas import ApproveRequest, PlanRequest
 from app.service.models import ExecutionStarted, Plan, PlanStatus, PlanTrajectory
 
@@ -17,7 +17,8 @@ PlanId = Annotated[str, Path(min_length=1, max_length=64, pattern="^[0-9a-f]+$")
 
 @router.post("", response_model=Plan, status_code=201)
 def create_plan(body: PlanRequest, service: ServiceDep, client: ClientDep) -> Plan:
-    """Plan, time-parameterise and 3D-verify a motion; the plan must then be approved."""
+    """Plan, time-parameterise and 3D-verify a motion; the plan must then be approved. Plans
+    run on worker processes; when all are busy the answer is 503 with Retry-After at once."""
     return service.plan(body.arm, body.goal, body.velocity_scale, body.clearance_mm, client)
 
 
@@ -42,6 +43,7 @@ def approve_plan(plan_id: PlanId, body: ApproveRequest, service: ServiceDep,
 
 
 @router.post("/{plan_id}/execute", response_model=ExecutionStarted, status_code=202)
-def execute_plan(plan_id: PlanId, service: ServiceDep, client: ClientDep) -> ExecutionStarted:
-    """Start the approved plan (refused when stale, busy or e-stopped)."""
-    return service.execute(plan_id, client)
+def execute_plan(plan_id: PlanId, service: ServiceDep, caller: CallerDep) -> ExecutionStarted:
+    """Start the approved plan (refused when stale, busy or e-stopped, or when a stop came
+    after the approval); only the same token can renew its lease."""
+    return service.execute(plan_id, caller)

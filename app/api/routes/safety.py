@@ -1,8 +1,17 @@
-"""Stop, e-stop and resets (commands; stop and e-stop are always accepted)."""
+"""Stop, e-stop and resets (commands; stop and e-stop are always accepted).
+
+Stop and e-stop are ``async`` routes with ``async`` dependencies: they run on the event loop
+and never wait for a thread of the shared worker pool that plan requests and reads may hold.
+The stop reaches the control process first, straight from the event loop (one small message
+on the safety pipe, answered by a thread that does nothing else); the audit record and the
+state change then run on the service's own safety threads, and the answer follows the record.
+"""
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+import asyncio
+
+from fastapi import APIRouter, Request
 
 from app.api.deps import ClientDep, ServiceDep
 from app.service.models import CommandResult
@@ -10,16 +19,24 @@ from app.service.models import CommandResult
 router = APIRouter(tags=["safety"])
 
 
+async def on_safety_thread(request: Request, fn, *args):  # type: ignore[no-untyped-def]
+    """Run ``fn(*args)`` on the safety threads (not the shared worker pool) and await it."""
+    pool = request.app.state.safety_pool
+    return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
+
+
 @router.post("/stop", response_model=CommandResult)
-def stop(service: ServiceDep, client: ClientDep) -> CommandResult:
+async def stop(request: Request, service: ServiceDep, client: ClientDep) -> CommandResult:
     """Controlled stop: decelerate within the limits along the planned path."""
-    return service.stop(client)
+    acted = service.act_stop()
+    return await on_safety_thread(request, service.record_stop, client, acted)
 
 
 @router.post("/estop", response_model=CommandResult)
-def estop(service: ServiceDep, client: ClientDep) -> CommandResult:
+async def estop(request: Request, service: ServiceDep, client: ClientDep) -> CommandResult:
     """Emergency stop: halt every arm at once; latched until /estop/reset."""
-    return service.estop(client)
+    acted = service.act_estop()
+    return await on_safety_thread(request, service.record_estop, client, acted)
 
 
 @router.post("/estop/reset", response_model=CommandResult)

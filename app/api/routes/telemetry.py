@@ -2,9 +2,10 @@
 
 The server sends JSON messages (see app/service/telemetry.py): ``hello`` once, then ``joints``
 at the telemetry rate, ``progress`` at a tenth of it while a motion runs, and every ``event``
-as it happens. The only message a client may send is ``{"renew": "<lease id>"}``: the lease id
-is the unguessable capability execute returned to the authenticated commanding client, so it
-needs no bearer token here; the answer is a ``lease`` message (``ok`` true, or the error).
+as it happens. The only message a client may send is ``{"renew": "<lease id>", "token":
+"<bearer token>"}`` (or the token as an ``Authorization: Bearer`` header on the handshake):
+only the token that started the execution renews its lease; the answer is a ``lease`` message
+(``ok`` true, or the error). Reading telemetry needs no token.
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ import logging
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi.security.utils import get_authorization_scheme_param
 
+from app.api.deps import caller_from
 from app.service.errors import ServiceError
-from app.service.motion import MotionService, client_name
+from app.service.motion import Caller, MotionService
 from app.service.telemetry import TelemetryHub
 
 router = APIRouter(tags=["telemetry"])
@@ -32,7 +35,18 @@ def _dumps(obj: dict[str, Any]) -> str:
     return json.dumps(obj, separators=(",", ":"))
 
 
-async def _handle(text: str, service: MotionService, client: str) -> dict[str, Any]:
+def _caller(ws: WebSocket, token: object) -> Caller | ServiceError:
+    """The caller of a renewal: the handshake's bearer token, or the message's ``token``."""
+    scheme, value = get_authorization_scheme_param(ws.headers.get("authorization"))
+    if isinstance(token, str) and token:
+        scheme, value = "bearer", token
+    try:
+        return caller_from(ws, scheme or None, value or None)  # type: ignore[arg-type]
+    except ServiceError as exc:
+        return exc
+
+
+async def _handle(text: str, ws: WebSocket, service: MotionService) -> dict[str, Any]:
     """The answer to one client message."""
     try:
         msg = json.loads(text) if len(text) <= _MAX_CLIENT_MESSAGE else None
@@ -41,20 +55,27 @@ async def _handle(text: str, service: MotionService, client: str) -> dict[str, A
     lease_id = msg.get("renew") if isinstance(msg, dict) else None
     if not isinstance(lease_id, str) or not 0 < len(lease_id) <= 64:
         return {"type": "error", "error": "invalid_input",
-                "detail": 'the only accepted message is {"renew": "<lease id>"}'}
+                "detail": 'the only accepted message is {"renew": "<lease id>", "token": '
+                          '"<bearer token>"}'}
+    caller = _caller(ws, msg.get("token") if isinstance(msg, dict) else None)
+    if isinstance(caller, ServiceError):  # not audit-logged: no identity to log it under
+        return {"type": "lease", "ok": False, "lease_id": lease_id, "error": caller.code,
+                "detail": caller.message + " (renewals need the token that executed: an "
+                "'Authorization: Bearer' header on the handshake or a \"token\" field)"}
     try:
-        st = await asyncio.to_thread(service.renew, lease_id, client)
+        pool = ws.app.state.safety_pool
+        st = await asyncio.get_running_loop().run_in_executor(pool, service.renew, lease_id,
+                                                              caller)
     except ServiceError as exc:
         return {"type": "lease", "ok": False, "lease_id": lease_id, "error": exc.code,
                 "detail": exc.message}
     return {"type": "lease", "ok": True, **st.model_dump()}
 
 
-async def _receive(ws: WebSocket, service: MotionService, client: str,
-                   replies: asyncio.Queue[str]) -> None:
+async def _receive(ws: WebSocket, service: MotionService, replies: asyncio.Queue[str]) -> None:
     while True:
         text = await ws.receive_text()
-        replies.put_nowait(_dumps(await _handle(text, service, client)))
+        replies.put_nowait(_dumps(await _handle(text, ws, service)))
 
 
 @router.websocket("/telemetry")
@@ -63,9 +84,8 @@ async def telemetry(ws: WebSocket) -> None:
     hub: TelemetryHub = ws.app.state.telemetry
     service: MotionService = ws.app.state.service
     await ws.accept()
-    client = client_name(ws.headers.get("x-client"), ws.client.host if ws.client else None)
     replies: asyncio.Queue[str] = asyncio.Queue()
-    receiver = asyncio.create_task(_receive(ws, service, client, replies))
+    receiver = asyncio.create_task(_receive(ws, service, replies))
     loop = asyncio.get_running_loop()
     period = 1.0 / hub.rate_hz
     last_event = hub.event_seq()

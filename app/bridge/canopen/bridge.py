@@ -811,6 +811,7 @@ class CanopenBridge(StreamingBridge):
                 failing = True
                 with self._lock:
                     events = self._fault("bus_error", None, f"CAN bus error: {exc}", now)
+                    self._observe_tick()
             self._post(events)
 
     def _cycle(self, now: float, dt: float) -> list[BridgeEvent]:
@@ -858,6 +859,7 @@ class CanopenBridge(StreamingBridge):
         self._network.sync.transmit()
         with self._lock:
             self._busy.append(self.now() - now)
+            self._observe_tick()
         return events
 
     def _halted(self, i: int) -> bool:

@@ -35,7 +35,10 @@ class CanopenServer:
         self.app = create_app(Settings(
             data_dir=data_dir, token=TOKEN, port=self.port, lease_timeout_s=60.0,
             bridge="canopen", can_interface="virtual", can_channel=fresh_channel("service"),
-            bridge_config=bridge_config))
+            bridge_config=bridge_config,
+            # The tests reach the simulated drives themselves: the control core runs in a
+            # thread of this process (same pipes, shared memory and code as the process mode).
+            control_mode="thread"))
         self.server = uvicorn.Server(uvicorn.Config(self.app, host="127.0.0.1", port=self.port,
                                                     log_level="warning"))
         self.thread = threading.Thread(target=self.server.run, daemon=True)
@@ -49,7 +52,7 @@ class CanopenServer:
 
     @property
     def bridge(self) -> CanopenBridge:
-        bridge = self.app.state.bridge
+        bridge = self.app.state.control.local_bridge
         assert isinstance(bridge, CanopenBridge)
         return bridge
 

@@ -1,0 +1,56 @@
+"""BridgeSpec: a picklable description of the robot bridge the control process builds."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from app.bridge.base import RobotBridge
+
+
+@dataclass(frozen=True)
+class BridgeSpec:
+    """Which bridge to build, and how.
+
+    Attributes:
+        kind: ``"sim"`` (the simulated robot) or ``"canopen"`` (CiA 402 drives).
+        initial_positions: Full joint name -> start position of the simulated robot (and of
+            the simulated drives) [m or rad].
+        can_interface: python-can interface of the CANopen bridge (``"virtual"``: simulated
+            drives on the virtual bus, started with the bridge).
+        can_channel: CAN channel.
+        bridge_config: Drive configuration TOML (None: the shipped one).
+    """
+
+    kind: Literal["sim", "canopen"] = "sim"
+    initial_positions: Mapping[str, float] = field(default_factory=dict)
+    can_interface: str = "socketcan"
+    can_channel: str = "can0"
+    bridge_config: Path | None = None
+
+
+def make_bridge(spec: BridgeSpec) -> RobotBridge:
+    """The (unconnected) bridge ``spec`` describes."""
+    from robot_description.parameters import load_parameters
+
+    params = load_parameters()
+    initial = dict(spec.initial_positions)
+    if spec.kind == "canopen":
+        # Imported here: python-can and canopen are only needed for the hardware bridge.
+        from app.bridge.canopen import CanopenBridge, SimulatedDriveBus, load_config
+
+        config = load_config(spec.bridge_config, params)
+        drives = None
+        if spec.can_interface == "virtual":
+            # No hardware can be on an in-process virtual bus: start simulated drives there
+            # (at the preset's joint positions), owned and stopped by the bridge.
+            drives = SimulatedDriveBus(config, spec.can_channel, "virtual", initial)
+        return CanopenBridge(config, spec.can_interface, spec.can_channel,
+                             simulated_drives=drives)
+    if spec.kind != "sim":
+        raise ValueError(f"unknown bridge kind {spec.kind!r}; valid: 'sim', 'canopen'")
+    from app.bridge.sim import SimOptions, SimulatedBridge
+
+    return SimulatedBridge(params, SimOptions(initial_positions=initial))

@@ -1,0 +1,54 @@
+"""The control process's entry point (``control_main``), started by :mod:`app.control.client`."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+from multiprocessing.connection import Connection
+
+from app.control.bridge_factory import BridgeSpec, make_bridge
+from app.control.core import ControlCore, ControlOptions
+from app.control.shared_state import SharedState
+
+log = logging.getLogger(__name__)
+
+
+def control_main(spec: BridgeSpec, options: ControlOptions, shm_name: str, n_joints: int,
+                 safety: Connection, commands: Connection, events: Connection,
+                 ready: Connection) -> None:
+    """Build and connect the bridge, serve the service until it shuts us down or is lost,
+    halt the bridge and return (the process exits).
+
+    ``ready`` receives ``("ok", None)`` once the bridge is connected, or ``("err", name,
+    message)`` when it could not be built or connected."""
+    logging.basicConfig(level=logging.INFO,
+                        format="%(asctime)s control %(levelname)s %(name)s: %(message)s")
+    try:  # ahead of the service and the planners (root, or CAP_SYS_NICE); else as it is
+        os.setpriority(os.PRIO_PROCESS, 0, options.nice)
+    except OSError:
+        pass
+    # The service created the block and removes it. This process shares the service's
+    # resource tracker (a fork of the fork server), so attaching registers nothing new.
+    state = SharedState(n_joints, shm_name)
+
+    def announce(exc: BaseException | None) -> None:
+        ready.send(("ok", None) if exc is None else ("err", type(exc).__name__, str(exc)))
+
+    try:
+        try:
+            bridge = make_bridge(spec)
+        except Exception as exc:  # a bad configuration: the service refuses to start
+            announce(exc)
+            return
+        core = ControlCore(bridge, state, safety, commands, events, options)
+        # SIGTERM / SIGINT (the service's interpreter exiting, an operator's kill): the
+        # service is lost, so a running motion ends in a controlled stop, not mid-path.
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: core.lose_service("signal"))
+        try:
+            core.run(announce)
+        except Exception:
+            log.exception("control process failed")
+    finally:
+        state.close()

@@ -1,0 +1,150 @@
+"""LeaseBook: the service's record of the operator-presence lease of the running motion.
+
+The control process arms, renews and watches the lease itself (app.control.core): it brings
+the motion to a controlled stop when renewals stop, whatever the service is doing. The service
+keeps what the control process does not need: the lease's id (an unguessable capability handed
+to the commanding client), its owner, and why ended leases ended. Only the identity that
+started the execution (its bearer token) may renew its lease.
+
+Refused renewals are audit-logged at most once per lease id and ``refusal_interval_s``, with
+the number of refusals folded into that record, so a client sending bogus renewals cannot
+flood the audit log.
+
+Everything here is behind one small lock that nothing slow ever holds.
+"""
+
+from __future__ import annotations
+
+import secrets
+import threading
+import time
+from collections import OrderedDict, deque
+from dataclasses import dataclass
+
+MAX_ENDED = 64
+"""Ended leases remembered (so a late renewal learns why its lease ended)."""
+
+
+@dataclass
+class Lease:
+    """The lease of one execution.
+
+    Attributes:
+        id: The capability (32 hex digits).
+        execution_id: The control process's execution id.
+        plan_id, arm, plan_hash: The plan executed.
+        client: The audit name of the commanding client.
+        owner: The identity that may renew: a digest of the bearer token that executed.
+        timeout: [s] without a renewal before the controlled stop.
+        issued: time.monotonic() of the execute [s].
+        renewals: Renewals accepted so far.
+        expired: The lease ran out (the motion is stopping).
+    """
+
+    id: str
+    execution_id: int
+    plan_id: str
+    arm: str
+    plan_hash: str
+    client: str
+    owner: str
+    timeout: float
+    issued: float
+    renewals: int = 0
+    expired: bool = False
+
+
+class LeaseBook:
+    """The running execution's lease and the ended ones (see the module docstring).
+
+    Args:
+        refusal_interval_s: Least time between two audit records of refused renewals of the
+            same lease id [s].
+        max_refusal_keys: Lease ids whose refusals are counted at once (the oldest forgotten).
+        max_refusal_records_per_s: Refusal records per second over all lease ids (bogus ids
+            are all different); those over it are counted into the next record.
+    """
+
+    def __init__(self, refusal_interval_s: float = 1.0, max_refusal_keys: int = 256,
+                 max_refusal_records_per_s: int = 5) -> None:
+        self._lock = threading.Lock()
+        self._current: Lease | None = None
+        self._ended: OrderedDict[str, str] = OrderedDict()
+        self._interval = refusal_interval_s
+        self._max_keys = max_refusal_keys
+        self._refusals: OrderedDict[str, tuple[float, int]] = OrderedDict()
+        self._max_rate = max_refusal_records_per_s
+        self._logged: deque[float] = deque()
+        self._over_rate = 0
+
+    def issue(self, execution_id: int, plan_id: str, arm: str, plan_hash: str, client: str,
+              owner: str, timeout: float) -> Lease:
+        """A new lease for ``execution_id``; it replaces any current one."""
+        lease = Lease(secrets.token_hex(16), execution_id, plan_id, arm, plan_hash, client,
+                      owner, timeout, time.monotonic())
+        with self._lock:
+            self._current = lease
+        return lease
+
+    def current(self) -> Lease | None:
+        """The lease of the running execution, or None."""
+        with self._lock:
+            return self._current
+
+    def find(self, lease_id: str) -> tuple[Lease | None, str | None]:
+        """(the current lease if its id is ``lease_id``, else None; why it ended, if it did)."""
+        with self._lock:
+            lease = self._current
+            if lease is not None and secrets.compare_digest(lease.id, str(lease_id)):
+                return lease, None
+            return None, self._ended.get(str(lease_id))
+
+    def renewed(self, lease: Lease) -> int:
+        """Count an accepted renewal; the total."""
+        with self._lock:
+            lease.renewals += 1
+            return lease.renewals
+
+    def expire(self, execution_id: int) -> Lease | None:
+        """Mark the lease of ``execution_id`` expired; it (None when not current)."""
+        with self._lock:
+            lease = self._current
+            if lease is None or lease.execution_id != execution_id:
+                return None
+            lease.expired = True
+            return lease
+
+    def end(self, execution_id: int, why: str) -> Lease | None:
+        """Retire the lease of ``execution_id``; it (None when not current)."""
+        with self._lock:
+            lease = self._current
+            if lease is None or lease.execution_id != execution_id:
+                return None
+            self._current = None
+            self._ended[lease.id] = "expired" if lease.expired else why
+            while len(self._ended) > MAX_ENDED:
+                self._ended.popitem(last=False)
+            return lease
+
+    def refusal_to_log(self, lease_id: str) -> int | None:
+        """For a refused renewal of ``lease_id``: None when it is not to be logged now, else
+        the number of refusals the record stands for (this one and those not logged since)."""
+        key = str(lease_id)[:64]
+        now = time.monotonic()
+        with self._lock:
+            last, suppressed = self._refusals.get(key, (-float("inf"), 0))
+            if now - last < self._interval:
+                self._refusals[key] = (last, suppressed + 1)
+                return None
+            while self._logged and now - self._logged[0] > 1.0:
+                self._logged.popleft()
+            if len(self._logged) >= self._max_rate:
+                self._over_rate += 1
+                return None
+            self._logged.append(now)
+            suppressed, self._over_rate = suppressed + self._over_rate, 0
+            self._refusals[key] = (now, 0)
+            self._refusals.move_to_end(key)
+            while len(self._refusals) > self._max_keys:
+                self._refusals.popitem(last=False)
+            return suppressed + 1

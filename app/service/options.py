@@ -1,0 +1,55 @@
+"""ServiceOptions: the motion service's tunables (planning, verification, leases)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ServiceOptions:
+    """Options of the motion service.
+
+    Attributes:
+        clearance_ladder_mm: Margins tried in order when a request gives none [mm]; the first
+            (largest) at which a path exists wins.
+        resolution_deg: Planner grid resolution [deg].
+        verify_step_rad: Largest joint step between two 3D-verification samples [rad]; the
+            certified check (robot_description.path_check) takes smaller steps near obstacles.
+        verify_min_distance_m: Below this distance to anything the moving links can hit [m]
+            a path is not certified (the adaptive steps would shrink towards zero).
+        verify_min_tol_m: The reported minimum distances are refined to within this of their
+            certified lower bounds [m].
+        state_tolerance: Largest change of any joint [m or rad] between planning and
+            approve/execute before the plan counts as stale.
+        held_tolerance: How close an IK solution's J1/J4-J6 must be to the current values
+            [m or rad] (the planar planner moves only J2 and J3).
+        dt: Trajectory sampling step [s].
+        max_plans: Plans kept for GET /plans/{id} (oldest dropped first).
+        lease_timeout_s: Operator-presence lease timeout [s] (no renewal for this long: stop).
+        lease_check_hz: Rate of the lease watchdog [Hz], >= 20.
+        plan_workers: Planning worker processes (0: plan in the calling thread, for tools).
+    """
+
+    clearance_ladder_mm: tuple[float, ...] = (20.0, 10.0, 5.0, 2.0, 0.0)
+    resolution_deg: float = 1.0
+    verify_step_rad: float = 0.05
+    verify_min_distance_m: float = 5e-5
+    verify_min_tol_m: float = 5e-4
+    state_tolerance: float = 1e-4
+    held_tolerance: float = 1e-4
+    dt: float = 0.01
+    max_plans: int = 200
+    lease_timeout_s: float = 0.6
+    lease_check_hz: float = 50.0
+    plan_workers: int = 2
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lease_timeout_s) and self.lease_timeout_s > 0):
+            raise ValueError(f"lease_timeout_s must be finite and > 0, got {self.lease_timeout_s}")
+        if not (math.isfinite(self.lease_check_hz) and self.lease_check_hz >= 20):
+            raise ValueError(f"lease_check_hz must be >= 20 Hz, got {self.lease_check_hz}")
+        for name in ("verify_step_rad", "verify_min_distance_m", "verify_min_tol_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):  # else every plan would fail in _verify
+                raise ValueError(f"{name} must be finite and > 0, got {v}")

@@ -1,0 +1,526 @@
+"""Planning a motion: IK candidates, planar scene, clearance ladder, trajectory, certified 3D
+check and plan hash (``PlanComputer``), and the bounded pool of worker processes that runs it
+(``PlannerPool``).
+
+The computation needs nothing from the running service but its inputs (``PlanInputs``: the
+arm, goal, speed, margin, joint state and zones at the time of the request), so it runs in a
+worker process: a plan in progress can never hold a lock, a thread or the interpreter that a
+stop, a renewal or the telemetry needs. When every worker is busy a new request is refused at
+once (``PlannerBusy``, 503 with Retry-After), never queued.
+
+Units: SI inside (m, rad, s); degrees and millimetres only in the Plan model (API boundary).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import json
+import logging
+import math
+import os
+import threading
+import time
+import uuid
+from collections.abc import Mapping
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+import planner
+from app.motion.trajectory import JointTrajectory, parameterise
+from app.service import errors as err
+from app.service.models import (
+    Candidate,
+    Goal,
+    JointGoal,
+    Plan,
+    PlannerStats,
+    PositionGoal,
+    TrajectorySummary,
+    Verification,
+)
+from app.service.options import ServiceOptions
+from app.service.zones import (
+    Zone,
+    planar_zone_obstacles,
+    start_inside_footprint,
+    zone_meshes,
+    zones_payload,
+)
+from robot_description.collision import EnvironmentReport, RobotCollisionChecker
+from robot_description.errors import RobotDescriptionError
+from robot_description.extraction import moving_arm_model, planar_scene
+from robot_description.kinematics import IKSolution, cspace_frame, rpy_matrix, solve_ik
+from robot_description.parameters import ArmParams, RobotParams
+from robot_description.path_check import PathCheckReport, check_path
+from robot_description.position_ik import solve_tool_position
+
+log = logging.getLogger(__name__)
+
+_HELD_SUFFIXES = ("j1_lift", "j4_wrist_yaw", "j5_wrist_pitch", "j6_wrist_roll")
+
+
+def _r(x: float, nd: int = 9) -> float:
+    return round(float(x), nd)
+
+
+def _to_display(lim_kind: str, value: float) -> float:
+    return float(value) if lim_kind == "prismatic" else math.degrees(float(value))
+
+
+def zones_digest(zones: tuple[Zone, ...]) -> str:
+    """SHA-256 of the zones' canonical JSON (part of the plan's standing: stale when changed)."""
+    blob = json.dumps(zones_payload(zones), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class PlanInputs:
+    """Everything a plan depends on, taken from the service at the time of the request.
+
+    Attributes:
+        arm: The moving arm.
+        goal: The goal (joints, pose or tool position).
+        velocity_scale: Fraction of the joint speed limits, in [0.01, 1].
+        clearance_mm: Requested margin [mm], or None for the ladder.
+        active: The 18 active joints [m or rad].
+        passive: The passive joints [m or rad].
+        zones: The keep-out zones.
+    """
+
+    arm: str
+    goal: Goal
+    velocity_scale: float
+    clearance_mm: float | None
+    active: Mapping[str, float]
+    passive: Mapping[str, float]
+    zones: tuple[Zone, ...]
+
+
+@dataclass(frozen=True)
+class PlanOutcome:
+    """A computed, verified plan.
+
+    Attributes:
+        plan: The plan as the API shows it.
+        traj: Its sampled trajectory (what the robot executes).
+        branch: The IK branch (or "joints").
+        margin_mm: The clearance margin the path was found at [mm].
+    """
+
+    plan: Plan
+    traj: JointTrajectory
+    branch: str
+    margin_mm: float
+
+
+class PlanComputer:
+    """The planning pipeline (not thread-safe: one per worker process, or behind a lock).
+
+    Args:
+        params: The robot parameters.
+        options: Service options (ladder, resolution, verification steps, sampling).
+        checker: A 3D collision checker (built from ``params`` when None).
+    """
+
+    def __init__(self, params: RobotParams, options: ServiceOptions,
+                 checker: RobotCollisionChecker | None = None) -> None:
+        self.params = params
+        self.options = options
+        self._checker = checker or RobotCollisionChecker(params)
+        self._checker_lock = threading.Lock()
+        self._zones_env: tuple[Zone, ...] | None = None
+        self._passive: dict[str, float] = {}
+
+    def _arm(self, arm: str) -> ArmParams:
+        try:
+            return self.params.arm(arm)
+        except RobotDescriptionError as exc:
+            raise err.InvalidGoal(str(exc)) from None
+
+    def _full_state(self, positions: Mapping[str, float]) -> dict[str, float]:
+        out = {k: float(v) for k, v in positions.items()}
+        out.update(self._passive)
+        return out
+
+    def compute(self, inputs: PlanInputs) -> PlanOutcome:
+        """Plan, time-parameterise and 3D-verify the motion ``inputs`` ask for.
+
+        Raises:
+            ServiceError subclasses (InvalidGoal, GoalUnreachable, StartInCollision,
+            GoalInCollision, NoPathFound, VerificationFailed).
+        """
+        self._passive = {k: float(v) for k, v in inputs.passive.items()}
+        return self._plan(inputs)
+
+    def _goal_candidates(self, arm: ArmParams, goal: Goal,
+                         state: Mapping[str, float]) -> list[tuple[str, np.ndarray]]:
+        j2, j3 = arm.joint("j2_shoulder"), arm.joint("j3_elbow")
+        if isinstance(goal, JointGoal):
+            q = np.radians([goal.j2_deg, goal.j3_deg])
+            for lim, v in ((j2, q[0]), (j3, q[1])):
+                if not lim.contains(float(v)):
+                    raise err.InvalidGoal(
+                        f"goal {lim.name} = {math.degrees(v):.4f} deg is outside its limits "
+                        f"[{math.degrees(lim.lower):.4f}, {math.degrees(lim.upper):.4f}] deg")
+            return [("joints", q)]
+        if isinstance(goal, PositionGoal):
+            try:
+                ik = solve_tool_position(self.params, arm.name, np.array(goal.position_m),
+                                         self._full_state(state))
+            except RobotDescriptionError as exc:
+                raise err.InvalidGoal(str(exc)) from None
+            return self._ik_candidates(ik.elbow_up, ik.elbow_down, arm, state)
+        T = np.eye(4)
+        T[:3, :3] = rpy_matrix(tuple(math.radians(a) for a in goal.rpy_deg))
+        T[:3, 3] = goal.position_m
+        passive = {n: v for n, v in self._passive.items() if n.startswith(f"{arm.name}_")}
+        try:
+            ik = solve_ik(self.params, arm.name, T, passive=passive)
+        except RobotDescriptionError as exc:
+            raise err.InvalidGoal(str(exc)) from None
+        return self._ik_candidates(ik.elbow_up, ik.elbow_down, arm, state)
+
+    def _ik_candidates(self, up: Any, down: Any, arm: ArmParams,
+                       state: Mapping[str, float]) -> list[tuple[str, np.ndarray]]:
+        """The (branch, (J2, J3)) goals of IK solutions that keep J1 and J4-J6 where they are."""
+        out: list[tuple[str, np.ndarray]] = []
+        reasons: list[str] = []
+        for branch, sol in (("elbow_up", up), ("elbow_down", down)):
+            if not isinstance(sol, IKSolution):
+                reasons.append(f"{branch}: {sol.message}")
+                continue
+            moved = []
+            for suffix in _HELD_SUFFIXES:
+                name = f"{arm.name}_{suffix}"
+                if abs(sol[suffix] - state[name]) > self.options.held_tolerance:
+                    lim = arm.joint(name)
+                    unit = "m" if lim.kind == "prismatic" else "deg"
+                    moved.append(f"{name} = {_to_display(lim.kind, sol[suffix]):.4f} {unit} "
+                                 f"(now {_to_display(lim.kind, state[name]):.4f})")
+            if moved:
+                reasons.append(f"{branch}: needs {', '.join(moved)}; only J2 and J3 are planned")
+                continue
+            out.append((branch, np.array([sol["j2_shoulder"], sol["j3_elbow"]])))
+        if not out:
+            raise err.GoalUnreachable("no IK branch reaches the pose: " + "; ".join(reasons))
+        return out
+
+    def _verify(self, arm: str, path: np.ndarray, state: Mapping[str, float],
+                zones: tuple[Zone, ...] = ()) -> tuple[PathCheckReport, EnvironmentReport, int]:
+        """Certified 3D check of the (J2, J3) polyline ``path`` (N, 2) [rad] of ``arm``.
+
+        robot_description.path_check: adaptive steps whose displacement bound stays below the
+        sampled distance to everything that can be hit (the other arms, the arm's own checked
+        links, the keep-out zones), so the continuous motion is covered, not only the samples;
+        ``verify_step_rad`` caps the step. A path that is not certified (a contact, a distance
+        below ``verify_min_distance_m``, or the sample budget) comes back ``in_collision``
+        (robot) or with ``env.in_collision`` (zone), which ``_plan`` rejects.
+
+        Returns:
+            (robot report, zone report in the shape of ``check_environment``, samples checked).
+        """
+        opts = self.options
+        with self._checker_lock:
+            self._check_zones(arm, [], zones)  # the checker's environment = these zones
+            report = check_path(self._checker, arm, state, np.asarray(path, dtype=float),
+                                max_step_rad=opts.verify_step_rad,
+                                min_distance_m=opts.verify_min_distance_m,
+                                min_tol_m=opts.verify_min_tol_m)
+        if not report.certified:
+            # _plan names only the sample index and pairs; keep the full reason in the log.
+            log.warning("%s path not certified: %s at sample %s of %d (arc %.4f rad, q = %s, "
+                        "pairs %s)", arm, report.reason, report.first_collision_index,
+                        report.n_samples, report.first_collision_s or 0.0,
+                        report.first_collision_q, report.first_collision_pairs)
+        return report, report.environment_report(), report.n_samples
+
+    def _moving_links(self, arm: str) -> list[str]:
+        """The links of ``arm`` that J2 and J3 carry (everything but column and carriage)."""
+        fixed = {f"{arm}_base", f"{arm}_carriage"}
+        return [lk for lk in self._checker.links if lk.startswith(f"{arm}_") and lk not in fixed]
+
+    def _check_zones(self, arm: str, states: list[dict[str, float]],
+                     zones: tuple[Zone, ...]) -> EnvironmentReport:
+        """Give the checker ``zones`` as its environment, then check the moving arm against
+        them at ``states`` (checker lock held); no states: only the former (an empty report)."""
+        if self._zones_env != zones:
+            self._checker.set_environment(zone_meshes(zones))
+            self._zones_env = zones
+        if not states:
+            return EnvironmentReport(0, None, (), math.inf, 0, ("", ""))
+        return self._checker.check_environment(states, self._moving_links(arm))
+
+    @staticmethod
+    def _hash(arm: str, state: Mapping[str, float], obstacles: tuple[Any, ...],
+              path: np.ndarray, traj: JointTrajectory, zones: tuple[Zone, ...] = ()) -> str:
+        obs = []
+        for o in obstacles:
+            if isinstance(o, planner.SegmentObstacle):
+                obs.append(["segment", *map(_r, (*o.a, *o.b, o.radius))])
+            else:
+                obs.append(["point", *map(_r, (*o.p, o.radius))])
+        payload = {
+            "arm": arm,
+            "state": {k: _r(v) for k, v in sorted(state.items())},
+            "obstacles": obs,
+            "zones": zones_payload(zones),
+            "path": [[_r(x) for x in row] for row in path],
+            "timing": {
+                "velocity_scale": _r(traj.velocity_scale),
+                "dt": _r(traj.dt),
+                "duration": _r(traj.duration),
+                "waypoint_times": [_r(t) for t in traj.waypoint_times],
+            },
+        }
+        blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+    def _plan(self, inputs: PlanInputs) -> PlanOutcome:
+        t0 = time.perf_counter()
+        arm = self._arm(inputs.arm)
+        goal, velocity_scale, clearance_mm = (inputs.goal, inputs.velocity_scale,
+                                              inputs.clearance_mm)
+        if not (0.01 <= velocity_scale <= 1.0):
+            raise err.InvalidGoal(f"velocity_scale must be in [0.01, 1], got {velocity_scale}")
+        if clearance_mm is not None and not (0.0 <= clearance_mm <= 100.0):
+            raise err.InvalidGoal(f"clearance_mm must be in [0, 100] mm, got {clearance_mm}")
+        zones = tuple(inputs.zones)
+        active = {k: float(v) for k, v in inputs.active.items()}
+        state = self._full_state(active)
+        candidates = self._goal_candidates(arm, goal, state)
+        try:
+            parm, obstacles, start = planar_scene(self.params, state, arm.name)
+        except RobotDescriptionError as exc:
+            raise err.InvalidGoal(f"cannot build the planning scene: {exc}") from None
+        obstacles = obstacles + self._zone_scene(arm.name, state, zones, parm, start)
+        ladder = ((clearance_mm,) if clearance_mm is not None
+                  else self.options.clearance_ladder_mm)
+        tried: list[Candidate] = []
+        found: list[tuple[str, planner.PlanResult]] = []
+        last: dict[str, str] = {}
+        margin = 0.0
+        for margin in ladder:
+            opts = planner.PlannerOptions(resolution=math.radians(self.options.resolution_deg),
+                                          clearance=margin / 1e3)
+            for branch, q in candidates:
+                try:
+                    res = planner.plan(parm, obstacles, start, q, opts)
+                except planner.InvalidInput as exc:
+                    raise err.InvalidGoal(str(exc)) from None
+                tried.append(Candidate(branch=branch, clearance_mm=margin, status=res.status,
+                                       length_deg=math.degrees(res.length)))
+                last[res.status] = res.message
+                if res.ok:
+                    found.append((branch, res))
+            if found:
+                break
+        if not found:
+            where = f"at clearance {ladder[-1]:g} mm"
+            if "no_path" in last:
+                raise err.NoPathFound(f"no collision-free path {where}: {last['no_path']}")
+            if "invalid_goal" in last:
+                raise err.GoalInCollision(f"the goal collides {where}: {last['invalid_goal']}")
+            raise err.StartInCollision(
+                f"the {arm.name} arm's current configuration collides {where}: "
+                f"{last.get('invalid_start', '')}")
+        found.sort(key=lambda br: br[1].length)
+        held = {n: active[n] for n in (j.name for j in arm.joints if not j.passive)}
+        failures = []
+        for branch, res in found:
+            traj = parameterise(self.params, arm.name, res.path, held, velocity_scale,
+                                self.options.dt)
+            report, env, n_samples = self._verify(arm.name, res.path, state, zones)
+            if report.in_collision:
+                failures.append(f"{branch}: sample {report.first_collision_index} of {n_samples} "
+                                f"collides ({report.first_collision_pairs})")
+                continue
+            if env.in_collision:
+                failures.append(f"{branch}: sample {env.first_collision_index} of {n_samples} "
+                                f"enters a keep-out zone ({env.first_collision_pairs})")
+                continue
+            break
+        else:
+            raise err.VerificationFailed("3D verification rejected every path: "
+                                         + "; ".join(failures))
+        digest = self._hash(arm.name, state, obstacles, res.path, traj, zones)
+        plan = self._make_plan(arm, branch, res, traj, report, n_samples, margin, tried,
+                               digest, t0, goal)
+        return PlanOutcome(plan, traj, branch, margin)
+
+    def _zone_scene(self, arm: str, state: Mapping[str, float], zones: tuple[Zone, ...],
+                    parm: planner.PlanarArm, start: np.ndarray) -> tuple[Any, ...]:
+        """Planar obstacles of the zones; raises StartInCollision for a start inside one."""
+        if not zones:
+            return ()
+        _, band = moving_arm_model(self.params, state, arm)
+        Cinv = np.linalg.inv(cspace_frame(self.params, arm, state[f"{arm}_j1_lift"]))
+        t1, t2 = float(start[0]), float(start[1])
+        s = np.linspace(0.0, 1.0, 64)[:, None]
+        elbow = parm.l1 * np.array([math.cos(t1), math.sin(t1)])
+        tip = elbow + parm.l2 * np.array([math.cos(t1 + t2), math.sin(t1 + t2)])
+        pts = np.vstack([s * elbow, elbow + s * (tip - elbow)])
+        inside = start_inside_footprint(zones, Cinv, band, pts)
+        if inside is not None:
+            raise err.StartInCollision(
+                f"the {arm} arm starts inside the footprint of keep-out zone {inside.id}")
+        # The certified checker's unsigned distances, not check_environment: fcl's signed
+        # distance can abort the process at an exact touch (robot_description.path_check).
+        opts = self.options
+        with self._checker_lock:
+            self._check_zones(arm, [], zones)
+            env = check_path(self._checker, arm, state, np.asarray(start, dtype=float)[None, :],
+                             max_step_rad=opts.verify_step_rad,
+                             min_distance_m=opts.verify_min_distance_m,
+                             min_tol_m=None).environment_report()
+        if env.in_collision:
+            raise err.StartInCollision(
+                f"the {arm} arm's current configuration touches a keep-out zone "
+                f"({env.first_collision_pairs})")
+        return planar_zone_obstacles(zones, Cinv, band)
+
+    def _make_plan(self, arm: ArmParams, branch: str, res: planner.PlanResult,
+                   traj: JointTrajectory, report: Any, n_samples: int, margin: float,
+                   tried: list[Candidate], digest: str, t0: float, goal: Goal) -> Plan:
+        speeds, limits = {}, {}
+        for c, name in enumerate(traj.joint_names):
+            kind = arm.joint(name).kind
+            speeds[name] = _to_display(kind, traj.peak_velocity[c])
+            limits[name] = _to_display(kind, traj.max_velocity[c])
+        goal_q = res.path[-1]
+        return Plan(
+            id=uuid.uuid4().hex,
+            hash=digest,
+            arm=arm.name,  # type: ignore[arg-type]
+            created_at=datetime.now(UTC).isoformat(timespec="milliseconds"),
+            goal_deg=(math.degrees(goal_q[0]), math.degrees(goal_q[1])),
+            branch=None if isinstance(goal, JointGoal) else branch,
+            path_deg=tuple((math.degrees(a), math.degrees(b)) for a, b in res.path),
+            clearance_margin_mm=margin,
+            trajectory=TrajectorySummary(
+                duration_s=traj.duration, velocity_scale=traj.velocity_scale, dt_s=traj.dt,
+                n_samples=int(traj.times.size), joint_names=traj.joint_names,
+                waypoint_times_s=tuple(float(t) for t in traj.waypoint_times),
+                peak_speeds=speeds, speed_limits=limits),
+            verification=Verification(
+                passed=True, certified=bool(report.certified), n_samples=n_samples,
+                step_deg=math.degrees(self.options.verify_step_rad),
+                min_cross_arm_clearance_mm=report.min_cross_arm_distance * 1e3,
+                min_distance_mm=report.min_distance * 1e3,
+                closest_pair=report.closest_pair),
+            planner=PlannerStats(
+                message=res.message, expanded=res.expanded,
+                length_deg=math.degrees(res.length), resolution_deg=self.options.resolution_deg,
+                map_ms=res.timing.map_ms, search_ms=res.timing.search_ms,
+                shortcut_ms=res.timing.shortcut_ms, total_ms=res.timing.total_ms,
+                candidates=tuple(tried)),
+            planning_ms=(time.perf_counter() - t0) * 1e3,
+        )
+
+
+
+# ---------------------------------------------------------------------------------------------
+# The worker pool
+# ---------------------------------------------------------------------------------------------
+_WORKER: PlanComputer | None = None
+
+
+def _init_worker(params: RobotParams, options: ServiceOptions, nice: int) -> None:
+    """Worker initialiser: behind the control process and the service, then build the model."""
+    global _WORKER
+    try:
+        os.nice(nice)
+    except OSError:
+        pass
+    _WORKER = PlanComputer(params, options)
+
+
+def _compute_in_worker(inputs: PlanInputs) -> PlanOutcome:
+    if _WORKER is None:  # pragma: no cover - the initialiser always ran
+        raise RuntimeError("planning worker not initialised")
+    return _WORKER.compute(inputs)
+
+
+def _warm() -> bool:
+    return _WORKER is not None
+
+
+class PlannerPool:
+    """A bounded pool of planning worker processes (or the calling thread, for ``workers=0``).
+
+    Args:
+        params: The robot parameters.
+        options: Service options.
+        workers: Worker processes; 0 computes in the calling thread (one at a time).
+        nice: Niceness added to the workers (they yield to the control process and service).
+        checker: For ``workers=0``: the collision checker to use (built when None).
+    """
+
+    def __init__(self, params: RobotParams, options: ServiceOptions, workers: int = 1,
+                 nice: int = 5, checker: RobotCollisionChecker | None = None) -> None:
+        if workers < 0:
+            raise ValueError(f"workers must be >= 0, got {workers}")
+        self.params = params
+        self.options = options
+        self.workers = workers
+        self._nice = nice
+        self._slots = threading.BoundedSemaphore(max(workers, 1))
+        self._local = PlanComputer(params, options, checker) if workers == 0 else None
+        self._local_lock = threading.Lock()
+        self._pool_lock = threading.Lock()
+        self._pool: cf.ProcessPoolExecutor | None = None
+        if workers > 0:
+            self._pool = self._new_pool()
+            for _ in range(workers):  # start and initialise every worker now, not on demand
+                self._pool.submit(_warm)
+
+    def _new_pool(self) -> cf.ProcessPoolExecutor:
+        from app.control.client import _CONTEXT  # the shared fork server
+
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_CONTEXT,
+                                      initializer=_init_worker,
+                                      initargs=(self.params, self.options, self._nice))
+
+    def close(self) -> None:
+        """Stop the workers (a plan in progress is abandoned)."""
+        with self._pool_lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def compute(self, inputs: PlanInputs, timeout_s: float = 120.0) -> PlanOutcome:
+        """Run the plan on a free worker and wait for it.
+
+        Raises:
+            PlannerBusy: every worker is busy (at once; the request is not queued).
+            ServiceError subclasses from the computation; PlannerFailed when a worker died.
+        """
+        if not self._slots.acquire(blocking=False):
+            raise err.PlannerBusy(
+                f"all {max(self.workers, 1)} planning workers are busy; retry shortly")
+        try:
+            if self._local is not None:
+                with self._local_lock:
+                    return self._local.compute(inputs)
+            with self._pool_lock:
+                pool = self._pool
+            if pool is None:
+                raise err.PlannerFailed("the planner is shut down")
+            try:
+                return pool.submit(_compute_in_worker, inputs).result(timeout=timeout_s)
+            except BrokenProcessPool:
+                log.error("a planning worker died; starting new workers")
+                with self._pool_lock:
+                    if self._pool is pool:
+                        self._pool = self._new_pool()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise err.PlannerFailed("the planning worker died while planning; retry") \
+                    from None
+            except cf.TimeoutError:
+                raise err.PlannerFailed(f"planning took longer than {timeout_s:g} s") from None
+        finally:
+            self._slots.release()
