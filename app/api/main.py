@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import lease, log, plans, safety, state, telemetry, zones
+from app.api.routes import control, lease, log, plans, safety, state, telemetry, zones
 
 api_router = APIRouter()
 api_router.include_router(state.router)
@@ -14,3 +14,4 @@ api_router.include_router(lease.router)
 api_router.include_router(log.router)
 api_router.include_router(telemetry.router)
 api_router.include_router(zones.router)
+api_router.include_router(control.router)

@@ -110,6 +110,7 @@ class ControlClient(RobotBridge):
         self._shm: SharedState | None = None
         self._proc: Any = None
         self._core: ControlCore | None = None
+        self._core_thread: threading.Thread | None = None
         self._safety: Connection | None = None
         self._commands: Connection | None = None
         self._events: Connection | None = None
@@ -162,6 +163,7 @@ class ControlClient(RobotBridge):
             t = threading.Thread(target=core.run, args=(announce,), name="control-core",
                                  daemon=True)
             t.start()
+            self._core_thread = t
         try:
             if not ready.poll(self._start_timeout):
                 raise cerr.ControlError(
@@ -206,6 +208,10 @@ class ControlClient(RobotBridge):
                 log.error("control process did not exit; terminating it")
                 self._proc.terminate()
                 self._proc.join(timeout=5.0)
+        if self._core_thread is not None:
+            if self._core is not None:
+                self._core.shutdown()
+            self._core_thread.join(timeout=10.0)
         for conn in (self._safety, self._commands, self._events):
             if conn is not None:
                 conn.close()

@@ -48,10 +48,13 @@ class Server:
         self.ws_url = f"ws://127.0.0.1:{self.port}/api/telemetry"
         self.client = httpx.Client(base_url=self.url, timeout=30)
 
-    def ws(self) -> ClientConnection:
-        """A telemetry WebSocket connection."""
-        return connect(self.ws_url, additional_headers={"X-Client": "pytest-ws"},
-                       open_timeout=10)
+    def ws(self, token: str | None = None) -> ClientConnection:
+        """A telemetry WebSocket connection (with ``token`` on the handshake: lease renewals
+        on it are that token's)."""
+        headers = {"X-Client": "pytest-ws"}
+        if token:
+            headers["Authorization"] = f"Bearer {token}"
+        return connect(self.ws_url, additional_headers=headers, open_timeout=10)
 
     def stop(self) -> None:
         """Shut the server down and wait for its thread."""

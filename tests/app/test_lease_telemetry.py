@@ -133,7 +133,7 @@ def test_a_client_that_stops_renewing_sees_a_controlled_stop(idle: Server) -> No
     lease = ex["lease_id"]
     events: list[dict] = []
     last_renewal = time.monotonic()
-    with idle.ws() as ws:
+    with idle.ws(TOKEN) as ws:
         # Renew over the WebSocket for a while: the motion keeps running.
         t_stop_renewing = time.monotonic() + 3 * LEASE_TIMEOUT
         next_renew = 0.0
@@ -199,17 +199,19 @@ def test_renew_refusals(idle: Server) -> None:
     assert r.status_code == 403
     r = c.post("/api/lease/not-a-lease!/renew", headers=AUTH)
     assert r.status_code == 422
-    with idle.ws() as ws:
+    with idle.ws() as ws:  # no token: a renewal is refused before any lease is looked up
         assert _recv(ws, 5)["type"] == "hello"
         ws.send(json.dumps({"renew": "f" * 32}))
+        ws.send(json.dumps({"renew": "f" * 32, "token": TOKEN}))
         ws.send("not json")
         got = []
-        while len(got) < 2:
+        while len(got) < 3:
             msg = _recv(ws, 2)
             if msg["type"] in ("lease", "error"):
                 got.append(msg)
-    assert got[0]["ok"] is False and got[0]["error"] == "lease_not_found"
-    assert got[1]["type"] == "error"
+    assert got[0]["ok"] is False and got[0]["error"] == "unauthorized"
+    assert got[1]["ok"] is False and got[1]["error"] == "lease_not_found"
+    assert got[2]["type"] == "error"
 
 
 # -- telemetry -------------------------------------------------------------------------------

@@ -16,8 +16,9 @@ from app.bridge.canopen import (
     parse_config,
 )
 from app.bridge.sim import SimulatedBridge
-from app.core.config import Settings
-from app.main import _make_bridge
+from app.control import BridgeSpec, ControlClient, ControlError
+from app.control.bridge_factory import make_bridge
+from app.main import active_joint_names
 from robot_description.parameters import load_parameters
 
 
@@ -131,7 +132,11 @@ def test_the_service_refuses_to_build_a_bridge_from_a_bad_config(tmp_path: Path)
     bad = tmp_path / "drives.toml"
     bad.write_text(data.replace("node_id = 26", "node_id = 25"), encoding="utf-8")
     shutil.copy(default_config_path().with_name("drive.eds"), tmp_path / "drive.eds")
-    settings = Settings(bridge="canopen", can_interface="virtual", can_channel="unused",
-                        bridge_config=bad)
+    # The control process builds the bridge; its refusal reaches the service's start-up.
+    spec = BridgeSpec(kind="canopen", can_interface="virtual", can_channel="unused",
+                      bridge_config=bad)
+    client = ControlClient(spec, active_joint_names())
+    with pytest.raises(ControlError, match="node_id 25 is already used by"):
+        client.connect()
     with pytest.raises(CanopenConfigError, match="node_id 25 is already used by"):
-        _make_bridge(settings, {})
+        make_bridge(spec)

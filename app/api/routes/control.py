@@ -1,0 +1,69 @@
+"""GET /control: the control process as the service sees it (open, read-only).
+
+Whether it is alive, its pid, the control loop's measured period, the stop count and the armed
+lease: what an OR technician or a benchmark needs to see that the safety core is healthy.
+"""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter, Request
+from pydantic import BaseModel, ConfigDict
+
+from app.bridge.base import BridgeError
+
+router = APIRouter(tags=["control"])
+
+_CONFIG = ConfigDict(frozen=True, extra="forbid")
+
+
+class LoopTiming(BaseModel):
+    """The control loop's tick intervals over its last (up to 4095) ticks [s]."""
+
+    model_config = _CONFIG
+    samples: int
+    nominal_period_s: float
+    median_period_s: float
+    p99_period_s: float
+    max_period_s: float
+    rate_hz: float
+
+
+class ControlStatus(BaseModel):
+    """The control process's health."""
+
+    model_config = _CONFIG
+    alive: bool
+    mode: str
+    pid: int | None
+    lost_reason: str | None
+    loop: LoopTiming | None
+    stop_epoch: int
+    lease_execution_id: int | None
+    lease_expires_in_s: float | None
+    lease_expired: bool
+    published_age_s: float
+
+
+@router.get("/control", response_model=ControlStatus)
+def control_status(request: Request) -> ControlStatus:
+    """The control process: alive, pid, loop timing, stop count, armed lease."""
+    control = request.app.state.control
+    snap = control.snapshot()
+    now = time.monotonic()
+    loop = None
+    try:
+        st = control.loop_stats()
+        loop = LoopTiming(samples=st.samples, nominal_period_s=control.control_period,
+                          median_period_s=st.median_period, p99_period_s=st.p99_period,
+                          max_period_s=st.max_period, rate_hz=st.rate_hz)
+    except BridgeError:
+        pass  # lost: alive is False and lost_reason says why
+    lost = control.lost
+    return ControlStatus(
+        alive=lost is None and snap.alive, mode=control.mode, pid=control.pid,
+        lost_reason=lost.reason if lost else None, loop=loop, stop_epoch=snap.stop_epoch,
+        lease_execution_id=snap.lease_exec or None,
+        lease_expires_in_s=(snap.lease_deadline - now) if snap.lease_exec else None,
+        lease_expired=snap.lease_expired, published_age_s=max(0.0, now - snap.heartbeat))
