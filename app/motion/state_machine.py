@@ -5,6 +5,11 @@ Every (state, event) pair is either in TRANSITIONS (legal, with its next state) 
 what has to happen first. STOP and ESTOP are legal in every state (they are always accepted);
 a STOP that has nothing to stop leaves the state as it is, except that it withdraws an approval
 (APPROVED -> PLANNED), so a plan is never left armed after the operator pressed stop.
+
+RECOVERY is only ever an initial state: the service starts in it when the previous run ended
+uncleanly (app/service/recovery.py). Nothing can be planned, approved or executed until the
+operator acknowledges it (ACKNOWLEDGE -> IDLE); stop, e-stop and faults are accepted as in
+every other state.
 """
 
 from __future__ import annotations
@@ -28,13 +33,14 @@ class State(StrEnum):
     STOPPED = "STOPPED"
     FAULT = "FAULT"
     ESTOP = "ESTOP"
+    RECOVERY = "RECOVERY"  # started after an unclean end; waits for the operator's acknowledgement
 
 
 class Event(StrEnum):
     """Events that drive the state machine.
 
-    PLAN, APPROVE, EXECUTE, STOP, ESTOP, RESET_ESTOP, RESET_FAULT and CLEAR come from the
-    operator; FINISHED and FAULT come from the robot bridge.
+    PLAN, APPROVE, EXECUTE, STOP, ESTOP, RESET_ESTOP, RESET_FAULT, CLEAR and ACKNOWLEDGE come
+    from the operator; FINISHED and FAULT come from the robot bridge.
     """
 
     PLAN = "plan"  # a new plan was made (it replaces any earlier plan or approval)
@@ -47,6 +53,7 @@ class Event(StrEnum):
     RESET_ESTOP = "reset_estop"  # the operator released the e-stop latch
     RESET_FAULT = "reset_fault"  # the operator cleared the fault
     CLEAR = "clear"  # discard the current plan (e.g. it went stale)
+    ACKNOWLEDGE = "acknowledge"  # the operator checked the robot after an unclean end
 
 
 class IllegalTransition(RuntimeError):
@@ -77,7 +84,8 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     # stop: always accepted
     (S.EXECUTING, E.STOP): S.STOPPED,
     (S.APPROVED, E.STOP): S.PLANNED,
-    **{(s, E.STOP): s for s in (S.IDLE, S.PLANNED, S.DONE, S.STOPPED, S.FAULT, S.ESTOP)},
+    **{(s, E.STOP): s
+       for s in (S.IDLE, S.PLANNED, S.DONE, S.STOPPED, S.FAULT, S.ESTOP, S.RECOVERY)},
     # e-stop: always accepted, from everywhere
     **{(s, E.ESTOP): S.ESTOP for s in State},
     # faults latch from everywhere; during an e-stop the e-stop latch dominates
@@ -86,17 +94,21 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.ESTOP, E.RESET_ESTOP): S.IDLE,
     (S.FAULT, E.RESET_FAULT): S.IDLE,
     **{(s, E.CLEAR): S.IDLE for s in (S.PLANNED, S.APPROVED, S.DONE, S.STOPPED)},
+    # after an unclean end: nothing moves until the operator acknowledged it
+    (S.RECOVERY, E.ACKNOWLEDGE): S.IDLE,
 }
 """(state, event) -> next state, for every legal pair; every other pair is illegal."""
 
 _NEEDS: dict[Event, str] = {
-    E.PLAN: "planning needs a robot at rest with no latched fault or e-stop",
+    E.PLAN: "planning needs a robot at rest with no latched fault or e-stop and no pending "
+            "recovery",
     E.APPROVE: "only a PLANNED plan can be approved",
     E.EXECUTE: "only an APPROVED plan can be executed",
     E.FINISHED: "only an EXECUTING motion can finish",
     E.RESET_ESTOP: "there is no latched e-stop to reset",
     E.RESET_FAULT: "there is no latched fault to reset",
     E.CLEAR: "there is no plan to discard",
+    E.ACKNOWLEDGE: "there is no recovery to acknowledge",
 }
 
 _HINT: dict[State, str] = {
@@ -108,6 +120,8 @@ _HINT: dict[State, str] = {
     S.STOPPED: "the last motion was STOPPED; plan again",
     S.FAULT: "a fault is latched; clear its cause and reset the fault first",
     S.ESTOP: "the e-stop is latched; reset the e-stop first",
+    S.RECOVERY: "the previous run ended uncleanly; check the robot and acknowledge the "
+                "recovery first",
 }
 
 
@@ -122,8 +136,9 @@ class Snapshot:
 
     Attributes:
         state: The current state.
-        event: The event that entered it, or None for the initial IDLE.
-        reason: Why (e.g. "presence lease expired"), or "".
+        event: The event that entered it, or None for the initial state.
+        reason: Why (e.g. "presence lease expired", or for an initial RECOVERY what the
+            previous run left behind), or "".
         since: time.monotonic() [s] at which the state was entered.
     """
 
@@ -136,9 +151,10 @@ class Snapshot:
 class MotionStateMachine:
     """Thread-safe state machine over TRANSITIONS (one lock around read-check-write)."""
 
-    def __init__(self, initial: State = State.IDLE) -> None:
+    def __init__(self, initial: State = State.IDLE, reason: str = "") -> None:
+        """Start in ``initial`` (RECOVERY after an unclean end, with ``reason`` saying why)."""
         self._lock = threading.Lock()
-        self._snap = Snapshot(State(initial), None, "", time.monotonic())
+        self._snap = Snapshot(State(initial), None, reason, time.monotonic())
         self._observers: list[Callable[[Snapshot, Snapshot], None]] = []
 
     def add_observer(self, observer: Callable[[Snapshot, Snapshot], None]) -> None:

@@ -35,6 +35,7 @@ EXPECTED: dict[tuple[State, Event], State] = {
     (S.STOPPED, E.STOP): S.STOPPED,
     (S.FAULT, E.STOP): S.FAULT,
     (S.ESTOP, E.STOP): S.ESTOP,
+    (S.RECOVERY, E.STOP): S.RECOVERY,
     **{(s, E.ESTOP): S.ESTOP for s in State},
     (S.IDLE, E.FAULT): S.FAULT,
     (S.PLANNED, E.FAULT): S.FAULT,
@@ -43,6 +44,7 @@ EXPECTED: dict[tuple[State, Event], State] = {
     (S.DONE, E.FAULT): S.FAULT,
     (S.STOPPED, E.FAULT): S.FAULT,
     (S.FAULT, E.FAULT): S.FAULT,
+    (S.RECOVERY, E.FAULT): S.FAULT,
     (S.ESTOP, E.FAULT): S.ESTOP,
     (S.ESTOP, E.RESET_ESTOP): S.IDLE,
     (S.FAULT, E.RESET_FAULT): S.IDLE,
@@ -50,6 +52,7 @@ EXPECTED: dict[tuple[State, Event], State] = {
     (S.APPROVED, E.CLEAR): S.IDLE,
     (S.DONE, E.CLEAR): S.IDLE,
     (S.STOPPED, E.CLEAR): S.IDLE,
+    (S.RECOVERY, E.ACKNOWLEDGE): S.IDLE,
 }
 
 ALL_PAIRS = list(itertools.product(State, Event))
@@ -57,7 +60,7 @@ ALL_PAIRS = list(itertools.product(State, Event))
 
 def test_table_matches_the_hand_written_one() -> None:
     assert TRANSITIONS == EXPECTED
-    assert len(ALL_PAIRS) == 80
+    assert len(ALL_PAIRS) == 9 * 11
 
 
 @pytest.mark.parametrize(("state", "event"), ALL_PAIRS, ids=lambda x: x.value)
@@ -93,6 +96,45 @@ def test_exact_message() -> None:
         "event 'approve' is illegal in state IDLE: only a PLANNED plan can be approved, "
         "but the state is IDLE (there is no plan; plan first)"
     )
+
+
+def test_recovery_refuses_plan_approve_execute_until_acknowledged() -> None:
+    sm = MotionStateMachine(initial=S.RECOVERY, reason="the previous run ended uncleanly")
+    snap = sm.snapshot()
+    assert (snap.state, snap.event, snap.reason) == (
+        S.RECOVERY, None, "the previous run ended uncleanly")
+    for ev in (E.PLAN, E.APPROVE, E.EXECUTE, E.CLEAR, E.RESET_ESTOP, E.RESET_FAULT):
+        with pytest.raises(IllegalTransition) as info:
+            sm.transition(ev)
+        assert "RECOVERY" in info.value.reason
+        assert "acknowledge the recovery first" in info.value.reason
+    assert sm.transition(E.STOP) is S.RECOVERY  # a stop is accepted and changes nothing
+    assert sm.transition(E.ACKNOWLEDGE, reason="checked by op") is S.IDLE
+    assert sm.transition(E.PLAN) is S.PLANNED
+
+
+def test_exact_recovery_message() -> None:
+    with pytest.raises(IllegalTransition) as info:
+        MotionStateMachine(initial=S.RECOVERY).transition("plan")
+    assert str(info.value) == (
+        "event 'plan' is illegal in state RECOVERY: planning needs a robot at rest with no "
+        "latched fault or e-stop and no pending recovery, but the state is RECOVERY (the "
+        "previous run ended uncleanly; check the robot and acknowledge the recovery first)"
+    )
+
+
+def test_acknowledge_only_in_recovery() -> None:
+    assert {s for (s, e) in TRANSITIONS if e is E.ACKNOWLEDGE} == {S.RECOVERY}
+    assert {s for s, nxt in TRANSITIONS.items() if nxt is S.RECOVERY} == {(S.RECOVERY, E.STOP)}
+    with pytest.raises(IllegalTransition, match="no recovery to acknowledge"):
+        MotionStateMachine().transition(E.ACKNOWLEDGE)
+
+
+def test_recovery_estop_and_fault_latch() -> None:
+    sm = MotionStateMachine(initial=S.RECOVERY)
+    assert sm.transition(E.ESTOP) is S.ESTOP
+    sm = MotionStateMachine(initial=S.RECOVERY)
+    assert sm.transition(E.FAULT, reason="drive dropout") is S.FAULT
 
 
 def test_unknown_event_is_value_error() -> None:

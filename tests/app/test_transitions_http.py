@@ -43,6 +43,13 @@ COMMAND_EVENT: dict[str, Event] = {
 ALL_COMMANDS = (*COMMAND_EVENT, "renew", "zone_add", "zone_delete")
 NEVER_ISSUED = "0" * 32
 
+# RECOVERY is only ever the state the service starts in after an unclean end (a restart), so a
+# running server cannot be driven into it; ACKNOWLEDGE is legal only there and has no HTTP
+# command in COMMAND_EVENT yet. Both are covered by tests/app/test_state_machine.py and
+# tests/app/test_recovery.py; the states driven here are every other state.
+NOT_OVER_HTTP: frozenset[State] = frozenset({State.RECOVERY})
+HTTP_STATES = [s for s in State if s not in NOT_OVER_HTTP]
+
 
 def is_legal(state: State, command: str) -> bool:
     """Whether ``command`` is legal in ``state`` (the state machine's table, plus the rules
@@ -52,6 +59,14 @@ def is_legal(state: State, command: str) -> bool:
     if command in ("zone_add", "zone_delete"):
         return True
     return (state, COMMAND_EVENT[command]) in TRANSITIONS
+
+
+def test_only_recovery_and_acknowledge_are_left_out() -> None:
+    # The skip above must stay exactly that: a new state or event is driven here, or fails.
+    assert set(SETUP) == set(HTTP_STATES)
+    assert set(Event) - set(COMMAND_EVENT.values()) <= {
+        Event.FINISHED, Event.FAULT, Event.CLEAR, Event.ACKNOWLEDGE}  # bridge/internal, or new
+    assert {s for (s, e) in TRANSITIONS if e is Event.ACKNOWLEDGE} <= NOT_OVER_HTTP
 
 
 def test_the_table_has_the_issue_semantics() -> None:
@@ -232,7 +247,7 @@ def _reach(ctx: Ctx, state: State) -> dict:
     return st
 
 
-@pytest.mark.parametrize("state", list(State), ids=lambda s: s.value)
+@pytest.mark.parametrize("state", HTTP_STATES, ids=lambda s: s.value)
 def test_illegal_commands_are_409_naming_the_state_and_change_nothing(ctx: Ctx,
                                                                       state: State) -> None:
     before = _reach(ctx, state)
@@ -275,7 +290,7 @@ def _expected_after(state: State, command: str) -> set[str]:
     return {nxt.value}
 
 
-@pytest.mark.parametrize("state", list(State), ids=lambda s: s.value)
+@pytest.mark.parametrize("state", HTTP_STATES, ids=lambda s: s.value)
 def test_every_legal_command_succeeds(ctx: Ctx, state: State) -> None:
     legal = [cmd for cmd in ALL_COMMANDS if is_legal(state, cmd)]
     codes = {"plan": 201, "execute": 202, "zone_add": 201}
