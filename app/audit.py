@@ -37,8 +37,16 @@ KINDS: tuple[str, ...] = (
     "refused",
     "error",
     "zone",
+    "service_start",
+    "service_stop",
+    "acknowledge",
 )
-"""Every kind of record the log accepts."""
+"""Every kind of record the log accepts.
+
+``service_start`` and ``service_stop`` bracket one run of the service (a start without a later
+stop is an unclean end), ``acknowledge`` is the operator's acknowledgement of the recovery
+after one; app/service/recovery.py reads them and describes their detail.
+"""
 
 MAX_PAGE = 500
 """Largest ``limit`` :meth:`AuditLog.page` accepts."""

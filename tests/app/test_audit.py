@@ -76,6 +76,7 @@ def test_every_kind_is_accepted(log: AuditLog) -> None:
     assert set(KINDS) == {
         "plan", "approve", "execute_start", "execute_end", "stop",
         "estop", "reset", "fault", "refused", "error", "zone",
+        "service_start", "service_stop", "acknowledge",
     }  # fmt: skip
 
 
@@ -121,13 +122,13 @@ def test_paging_is_stable_while_appending(log: AuditLog) -> None:
 
 
 def test_filters(log: AuditLog) -> None:
-    records = _fill(log, 30)
+    records = _fill(log, 3 * len(KINDS))  # every kind three times, whatever KINDS holds
     stops = [r for r in records if r.kind == "stop"]
     assert [r.id for r in log.page(kind="stop")] == [r.id for r in reversed(stops)]
     assert log.count(kind="stop") == len(stops) == 3
     left = [r for r in records if r.arm == "left"]
     assert [r.id for r in log.page(arm="left", limit=500)] == [r.id for r in reversed(left)]
-    assert log.count(arm="left") == 10
+    assert log.count(arm="left") == len(KINDS)
     both = [r for r in records if r.arm == "left" and r.kind == "plan"]
     assert [r.id for r in log.page(kind="plan", arm="left")] == [r.id for r in reversed(both)]
     assert log.page(kind="plan", arm="nobody") == []
