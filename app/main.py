@@ -22,7 +22,10 @@ from app.control import BridgeSpec, ControlClient, ControlOptions
 from app.core.config import Settings, get_settings, resolve_token
 from app.core.tokens import load_named_tokens
 from app.service.motion import MotionService, ServiceOptions
+from app.service.recovery import assess, record_service_start, record_service_stop
 from app.service.telemetry import TelemetryHub
+from app.service.zone_store import ZoneStore, cross_check
+from app.service.zones import Zone
 from robot_description.parameters import ARM_NAMES, load_parameters
 from robot_description.presets import preset_state
 
@@ -40,6 +43,29 @@ def _bridge_spec(settings: Settings, joint_state: dict[str, float]) -> BridgeSpe
     return BridgeSpec(kind=settings.bridge, initial_positions=initial,
                       can_interface=settings.can_interface, can_channel=settings.can_channel,
                       bridge_config=settings.bridge_config)
+
+
+def _restore(audit: AuditLog, settings: Settings
+             ) -> tuple[str | None, tuple[Zone, ...], ZoneStore]:
+    """What the previous run left: why it ended uncleanly (None: cleanly), the keep-out zones
+    and their store; records this run's start.
+
+    Raises:
+        ZoneStoreCorrupt: the zones file is unreadable (the service refuses to start rather
+            than run without zones it was told to keep).
+    """
+    finding = assess(audit)
+    store = ZoneStore.in_data_dir(settings.data_dir)
+    zones = store.load()
+    reasons = [finding.reason] if finding else []
+    mismatch = cross_check(zones, audit)
+    if mismatch is not None:
+        reasons.append(f"the keep-out zones on file disagree with the audit trail: "
+                       f"{mismatch.reason}")
+    record_service_start(audit, finding, detail={
+        "bridge": settings.bridge, "zones_restored": [z.id for z in zones],
+        **({"zones_mismatch": mismatch.reason} if mismatch else {})})
+    return ("; ".join(reasons) or None), zones, store
 
 
 def active_joint_names() -> tuple[str, ...]:
@@ -64,6 +90,11 @@ def create_app(settings: Settings | None = None,
         passive = {j.name: state.get(j.name, 0.0)
                    for a in params.arms.values() for j in a.joints if j.passive}
         audit = AuditLog(settings.data_dir / "audit.sqlite3")
+        try:
+            recovery, zones, zone_store = _restore(audit, settings)
+        except Exception:
+            audit.close()
+            raise
         control = ControlClient(
             _bridge_spec(settings, state), active_joint_names(),
             ControlOptions(audit_path=settings.data_dir / "audit.sqlite3"),
@@ -76,7 +107,8 @@ def create_app(settings: Settings | None = None,
         options = dataclasses.replace(service_options or ServiceOptions(),
                                       lease_timeout_s=settings.lease_timeout_s,
                                       plan_workers=settings.plan_workers)
-        service = MotionService(params, control, audit, passive, options)
+        service = MotionService(params, control, audit, passive, options,
+                                recovery=recovery, zone_store=zone_store, zones=zones)
         telemetry = TelemetryHub(control, service, settings.telemetry_hz)
         telemetry.start()
         app.state.safety_pool = ThreadPoolExecutor(max_workers=2,
@@ -97,6 +129,7 @@ def create_app(settings: Settings | None = None,
             service.close()
             control.close()
             app.state.safety_pool.shutdown(wait=False)
+            record_service_stop(audit)  # the last record of a clean end
             audit.close()
 
     app = FastAPI(title=settings.title, lifespan=lifespan, generate_unique_id_function=_unique_id)

@@ -54,6 +54,7 @@ class Event(StrEnum):
     RESET_FAULT = "reset_fault"  # the operator cleared the fault
     CLEAR = "clear"  # discard the current plan (e.g. it went stale)
     ACKNOWLEDGE = "acknowledge"  # the operator checked the robot after an unclean end
+    RESUME_RECOVERY = "resume_recovery"  # a reset ended an e-stop/fault that interrupted it
 
 
 class IllegalTransition(RuntimeError):
@@ -96,6 +97,9 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     **{(s, E.CLEAR): S.IDLE for s in (S.PLANNED, S.APPROVED, S.DONE, S.STOPPED)},
     # after an unclean end: nothing moves until the operator acknowledged it
     (S.RECOVERY, E.ACKNOWLEDGE): S.IDLE,
+    # the service only: an e-stop or fault that interrupted a pending recovery was reset, and
+    # the unclean end still waits for its acknowledgement
+    (S.IDLE, E.RESUME_RECOVERY): S.RECOVERY,
 }
 """(state, event) -> next state, for every legal pair; every other pair is illegal."""
 
@@ -109,6 +113,7 @@ _NEEDS: dict[Event, str] = {
     E.RESET_FAULT: "there is no latched fault to reset",
     E.CLEAR: "there is no plan to discard",
     E.ACKNOWLEDGE: "there is no recovery to acknowledge",
+    E.RESUME_RECOVERY: "only a reset back to IDLE can resume a pending recovery",
 }
 
 _HINT: dict[State, str] = {

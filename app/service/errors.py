@@ -168,15 +168,16 @@ class ControlUnavailable(ServiceError):
     status = 503
 
 
-class RecoveryPending(ServiceError):
-    """The previous run ended uncleanly; an operator must acknowledge it first."""
-
-    code = "recovery_pending"
-    status = 409
-
 
 class LeaseForbidden(ServiceError):
     """A renewal by another identity than the one that started the execution."""
 
     code = "lease_not_yours"
     status = 403
+
+
+class ZoneStoreFailed(ServiceError):
+    """The zones file could not be written: the zone change did not take effect."""
+
+    code = "zone_store_failed"
+    status = 503

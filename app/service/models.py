@@ -195,6 +195,9 @@ class RobotState(BaseModel):
     executing_plan: str | None
     passive: dict[str, float] = Field(
         default_factory=dict, description="the hand-set passive joints (m or rad)")
+    recovery: str | None = Field(
+        None, description="why the previous run ended uncleanly, while RECOVERY waits for "
+        "POST /api/recovery/acknowledge; else null")
 
 
 class PlanTrajectory(BaseModel):

@@ -73,6 +73,7 @@ from app.service.models import (
 from app.service.options import ServiceOptions
 from app.service.plan_store import Approval, PlanRecord, PlanStore
 from app.service.planning import PlanInputs, PlannerPool, zones_digest
+from app.service.zone_store import ZoneStore, ZoneStoreError
 from app.service.zones import MAX_ZONES, Zone, ZoneList, ZoneSpec
 from robot_description.errors import RobotDescriptionError
 from robot_description.parameters import ArmParams, RobotParams
@@ -122,12 +123,19 @@ class MotionService:
         options: Service options.
         planner_pool: Where plans are computed (default: ``options.plan_workers`` worker
             processes).
+        recovery: Why the previous run ended uncleanly (app.service.recovery), or None: the
+            service then starts in RECOVERY and refuses plans until ``acknowledge()``.
+        zone_store: Where the keep-out zones persist (None: in memory only).
+        zones: The zones restored from ``zone_store`` at start.
     """
 
     def __init__(self, params: RobotParams, control: ControlClient, audit: AuditLog,
                  passive: Mapping[str, float] | None = None,
                  options: ServiceOptions | None = None,
-                 planner_pool: PlannerPool | None = None) -> None:
+                 planner_pool: PlannerPool | None = None,
+                 recovery: str | None = None,
+                 zone_store: ZoneStore | None = None,
+                 zones: tuple[Zone, ...] = ()) -> None:
         self.params = params
         self.control = control
         self.audit = audit
@@ -137,12 +145,15 @@ class MotionService:
         self._pool = planner_pool or PlannerPool(params, self.options,
                                                  self.options.plan_workers)
         self._lock = threading.RLock()
-        self._sm = MotionStateMachine()
+        self._recovery = recovery
+        self._sm = (MotionStateMachine(State.RECOVERY, recovery) if recovery
+                    else MotionStateMachine())
         self._store = PlanStore(self.options.max_plans)
         self._exec: tuple[int, str] | None = None  # (execution id, plan id)
         self._leases = LeaseBook()
         self._event_listeners: list[EventListener] = []
-        self._zones: OrderedDict[str, Zone] = OrderedDict()
+        self._zones: OrderedDict[str, Zone] = OrderedDict((z.id, z) for z in zones)
+        self._zone_store = zone_store
         self._sm.add_observer(self._on_state_change)
         self._remove_listener = control.add_listener(self._on_bridge_event)
         control.add_control_listener(self._on_control_event)
@@ -319,6 +330,7 @@ class MotionService:
                         zone=spec)
             self.audit.append("zone", client=client, detail={
                 "action": "add", "id": zone.id, "zone": spec.model_dump(mode="json")})
+            self._persist_zones((*self._zones.values(), zone), client)
             self._zones[zone.id] = zone
             return zone
 
@@ -330,8 +342,24 @@ class MotionService:
                 raise err.ZoneNotFound(f"no keep-out zone with id {zone_id!r}")
             self.audit.append("zone", client=client, detail={
                 "action": "delete", "id": zone.id, "zone": zone.zone.model_dump(mode="json")})
+            self._persist_zones(tuple(z for z in self._zones.values() if z.id != zone_id),
+                                client)
             del self._zones[zone_id]
             return zone
+
+    def _persist_zones(self, zones: tuple[Zone, ...], client: str) -> None:
+        """Write the zones file (service lock held); a failure is logged and refused, and the
+        zones in effect stay as they were."""
+        if self._zone_store is None:
+            return
+        try:
+            self._zone_store.save(zones)
+        except ZoneStoreError as exc:
+            self.audit.append("error", client=client, detail={
+                "what": "zones not stored; the change did not take effect",
+                "reason": str(exc)})
+            raise err.ZoneStoreFailed(f"the keep-out zones could not be stored: {exc}") \
+                from None
 
     @property
     def passive_state(self) -> dict[str, float]:
@@ -584,7 +612,24 @@ class MotionService:
                 return CommandResult(state=self._sm.state.value,
                                      detail="e-stop released; a fault is still latched: "
                                      "reset the fault")
+            self._resume_recovery()
             return CommandResult(state=self._sm.state.value, detail="e-stop released; re-plan")
+
+    def acknowledge(self, client: str = "anonymous") -> CommandResult:
+        """The operator checked the robot after an unclean end: leave RECOVERY."""
+        with self._lock, self._command("acknowledge", client):
+            self._require(Event.ACKNOWLEDGE)
+            self.audit.append("acknowledge", client=client,
+                              detail={"recovery": self._recovery})
+            self._recovery = None
+            self._transition(Event.ACKNOWLEDGE, f"recovery acknowledged by {client}")
+            return CommandResult(state=self._sm.state.value,
+                                 detail="recovery acknowledged; plan from the robot's state")
+
+    def _resume_recovery(self) -> None:
+        """After a reset to IDLE: back to RECOVERY while an unclean end waits (lock held)."""
+        if self._recovery is not None and self._sm.state is State.IDLE:
+            self._transition(Event.RESUME_RECOVERY, self._recovery)
 
     def reset_fault(self, client: str = "anonymous") -> CommandResult:
         """Clear a latched fault (refused while its cause is present)."""
@@ -596,6 +641,7 @@ class MotionService:
                 raise err.BridgeRefused(str(exc)) from None
             self.audit.append("reset", client=client, detail={"what": "fault"})
             self._transition(Event.RESET_FAULT, f"fault reset by {client}")
+            self._resume_recovery()
             return CommandResult(state=self._sm.state.value, detail="fault cleared; re-plan")
 
     # -- state ---------------------------------------------------------------------------------
@@ -612,7 +658,7 @@ class MotionService:
                 fault=js.fault.reason if js.fault else None,
                 latest_plans=dict(self._store.latest), approved_plan=self._store.approved,
                 executing_plan=self._exec[1] if self._exec else None,
-                passive=dict(self._passive))
+                passive=dict(self._passive), recovery=self._recovery)
 
     def current_state(self) -> str:
         """The state machine's state (no service lock; for telemetry)."""

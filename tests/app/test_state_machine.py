@@ -53,6 +53,7 @@ EXPECTED: dict[tuple[State, Event], State] = {
     (S.DONE, E.CLEAR): S.IDLE,
     (S.STOPPED, E.CLEAR): S.IDLE,
     (S.RECOVERY, E.ACKNOWLEDGE): S.IDLE,
+    (S.IDLE, E.RESUME_RECOVERY): S.RECOVERY,
 }
 
 ALL_PAIRS = list(itertools.product(State, Event))

@@ -39,14 +39,15 @@ COMMAND_EVENT: dict[str, Event] = {
     "estop": Event.ESTOP,
     "estop_reset": Event.RESET_ESTOP,
     "fault_reset": Event.RESET_FAULT,
+    "acknowledge": Event.ACKNOWLEDGE,
 }
 ALL_COMMANDS = (*COMMAND_EVENT, "renew", "zone_add", "zone_delete")
 NEVER_ISSUED = "0" * 32
 
 # RECOVERY is only ever the state the service starts in after an unclean end (a restart), so a
-# running server cannot be driven into it; ACKNOWLEDGE is legal only there and has no HTTP
-# command in COMMAND_EVENT yet. Both are covered by tests/app/test_state_machine.py and
-# tests/app/test_recovery.py; the states driven here are every other state.
+# running server cannot be driven into it; ACKNOWLEDGE (POST /api/recovery/acknowledge) is
+# legal only there, so here it is refused in every state. RECOVERY itself is covered by
+# tests/app/test_state_machine.py, tests/app/test_recovery.py and tests/app/test_restart.py.
 NOT_OVER_HTTP: frozenset[State] = frozenset({State.RECOVERY})
 HTTP_STATES = [s for s in State if s not in NOT_OVER_HTTP]
 
@@ -65,7 +66,7 @@ def test_only_recovery_and_acknowledge_are_left_out() -> None:
     # The skip above must stay exactly that: a new state or event is driven here, or fails.
     assert set(SETUP) == set(HTTP_STATES)
     assert set(Event) - set(COMMAND_EVENT.values()) <= {
-        Event.FINISHED, Event.FAULT, Event.CLEAR, Event.ACKNOWLEDGE}  # bridge/internal, or new
+        Event.FINISHED, Event.FAULT, Event.CLEAR, Event.RESUME_RECOVERY}  # bridge/internal
     assert {s for (s, e) in TRANSITIONS if e is Event.ACKNOWLEDGE} <= NOT_OVER_HTTP
 
 
@@ -151,7 +152,8 @@ class Ctx:
         if command == "zone_delete":
             return c.delete(f"/api/zones/{self.zone_id}", headers=AUTH)
         path = {"stop": "/api/stop", "estop": "/api/estop", "estop_reset": "/api/estop/reset",
-                "fault_reset": "/api/fault/reset"}[command]
+                "fault_reset": "/api/fault/reset",
+                "acknowledge": "/api/recovery/acknowledge"}[command]
         return c.post(path, headers=AUTH)
 
     def refused_count(self) -> int:

@@ -49,3 +49,10 @@ def reset_estop(service: ServiceDep, client: ClientDep) -> CommandResult:
 def reset_fault(service: ServiceDep, client: ClientDep) -> CommandResult:
     """Clear a latched fault (refused while its cause persists)."""
     return service.reset_fault(client)
+
+
+@router.post("/recovery/acknowledge", response_model=CommandResult)
+def acknowledge_recovery(service: ServiceDep, client: ClientDep) -> CommandResult:
+    """After an unclean end (RECOVERY): the operator checked the robot; plans are accepted
+    again."""
+    return service.acknowledge(client)
