@@ -1,8 +1,10 @@
-"""Run the motion service and, unless told not to, the operator console in one process.
+"""Run the motion service and, unless told not to, the operator console (in its own process).
 
-The service is uvicorn serving :func:`app.main.create_app` (in a thread); the console is a
-client of it over HTTP and its telemetry WebSocket on loopback, exactly as a console on
-another machine would be, with the token the service resolved at start-up. Ctrl-C or SIGTERM
+The service is uvicorn serving :func:`app.main.create_app` (in a thread; its lifespan starts
+the control process and the planning workers); the console runs in a process of its own
+(app.console.process) and is a client of the service over HTTP and its telemetry WebSocket on
+loopback, exactly as a console on another machine would be, with the token the service
+resolved at start-up. Ctrl-C or SIGTERM
 stop both: the console first (it stops any motion it leads by no longer renewing the lease),
 then the service, which halts the robot in its lifespan.
 """
@@ -61,9 +63,12 @@ def run(settings: Settings, console: ConsoleOptions | None,
     operator = None
     try:
         if console is not None:
-            from app.console.launch import start_console
+            from app.console.process import ConsoleProcess
 
-            operator = start_console(url, app.state.token, console)
+            try:
+                operator = ConsoleProcess(url, app.state.token, console)
+            except RuntimeError as exc:
+                raise StartupFailed(str(exc)) from None
             print(f"mandible operator console: {operator.url}", flush=True)
         if ready is not None:
             ready.set()
