@@ -7,7 +7,7 @@ next free one if that is busy, and the address is printed).
 Flags override the environment (MANDIBLE_HOST, MANDIBLE_PORT, MANDIBLE_BRIDGE,
 MANDIBLE_CAN_INTERFACE, MANDIBLE_CAN_CHANNEL, MANDIBLE_BRIDGE_CONFIG, MANDIBLE_DATA_DIR,
 MANDIBLE_TOKEN, MANDIBLE_TOKEN_FILE, MANDIBLE_LEASE_TIMEOUT_S,
-MANDIBLE_TELEMETRY_HZ), which overrides the defaults.
+MANDIBLE_TELEMETRY_HZ, MANDIBLE_PLAN_WORKERS), which overrides the defaults.
 """
 
 from __future__ import annotations
@@ -43,6 +43,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="operator-presence lease timeout [s] (default 0.6)")
     parser.add_argument("--telemetry-hz", type=float,
                         help="telemetry joint-state rate [Hz] (default 60)")
+    parser.add_argument("--plan-workers", type=int,
+                        help="planning worker processes (default 2); a plan request while "
+                        "all are busy gets 503 with Retry-After")
     parser.add_argument("--no-console", action="store_true",
                         help="serve the API only, without the operator console")
     parser.add_argument("--console-host", default="127.0.0.1",
