@@ -1071,7 +1071,8 @@ def print_summary(s: dict[str, dict[str, Any]], conds: Sequence[Condition],
                   verdicts: dict[str, dict[str, bool | None]], control_note: str) -> None:
     """The final table: one row per target, one column per condition."""
     def cell(k: str, value: str, what: str) -> str:
-        return f"{value} {verdict(verdicts[k][what])}"
+        ok = verdicts[k][what]
+        return "n/a" if ok is None and value in ("-", "n/a") else f"{value} {verdict(ok)}"
 
     def mx(v: Sequence[float]) -> float:
         return max(v) if v else math.nan
@@ -1100,8 +1101,10 @@ def print_summary(s: dict[str, dict[str, Any]], conds: Sequence[Condition],
     loaded = [c.key for c in conds if c.key != "idle"]
     fails = [f"{k}:{w}" for k in loaded for w, ok in verdicts[k].items() if ok is False]
     na = [f"{k}:{w}" for k in loaded for w, ok in verdicts[k].items() if ok is None]
-    print(f"  under load: {'FAIL (' + ', '.join(fails) + ')' if fails else 'PASS'}"
-          + (f"; not measured: {', '.join(na)}" if na else ""))
+    measured = any(ok is not None for k in loaded for ok in verdicts[k].values())
+    overall = ("FAIL (" + ", ".join(fails) + ")" if fails
+               else "PASS" if measured else "nothing measured")
+    print(f"  under load: {overall}" + (f"; not measured: {', '.join(na)}" if na else ""))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1114,7 +1117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--per-visit", type=int, default=None,
                     help="e-stop trials per visit of a condition (default 3, --quick 2)")
     ap.add_argument("--budget-s", type=float, default=None,
-                    help="start no new round after this many seconds (default 270, --quick 80)")
+                    help="start no new round after this many seconds (default 270, --quick 90)")
     ap.add_argument("--repo", type=Path, default=_ROOT,
                     help="tree whose service is run (default: this one)")
     ap.add_argument("--b-with-loops", action="store_true",
@@ -1123,7 +1126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     trials = args.trials or (4 if args.quick else 15)
     per_visit = max(1, min(args.per_visit or (2 if args.quick else 3), trials))
-    budget = args.budget_s or (80.0 if args.quick else 270.0)
+    budget = args.budget_s or (90.0 if args.quick else 270.0)
     rounds = math.ceil(trials / per_visit)
     conds = conditions(args.b_with_loops)
     repo = args.repo.resolve()
