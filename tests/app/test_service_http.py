@@ -81,7 +81,10 @@ def _approve(c: httpx.Client, plan: dict) -> httpx.Response:
 def _log_kinds(c: httpx.Client) -> list[str]:
     r = c.get("/api/log", params={"limit": 500})
     assert r.status_code == 200
-    return [rec["kind"] for rec in reversed(r.json()["records"])]
+    # The service's own start record comes first in every fresh log; these tests are about
+    # the commands after it.
+    return [rec["kind"] for rec in reversed(r.json()["records"])
+            if rec["kind"] not in ("service_start", "service_stop")]
 
 
 # -- the whole flow --------------------------------------------------------------------------
@@ -439,8 +442,11 @@ def test_killed_server_restarts_with_its_audit_log(tmp_path: Path) -> None:
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
-    assert [r["kind"] for r in before] == ["stop", "plan"]
-    assert before[1]["plan_id"] == plan["id"]
+    life = ("service_start", "service_stop")
+    assert [r["kind"] for r in before if r["kind"] not in life] == ["stop", "plan"]
+    assert [r["kind"] for r in before][-1] == "service_start"
+    plan_rec = next(r for r in before if r["kind"] == "plan")
+    assert plan_rec["plan_id"] == plan["id"]
 
     port = free_port()
     url = f"http://127.0.0.1:{port}"
@@ -449,12 +455,17 @@ def test_killed_server_restarts_with_its_audit_log(tmp_path: Path) -> None:
         _wait_up(url, proc)
         with httpx.Client(base_url=url, timeout=30) as c:
             after = c.get("/api/log").json()["records"]
-            assert after == before
+            # The old records are all there, unchanged, below this run's start record; the
+            # kill was an unclean end, and the service says so.
+            assert after[0]["kind"] == "service_start"
+            assert after[0]["detail"]["recovery"] is not None
+            assert after[1:] == before
+            assert c.get("/api/state").json()["state"] == "RECOVERY"
             assert c.post("/api/estop", headers=AUTH).status_code == 200
-            page = c.get("/api/log", params={"limit": 2}).json()
-            assert [r["kind"] for r in page["records"]] == ["estop", "stop"]
+            page = c.get("/api/log", params={"limit": 3}).json()
+            assert [r["kind"] for r in page["records"]] == ["estop", "service_start", "stop"]
             older = c.get("/api/log", params={"before_id": page["next_before_id"]}).json()
-            assert [r["kind"] for r in older["records"]] == ["plan"]
+            assert [r["kind"] for r in older["records"]] == ["plan", "service_start"]
             assert older["records"][0]["id"] < page["records"][-1]["id"]
     finally:
         proc.terminate()

@@ -61,7 +61,7 @@ ALL_PAIRS = list(itertools.product(State, Event))
 
 def test_table_matches_the_hand_written_one() -> None:
     assert TRANSITIONS == EXPECTED
-    assert len(ALL_PAIRS) == 9 * 11
+    assert len(ALL_PAIRS) == 9 * 12
 
 
 @pytest.mark.parametrize(("state", "event"), ALL_PAIRS, ids=lambda x: x.value)
@@ -126,7 +126,9 @@ def test_exact_recovery_message() -> None:
 
 def test_acknowledge_only_in_recovery() -> None:
     assert {s for (s, e) in TRANSITIONS if e is E.ACKNOWLEDGE} == {S.RECOVERY}
-    assert {s for s, nxt in TRANSITIONS.items() if nxt is S.RECOVERY} == {(S.RECOVERY, E.STOP)}
+    # Into RECOVERY: only staying there on a stop, and the service's resume after a reset.
+    assert {s for s, nxt in TRANSITIONS.items() if nxt is S.RECOVERY} == {
+        (S.RECOVERY, E.STOP), (S.IDLE, E.RESUME_RECOVERY)}
     with pytest.raises(IllegalTransition, match="no recovery to acknowledge"):
         MotionStateMachine().transition(E.ACKNOWLEDGE)
 
