@@ -15,6 +15,7 @@ from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
 from app.api.errors import register_error_handlers
+from app.api.limits import install_limits
 from app.api.main import api_router
 from app.audit import AuditLog
 from app.bridge.base import RobotBridge
@@ -96,5 +97,6 @@ def create_app(settings: Settings | None = None,
     app = FastAPI(title=settings.title, lifespan=lifespan, generate_unique_id_function=_unique_id)
     app.dependency_overrides[get_settings] = lambda: settings
     register_error_handlers(app)
+    install_limits(app, settings.max_body_bytes)
     app.include_router(api_router, prefix="/api")
     return app

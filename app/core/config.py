@@ -38,6 +38,8 @@ class Settings(BaseSettings):
             client renews it (about every 200 ms); when no renewal arrives for this long the
             motion comes to a controlled stop.
         telemetry_hz: Rate of the joint-state messages on the /api/telemetry WebSocket [Hz].
+        max_body_bytes: Largest accepted request body [bytes]; a larger one is refused with 413
+            before it is read (commands are small JSON documents).
     """
 
     model_config = SettingsConfigDict(env_prefix="MANDIBLE_", extra="ignore")
@@ -56,6 +58,7 @@ class Settings(BaseSettings):
     title: str = "Mandible robot motion service"
     lease_timeout_s: float = Field(0.6, gt=0.05, le=3600.0)
     telemetry_hz: float = Field(60.0, ge=50.0, le=200.0)
+    max_body_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024)
 
     @field_validator("token")
     @classmethod
