@@ -14,11 +14,10 @@ import sys
 import threading
 import time
 
-import uvicorn
-
 from app.console.console import ConsoleOptions
 from app.core.config import Settings
 from app.main import create_app
+from app.server import build_server
 
 
 class StartupFailed(RuntimeError):
@@ -43,8 +42,7 @@ def run(settings: Settings, console: ConsoleOptions | None,
         StartupFailed: the service did not start.
     """
     app = create_app(settings)
-    server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port,
-                                           log_level="info"))
+    server = build_server(app, settings.host, settings.port, settings.limits(), log_level="info")
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):

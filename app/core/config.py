@@ -8,10 +8,13 @@ from __future__ import annotations
 import secrets
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+if TYPE_CHECKING:
+    from app.server import ServerLimits
 
 
 class Settings(BaseSettings):
@@ -40,6 +43,13 @@ class Settings(BaseSettings):
         telemetry_hz: Rate of the joint-state messages on the /api/telemetry WebSocket [Hz].
         max_body_bytes: Largest accepted request body [bytes]; a larger one is refused with 413
             before it is read (commands are small JSON documents).
+        header_timeout_s: Time a client has to send a complete request head, counted from
+            when the server starts waiting for it (connection accepted, or previous response
+            sent) [s]; the body then gets as long again. Slower connections are closed.
+        keep_alive_timeout_s: Idle time after a response before a keep-alive connection is
+            closed [s]; at most ``header_timeout_s`` (the head deadline runs meanwhile).
+        max_connections: Most open connections (HTTP and WebSocket); newer ones beyond it
+            are closed at once, before a byte is read.
     """
 
     model_config = SettingsConfigDict(env_prefix="MANDIBLE_", extra="ignore")
@@ -59,6 +69,9 @@ class Settings(BaseSettings):
     lease_timeout_s: float = Field(0.6, gt=0.05, le=3600.0)
     telemetry_hz: float = Field(60.0, ge=50.0, le=200.0)
     max_body_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024)
+    header_timeout_s: float = Field(5.0, gt=0.0, le=300.0)
+    keep_alive_timeout_s: float = Field(5.0, gt=0.0, le=300.0)
+    max_connections: int = Field(200, ge=4, le=10000)
 
     @field_validator("token")
     @classmethod
@@ -66,6 +79,23 @@ class Settings(BaseSettings):
         if v is not None and not v.get_secret_value().strip():
             return None
         return v
+
+    @model_validator(mode="after")
+    def _keep_alive_within_header_timeout(self) -> Settings:
+        if self.keep_alive_timeout_s > self.header_timeout_s:
+            raise ValueError(f"keep_alive_timeout_s ({self.keep_alive_timeout_s} s) must not "
+                             f"exceed header_timeout_s ({self.header_timeout_s} s): the request "
+                             f"head deadline would close idle connections first")
+        return self
+
+    def limits(self) -> ServerLimits:
+        """The server limits (app.server.ServerLimits) these settings ask for."""
+        from app.server import ServerLimits  # here: app.server imports the API, which imports us
+
+        return ServerLimits(max_body_bytes=self.max_body_bytes,
+                            header_timeout_s=self.header_timeout_s,
+                            keep_alive_timeout_s=self.keep_alive_timeout_s,
+                            max_connections=self.max_connections)
 
 
 def resolve_token(settings: Settings) -> tuple[str, bool]:

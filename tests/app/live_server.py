@@ -13,11 +13,11 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import uvicorn
 from websockets.sync.client import ClientConnection, connect
 
 from app.core.config import Settings
 from app.main import create_app
+from app.server import build_server
 
 
 def free_port() -> int:
@@ -33,10 +33,11 @@ class Server:
     def __init__(self, data_dir: Path, token: str, lease_timeout_s: float = 60.0,
                  **settings: Any) -> None:
         self.port = free_port()
-        self.app = create_app(Settings(data_dir=data_dir, token=token, port=self.port,
-                                       lease_timeout_s=lease_timeout_s, **settings))
-        config = uvicorn.Config(self.app, host="127.0.0.1", port=self.port, log_level="warning")
-        self.server = uvicorn.Server(config)
+        self.settings = Settings(data_dir=data_dir, token=token, port=self.port,
+                                 lease_timeout_s=lease_timeout_s, **settings)
+        self.app = create_app(self.settings)
+        self.server = build_server(self.app, "127.0.0.1", self.port, self.settings.limits(),
+                                   log_level="warning")
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
         deadline = time.monotonic() + 15
