@@ -15,10 +15,12 @@ service's request handlers and its control threads.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sqlite3
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -47,6 +49,39 @@ KINDS: tuple[str, ...] = (
 stop is an unclean end), ``acknowledge`` is the operator's acknowledgement of the recovery
 after one; app/service/recovery.py reads them and describes their detail.
 """
+
+URGENT_KINDS = frozenset({"stop", "estop", "fault", "execute_end"})
+"""Records that go ahead of any waiting write: a stop's acknowledgement waits for at most the
+one write in progress, not for a queue of refusals' fsyncs."""
+
+
+class _PriorityLock:
+    """A lock whose urgent waiters are served before the others (one holder at a time)."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition(threading.Lock())
+        self._held = False
+        self._urgent = 0
+
+    @contextlib.contextmanager
+    def hold(self, urgent: bool = False) -> Iterator[None]:
+        with self._cond:
+            if urgent:
+                self._urgent += 1
+            try:
+                while self._held or (not urgent and self._urgent):
+                    self._cond.wait()
+            finally:
+                if urgent:
+                    self._urgent -= 1
+            self._held = True
+        try:
+            yield
+        finally:
+            with self._cond:
+                self._held = False
+                self._cond.notify_all()
+
 
 MAX_PAGE = 500
 """Largest ``limit`` :meth:`AuditLog.page` accepts."""
@@ -130,7 +165,8 @@ class AuditLog:
 
     def __init__(self, path: str | Path) -> None:
         self._path = Path(path)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the reading connection (and open/close)
+        self._write_lock = _PriorityLock()  # the writing connection
         self._path.parent.mkdir(parents=True, exist_ok=True)
         # Autocommit (isolation_level=None): each INSERT is one durable transaction.
         conn = sqlite3.connect(
@@ -138,10 +174,15 @@ class AuditLog:
         )
         try:
             self._init_schema(conn)
+            # Reads on a connection of their own: in WAL mode they never wait for a write
+            # (nor a write for them), so log polling cannot delay a stop's record.
+            reader = sqlite3.connect(self._path, timeout=5.0, isolation_level=None,
+                                     check_same_thread=False)
         except BaseException:
             conn.close()
             raise
         self._conn: sqlite3.Connection | None = conn
+        self._reader: sqlite3.Connection | None = reader
 
     @staticmethod
     def _init_schema(conn: sqlite3.Connection) -> None:
@@ -181,10 +222,13 @@ class AuditLog:
 
     def close(self) -> None:
         """Close the connection. Idempotent; later calls to other methods raise."""
-        with self._lock:
+        with self._write_lock.hold(urgent=True), self._lock:
             if self._conn is not None:
                 self._conn.close()
                 self._conn = None
+            if self._reader is not None:
+                self._reader.close()
+                self._reader = None
 
     def append(
         self,
@@ -220,7 +264,7 @@ class AuditLog:
             if value is not None and (not isinstance(value, str) or not value):
                 raise InvalidAuditInput(f"{name} must be None or a non-empty string, got {value!r}")
         detail_json = _encode_detail(detail)
-        with self._lock:
+        with self._write_lock.hold(urgent=kind in URGENT_KINDS):
             conn = self._require_open()
             ts = _utc_now()
             try:
@@ -273,7 +317,7 @@ class AuditLog:
         sql += " ORDER BY id DESC LIMIT ?"
         params.append(limit)
         with self._lock:
-            rows = self._require_open().execute(sql, params).fetchall()
+            rows = self._require_reader().execute(sql, params).fetchall()
         return [_record(row) for row in rows]
 
     def count(self, kind: str | None = None, arm: str | None = None) -> int:
@@ -283,12 +327,17 @@ class AuditLog:
         if where:
             sql += " WHERE " + " AND ".join(where)
         with self._lock:
-            return self._require_open().execute(sql, params).fetchone()[0]
+            return self._require_reader().execute(sql, params).fetchone()[0]
 
     def _require_open(self) -> sqlite3.Connection:
         if self._conn is None:
             raise AuditWriteError(f"the audit log {self._path} is closed")
         return self._conn
+
+    def _require_reader(self) -> sqlite3.Connection:
+        if self._reader is None:
+            raise AuditWriteError(f"the audit log {self._path} is closed")
+        return self._reader
 
 
 def _check_kind(kind: object) -> None:

@@ -110,7 +110,8 @@ def create_app(settings: Settings | None = None,
                                       plan_workers=settings.plan_workers)
         service = MotionService(params, control, audit, passive, options,
                                 recovery=recovery, zone_store=zone_store, zones=zones)
-        telemetry = TelemetryHub(control, service, settings.telemetry_hz)
+        telemetry = TelemetryHub(control, service, settings.telemetry_hz,
+                                 max_clients=settings.max_telemetry_clients)
         telemetry.start()
         app.state.safety_pool = ThreadPoolExecutor(max_workers=2,
                                                    thread_name_prefix="safety")

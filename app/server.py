@@ -75,7 +75,7 @@ class ServerLimits:
     max_body_bytes: int = 65536
     header_timeout_s: float = 5.0
     keep_alive_timeout_s: float = 5.0
-    max_connections: int = 200
+    max_connections: int = 1000
     ws_max_size_bytes: int = 65536
     ws_ping_interval_s: float | None = 10.0
     ws_ping_timeout_s: float | None = 10.0

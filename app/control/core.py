@@ -59,8 +59,10 @@ class ControlOptions:
         supervise_hz: Rate of the lease and service supervision [Hz], >= 20.
         service_timeout_s: A motion whose service has not beaten its heartbeat for this long
             [s] is brought to a controlled stop.
-        nice: Scheduling priority of the control process (negative: ahead of the service and
-            the planners; ignored where the OS refuses it).
+        realtime_priority: SCHED_FIFO priority of the control process (1-99; 0: none), where
+            the OS allows it.
+        nice: Scheduling priority of the control process when SCHED_FIFO is refused
+            (negative: ahead of the service and the planners; ignored where refused too).
         audit_path: The audit log the core writes to after the service died (None: no
             records).
         rest_timeout_s: Longest wait for rest after the service died before the core gives up
@@ -69,6 +71,7 @@ class ControlOptions:
 
     supervise_hz: float = 100.0
     service_timeout_s: float = 0.5
+    realtime_priority: int = 50
     nice: int = -10
     audit_path: Path | None = None
     rest_timeout_s: float = 10.0

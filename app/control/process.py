@@ -14,6 +14,27 @@ from app.control.shared_state import SharedState
 log = logging.getLogger(__name__)
 
 
+def _raise_priority(options: ControlOptions) -> None:
+    """Run ahead of the service, the planners and everything else on the machine.
+
+    SCHED_FIFO at ``options.realtime_priority`` (as ros2_control's controller manager does)
+    where the OS allows it (root or CAP_SYS_NICE): a runnable control thread then preempts any
+    ordinary process at once. Every control thread sleeps between its events, so it cannot
+    starve the machine. Else the nice value ``options.nice``; else as it is."""
+    if options.realtime_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO,
+                                  os.sched_param(options.realtime_priority))
+            log.info("control process: SCHED_FIFO priority %d", options.realtime_priority)
+            return
+        except (OSError, AttributeError):
+            pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, options.nice)
+    except OSError:
+        pass
+
+
 def control_main(spec: BridgeSpec, options: ControlOptions, shm_name: str, n_joints: int,
                  safety: Connection, commands: Connection, events: Connection,
                  ready: Connection) -> None:
@@ -24,10 +45,7 @@ def control_main(spec: BridgeSpec, options: ControlOptions, shm_name: str, n_joi
     message)`` when it could not be built or connected."""
     logging.basicConfig(level=logging.INFO,
                         format="%(asctime)s control %(levelname)s %(name)s: %(message)s")
-    try:  # ahead of the service and the planners (root, or CAP_SYS_NICE); else as it is
-        os.setpriority(os.PRIO_PROCESS, 0, options.nice)
-    except OSError:
-        pass
+    _raise_priority(options)
     # The service created the block and removes it. This process shares the service's
     # resource tracker (a fork of the fork server), so attaching registers nothing new.
     state = SharedState(n_joints, shm_name)

@@ -53,6 +53,8 @@ class Settings(BaseSettings):
             sent) [s]; the body then gets as long again. Slower connections are closed.
         keep_alive_timeout_s: Idle time after a response before a keep-alive connection is
             closed [s]; at most ``header_timeout_s`` (the head deadline runs meanwhile).
+        max_telemetry_clients: Most telemetry WebSockets at once; a handshake beyond it is
+            refused (403), so watchers can never take the connections commands need.
         max_connections: Most open connections (HTTP and WebSocket); newer ones beyond it
             are closed at once, before a byte is read.
     """
@@ -78,7 +80,8 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024)
     header_timeout_s: float = Field(5.0, gt=0.0, le=300.0)
     keep_alive_timeout_s: float = Field(5.0, gt=0.0, le=300.0)
-    max_connections: int = Field(200, ge=4, le=10000)
+    max_connections: int = Field(1000, ge=4, le=10000)
+    max_telemetry_clients: int = Field(300, ge=1, le=10000)
 
     @field_validator("token")
     @classmethod

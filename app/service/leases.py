@@ -6,9 +6,8 @@ keeps what the control process does not need: the lease's id (an unguessable cap
 to the commanding client), its owner, and why ended leases ended. Only the identity that
 started the execution (its bearer token) may renew its lease.
 
-Refused renewals are audit-logged at most once per lease id and ``refusal_interval_s``, with
-the number of refusals folded into that record, so a client sending bogus renewals cannot
-flood the audit log.
+Refused renewals are audit-logged through the service's RefusalLimiter
+(app.service.refusals): at most one record per lease id and second, with the count.
 
 Everything here is behind one small lock that nothing slow ever holds.
 """
@@ -18,7 +17,7 @@ from __future__ import annotations
 import secrets
 import threading
 import time
-from collections import OrderedDict, deque
+from collections import OrderedDict
 from dataclasses import dataclass
 
 MAX_ENDED = 64
@@ -57,25 +56,12 @@ class Lease:
 class LeaseBook:
     """The running execution's lease and the ended ones (see the module docstring).
 
-    Args:
-        refusal_interval_s: Least time between two audit records of refused renewals of the
-            same lease id [s].
-        max_refusal_keys: Lease ids whose refusals are counted at once (the oldest forgotten).
-        max_refusal_records_per_s: Refusal records per second over all lease ids (bogus ids
-            are all different); those over it are counted into the next record.
     """
 
-    def __init__(self, refusal_interval_s: float = 1.0, max_refusal_keys: int = 256,
-                 max_refusal_records_per_s: int = 5) -> None:
+    def __init__(self) -> None:
         self._lock = threading.Lock()
         self._current: Lease | None = None
         self._ended: OrderedDict[str, str] = OrderedDict()
-        self._interval = refusal_interval_s
-        self._max_keys = max_refusal_keys
-        self._refusals: OrderedDict[str, tuple[float, int]] = OrderedDict()
-        self._max_rate = max_refusal_records_per_s
-        self._logged: deque[float] = deque()
-        self._over_rate = 0
 
     def issue(self, execution_id: int, plan_id: str, arm: str, plan_hash: str, client: str,
               owner: str, timeout: float) -> Lease:
@@ -125,26 +111,3 @@ class LeaseBook:
             while len(self._ended) > MAX_ENDED:
                 self._ended.popitem(last=False)
             return lease
-
-    def refusal_to_log(self, lease_id: str) -> int | None:
-        """For a refused renewal of ``lease_id``: None when it is not to be logged now, else
-        the number of refusals the record stands for (this one and those not logged since)."""
-        key = str(lease_id)[:64]
-        now = time.monotonic()
-        with self._lock:
-            last, suppressed = self._refusals.get(key, (-float("inf"), 0))
-            if now - last < self._interval:
-                self._refusals[key] = (last, suppressed + 1)
-                return None
-            while self._logged and now - self._logged[0] > 1.0:
-                self._logged.popleft()
-            if len(self._logged) >= self._max_rate:
-                self._over_rate += 1
-                return None
-            self._logged.append(now)
-            suppressed, self._over_rate = suppressed + self._over_rate, 0
-            self._refusals[key] = (now, 0)
-            self._refusals.move_to_end(key)
-            while len(self._refusals) > self._max_keys:
-                self._refusals.popitem(last=False)
-            return suppressed + 1

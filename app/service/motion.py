@@ -23,8 +23,10 @@ Events. State changes and lease expiries are delivered to event listeners (the t
 as small dicts, on the thread that caused them; listeners must be quick and thread-safe.
 
 Audit. Every command is appended to the AuditLog before it is acknowledged; a refused command
-is appended as ``"refused"`` with the reason, then raised (refused renewals at most once per
-lease and second, with a count). Zone changes are logged as ``"zone"``.
+is appended as ``"refused"`` with the reason, then raised. Refused lease renewals are the one
+exception (app.service.refusals): at most one record per client, error and second, with the
+count, the rest folded into a summary record a second later. Zone changes are logged as
+``"zone"``.
 
 Keep-out zones (app/service/zones.py) are obstacles for every plan and part of the plan hash:
 a plan made before a zone was added or removed is stale at approve and execute.
@@ -73,6 +75,7 @@ from app.service.models import (
 from app.service.options import ServiceOptions
 from app.service.plan_store import Approval, PlanRecord, PlanStore
 from app.service.planning import PlanInputs, PlannerPool, zones_digest
+from app.service.refusals import RefusalLimiter
 from app.service.zone_store import ZoneStore, ZoneStoreError
 from app.service.zones import MAX_ZONES, Zone, ZoneList, ZoneSpec
 from robot_description.errors import RobotDescriptionError
@@ -151,18 +154,39 @@ class MotionService:
         self._store = PlanStore(self.options.max_plans)
         self._exec: tuple[int, str] | None = None  # (execution id, plan id)
         self._leases = LeaseBook()
+        self._refusals = RefusalLimiter()
         self._event_listeners: list[EventListener] = []
         self._zones: OrderedDict[str, Zone] = OrderedDict((z.id, z) for z in zones)
         self._zone_store = zone_store
         self._sm.add_observer(self._on_state_change)
         self._remove_listener = control.add_listener(self._on_bridge_event)
         control.add_control_listener(self._on_control_event)
+        self._quit = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_refusals, name="refusal-flush",
+                                         daemon=True)
+        self._flusher.start()
 
     def close(self) -> None:
         """Stop the planning workers and stop listening to the robot (the caller closes the
         control client and the audit log)."""
+        self._quit.set()
+        self._flusher.join(timeout=2.0)
+        self._write_refusal_summaries()
         self._pool.close()
         self._remove_listener()
+
+    def _flush_refusals(self) -> None:
+        while not self._quit.wait(0.5):
+            try:
+                self._write_refusal_summaries()
+            except Exception:  # the audit log failing here must not end the flusher
+                log.exception("writing refused-renewal summaries failed")
+
+    def _write_refusal_summaries(self) -> None:
+        for (client, code), count in self._refusals.drain():
+            self.audit.append("refused", client=client, detail={
+                "command": "renew", "error": code, "count": count,
+                "reason": f"{count} more renewal(s) refused ({code}) within a second"})
 
     # -- events --------------------------------------------------------------------------------
     def add_event_listener(self, listener: EventListener) -> Callable[[], None]:
@@ -511,7 +535,7 @@ class MotionService:
             except BridgeError as exc:
                 raise err.ControlUnavailable(str(exc)) from None
         except err.ServiceError as exc:
-            count = self._leases.refusal_to_log(lease_id)
+            count = self._refusals.to_log(caller.name, exc.code)
             if count is not None:
                 self.audit.append("refused", client=caller.name,
                                   arm=lease.arm if lease else None,

@@ -42,10 +42,11 @@ class TelemetryHub:
         service: The motion service (state, progress, state-change events).
         rate_hz: Joint-state message rate per connection [Hz]; the sampler runs at twice it.
         max_events: Events kept for connections that fall behind.
+        max_clients: Connections served at once (join() refuses more).
     """
 
     def __init__(self, bridge: RobotBridge, service: MotionService, rate_hz: float = 60.0,
-                 max_events: int = 1000) -> None:
+                 max_events: int = 1000, max_clients: int = 300) -> None:
         if not rate_hz >= 1.0:
             raise ValueError(f"rate_hz must be >= 1, got {rate_hz}")
         self.bridge = bridge
@@ -53,6 +54,8 @@ class TelemetryHub:
         self.rate_hz = float(rate_hz)
         self.joint_names: tuple[str, ...] = tuple(bridge.joint_names)
         self._lock = threading.Lock()
+        self._max_clients = max_clients
+        self._clients = 0
         self._joints = ""
         self._joint_seq = 0
         self._progress: str | None = None
@@ -77,6 +80,20 @@ class TelemetryHub:
             self._thread.join(timeout=2.0)
         for remove in self._removers:
             remove()
+
+    # -- connections ---------------------------------------------------------------------------
+    def join(self) -> bool:
+        """Count a new connection in; False when ``max_clients`` are already served."""
+        with self._lock:
+            if self._clients >= self._max_clients:
+                return False
+            self._clients += 1
+            return True
+
+    def leave(self) -> None:
+        """Count a connection out."""
+        with self._lock:
+            self._clients = max(0, self._clients - 1)
 
     # -- reading (any thread, never blocks on the robot) ---------------------------------------
     def latest(self) -> tuple[int, str, str | None]:

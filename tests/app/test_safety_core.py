@@ -194,21 +194,22 @@ def _first_lease_reply(ws: Any) -> dict[str, Any]:
 
 
 def test_refused_renewals_are_rate_limited_in_the_audit_log(srv: Server) -> None:
-    """At most one record per lease and second, with the count of refusals it stands for."""
+    """At most one record per client and second, with the count; the counts add up to the
+    refusals answered (the last second's repeats come as a summary record)."""
     c = srv.client
     before = c.get("/api/log", params={"limit": 1}).json()["records"][0]["id"]
-    bogus = "ab" * 16
     n = 200
     t0 = time.monotonic()
-    for _ in range(n):
-        assert c.post(f"/api/lease/{bogus}/renew", headers=AUTH).status_code == 404
+    for k in range(n):  # bogus ids, each one different
+        r = c.post(f"/api/lease/{k:032x}/renew", headers=AUTH)
+        assert r.status_code == 404
     elapsed = time.monotonic() - t0
+    time.sleep(1.6)  # the summary of the last second's repeats
     recs = [x for x in c.get("/api/log", params={"limit": 500}).json()["records"]
             if x["id"] > before and x["kind"] == "refused"]
-    assert 1 <= len(recs) <= int(elapsed) + 2, (len(recs), elapsed)
+    assert 1 <= len(recs) <= 2 * (int(elapsed) + 2), (len(recs), elapsed)
     assert recs[-1]["detail"]["count"] == 1  # the first refusal is logged at once
-    counted = sum(x["detail"]["count"] for x in recs)
-    assert counted <= n
+    assert sum(x["detail"]["count"] for x in recs) == n
 
 
 def test_plan_requests_beyond_the_workers_get_503_at_once(tmp_path: Path) -> None:

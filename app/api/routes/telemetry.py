@@ -83,6 +83,16 @@ async def telemetry(ws: WebSocket) -> None:
     """Stream telemetry until the client disconnects (one asyncio loop per connection)."""
     hub: TelemetryHub = ws.app.state.telemetry
     service: MotionService = ws.app.state.service
+    if not hub.join():  # full: refuse the handshake (403) rather than crowd out commands
+        await ws.close(code=1013)
+        return
+    try:
+        await _serve(ws, hub, service)
+    finally:
+        hub.leave()
+
+
+async def _serve(ws: WebSocket, hub: TelemetryHub, service: MotionService) -> None:
     await ws.accept()
     replies: asyncio.Queue[str] = asyncio.Queue()
     receiver = asyncio.create_task(_receive(ws, service, replies))
