@@ -55,6 +55,17 @@ URGENT_KINDS = frozenset({"stop", "estop", "fault", "execute_end"})
 one write in progress, not for a queue of refusals' fsyncs."""
 
 
+@dataclass
+class _Pending:
+    """A record waiting for its group commit."""
+
+    row: tuple[Any, ...]  # (kind, client, arm, plan_id, plan_hash, detail_json)
+    urgent: bool
+    done: bool = False
+    record: AuditRecord | None = None
+    error: AuditWriteError | None = None
+
+
 class _PriorityLock:
     """A lock whose urgent waiters are served before the others (one holder at a time)."""
 
@@ -167,6 +178,8 @@ class AuditLog:
         self._path = Path(path)
         self._lock = threading.Lock()  # the reading connection (and open/close)
         self._write_lock = _PriorityLock()  # the writing connection
+        self._queue_lock = threading.Lock()
+        self._queue: list[_Pending] = []  # appended, not yet committed
         self._path.parent.mkdir(parents=True, exist_ok=True)
         # Autocommit (isolation_level=None): each INSERT is one durable transaction.
         conn = sqlite3.connect(
@@ -264,19 +277,53 @@ class AuditLog:
             if value is not None and (not isinstance(value, str) or not value):
                 raise InvalidAuditInput(f"{name} must be None or a non-empty string, got {value!r}")
         detail_json = _encode_detail(detail)
-        with self._write_lock.hold(urgent=kind in URGENT_KINDS):
+        urgent = kind in URGENT_KINDS
+        mine = _Pending((kind, client, arm, plan_id, plan_hash, detail_json), urgent)
+        with self._queue_lock:
+            self._queue.append(mine)
+        # Group commit: whoever holds the write lock stores every record queued by then in
+        # one transaction (one fsync), urgent ones first; a caller whose record went with an
+        # earlier batch finds it done. Each caller still returns only once its own record is
+        # durable, but a burst of appends costs one fsync, not one each.
+        with self._write_lock.hold(urgent=urgent):
+            if not mine.done:
+                self._commit_queue()
+        if mine.error is not None:
+            raise mine.error
+        assert mine.record is not None
+        return mine.record
+
+    def _commit_queue(self) -> None:
+        """Store every queued record in one transaction (write lock held)."""
+        with self._queue_lock:
+            batch = sorted(self._queue, key=lambda p: not p.urgent)  # stable: urgent first
+            self._queue.clear()
+        if not batch:
+            return
+        try:
             conn = self._require_open()
-            ts = _utc_now()
+            conn.execute("BEGIN IMMEDIATE")
             try:
-                row_id = conn.execute(
-                    "INSERT INTO audit (ts, kind, client, arm, plan_id, plan_hash, detail) "
-                    "VALUES (?, ?, ?, ?, ?, ?, ?)",
-                    (ts, kind, client, arm, plan_id, plan_hash, detail_json),
-                ).lastrowid
-            except sqlite3.Error as err:
-                raise AuditWriteError(f"could not store the {kind!r} audit record: {err}") from err
-        assert row_id is not None
-        return _record((row_id, ts, kind, client, arm, plan_id, plan_hash, detail_json))
+                for p in batch:
+                    ts = _utc_now()
+                    row_id = conn.execute(
+                        "INSERT INTO audit (ts, kind, client, arm, plan_id, plan_hash, detail) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?)", (ts, *p.row)).lastrowid
+                    assert row_id is not None
+                    p.record = _record((row_id, ts, *p.row))
+                conn.execute("COMMIT")
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+        except (sqlite3.Error, AuditWriteError) as err:
+            for p in batch:
+                p.record = None
+                p.error = AuditWriteError(
+                    f"could not store the {p.row[0]!r} audit record: {err}")
+                p.error.__cause__ = err
+        finally:
+            for p in batch:
+                p.done = True
 
     def page(
         self,

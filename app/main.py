@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 import sys
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
@@ -35,6 +36,17 @@ log = logging.getLogger(__name__)
 
 def _unique_id(route: APIRoute) -> str:
     return f"{route.tags[0]}-{route.name}" if route.tags else route.name
+
+
+def _raise_priority(nice: int) -> None:
+    """Run the service (the HTTP side of the stop path) ahead of ordinary processes: browsers,
+    other tools, load. The control process runs higher still (SCHED_FIFO), planning workers
+    and the console lower (app.service.planning, app.console.process). Best effort: without
+    root or CAP_SYS_NICE the priority stays as it is."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except OSError:
+        log.info("service priority left as it is (setpriority %d refused)", nice)
 
 
 def _bridge_spec(settings: Settings, joint_state: dict[str, float]) -> BridgeSpec:
@@ -82,6 +94,11 @@ def create_app(settings: Settings | None = None,
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Threads of this process (reads, plan requests waiting on their workers) hand the
+        # interpreter back to the event loop after at most this long, not CPython's 5 ms: a
+        # stop's request needs the loop a dozen times between arrival and answer.
+        sys.setswitchinterval(settings.switch_interval_s)
+        _raise_priority(settings.service_nice)
         token, generated = resolve_token(settings)
         if generated:
             print(f"mandible motion service: no token configured; generated bearer token: "
@@ -111,7 +128,8 @@ def create_app(settings: Settings | None = None,
         service = MotionService(params, control, audit, passive, options,
                                 recovery=recovery, zone_store=zone_store, zones=zones)
         telemetry = TelemetryHub(control, service, settings.telemetry_hz,
-                                 max_clients=settings.max_telemetry_clients)
+                                 max_clients=settings.max_telemetry_clients,
+                                 frame_budget_hz=settings.telemetry_frame_budget_hz)
         telemetry.start()
         app.state.safety_pool = ThreadPoolExecutor(max_workers=2,
                                                    thread_name_prefix="safety")
@@ -135,7 +153,9 @@ def create_app(settings: Settings | None = None,
             audit.close()
 
     app = FastAPI(title=settings.title, lifespan=lifespan, generate_unique_id_function=_unique_id)
-    app.dependency_overrides[get_settings] = lambda: settings
+    # On app.state, not as a dependency override: FastAPI re-analyses every dependency of
+    # every request while any override is set (a cost the stop path paid under load).
+    app.state.settings = settings
     register_error_handlers(app)
     install_limits(app, settings.max_body_bytes)
     app.include_router(api_router, prefix="/api")

@@ -305,5 +305,11 @@ def build_server(app: ASGIApp, host: str, port: int, limits: ServerLimits,
         timeout_keep_alive=limits.keep_alive_timeout_s,  # type: ignore[arg-type]  # a float works
         backlog=limits.max_connections,
         limit_concurrency=None,  # counts idle connections: the cap above replaces it
+        # Telemetry frames are small and sent to every client at 60 Hz: compressing each
+        # one per connection cost the event loop a third of its time under 50 clients.
+        ws_per_message_deflate=False,
+        # Every command is in the audit log; a console line per request (telemetry polls,
+        # plan retries) only costs the loop that serves the stop path.
+        access_log=False,
     )
     return uvicorn.Server(config)

@@ -11,11 +11,17 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.security.utils import get_authorization_scheme_param
 
 from app.audit import AuditLog
-from app.core.config import Settings, get_settings
+from app.core.config import Settings
 from app.service.errors import ServiceError
 from app.service.motion import Caller, MotionService, client_name
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+async def get_app_settings(request: Request) -> Settings:
+    """The settings the app was created with."""
+    return request.app.state.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 
 
 class AuthMissing(ServiceError):

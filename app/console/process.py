@@ -9,6 +9,7 @@ told to, or when its parent's pipe closes (the launcher died).
 from __future__ import annotations
 
 import logging
+import os
 from multiprocessing.connection import Connection
 
 from app.console.console import ConsoleOptions
@@ -20,6 +21,10 @@ def _console_main(service_url: str, token: str, options: ConsoleOptions,
                   conn: Connection) -> None:
     logging.basicConfig(level=logging.INFO,
                         format="%(asctime)s console %(levelname)s %(name)s: %(message)s")
+    try:  # an ordinary process: the fork server inherited the service's raised priority
+        os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except OSError:
+        pass
     from app.console.launch import start_console
 
     try:

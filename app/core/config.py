@@ -53,6 +53,13 @@ class Settings(BaseSettings):
             sent) [s]; the body then gets as long again. Slower connections are closed.
         keep_alive_timeout_s: Idle time after a response before a keep-alive connection is
             closed [s]; at most ``header_timeout_s`` (the head deadline runs meanwhile).
+        service_nice: The service process's nice value (negative: ahead of ordinary
+            processes; needs root or CAP_SYS_NICE, else left as it is).
+        switch_interval_s: The service process's interpreter switch interval [s]
+            (sys.setswitchinterval): how long a busy thread may keep the event loop, which
+            serves the stop path, waiting.
+        telemetry_frame_budget_hz: Joint-state frames per second over all telemetry clients
+            (each gets ``telemetry_hz`` while that fits, proportionally less beyond).
         max_telemetry_clients: Most telemetry WebSockets at once; a handshake beyond it is
             refused (403), so watchers can never take the connections commands need.
         max_connections: Most open connections (HTTP and WebSocket); newer ones beyond it
@@ -82,6 +89,9 @@ class Settings(BaseSettings):
     keep_alive_timeout_s: float = Field(5.0, gt=0.0, le=300.0)
     max_connections: int = Field(1000, ge=4, le=10000)
     max_telemetry_clients: int = Field(300, ge=1, le=10000)
+    telemetry_frame_budget_hz: float = Field(3000.0, ge=100.0, le=100000.0)
+    switch_interval_s: float = Field(0.0005, ge=0.0001, le=0.1)
+    service_nice: int = Field(-5, ge=-20, le=19)
 
     @field_validator("token")
     @classmethod

@@ -578,12 +578,13 @@ class MotionService:
                 from None
 
     def record_stop(self, client: str, acted: tuple[bool, int]) -> CommandResult:
-        """Log the stop ``act_stop`` made and update the state; the answer."""
+        """Log the stop ``act_stop`` made and update the state; the answer. The record is
+        written before the service lock is taken: nothing the lock's holders do delays it."""
+        executing = self._exec is not None or acted[0]
+        self.audit.append("stop", client=client,
+                          detail={"during_execution": executing,
+                                  "state": self._sm.state.value})
         with self._lock:
-            executing = self._exec is not None or acted[0]
-            self.audit.append("stop", client=client,
-                              detail={"during_execution": executing,
-                                      "state": self._sm.state.value})
             if self._exec is None:
                 self._transition(Event.STOP, f"stop by {client}")
                 self._store.withdraw()
@@ -603,9 +604,10 @@ class MotionService:
                 from None
 
     def record_estop(self, client: str, acted: tuple[bool, int]) -> CommandResult:
-        """Log the e-stop ``act_estop`` made and latch the state; the answer."""
+        """Log the e-stop ``act_estop`` made and latch the state; the answer (the record is
+        written before the service lock is taken)."""
+        self.audit.append("estop", client=client, detail={"state": self._sm.state.value})
         with self._lock:
-            self.audit.append("estop", client=client, detail={"state": self._sm.state.value})
             self._transition(Event.ESTOP, f"e-stop by {client}")
             self._store.withdraw(forget_current=True)
             return CommandResult(state=self._sm.state.value, detail="all arms halted, latched")

@@ -432,8 +432,8 @@ _WORKER: PlanComputer | None = None
 def _init_worker(params: RobotParams, options: ServiceOptions, nice: int) -> None:
     """Worker initialiser: behind the control process and the service, then build the model."""
     global _WORKER
-    try:
-        os.nice(nice)
+    try:  # absolute: the fork server inherited the service's (raised) priority
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
     except OSError:
         pass
     _WORKER = PlanComputer(params, options)

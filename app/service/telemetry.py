@@ -43,10 +43,14 @@ class TelemetryHub:
         rate_hz: Joint-state message rate per connection [Hz]; the sampler runs at twice it.
         max_events: Events kept for connections that fall behind.
         max_clients: Connections served at once (join() refuses more).
+        frame_budget_hz: Joint-state frames per second over all connections: each gets
+            ``rate_hz`` while that fits (50 clients at 60 Hz), less when more are connected
+            (send_period()).
     """
 
     def __init__(self, bridge: RobotBridge, service: MotionService, rate_hz: float = 60.0,
-                 max_events: int = 1000, max_clients: int = 300) -> None:
+                 max_events: int = 1000, max_clients: int = 300,
+                 frame_budget_hz: float = 3000.0) -> None:
         if not rate_hz >= 1.0:
             raise ValueError(f"rate_hz must be >= 1, got {rate_hz}")
         self.bridge = bridge
@@ -55,6 +59,7 @@ class TelemetryHub:
         self.joint_names: tuple[str, ...] = tuple(bridge.joint_names)
         self._lock = threading.Lock()
         self._max_clients = max_clients
+        self._budget = float(frame_budget_hz)
         self._clients = 0
         self._joints = ""
         self._joint_seq = 0
@@ -90,6 +95,12 @@ class TelemetryHub:
             self._clients += 1
             return True
 
+    def send_period(self) -> float:
+        """The period [s] at which each connection sends joint states now."""
+        with self._lock:
+            clients = self._clients
+        return max(1.0 / self.rate_hz, clients / self._budget)
+
     def leave(self) -> None:
         """Count a connection out."""
         with self._lock:
@@ -109,7 +120,12 @@ class TelemetryHub:
     def events_after(self, seq: int) -> tuple[int, list[str]]:
         """Events numbered above ``seq`` (oldest first) and the newest number."""
         with self._lock:
-            return self._event_seq, [text for n, text in self._events if n > seq]
+            newest = self._event_seq
+            if seq >= newest:  # the common case, every tick of every connection: nothing new
+                return newest, []
+            # Numbered consecutively: the last (newest - seq) kept ones are the new ones.
+            missed = min(newest - seq, len(self._events))
+            return newest, [text for _, text in list(self._events)[-missed:]]
 
     # -- writing -------------------------------------------------------------------------------
     def publish(self, event: dict[str, Any]) -> None:
