@@ -124,7 +124,8 @@ def create_app(settings: Settings | None = None,
             raise
         options = dataclasses.replace(service_options or ServiceOptions(),
                                       lease_timeout_s=settings.lease_timeout_s,
-                                      plan_workers=settings.plan_workers)
+                                      plan_workers=settings.plan_workers,
+                                      calibration_margin_m=settings.calibration_margin_mm / 1e3)
         service = MotionService(params, control, audit, passive, options,
                                 recovery=recovery, zone_store=zone_store, zones=zones)
         telemetry = TelemetryHub(control, service, settings.telemetry_hz,

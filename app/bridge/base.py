@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 import logging
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -135,6 +136,33 @@ class ExecutionProgress:
     stopping: bool
 
 
+@dataclass(frozen=True)
+class TrackingLimits:
+    """How far the real robot may be off its command before the bridge trips, and how it
+    stops then: what the tracking envelope of a plan is computed from (app.service.envelope).
+
+    Attributes:
+        windows: Full joint name -> following-error window [m or rad]: the largest
+            |commanded - actual| that does not trip a fault.
+        trip_delay_s: Longest time the error may exceed its window before the fault trips [s]
+            (e.g. the consecutive cycles the CANopen bridge waits).
+        stop_decel: Full joint name -> deceleration of the halt after a trip [m/s^2 or
+            rad/s^2]; ``math.inf`` for a bridge that halts at once (the simulator).
+    """
+
+    windows: Mapping[str, float]
+    trip_delay_s: float
+    stop_decel: Mapping[str, float]
+
+    def digest(self) -> tuple[tuple[str, float, float], ...]:
+        """A hashable, rounded form (part of a plan's hash: a new window makes plans stale)."""
+        rows = [(k, round(float(v), 12),
+                 round(float(self.stop_decel[k]), 9) if math.isfinite(self.stop_decel[k])
+                 else -1.0)
+                for k, v in sorted(self.windows.items())]
+        return (*rows, ("trip_delay_s", round(self.trip_delay_s, 9), 0.0))
+
+
 class EventKind(StrEnum):
     """Kinds of bridge events delivered to listeners."""
 
@@ -235,6 +263,10 @@ class RobotBridge(abc.ABC):
         """The running execution's progress, or None when idle or when the bridge cannot tell
         (the default; the service then estimates it from the wall clock)."""
         return None
+
+    @abc.abstractmethod
+    def tracking_limits(self) -> TrackingLimits:
+        """The following-error windows, the trip delay and the halt's deceleration."""
 
     # -- motion --------------------------------------------------------------------------------
     @abc.abstractmethod

@@ -27,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 
-from app.bridge.base import BridgeEvent, EventKind, FaultLatched, Outcome
+from app.bridge.base import BridgeEvent, EventKind, FaultLatched, Outcome, TrackingLimits
 from app.bridge.streaming import LoopStats, StreamingBridge, TrajectoryCursor, paced_ticks
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 
@@ -60,8 +60,8 @@ class SimOptions:
 
     rate_hz: float = 200.0
     start_tolerance: float = 1e-3
-    following_error_revolute: float = math.radians(0.5)
-    following_error_prismatic: float = 1e-3
+    following_error_revolute: float = math.radians(0.1)
+    following_error_prismatic: float = 2e-4
     velocity_tolerance: float = 1e-6
     stop_accel_fraction: float = 0.5
     initial_positions: Mapping[str, float] = field(default_factory=dict)
@@ -213,6 +213,13 @@ class SimulatedBridge(StreamingBridge):
             self._faults.clear()
         if had:
             self._emit([BridgeEvent(EventKind.FAULT_RESET, self.now(), None, "fault reset")])
+
+    def tracking_limits(self) -> TrackingLimits:
+        """The windows of SimOptions; a fault trips on the first tick over the window and
+        halts every joint at once (no deceleration travel)."""
+        return TrackingLimits(windows=dict(zip(self._names, self._ferr.tolist(), strict=True)),
+                              trip_delay_s=self._period,
+                              stop_decel={n: math.inf for n in self._names})
 
     # -- fault injection -----------------------------------------------------------------------
     def inject_fault(self, kind: FaultKind, joint: str) -> None:

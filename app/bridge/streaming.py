@@ -346,6 +346,13 @@ class StreamingBridge(RobotBridge):
         with self._lock:
             self._tick_observer = observer
 
+    def publish_now(self) -> None:
+        """Hand the current state to the tick observer now (after a command changed a latch
+        or started a motion: a reader must not see the state from before it)."""
+        with self._lock:
+            if self._connected:
+                self._observe_tick()
+
     def _observe_tick(self) -> None:
         """Hand this tick's state to the observer (lock held; the loops call it last)."""
         observer = self._tick_observer

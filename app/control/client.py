@@ -48,6 +48,7 @@ from app.bridge.base import (
     JointStates,
     NotConnected,
     RobotBridge,
+    TrackingLimits,
 )
 from app.control import errors as cerr
 from app.control.bridge_factory import BridgeSpec
@@ -107,6 +108,7 @@ class ControlClient(RobotBridge):
         self._names = tuple(joint_names)
         self._start_timeout = start_timeout_s
         self._period = 0.0
+        self._tracking: TrackingLimits | None = None
         self._shm: SharedState | None = None
         self._proc: Any = None
         self._core: ControlCore | None = None
@@ -171,6 +173,7 @@ class ControlClient(RobotBridge):
                     f"{self._start_timeout:g} s")
             _raise(ready.recv())
             names, self._period = self._call("info")
+            self._tracking = self._call("tracking")
         except (cerr.ControlError, EOFError, OSError, base.BridgeError, ValueError) as exc:
             self._teardown()
             if isinstance(exc, base.BridgeError | ValueError):
@@ -385,6 +388,13 @@ class ControlClient(RobotBridge):
     def stop_epoch(self) -> int:
         """Stops and e-stops the control process has accepted so far."""
         return int(self.snapshot().stop_epoch)
+
+    def tracking_limits(self) -> TrackingLimits:
+        """The bridge's following-error windows, trip delay and halt deceleration (read once
+        at connect(): they come from its configuration)."""
+        if self._tracking is None:
+            raise NotConnected("tracking_limits() before connect()")
+        return self._tracking
 
     def faults(self) -> tuple[Fault, ...]:
         if self._lost is not None:

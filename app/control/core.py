@@ -224,11 +224,12 @@ class ControlCore:
     def _serve_commands(self) -> None:
         self._serve(self._commands, {
             "execute": self.execute,
-            "reset_estop": self.bridge.reset_estop,
-            "reset_fault": self.bridge.reset_fault,
+            "reset_estop": lambda: self._then_publish(self.bridge.reset_estop),
+            "reset_fault": lambda: self._then_publish(self.bridge.reset_fault),
             "faults": self.bridge.faults,
             "wait": self.bridge.wait,
             "info": lambda: (tuple(self.bridge.joint_names), self.bridge.control_period),
+            "tracking": self.bridge.tracking_limits,
             "loop_stats": lambda: self.bridge.loop_stats(),  # type: ignore[attr-defined]
             "inject_fault": lambda kind, joint: self.bridge.inject_fault(  # type: ignore
                 kind, joint),
@@ -259,6 +260,14 @@ class ControlCore:
                 return
 
     # -- commands --------------------------------------------------------------------------------
+    def _then_publish(self, fn: Callable[[], Any]) -> Any:
+        """Run ``fn``, then publish the state it left before answering: whoever reads the
+        shared state after the answer sees the command's effect (not the last tick's)."""
+        try:
+            return fn()
+        finally:
+            self.bridge.publish_now()  # type: ignore[attr-defined]
+
     def stop(self) -> tuple[bool, int]:
         """Controlled stop; returns (a motion was running, its execution id or 0)."""
         with self._motion_lock:
@@ -266,12 +275,14 @@ class ControlCore:
             self.state.set_fields(stop_epoch=float(self._epoch))
             progress = self.bridge.progress()
             self.bridge.stop()
+        self.bridge.publish_now()  # type: ignore[attr-defined]
         return progress is not None, progress.execution_id if progress else 0
 
     def estop(self) -> tuple[bool, int]:
         """E-stop first, bookkeeping after; returns (a motion was running, its id or 0)."""
         progress = self.bridge.progress()
         self.bridge.estop()
+        self.bridge.publish_now()  # type: ignore[attr-defined]
         with self._motion_lock:
             self._epoch += 1
             self.state.set_fields(stop_epoch=float(self._epoch))
@@ -290,6 +301,7 @@ class ControlCore:
                     f"a stop was accepted after the approval (stop {self._epoch}, approval at "
                     f"stop {expected_epoch}); the motion was not started")
             exec_id = self.bridge.execute(times, positions, names)
+            self.bridge.publish_now()  # type: ignore[attr-defined]
             self._tags = {exec_id: dict(tag or {})}
             if lease_timeout is not None:
                 now = time.monotonic()

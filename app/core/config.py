@@ -55,6 +55,8 @@ class Settings(BaseSettings):
             closed [s]; at most ``header_timeout_s`` (the head deadline runs meanwhile).
         service_nice: The service process's nice value (negative: ahead of ordinary
             processes; needs root or CAP_SYS_NICE, else left as it is).
+        calibration_margin_mm: Robot and registration error every plan's tracking envelope
+            allows for [mm] (app.service.envelope).
         switch_interval_s: The service process's interpreter switch interval [s]
             (sys.setswitchinterval): how long a busy thread may keep the event loop, which
             serves the stop path, waiting.
@@ -91,6 +93,7 @@ class Settings(BaseSettings):
     max_telemetry_clients: int = Field(300, ge=1, le=10000)
     telemetry_frame_budget_hz: float = Field(3000.0, ge=100.0, le=100000.0)
     switch_interval_s: float = Field(0.0005, ge=0.0001, le=0.1)
+    calibration_margin_mm: float = Field(2.0, ge=0.0, le=50.0)
     service_nice: int = Field(-5, ge=-20, le=19)
 
     @field_validator("token")

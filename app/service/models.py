@@ -129,6 +129,10 @@ class Plan(BaseModel):
     verification: Verification
     planner: PlannerStats
     planning_ms: float
+    envelope: dict[str, float] = Field(
+        default_factory=dict, description="the tracking envelope this plan keeps free [mm]: "
+        "tracking_mm, holding_mm, stopping_mm, calibration_mm and total_mm (app.service."
+        "envelope); the certified clearance to the other arms and zones is at least total_mm")
 
 
 class PlanStatus(BaseModel):
@@ -195,6 +199,9 @@ class RobotState(BaseModel):
     executing_plan: str | None
     passive: dict[str, float] = Field(
         default_factory=dict, description="the hand-set passive joints (m or rad)")
+    envelope_mm: dict[str, dict[str, float]] = Field(
+        default_factory=dict, description="per arm: its tracking envelope at the current "
+        "joints and the reporting speed [mm] (tracking, holding, stopping, calibration, total)")
     recovery: str | None = Field(
         None, description="why the previous run ended uncleanly, while RECOVERY waits for "
         "POST /api/recovery/acknowledge; else null")

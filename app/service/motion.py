@@ -74,7 +74,7 @@ from app.service.models import (
 )
 from app.service.options import ServiceOptions
 from app.service.plan_store import Approval, PlanRecord, PlanStore
-from app.service.planning import PlanInputs, PlannerPool, zones_digest
+from app.service.planning import PlanComputer, PlanInputs, PlannerPool, zones_digest
 from app.service.refusals import RefusalLimiter
 from app.service.zone_store import ZoneStore, ZoneStoreError
 from app.service.zones import MAX_ZONES, Zone, ZoneList, ZoneSpec
@@ -153,6 +153,11 @@ class MotionService:
                     else MotionStateMachine())
         self._store = PlanStore(self.options.max_plans)
         self._exec: tuple[int, str] | None = None  # (execution id, plan id)
+        # The envelope GET /api/state reports needs the meshes' radii: a checker of its own
+        # (planning keeps its own in the workers).
+        self._envelope_computer = PlanComputer(params, self.options)
+        self._envelope_lock = threading.Lock()
+        self._envelope_cache: tuple[tuple[float, ...], dict[str, dict[str, float]]] | None = None
         self._leases = LeaseBook()
         self._refusals = RefusalLimiter()
         self._event_listeners: list[EventListener] = []
@@ -257,6 +262,10 @@ class MotionService:
 
     def _check_unchanged(self, rec: PlanRecord) -> None:
         """Raise StalePlan when the zones changed or any active joint moved since planning."""
+        if rec.tracking != self.control.tracking_limits().digest():
+            raise err.StalePlan(
+                f"plan {rec.plan.id} is stale: the bridge's following-error windows changed "
+                "since planning (its tracking envelope no longer holds); re-plan")
         if rec.zones != zones_digest(tuple(self._zones.values())):
             raise err.StalePlan(
                 f"plan {rec.plan.id} is stale: the keep-out zones changed since planning; "
@@ -313,7 +322,9 @@ class MotionService:
             zones = tuple(self._zones.values())
         active = {k: float(v) for k, v in snap.positions.items()}
         out = self._pool.compute(PlanInputs(arm.name, goal, velocity_scale, clearance_mm,
-                                            active, dict(self._passive), zones))
+                                            active, dict(self._passive), zones,
+                                            self.control.tracking_limits(),
+                                            self.options.calibration_margin_m))
         plan = out.plan
         with self._lock:
             self._require(Event.PLAN)
@@ -334,7 +345,8 @@ class MotionService:
                                       plan.verification.min_cross_arm_clearance_mm,
                                   "zones": len(zones)})
             self._transition(Event.PLAN, f"plan {plan.id} for the {arm.name} arm")
-            self._store.add(PlanRecord(plan, out.traj, dict(active), zones_digest(zones)))
+            self._store.add(PlanRecord(plan, out.traj, dict(active), zones_digest(zones),
+                                       self.control.tracking_limits().digest()))
         return plan
 
     # -- keep-out zones ------------------------------------------------------------------------
@@ -684,7 +696,26 @@ class MotionService:
                 fault=js.fault.reason if js.fault else None,
                 latest_plans=dict(self._store.latest), approved_plan=self._store.approved,
                 executing_plan=self._exec[1] if self._exec else None,
-                passive=dict(self._passive), recovery=self._recovery)
+                passive=dict(self._passive), recovery=self._recovery,
+                envelope_mm=self._envelopes())
+
+    def _envelopes(self) -> dict[str, dict[str, float]]:
+        """Each arm's tracking envelope [mm] at the current joints (at the reporting speed);
+        cached until the joints move."""
+        js = self.control.read_state()
+        key = tuple(round(v, 6) for v in js.positions.values())
+        cached = self._envelope_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        state = {**{k: float(v) for k, v in js.positions.items()}, **self._passive}
+        tracking = self.control.tracking_limits()
+        with self._envelope_lock:
+            out = {arm: self._envelope_computer.envelope(
+                       arm, state, tracking, self.options.envelope_velocity_scale,
+                       self.options.calibration_margin_m).mm()
+                   for arm in self.params.arms}
+        self._envelope_cache = (key, out)
+        return out
 
     def current_state(self) -> str:
         """The state machine's state (no service lock; for telemetry)."""

@@ -29,6 +29,10 @@ class ServiceOptions:
         lease_timeout_s: Operator-presence lease timeout [s] (no renewal for this long: stop).
         lease_check_hz: Rate of the lease watchdog [Hz], >= 20.
         plan_workers: Planning worker processes (0: plan in the calling thread, for tools).
+        calibration_margin_m: Robot and registration error allowed for in every plan's
+            tracking envelope [m] (app.service.envelope).
+        envelope_velocity_scale: The speed at which GET /api/state reports each arm's
+            envelope (a plan reports its own, at its speed).
     """
 
     clearance_ladder_mm: tuple[float, ...] = (20.0, 10.0, 5.0, 2.0, 0.0)
@@ -43,6 +47,8 @@ class ServiceOptions:
     lease_timeout_s: float = 0.6
     lease_check_hz: float = 50.0
     plan_workers: int = 2
+    calibration_margin_m: float = 0.002
+    envelope_velocity_scale: float = 0.25
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lease_timeout_s) and self.lease_timeout_s > 0):

@@ -8,6 +8,7 @@ from __future__ import annotations
 from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from app.motion.trajectory import JointTrajectory
 from app.service import errors as err
@@ -23,12 +24,14 @@ class PlanRecord:
         traj: Its sampled trajectory.
         state: The 18 active joints at planning time [m or rad].
         zones: Digest of the keep-out zones at planning time.
+        tracking: The bridge's tracking limits at planning time (TrackingLimits.digest()).
     """
 
     plan: Plan
     traj: JointTrajectory
     state: Mapping[str, float]
     zones: str = ""
+    tracking: tuple[Any, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -31,8 +31,10 @@ from typing import Any
 import numpy as np
 
 import planner
+from app.bridge.base import TrackingLimits
 from app.motion.trajectory import JointTrajectory, parameterise
 from app.service import errors as err
+from app.service.envelope import Envelope, envelope
 from app.service.models import (
     Candidate,
     Goal,
@@ -55,8 +57,8 @@ from robot_description.collision import EnvironmentReport, RobotCollisionChecker
 from robot_description.errors import RobotDescriptionError
 from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import IKSolution, cspace_frame, rpy_matrix, solve_ik
-from robot_description.parameters import ArmParams, RobotParams
-from robot_description.path_check import PathCheckReport, check_path
+from robot_description.parameters import ARM_NAMES, ArmParams, RobotParams
+from robot_description.path_check import MotionBound, PathCheckReport, check_path, path_checker
 from robot_description.position_ik import solve_tool_position
 
 log = logging.getLogger(__name__)
@@ -90,6 +92,8 @@ class PlanInputs:
         active: The 18 active joints [m or rad].
         passive: The passive joints [m or rad].
         zones: The keep-out zones.
+        tracking: The bridge's following-error windows, trip delay and halt deceleration.
+        calibration_m: The calibration and registration margin [m].
     """
 
     arm: str
@@ -99,6 +103,8 @@ class PlanInputs:
     active: Mapping[str, float]
     passive: Mapping[str, float]
     zones: tuple[Zone, ...]
+    tracking: TrackingLimits
+    calibration_m: float
 
 
 @dataclass(frozen=True)
@@ -257,7 +263,8 @@ class PlanComputer:
 
     @staticmethod
     def _hash(arm: str, state: Mapping[str, float], obstacles: tuple[Any, ...],
-              path: np.ndarray, traj: JointTrajectory, zones: tuple[Zone, ...] = ()) -> str:
+              path: np.ndarray, traj: JointTrajectory, zones: tuple[Zone, ...] = (),
+              tracking: Any = None) -> str:
         obs = []
         for o in obstacles:
             if isinstance(o, planner.SegmentObstacle):
@@ -269,6 +276,7 @@ class PlanComputer:
             "state": {k: _r(v) for k, v in sorted(state.items())},
             "obstacles": obs,
             "zones": zones_payload(zones),
+            "tracking": tracking,
             "path": [[_r(x) for x in row] for row in path],
             "timing": {
                 "velocity_scale": _r(traj.velocity_scale),
@@ -298,8 +306,9 @@ class PlanComputer:
         except RobotDescriptionError as exc:
             raise err.InvalidGoal(f"cannot build the planning scene: {exc}") from None
         obstacles = obstacles + self._zone_scene(arm.name, state, zones, parm, start)
-        ladder = ((clearance_mm,) if clearance_mm is not None
-                  else self.options.clearance_ladder_mm)
+        env = self.envelope(arm.name, state, inputs.tracking, velocity_scale,
+                            inputs.calibration_m)
+        ladder = self._ladder(clearance_mm, env)
         tried: list[Candidate] = []
         found: list[tuple[str, planner.PlanResult]] = []
         last: dict[str, str] = {}
@@ -325,6 +334,14 @@ class PlanComputer:
                 raise err.NoPathFound(f"no collision-free path {where}: {last['no_path']}")
             if "invalid_goal" in last:
                 raise err.GoalInCollision(f"the goal collides {where}: {last['invalid_goal']}")
+            if clearance_mm is None:  # the last rung is the envelope: say what it is made of
+                raise err.StartInCollision(
+                    f"the {arm.name} arm is already closer to an obstacle than the tracking "
+                    f"envelope of this motion ({env.total * 1e3:.2f} mm at velocity_scale "
+                    f"{velocity_scale:g}: tracking {env.tracking * 1e3:.2f}, holding "
+                    f"{env.holding * 1e3:.2f}, stopping {env.stopping * 1e3:.2f}, calibration "
+                    f"{env.calibration * 1e3:.2f} mm); a slower motion has a smaller envelope "
+                    f"({last.get('invalid_start', '')})")
             raise err.StartInCollision(
                 f"the {arm.name} arm's current configuration collides {where}: "
                 f"{last.get('invalid_start', '')}")
@@ -334,23 +351,60 @@ class PlanComputer:
         for branch, res in found:
             traj = parameterise(self.params, arm.name, res.path, held, velocity_scale,
                                 self.options.dt)
-            report, env, n_samples = self._verify(arm.name, res.path, state, zones)
+            report, zone_rep, n_samples = self._verify(arm.name, res.path, state, zones)
             if report.in_collision:
                 failures.append(f"{branch}: sample {report.first_collision_index} of {n_samples} "
                                 f"collides ({report.first_collision_pairs})")
                 continue
-            if env.in_collision:
-                failures.append(f"{branch}: sample {env.first_collision_index} of {n_samples} "
-                                f"enters a keep-out zone ({env.first_collision_pairs})")
+            if zone_rep.in_collision:
+                failures.append(f"{branch}: sample {zone_rep.first_collision_index} of "
+                                f"{n_samples} enters a keep-out zone "
+                                f"({zone_rep.first_collision_pairs})")
+                continue
+            closest = min(report.min_cross_arm_distance, zone_rep.min_distance)
+            if closest < env.total:
+                failures.append(
+                    f"{branch}: certified clearance {closest * 1e3:.2f} mm is below the "
+                    f"tracking envelope {env.total * 1e3:.2f} mm (tracking "
+                    f"{env.tracking * 1e3:.2f}, holding {env.holding * 1e3:.2f}, stopping "
+                    f"{env.stopping * 1e3:.2f}, calibration {env.calibration * 1e3:.2f} mm)")
                 continue
             break
         else:
             raise err.VerificationFailed("3D verification rejected every path: "
                                          + "; ".join(failures))
-        digest = self._hash(arm.name, state, obstacles, res.path, traj, zones)
+        digest = self._hash(arm.name, state, obstacles, res.path, traj, zones,
+                            (inputs.tracking.digest(), round(inputs.calibration_m, 9)))
         plan = self._make_plan(arm, branch, res, traj, report, n_samples, margin, tried,
-                               digest, t0, goal)
+                               digest, t0, goal, env)
         return PlanOutcome(plan, traj, branch, margin)
+
+    def bounds(self, state: Mapping[str, float]) -> dict[str, MotionBound]:
+        """Every arm's displacement bound (radii r2, r3) at ``state``."""
+        return {a: path_checker(self._checker, a).motion_bound(state) for a in ARM_NAMES}
+
+    def envelope(self, arm: str, state: Mapping[str, float], tracking: TrackingLimits,
+                 velocity_scale: float, calibration_m: float) -> Envelope:
+        """The tracking envelope of a motion of ``arm`` from ``state`` (app.service.envelope)."""
+        return envelope(arm, self.bounds(state), self.params, tracking, velocity_scale,
+                        calibration_m)
+
+    def _ladder(self, clearance_mm: float | None, env: Envelope) -> tuple[float, ...]:
+        """The margins to try [mm]: never below the envelope, which is the last rung.
+
+        Raises:
+            InvalidGoal: an explicit margin below the envelope.
+        """
+        floor = math.ceil(env.total * 1e5) / 100  # [mm], rounded up to 0.01 mm
+        if clearance_mm is not None:
+            if clearance_mm < floor:
+                raise err.InvalidGoal(
+                    f"clearance_mm {clearance_mm:g} is below the tracking envelope "
+                    f"{floor:.2f} mm (the real arm may be that far off its commanded path); "
+                    f"ask for at least {floor:.2f} mm")
+            return (clearance_mm,)
+        return (*sorted((m for m in self.options.clearance_ladder_mm if m > floor),
+                        reverse=True), floor)
 
     def _zone_scene(self, arm: str, state: Mapping[str, float], zones: tuple[Zone, ...],
                     parm: planner.PlanarArm, start: np.ndarray) -> tuple[Any, ...]:
@@ -385,7 +439,8 @@ class PlanComputer:
 
     def _make_plan(self, arm: ArmParams, branch: str, res: planner.PlanResult,
                    traj: JointTrajectory, report: Any, n_samples: int, margin: float,
-                   tried: list[Candidate], digest: str, t0: float, goal: Goal) -> Plan:
+                   tried: list[Candidate], digest: str, t0: float, goal: Goal,
+                   env: Envelope) -> Plan:
         speeds, limits = {}, {}
         for c, name in enumerate(traj.joint_names):
             kind = arm.joint(name).kind
@@ -419,6 +474,7 @@ class PlanComputer:
                 shortcut_ms=res.timing.shortcut_ms, total_ms=res.timing.total_ms,
                 candidates=tuple(tried)),
             planning_ms=(time.perf_counter() - t0) * 1e3,
+            envelope=env.mm(),
         )
 
 

@@ -53,7 +53,14 @@ import canopen
 import numpy as np
 from canopen.emcy import EmcyError
 
-from app.bridge.base import BridgeEvent, EventKind, FaultLatched, MotionBusy, Outcome
+from app.bridge.base import (
+    BridgeEvent,
+    EventKind,
+    FaultLatched,
+    MotionBusy,
+    Outcome,
+    TrackingLimits,
+)
 from app.bridge.canopen import cia402, commissioning
 from app.bridge.canopen.cia402 import Controlword, Goal, State
 from app.bridge.canopen.commissioning import DriveIdentity
@@ -797,6 +804,17 @@ class CanopenBridge(StreamingBridge):
                 self._rx.statusword[i] = sw
         node.nmt.state = "OPERATIONAL"
         log.info("drive %s set up again after a reboot", self._who(i))
+
+    def tracking_limits(self) -> TrackingLimits:
+        """The configured windows (written to every drive's 0x6065 at start-up); a following
+        error trips after ``following_error_cycles`` periods over the window, and the drives
+        then quick-stop at their quick-stop deceleration (0x6085 = the joint's acceleration
+        limit)."""
+        bus = self.config.bus
+        return TrackingLimits(
+            windows={d.joint: float(d.following_error) for d in self._drives},
+            trip_delay_s=bus.following_error_cycles * bus.period,
+            stop_decel={d.joint: float(d.acceleration) for d in self._drives})
 
     # -- control loop --------------------------------------------------------------------------
     def _run(self) -> None:

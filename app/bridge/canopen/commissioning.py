@@ -76,8 +76,9 @@ def read_identity(node: canopen.RemoteNode, drive: JointDrive) -> DriveIdentity:
 
 
 def configure(node: canopen.RemoteNode, drive: JointDrive, bus: BusSettings) -> None:
-    """Write the heartbeat producer time and the consumer of the bridge's heartbeat, CSP mode,
-    quick-stop behaviour and the PDO layout.
+    """Write the heartbeat producer time and the consumer of the bridge's heartbeat, the
+    following-error window and time-out (read back), CSP mode, quick-stop behaviour and the
+    PDO layout.
 
     The quick-stop deceleration (0x6085) is the joint's acceleration limit in counts/s^2, so
     a quick stop (stop or e-stop) stays within the robot's limits.
@@ -91,14 +92,36 @@ def configure(node: canopen.RemoteNode, drive: JointDrive, bus: BusSettings) -> 
         node.sdo[cia402.QUICK_STOP_OPTION].raw = cia402.QUICK_STOP_OPTION_HOLD
         node.sdo[cia402.QUICK_STOP_DECELERATION].raw = round(
             drive.acceleration * abs(drive.scale))
+        # The drive's own following-error supervision uses the same window and the bridge's
+        # trip delay, read back: the tracking envelope of every plan is computed from them.
+        window = following_error_counts(drive)
+        timeout_ms = following_error_timeout_ms(bus)
+        node.sdo[cia402.FOLLOWING_ERROR_WINDOW].raw = window
+        node.sdo[cia402.FOLLOWING_ERROR_TIMEOUT].raw = timeout_ms
+        got = (int(node.sdo[cia402.FOLLOWING_ERROR_WINDOW].raw),
+               int(node.sdo[cia402.FOLLOWING_ERROR_TIMEOUT].raw))
         node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CSP
         mode = int(node.sdo[cia402.MODES_DISPLAY].raw)
         _configure_pdos(node)
     except (SdoCommunicationError, SdoAbortedError) as exc:
         raise CanopenStartupError(f"{_who(drive)}: configuration failed ({exc})") from exc
+    if got != (window, timeout_ms):
+        raise CanopenStartupError(
+            f"{_who(drive)}: following-error window/time-out read back as {got}, written "
+            f"({window} counts, {timeout_ms} ms)")
     if mode != cia402.MODE_CSP:
         raise CanopenStartupError(f"{_who(drive)}: mode of operation display is {mode}, "
                                   f"expected {cia402.MODE_CSP} (cyclic synchronous position)")
+
+
+def following_error_counts(drive: JointDrive) -> int:
+    """0x6065: the joint's following-error window in encoder counts (at least 1)."""
+    return max(1, round(drive.following_error * abs(drive.scale)))
+
+
+def following_error_timeout_ms(bus: BusSettings) -> int:
+    """0x6066: the time over the window before a following error [ms] (the bridge's cycles)."""
+    return max(1, round(bus.following_error_cycles * bus.period * 1000))
 
 
 def consumer_entry(bus: BusSettings) -> int:

@@ -42,7 +42,8 @@ from app.bridge.canopen.config import CanopenConfig
 
 _SDO_VALUE_RANGE = 0x06090030  # SDO abort: "value range of parameter exceeded"
 _MAX_DT = 0.1  # [s] longest SYNC interval integrated at once (after a pause, do not jump)
-_VOLATILE = (0x1016, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x605A, 0x6060, 0x6085)
+_VOLATILE = (0x1016, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x605A, 0x6060, 0x6065,
+             0x6066, 0x6085)
 _POWERED = {State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED,
             State.QUICK_STOP_ACTIVE}
 

@@ -544,7 +544,25 @@ def test_following_error_trips_when_a_joint_stops_following(rig: Rig) -> None:
     assert result is not None and result.outcome is Outcome.FAULT
     assert result.fault is not None and result.fault.kind == "following_error"
     assert result.fault.joint == J2 and "node 22" in result.fault.reason
-    assert "window 0.01745" in result.fault.reason
+    window = rig.config.drive(J2).following_error
+    assert f"window {window:.4g}" in result.fault.reason
+
+
+def test_following_error_window_and_timeout_are_written_to_every_drive(rig: Rig) -> None:
+    """0x6065 (window, counts) and 0x6066 (time-out, ms) hold what the bridge supervises
+    with, and tracking_limits() reports the same figures the envelope is computed from."""
+    limits = rig.bridge.tracking_limits()
+    period_ms = 1000 / rig.config.bus.rate_hz
+    for d in rig.config.drives:
+        node = rig.drives.drive(d.joint).node
+        window = node.sdo[0x6065].raw
+        assert window == max(1, round(d.following_error * abs(d.scale))), d.joint
+        assert node.sdo[0x6066].raw == round(rig.config.bus.following_error_cycles
+                                             * period_ms)
+        assert limits.windows[d.joint] == d.following_error
+        assert limits.stop_decel[d.joint] == d.acceleration
+    assert limits.trip_delay_s == pytest.approx(rig.config.bus.following_error_cycles
+                                                * rig.config.bus.period)
 
 
 def test_close_leaves_the_drives_disabled_and_pre_operational(config: CanopenConfig) -> None:

@@ -86,7 +86,9 @@ def _wait_state(c: httpx.Client, wanted: set[str], timeout: float) -> dict:
 
 
 def _plan_and_approve(c: httpx.Client, goal: dict) -> dict:
-    r = c.post("/api/plans", json={"arm": "middle", "goal": goal, "velocity_scale": 1.0},
+    # Half speed: at full speed the CANopen bridge's trip delay (3 periods) and quick-stop
+    # deviation make the tracking envelope larger than the preset's start clearance.
+    r = c.post("/api/plans", json={"arm": "middle", "goal": goal, "velocity_scale": 0.5},
                headers=AUTH)
     assert r.status_code == 201, r.text
     plan = r.json()
