@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import os
 import sys
 from collections.abc import AsyncIterator
@@ -55,7 +56,9 @@ def _bridge_spec(settings: Settings, joint_state: dict[str, float]) -> BridgeSpe
     initial = {k: v for k, v in joint_state.items() if k in active}
     return BridgeSpec(kind=settings.bridge, initial_positions=initial,
                       can_interface=settings.can_interface, can_channel=settings.can_channel,
-                      bridge_config=settings.bridge_config)
+                      bridge_config=settings.bridge_config,
+                      sim_following_error=(math.radians(settings.sim_following_error_deg),
+                                           settings.sim_following_error_lift_mm / 1e3))
 
 
 def _restore(audit: AuditLog, settings: Settings

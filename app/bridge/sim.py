@@ -130,6 +130,7 @@ class SimulatedBridge(StreamingBridge):
         self._quit = threading.Event()
         self._stuck: set[int] = set()
         self._dropout: set[int] = set()
+        self._lag: dict[int, float] = {}
 
     # -- life cycle ----------------------------------------------------------------------------
     def connect(self) -> None:
@@ -238,11 +239,22 @@ class SimulatedBridge(StreamingBridge):
         with self._lock:
             (self._stuck if kind == "joint_stuck" else self._dropout).add(i)
 
+    def inject_lag(self, joint: str, offset: float) -> None:
+        """Make ``joint`` track its command with a constant error ``offset`` [m or rad] while
+        a trajectory runs (tests of the tracking envelope; an offset within the window does
+        not trip, one beyond it does)."""
+        i = self._joint_index(joint, ValueError)
+        if not math.isfinite(offset):
+            raise ValueError(f"offset must be finite, got {offset}")
+        with self._lock:
+            self._lag[i] = float(offset)
+
     def clear_injected_faults(self) -> None:
         """Remove every injected fault cause (latched faults stay until reset_fault())."""
         with self._lock:
             self._stuck.clear()
             self._dropout.clear()
+            self._lag.clear()
 
     # -- control loop --------------------------------------------------------------------------
     def _run(self) -> None:
@@ -288,9 +300,13 @@ class SimulatedBridge(StreamingBridge):
         max_step = self._vmax[ex.idx] * _SERVO_SPEED_FACTOR * dt
         new = np.where(np.abs(step) <= max_step, cmd,
                        self._q[ex.idx] + np.sign(step) * max_step)
+        lag = np.zeros(len(ex.idx))
         for c, i in enumerate(ex.idx):
             if int(i) in self._stuck:
                 new[c] = self._q[i]
+            elif int(i) in self._lag:  # a drive that tracks with a constant error
+                lag[c] = self._lag[int(i)]
+                new[c] = float(np.clip(cmd[c] + lag[c], self._lower[i], self._upper[i]))
         self._q[ex.idx] = new
         self._v = (self._q - q_old) / dt
         err = np.abs(cmd - new)
@@ -301,7 +317,7 @@ class SimulatedBridge(StreamingBridge):
             return events + self._fault(
                 "following_error", i, f"following error on joint {self._names[i]}: "
                 f"{err[c]:.4g} > {self._ferr[i]:.4g} (joint not following its command)", now)
-        at_end = ex.tau >= ex.times[-1] and bool(np.all(err == 0.0))
+        at_end = ex.tau >= ex.times[-1] and bool(np.all(err <= np.abs(lag) + 1e-12))
         if ex.stopping and (ex.rate == 0.0 or at_end):
             self._v[:] = 0.0  # at rest: the clock rate (or the trajectory) has reached its end
             events += self._end(Outcome.STOPPED, "controlled stop: at rest")

@@ -22,6 +22,8 @@ class BridgeSpec:
             drives on the virtual bus, started with the bridge).
         can_channel: CAN channel.
         bridge_config: Drive configuration TOML (None: the shipped one).
+        sim_following_error: The simulator's following-error windows (revolute [rad], lift
+            [m]); None: SimOptions' defaults.
     """
 
     kind: Literal["sim", "canopen"] = "sim"
@@ -29,6 +31,7 @@ class BridgeSpec:
     can_interface: str = "socketcan"
     can_channel: str = "can0"
     bridge_config: Path | None = None
+    sim_following_error: tuple[float, float] | None = None
 
 
 def make_bridge(spec: BridgeSpec) -> RobotBridge:
@@ -53,4 +56,8 @@ def make_bridge(spec: BridgeSpec) -> RobotBridge:
         raise ValueError(f"unknown bridge kind {spec.kind!r}; valid: 'sim', 'canopen'")
     from app.bridge.sim import SimOptions, SimulatedBridge
 
-    return SimulatedBridge(params, SimOptions(initial_positions=initial))
+    windows = {}
+    if spec.sim_following_error is not None:
+        windows = {"following_error_revolute": spec.sim_following_error[0],
+                   "following_error_prismatic": spec.sim_following_error[1]}
+    return SimulatedBridge(params, SimOptions(initial_positions=initial, **windows))

@@ -469,6 +469,10 @@ class ControlClient(RobotBridge):
         """SimulatedBridge.inject_fault in the control process (tests)."""
         self._call("inject_fault", kind, joint)
 
+    def inject_lag(self, joint: str, offset: float) -> None:
+        """SimulatedBridge.inject_lag in the control process (tests)."""
+        self._call("inject_lag", joint, float(offset))
+
     def clear_injected_faults(self) -> None:
         """SimulatedBridge.clear_injected_faults in the control process (tests)."""
         self._call("clear_injected_faults")

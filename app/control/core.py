@@ -234,6 +234,8 @@ class ControlCore:
             "inject_fault": lambda kind, joint: self.bridge.inject_fault(  # type: ignore
                 kind, joint),
             "clear_injected_faults": lambda: self.bridge.clear_injected_faults(),  # type: ignore
+            "inject_lag": lambda joint, offset: self.bridge.inject_lag(  # type: ignore
+                joint, offset),
             "shutdown": self.shutdown,
         })
 

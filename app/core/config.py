@@ -55,6 +55,9 @@ class Settings(BaseSettings):
             closed [s]; at most ``header_timeout_s`` (the head deadline runs meanwhile).
         service_nice: The service process's nice value (negative: ahead of ordinary
             processes; needs root or CAP_SYS_NICE, else left as it is).
+        sim_following_error_deg: The simulated bridge's following-error window of the
+            revolute joints [deg] (the tracking envelope grows with it).
+        sim_following_error_lift_mm: ... of the lift joints [mm].
         calibration_margin_mm: Robot and registration error every plan's tracking envelope
             allows for [mm] (app.service.envelope).
         switch_interval_s: The service process's interpreter switch interval [s]
@@ -94,6 +97,8 @@ class Settings(BaseSettings):
     telemetry_frame_budget_hz: float = Field(3000.0, ge=100.0, le=100000.0)
     switch_interval_s: float = Field(0.0005, ge=0.0001, le=0.1)
     calibration_margin_mm: float = Field(2.0, ge=0.0, le=50.0)
+    sim_following_error_deg: float = Field(0.1, gt=0.0, le=5.0)
+    sim_following_error_lift_mm: float = Field(0.2, gt=0.0, le=10.0)
     service_nice: int = Field(-5, ge=-20, le=19)
 
     @field_validator("token")

@@ -190,7 +190,7 @@ class MotionService:
     def _write_refusal_summaries(self) -> None:
         for (client, code), count in self._refusals.drain():
             self.audit.append("refused", client=client, detail={
-                "command": "renew", "error": code, "count": count,
+                "command": "renew", "error": code, "count": count, "summary": True,
                 "reason": f"{count} more renewal(s) refused ({code}) within a second"})
 
     # -- events --------------------------------------------------------------------------------

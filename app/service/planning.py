@@ -330,6 +330,9 @@ class PlanComputer:
                 break
         if not found:
             where = f"at clearance {ladder[-1]:g} mm"
+            if clearance_mm is None:
+                where += (f" (the tracking envelope of this motion at velocity_scale "
+                          f"{velocity_scale:g}, below which no plan is offered)")
             if "no_path" in last:
                 raise err.NoPathFound(f"no collision-free path {where}: {last['no_path']}")
             if "invalid_goal" in last:
@@ -346,6 +349,8 @@ class PlanComputer:
                 f"the {arm.name} arm's current configuration collides {where}: "
                 f"{last.get('invalid_start', '')}")
         found.sort(key=lambda br: br[1].length)
+        if found[0][1].length < 1e-9:  # a plan to where the arm is could never execute
+            raise err.InvalidGoal(f"the {arm.name} arm is already at the goal; nothing to plan")
         held = {n: active[n] for n in (j.name for j in arm.joints if not j.passive)}
         failures = []
         for branch, res in found:

@@ -140,7 +140,9 @@ class Watch:
         st_now = self._get("/api/state")
         assert st_now == self.state, f"state changed by a rejected request: {where}"
         assert self._get("/api/zones") == self.zones, f"zones changed: {where}"
-        new = self._new_records()
+        # The service's summary of refused renewals (written a second later, not by this
+        # request) may land in between.
+        new = [x for x in self._new_records() if not x["detail"].get("summary")]
         assert len(new) <= 1 and all(x["kind"] == "refused" for x in new), (where, new)
         for x in new:
             assert x["client"] == "fuzz", (where, x)  # only authenticated refusals are logged

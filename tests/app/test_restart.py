@@ -53,10 +53,11 @@ class Service:
         return self.c.get("/api/state").json()
 
     def kill(self, control_too: bool) -> None:
-        """SIGKILL the service (and the control process): an unclean end."""
+        """SIGKILL the service (and, right after, the control process, before it can bring
+        the motion to rest and record it: a power cut): an unclean end."""
+        self.proc.send_signal(signal.SIGKILL)
         if control_too:
             os.kill(self.control_pid, signal.SIGKILL)
-        self.proc.send_signal(signal.SIGKILL)
         self.proc.wait(10)
         deadline = time.monotonic() + 20
         while not _exited(self.control_pid):

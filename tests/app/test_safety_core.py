@@ -47,9 +47,9 @@ def _at_rest(c: httpx.Client, timeout: float = 10.0) -> dict[str, Any]:
 
 def _approved_plan(c: httpx.Client, goal: dict[str, Any]) -> dict[str, Any]:
     # Slow (10 % speed) so that no motion can finish inside the race window; a fixed margin
-    # skips the clearance ladder to keep each trial short.
+    # (above the tracking envelope) skips the clearance ladder to keep each trial short.
     r = c.post("/api/plans", json={"arm": "middle", "goal": goal, "velocity_scale": 0.1,
-                                   "clearance_mm": 2.0}, headers=AUTH)
+                                   "clearance_mm": 12.0}, headers=AUTH)
     assert r.status_code == 201, r.text
     plan = r.json()
     assert plan["trajectory"]["duration_s"] > 1.0

@@ -27,7 +27,7 @@ def _exited(pid: int) -> bool:
     """True once ``pid`` is gone or a zombie (an orphan's reaper may be slow in a container)."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):  # gone (also while being read)
         return True
     return "State:\tZ" in status
 
