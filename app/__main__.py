@@ -46,6 +46,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--plan-workers", type=int,
                         help="planning worker processes (default 2); a plan request while "
                         "all are busy gets 503 with Retry-After")
+    parser.add_argument("--calibration-margin-mm", type=float,
+                        help="robot and registration error every plan's tracking envelope "
+                        "allows for [mm] (default 2)")
     parser.add_argument("--no-console", action="store_true",
                         help="serve the API only, without the operator console")
     parser.add_argument("--console-host", default="127.0.0.1",
