@@ -84,6 +84,7 @@ from websockets.sync.client import connect as ws_connect  # noqa: E402
 
 from bench.machine import load_average  # noqa: E402
 from bench.safety_load import Endpoint, LoadSpec, window_counts, worker_main  # noqa: E402
+from bench.tables import print_table  # noqa: E402
 
 HOST = "127.0.0.1"
 ARM = "middle"
@@ -161,20 +162,6 @@ def ratio(a: float, b: float) -> str:
     if any(math.isnan(v) or math.isinf(v) for v in (a, b)) or b <= 0:
         return "-"
     return f"{a / b:.1f}x"
-
-
-def print_table(headers: Sequence[str], rows: Sequence[Sequence[str]], indent: str = "  ") -> None:
-    """Plain-text table: first column left-aligned, the others right-aligned."""
-    widths = [max(len(str(c)) for c in col) for col in zip(headers, *rows, strict=True)]
-
-    def line(cells: Sequence[str]) -> str:
-        return indent + "  ".join(str(c).ljust(w) if k == 0 else str(c).rjust(w)
-                                  for k, (c, w) in enumerate(zip(cells, widths, strict=True)))
-
-    print(line(headers))
-    print(indent + "  ".join("-" * w for w in widths))
-    for row in rows:
-        print(line(row))
 
 
 def verdict(ok: bool | None) -> str:

@@ -60,6 +60,7 @@ import planner  # noqa: E402
 from app.motion.trajectory import parameterise  # noqa: E402
 from app.service.models import JointGoal  # noqa: E402
 from bench.machine import load_average  # noqa: E402
+from bench.tables import print_table  # noqa: E402
 from robot_description.collision import RobotCollisionChecker, samples_for_segment  # noqa: E402
 from robot_description.extraction import planar_scene  # noqa: E402
 from robot_description.path_check import check_path  # noqa: E402
@@ -84,20 +85,6 @@ def pct(values: Sequence[float], q: float) -> float:
 def fmt(x: float, digits: int = 1) -> str:
     """A number for a table cell ('-' for nan)."""
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
-
-
-def print_table(headers: Sequence[str], rows: Sequence[Sequence[str]], indent: str = "  ") -> None:
-    """Plain-text table: first column left-aligned, the others right-aligned."""
-    widths = [max(len(str(c)) for c in col) for col in zip(headers, *rows, strict=True)]
-
-    def line(cells: Sequence[str]) -> str:
-        return indent + "  ".join(str(c).ljust(w) if k == 0 else str(c).rjust(w)
-                                  for k, (c, w) in enumerate(zip(cells, widths, strict=True)))
-
-    print(line(headers))
-    print(indent + "  ".join("-" * w for w in widths))
-    for row in rows:
-        print(line(row))
 
 
 def _goal(q: tuple[float, float]) -> dict[str, Any]:
