@@ -14,6 +14,7 @@ from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
+import anyio.to_thread
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
@@ -102,6 +103,10 @@ def create_app(settings: Settings | None = None,
         # stop's request needs the loop a dozen times between arrival and answer.
         sys.setswitchinterval(settings.switch_interval_s)
         _raise_priority(settings.service_nice)
+        # Fewer threads running Python at once in this process: each one competes for the
+        # interpreter with the event loop and the safety threads that serve the stop path.
+        # Requests beyond the limit wait for a thread without running any Python.
+        anyio.to_thread.current_default_thread_limiter().total_tokens = settings.worker_threads
         token, generated = resolve_token(settings)
         if generated:
             print(f"mandible motion service: no token configured; generated bearer token: "

@@ -60,6 +60,8 @@ class Settings(BaseSettings):
         sim_following_error_lift_mm: ... of the lift joints [mm].
         calibration_margin_mm: Robot and registration error every plan's tracking envelope
             allows for [mm] (app.service.envelope).
+        worker_threads: Threads serving the ordinary (non-async) routes: reads, plan requests,
+            approvals (the stop path has its own).
         switch_interval_s: The service process's interpreter switch interval [s]
             (sys.setswitchinterval): how long a busy thread may keep the event loop, which
             serves the stop path, waiting.
@@ -96,6 +98,7 @@ class Settings(BaseSettings):
     max_telemetry_clients: int = Field(300, ge=1, le=10000)
     telemetry_frame_budget_hz: float = Field(3000.0, ge=100.0, le=100000.0)
     switch_interval_s: float = Field(0.0005, ge=0.0001, le=0.1)
+    worker_threads: int = Field(8, ge=2, le=200)
     calibration_margin_mm: float = Field(2.0, ge=0.0, le=50.0)
     sim_following_error_deg: float = Field(0.1, gt=0.0, le=5.0)
     sim_following_error_lift_mm: float = Field(0.2, gt=0.0, le=10.0)

@@ -310,6 +310,10 @@ class MotionService:
         with self._command("plan", client, arm):
             return self._plan(arm, goal, velocity_scale, clearance_mm, client)
 
+    def check_planner_free(self) -> None:
+        """Raise PlannerBusy at once when every planning worker is busy (no lock, no log)."""
+        self._pool.check_free()
+
     def _plan(self, arm_name: str, goal: Goal, velocity_scale: float,
               clearance_mm: float | None, client: str) -> Plan:
         arm = self._arm(arm_name)
@@ -701,9 +705,12 @@ class MotionService:
 
     def _envelopes(self) -> dict[str, dict[str, float]]:
         """Each arm's tracking envelope [mm] at the current joints (at the reporting speed);
-        cached until the joints move."""
+        cached until a held joint (lift, wrist) moves."""
         js = self.control.read_state()
-        key = tuple(round(v, 6) for v in js.positions.values())
+        # r2 and r3 depend on the held joints only (lift and wrist), not on J2 and J3: a
+        # motion does not invalidate the figures, and GET /api/state stays cheap while it runs.
+        key = tuple(round(v, 6) for k, v in js.positions.items()
+                    if not k.endswith(("_j2_shoulder", "_j3_elbow")))
         cached = self._envelope_cache
         if cached is not None and cached[0] == key:
             return cached[1]

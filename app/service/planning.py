@@ -530,6 +530,8 @@ class PlannerPool:
         self.workers = workers
         self._nice = nice
         self._slots = threading.BoundedSemaphore(max(workers, 1))
+        self._in_use = 0  # slots taken (read without the lock by check_free: a hint)
+        self._count_lock = threading.Lock()
         self._local = PlanComputer(params, options, checker) if workers == 0 else None
         self._local_lock = threading.Lock()
         self._pool_lock = threading.Lock()
@@ -553,6 +555,12 @@ class PlannerPool:
         if pool is not None:
             pool.shutdown(wait=False, cancel_futures=True)
 
+    def check_free(self) -> None:
+        """Raise PlannerBusy when no worker is free now (a hint: compute() decides)."""
+        if self._in_use >= max(self.workers, 1):
+            raise err.PlannerBusy(
+                f"all {max(self.workers, 1)} planning workers are busy; retry shortly")
+
     def compute(self, inputs: PlanInputs, timeout_s: float = 120.0) -> PlanOutcome:
         """Run the plan on a free worker and wait for it.
 
@@ -563,6 +571,8 @@ class PlannerPool:
         if not self._slots.acquire(blocking=False):
             raise err.PlannerBusy(
                 f"all {max(self.workers, 1)} planning workers are busy; retry shortly")
+        with self._count_lock:
+            self._in_use += 1
         try:
             if self._local is not None:
                 with self._local_lock:
@@ -584,4 +594,6 @@ class PlannerPool:
             except cf.TimeoutError:
                 raise err.PlannerFailed(f"planning took longer than {timeout_s:g} s") from None
         finally:
+            with self._count_lock:
+                self._in_use -= 1
             self._slots.release()

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Path, Query
+from starlette.concurrency import run_in_threadpool
 
 from app.api.deps import CallerDep, ClientDep, ServiceDep
 from app.api.schemas import ApproveRequest, PlanRequest
@@ -16,10 +17,12 @@ PlanId = Annotated[str, Path(min_length=1, max_length=64, pattern="^[0-9a-f]+$")
 
 
 @router.post("", response_model=Plan, status_code=201)
-def create_plan(body: PlanRequest, service: ServiceDep, client: ClientDep) -> Plan:
+async def create_plan(body: PlanRequest, service: ServiceDep, client: ClientDep) -> Plan:
     """Plan, time-parameterise and 3D-verify a motion; the plan must then be approved. Plans
     run on worker processes; when all are busy the answer is 503 with Retry-After at once."""
-    return service.plan(body.arm, body.goal, body.velocity_scale, body.clearance_mm, client)
+    service.check_planner_free()  # 503 at once, on the event loop, without taking a thread
+    return await run_in_threadpool(service.plan, body.arm, body.goal, body.velocity_scale,
+                                   body.clearance_mm, client)
 
 
 @router.get("/{plan_id}", response_model=PlanStatus)
