@@ -8,10 +8,12 @@ from __future__ import annotations
 import secrets
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import Field, SecretStr, field_validator, model_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from app.core.access import AccessConfigError, HostPolicy
 
 if TYPE_CHECKING:
     from app.server import ServerLimits
@@ -69,6 +71,17 @@ class Settings(BaseSettings):
             refused (403), so watchers can never take the connections commands need.
         max_connections: Most open connections (HTTP and WebSocket); newer ones beyond it
             are closed at once, before a byte is read.
+        console_token: Login token of the operator console (``MANDIBLE_CONSOLE_TOKEN``); the
+            printed console address carries it.
+        console_token_file: File holding the console's login token (first line), used when
+            ``console_token`` is not set. With neither, a token is generated, unless a
+            ``tokens_file`` names the operators (then only their own tokens log in).
+        allowed_hosts: Host names besides 127.0.0.1, localhost and [::1] that both ports
+            answer (``name`` with the port's own port, or ``name:port``); comma-separated
+            in the environment.
+        allowed_origins: Origins besides the console's own (``http(s)://host[:port]``)
+            whose pages may open a WebSocket to either port; comma-separated in the
+            environment.
     """
 
     model_config = SettingsConfigDict(env_prefix="MANDIBLE_", extra="ignore")
@@ -100,8 +113,12 @@ class Settings(BaseSettings):
     sim_following_error_deg: float = Field(0.1, gt=0.0, le=5.0)
     sim_following_error_lift_mm: float = Field(0.2, gt=0.0, le=10.0)
     service_nice: int = Field(-5, ge=-20, le=19)
+    console_token: SecretStr | None = None
+    console_token_file: Path | None = None
+    allowed_hosts: Annotated[tuple[str, ...], NoDecode] = ()
+    allowed_origins: Annotated[tuple[str, ...], NoDecode] = ()
 
-    @field_validator("token")
+    @field_validator("token", "console_token")
     @classmethod
     def _token_not_blank(cls, v: SecretStr | None) -> SecretStr | None:
         if v is not None and not v.get_secret_value().strip():
@@ -125,6 +142,38 @@ class Settings(BaseSettings):
                             keep_alive_timeout_s=self.keep_alive_timeout_s,
                             max_connections=self.max_connections)
 
+    @field_validator("console_token")
+    @classmethod
+    def _console_token_long(cls, v: SecretStr | None) -> SecretStr | None:
+        if v is not None and len(v.get_secret_value().strip()) < 16:
+            raise ValueError("the console's login token must be at least 16 characters")
+        return v
+
+    @field_validator("allowed_hosts", "allowed_origins", mode="before")
+    @classmethod
+    def _split_list(cls, v: Any) -> Any:
+        if isinstance(v, str):  # the environment and the flags: comma-separated
+            return tuple(x.strip() for x in v.split(",") if x.strip())
+        return v
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _valid_hosts(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        try:
+            HostPolicy.build("127.0.0.1", hosts=v)
+        except AccessConfigError as exc:
+            raise ValueError(str(exc)) from None
+        return v
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _valid_origins(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        try:
+            HostPolicy.build("127.0.0.1", origins=v)
+        except AccessConfigError as exc:
+            raise ValueError(str(exc)) from None
+        return v
+
 
 def resolve_token(settings: Settings) -> tuple[str, bool]:
     """The bearer token, and True when it was generated because none was configured.
@@ -145,6 +194,32 @@ def resolve_token(settings: Settings) -> tuple[str, bool]:
         if not text:
             raise ValueError(f"token file {settings.token_file} is empty")
         return text.splitlines()[0].strip(), False
+    return secrets.token_urlsafe(32), True
+
+
+def resolve_console_token(settings: Settings, named_operators: bool) -> tuple[str | None, bool]:
+    """The console's login token and True when it was generated.
+
+    Order: ``settings.console_token``, the first line of ``settings.console_token_file``,
+    else a fresh random token, unless ``named_operators`` (a tokens file names who may log
+    in): then None, and only the named tokens open the console.
+
+    Raises:
+        ValueError: the token file is missing or empty.
+    """
+    if settings.console_token is not None:
+        return settings.console_token.get_secret_value().strip(), False
+    if settings.console_token_file is not None:
+        path = settings.console_token_file
+        try:
+            text = path.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"cannot read console token file {path}: {exc}") from exc
+        if not text:
+            raise ValueError(f"console token file {path} is empty")
+        return text.splitlines()[0].strip(), False
+    if named_operators:
+        return None, False
     return secrets.token_urlsafe(32), True
 
 
