@@ -17,6 +17,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
+from app.api import access
 from app.api.errors import register_error_handlers
 from app.api.limits import install_limits
 from app.api.main import api_router
@@ -162,5 +163,6 @@ def create_app(settings: Settings | None = None,
     app.state.settings = settings
     register_error_handlers(app)
     install_limits(app, settings.max_body_bytes)
+    access.install(app, settings)  # outermost: Host and Origin before anything else
     app.include_router(api_router, prefix="/api")
     return app

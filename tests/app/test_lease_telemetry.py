@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,8 +18,10 @@ from pathlib import Path
 import httpx
 import pytest
 from live_server import Server as LiveServer
-from websockets.sync.client import ClientConnection
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import ClientConnection, connect
 
+from app.api.access import allow_console
 from robot_description.presets import PAPER_TARGET_DEG
 
 TOKEN = "test-token-lease-0123456789"
@@ -269,3 +272,39 @@ def test_many_telemetry_clients_do_not_slow_the_control_loop(idle: Server) -> No
     # are measured in bench/ (bench_canopen.py runs the simulated loop as its baseline), not
     # asserted here, since a shared CI machine makes any tight timing bound flaky.
     assert stats.rate_hz >= 50.0, stats
+
+
+def _telemetry(srv: Server, headers: dict[str, str], host: str | None = None) -> dict:
+    """The first message of a telemetry WebSocket opened with these headers (``host``: the
+    Host header, on a socket to loopback)."""
+    sock = socket.create_connection(("127.0.0.1", srv.port), timeout=10) if host else None
+    url = f"ws://{host}/api/telemetry" if host else srv.ws_url
+    with connect(url, sock=sock, additional_headers=headers, open_timeout=10) as ws:
+        return json.loads(ws.recv(timeout=10))
+
+
+def _telemetry_refused(srv: Server, headers: dict[str, str], host: str | None = None) -> dict:
+    """The JSON answer of a refused telemetry handshake (status 403)."""
+    with pytest.raises(InvalidStatus) as info:
+        _telemetry(srv, headers, host)
+    assert info.value.response.status_code == 403
+    return json.loads(info.value.response.body)
+
+
+def test_telemetry_refuses_foreign_origins_and_accepts_scripts_and_the_console(
+        srv: Server) -> None:
+    """A page of another origin cannot open the telemetry (which carries lease renewals); a
+    script without an Origin header and the console's own pages can."""
+    port = srv.port
+    for origin in ("http://evil.example", "null", f"http://127.0.0.1:{port + 1}",
+                   f"https://127.0.0.1:{port}", "http://localhost:9"):
+        body = _telemetry_refused(srv, {"Origin": origin, **AUTH})
+        assert body["error"] == "forbidden_origin", origin
+    assert _telemetry(srv, {})["type"] == "hello"  # no Origin: not a browser
+    assert _telemetry(srv, {"Origin": f"http://127.0.0.1:{port}"})["type"] == "hello"
+    allow_console(srv.app, "http://127.0.0.1:9/?token=x", "127.0.0.1")  # as the launcher does
+    for origin in ("http://localhost:9", "http://127.0.0.1:9", "http://[::1]:9"):
+        assert _telemetry(srv, {"Origin": origin})["type"] == "hello", origin
+    assert _telemetry_refused(srv, {}, host="evil.example")["error"] == "forbidden_host"
+    assert _telemetry_refused(srv, {"Origin": "http://localhost:9"},
+                              host=f"evil.example:{port}")["error"] == "forbidden_host"

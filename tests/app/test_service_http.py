@@ -470,3 +470,30 @@ def test_killed_server_restarts_with_its_audit_log(tmp_path: Path) -> None:
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+# -- Host check (DNS rebinding) ------------------------------------------------------------
+def test_a_foreign_host_header_gets_403_on_every_route_and_commands_nothing(
+        tmp_path: Path) -> None:
+    """A DNS-rebinding page reaches 127.0.0.1 with its own name in Host: it must not read the
+    state or the audit trail, nor reach any route (docs, 404s) behind the check."""
+    srv = LiveServer(tmp_path, TOKEN, allowed_hosts=("or-pc.local",))
+    try:
+        c, port = srv.client, srv.port
+        before = c.get("/api/log").json()["records"]
+        for host in ("evil.example", f"evil.example:{port}", "127.0.0.1", f"127.0.0.1:{port + 1}",
+                     f"or-pc.local:{port + 1}", f"localhost.:{port}", "[::1]"):
+            for path in ("/api/state", "/api/log", "/docs", "/openapi.json", "/api/control",
+                         "/api/zones", "/no/such/route"):
+                r = c.get(path, headers={"Host": host})
+                assert r.status_code == 403, (host, path)
+                assert r.json()["error"] == "forbidden_host"
+            r = c.post("/api/estop", headers={**AUTH, "Host": host})
+            assert r.status_code == 403 and r.json()["error"] == "forbidden_host"
+        assert not _state(c)["estop_latched"]
+        assert c.get("/api/log").json()["records"] == before  # nothing was commanded or logged
+        for host in (f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}",
+                     f"LOCALHOST:{port}", f"or-pc.local:{port}"):
+            assert c.get("/api/state", headers={"Host": host}).status_code == 200, host
+    finally:
+        srv.stop()
