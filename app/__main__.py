@@ -2,12 +2,14 @@
 
 The console is on by default (``--no-console`` for the service alone); it binds
 ``--console-host`` (default 127.0.0.1) port ``--console-port`` (default 8080; viser takes the
-next free one if that is busy, and the address is printed).
+next free one if that is busy, and the address is printed with its login token).
 
 Flags override the environment (MANDIBLE_HOST, MANDIBLE_PORT, MANDIBLE_BRIDGE,
 MANDIBLE_CAN_INTERFACE, MANDIBLE_CAN_CHANNEL, MANDIBLE_BRIDGE_CONFIG, MANDIBLE_DATA_DIR,
-MANDIBLE_TOKEN, MANDIBLE_TOKEN_FILE, MANDIBLE_LEASE_TIMEOUT_S,
-MANDIBLE_TELEMETRY_HZ, MANDIBLE_PLAN_WORKERS), which overrides the defaults.
+MANDIBLE_TOKEN, MANDIBLE_TOKEN_FILE, MANDIBLE_TOKENS_FILE, MANDIBLE_LEASE_TIMEOUT_S,
+MANDIBLE_TELEMETRY_HZ, MANDIBLE_PLAN_WORKERS, MANDIBLE_CONSOLE_TOKEN,
+MANDIBLE_CONSOLE_TOKEN_FILE, MANDIBLE_ALLOWED_HOSTS, MANDIBLE_ALLOWED_ORIGINS), which
+overrides the defaults.
 """
 
 from __future__ import annotations
@@ -55,8 +57,24 @@ def main(argv: list[str] | None = None) -> None:
                         help="interface of the console (default 127.0.0.1)")
     parser.add_argument("--console-port", type=int, default=8080,
                         help="port of the console (default 8080)")
+    parser.add_argument("--console-token",
+                        help="login token of the console (at least 16 characters; prefer "
+                        "MANDIBLE_CONSOLE_TOKEN or --console-token-file: a flag shows in ps). "
+                        "Default: generated and printed once in the console's address, "
+                        "unless --tokens-file names the operators")
+    parser.add_argument("--console-token-file", type=Path,
+                        help="file holding the console's login token (first line)")
+    parser.add_argument("--allowed-hosts",
+                        help="comma-separated host names both ports answer besides "
+                        "127.0.0.1, localhost and [::1] ('name' or 'name:port')")
+    parser.add_argument("--allowed-origins",
+                        help="comma-separated origins (http(s)://host[:port]) whose pages may "
+                        "open a WebSocket to either port besides the console's own")
+    parser.add_argument("--control-handover-s", type=float, default=10.0,
+                        help="a request for control passes when the holder's browser has "
+                        "been gone this long [s] (default 10)")
     args = parser.parse_args(argv)
-    console_args = ("no_console", "console_host", "console_port")
+    console_args = ("no_console", "console_host", "console_port", "control_handover_s")
     overrides = {k: v for k, v in vars(args).items() if v is not None and k not in console_args}
     try:
         settings = Settings(**overrides)
@@ -65,12 +83,15 @@ def main(argv: list[str] | None = None) -> None:
         parser.exit(2, "python -m app: invalid settings\n" + "\n".join(lines) + "\n")
     if not 0 <= args.console_port <= 65535:
         parser.exit(2, f"python -m app: --console-port {args.console_port} is not a port\n")
+    if not 0.5 <= args.control_handover_s <= 3600.0:
+        parser.exit(2, "python -m app: --control-handover-s must be between 0.5 and 3600\n")
     # Imported after the flags are checked: the launcher pulls in the whole stack.
     from app.console.console import ConsoleOptions
     from app.launcher import StartupFailed, run
 
-    console = None if args.no_console else ConsoleOptions(host=args.console_host,
-                                                          port=args.console_port)
+    console = None if args.no_console else ConsoleOptions(
+        host=args.console_host, port=args.console_port,
+        handover_after_s=args.control_handover_s)
     try:
         run(settings, console)
     except StartupFailed as exc:

@@ -4,7 +4,9 @@ The service is uvicorn serving :func:`app.main.create_app` (in a thread; its lif
 the control process and the planning workers); the console runs in a process of its own
 (app.console.process) and is a client of the service over HTTP and its telemetry WebSocket on
 loopback, exactly as a console on another machine would be, with the token the service
-resolved at start-up. Ctrl-C or SIGTERM
+resolved at start-up. The console's address is printed with its login token
+(app.console.access); the service then also accepts WebSockets from the console's origins.
+Ctrl-C or SIGTERM
 stop both: the console first (it stops any motion it leads by no longer renewing the lease),
 then the service, which halts the robot in its lifespan.
 """
@@ -16,8 +18,10 @@ import sys
 import threading
 import time
 
+from app.api.access import allow_console
+from app.console.access import AccessConfig, login_url
 from app.console.console import ConsoleOptions
-from app.core.config import Settings
+from app.core.config import Settings, resolve_console_token
 from app.main import create_app
 from app.server import build_server
 
@@ -43,6 +47,12 @@ def run(settings: Settings, console: ConsoleOptions | None,
     Raises:
         StartupFailed: the service did not start.
     """
+    login_token: str | None = None
+    if console is not None:
+        try:  # before anything starts: a bad console token file fails fast
+            login_token, _ = resolve_console_token(settings, settings.tokens_file is not None)
+        except ValueError as exc:
+            raise StartupFailed(str(exc)) from None
     app = create_app(settings)
     server = build_server(app, settings.host, settings.port, settings.limits(), log_level="info")
     stop = stop or threading.Event()
@@ -64,10 +74,15 @@ def run(settings: Settings, console: ConsoleOptions | None,
             from app.console.process import ConsoleProcess
 
             try:
-                operator = ConsoleProcess(url, app.state.token, console)
-            except RuntimeError as exc:
+                access = AccessConfig(login_token, dict(app.state.named_tokens),
+                                      settings.allowed_hosts, settings.allowed_origins)
+                operator = ConsoleProcess(url, app.state.token, console, access)
+            except (RuntimeError, ValueError) as exc:
                 raise StartupFailed(str(exc)) from None
-            print(f"mandible operator console: {operator.url}", flush=True)
+            allow_console(app, operator.url, console.host)
+            how = "" if login_token else "  (log in with your own token from the tokens file)"
+            print(f"mandible operator console: {login_url(operator.url, login_token)}{how}",
+                  flush=True)
         if ready is not None:
             ready.set()
         while not stop.wait(0.2):

@@ -43,7 +43,7 @@ def main(out: Path) -> None:
                 browser = launch(pw)
                 page = browser.new_page(viewport={"width": 1500, "height": 940})
                 page.close()
-                page = open_console(browser, console.url)
+                page = open_console(browser, console.login_url)
                 page.set_viewport_size({"width": 1500, "height": 940})
                 click(page, "Take control")
                 fill_number(page, "Target x [mm]", x)

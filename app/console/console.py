@@ -8,8 +8,14 @@ STOP and E-STOP are always there, for every browser.
 
 Safety rules kept here (the service enforces them again):
 
+* Only logged-in browsers reach the console at all (app.console.access: login token, session
+  cookie, Host and Origin checks inside viser's server); each is an operator by name.
 * Only the browser that holds control commands (ControlArbiter.check in every command callback;
-  a raw client can trigger a disabled button). STOP and E-STOP are accepted from anyone.
+  a raw client can trigger a disabled button). STOP and E-STOP are accepted from anyone
+  logged in. Control passes by release, by a request the holder grants, or after the holder's
+  presence has been gone for ``handover_after_s`` with a request waiting.
+* Commands go to the service with the operator's own token when they logged in with a named
+  one, so the service's audit log records the person and the browser.
 * Plan, Approve and Execute run one at a time (viser runs callbacks concurrently: a double click
   must not plan twice): a non-blocking command lock answers "busy".
 * Approve sends exactly the previewed plan's hash; any change of target, arm, speed, zones or
@@ -25,10 +31,12 @@ progress, executed trace), a lease keeper, and a heatmap thread woken on every c
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import io
 import logging
 import math
+import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -38,6 +46,7 @@ from typing import Any
 import numpy as np
 import viser
 
+from app.console.access import AccessConfig, ConsoleAccess, Operator, login_url
 from app.console.control import BrowserPresence, ControlArbiter, NotInControl
 from app.console.heatmap import HeatmapCache, render
 from app.console.procedure import SEPARATION_TIME_PROCEDURE, Step
@@ -49,11 +58,19 @@ from app.console.service_client import (
     TelemetryFeed,
 )
 from app.console.targeting import TargetAssessment, assess_target
+from app.console.viser_guard import live_connection
+from app.core.access import bind_name
 from app.service.zones import Zone
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 from robot_description.position_ik import tool_position
 
 log = logging.getLogger(__name__)
+
+
+def _md_escape(text: str) -> str:
+    """``text`` shown literally in viser's markdown (names may hold ``_`` or ``.``)."""
+    return "".join(f"\\{c}" if c in "\\`*_{}[]()#+-.!|<>~" else c for c in text)
+
 
 CLEARANCE_CHOICES = ("auto (largest of 20/10/5/2/0 mm)", "20 mm", "10 mm", "5 mm", "2 mm",
                      "0 mm")
@@ -71,6 +88,8 @@ class ConsoleOptions:
         display_hz: Rate of the robot/status display updates [Hz].
         lease_renew_s: Lease renewal period [s] (the service's timeout is longer).
         presence_timeout_s: A controlling browser silent this long is gone [s].
+        handover_after_s: A request for control passes when the holder has been silent
+            (no presence) this long [s].
         heatmap_px: Heatmap image side [px].
     """
 
@@ -80,6 +99,7 @@ class ConsoleOptions:
     display_hz: float = 20.0
     lease_renew_s: float = 0.15
     presence_timeout_s: float = 0.5
+    handover_after_s: float = 10.0
     heatmap_px: int = 360
 
 
@@ -101,22 +121,31 @@ class OperatorConsole:
         feed: Telemetry feed of the service (started by the console).
         options: Console options.
         params: Robot parameters (default: the packaged robot).
+        access: Who may log in (default: a fresh random login token, see :attr:`login_url`).
+
+    Raises:
+        app.console.viser_guard.ViserHookMissing: the access check cannot be installed.
     """
 
     def __init__(self, service: ServiceClient, feed: TelemetryFeed,
-                 options: ConsoleOptions | None = None, params: RobotParams | None = None) -> None:
+                 options: ConsoleOptions | None = None, params: RobotParams | None = None,
+                 access: ConsoleAccess | None = None) -> None:
         self.options = options or ConsoleOptions()
         self.params = params or load_parameters()
         self.service = service
         self.feed = feed
+        self.access = access or ConsoleAccess(
+            AccessConfig(login_token=secrets.token_urlsafe(32)), self.options.host)
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner regardless
-            self.server = viser.ViserServer(host=self.options.host, port=self.options.port,
-                                            label="Mandible robot console", verbose=False)
+            self.server = self.access.server(host=self.options.host, port=self.options.port,
+                                             label="Mandible robot console", verbose=False)
         # No Share button: it would contact share.viser.studio (the OR network is closed).
         self.server.gui.configure_theme(titlebar_content=None, control_width="large",
                                         show_share_button=False, brand_color=(40, 110, 180))
         self.server.gui.main_panel.dock_right()
-        self.control = ControlArbiter(on_change=self._control_changed)
+        self.control = ControlArbiter(on_change=self._control_changed, describe=self._who)
+        self._operators: dict[int, Operator] = {}  # viser client id -> who logged in
+        self._control_lock = threading.RLock()
         self.presence = BrowserPresence(self.server, timeout_s=self.options.presence_timeout_s)
         self.scene = RobotScene(self.server, self.params)
         self.heatmap = HeatmapCache()
@@ -153,8 +182,15 @@ class OperatorConsole:
 
     @property
     def url(self) -> str:
-        """The console's address."""
-        return f"http://{self.options.host}:{self.port}/"
+        """The console's address (loopback when bound to every interface)."""
+        host = bind_name(self.options.host) or "127.0.0.1"
+        return f"http://{host}:{self.port}/"
+
+    @property
+    def login_url(self) -> str:
+        """The address with the console's login token (``url`` when only named tokens log
+        in)."""
+        return login_url(self.url, self.access.config.login_token)
 
     def start(self) -> None:
         """Connect to the service and start the background threads."""
@@ -186,7 +222,6 @@ class OperatorConsole:
     def _build_gui(self) -> None:
         gui = self.server.gui
         self.status_md = gui.add_markdown("**Connecting to the motion service...**")
-        self.control_md = gui.add_markdown("Control: nobody")
         with gui.add_folder("Safety"):
             self.stop_btn = gui.add_button("STOP", color="orange", icon=viser.Icon.PLAYER_STOP,
                                            hint="controlled stop (any browser)")
@@ -197,11 +232,12 @@ class OperatorConsole:
         self.stop_btn.on_click(lambda ev: self._safety(ev, "stop"))
         self.estop_btn.on_click(lambda ev: self._safety(ev, "estop"))
         self.reset_btn.on_click(self._on_reset)
-        with gui.add_folder("Control"):
-            self.take_btn = gui.add_button("Take control", icon=viser.Icon.HAND_STOP)
-            self.release_btn = gui.add_button("Release control")
-        self.take_btn.on_click(self._on_take)
-        self.release_btn.on_click(self._on_release)
+        # Shared: who holds control and who is here. Each browser's own buttons (take,
+        # request, release, grant, refuse) are added to this folder per client.
+        self.control_folder = gui.add_folder("Control")
+        with self.control_folder:
+            self.control_md = gui.add_markdown("Control: **nobody** (press *Take control*)")
+            self.people_md = gui.add_markdown("")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Motion", icon=viser.Icon.ROUTE):
             self.arm_dd = gui.add_dropdown("Arm", ARM_NAMES, initial_value="middle")
@@ -297,25 +333,105 @@ class OperatorConsole:
                                      self.clear_dd, self.plan_on_release)}
 
     # -- per-client -----------------------------------------------------------------------------
+    def _operator(self, client_id: int | None) -> Operator | None:
+        """Who logged in the browser ``client_id`` (its session's operator), or None."""
+        if client_id is None:
+            return None
+        with self._control_lock:
+            op = self._operators.get(client_id)
+        if op is None:
+            op = self.access.operator_of_client(self.server, client_id)
+            if op is not None:
+                with self._control_lock:
+                    self._operators[client_id] = op
+        return op
+
+    def _who(self, client_id: int) -> str:
+        """``"alice (browser 3)"``: the operator's name and the browser."""
+        op = self._operator(client_id)
+        return f"{op.name if op else 'unknown'} (browser {client_id})"
+
+    def _who_md(self, client_id: int) -> str:
+        op = self._operator(client_id)
+        return f"**{_md_escape(op.name if op else 'unknown')}** (browser {client_id})"
+
     def _client_connected(self, client: viser.ClientHandle) -> None:
+        cid = client.client_id
+        if self._operator(cid) is None:  # the guard lets no such browser in: never a GUI
+            log.warning("viser client %d has no session: disconnecting it", cid)
+            self._disconnect(cid)
+            return
         md = client.gui.add_markdown("You are **observing**.", order=-1000)
-        self._client_gui[client.client_id] = {"md": md}
-        self._control_changed(None, self.control.holder)
+        with self.control_folder:
+            take = client.gui.add_button("Take control", icon=viser.Icon.HAND_STOP)
+            release = client.gui.add_button("Release control", visible=False)
+            ask_md = client.gui.add_markdown("", visible=False)
+            grant = client.gui.add_button("Grant control", color="green", visible=False)
+            refuse = client.gui.add_button("Refuse", visible=False)
+        take.on_click(self._on_take)
+        release.on_click(self._on_release)
+        grant.on_click(self._on_grant)
+        refuse.on_click(self._on_refuse)
+        with self._control_lock:
+            self._client_gui[cid] = {"md": md, "take": take, "release": release,
+                                     "ask_md": ask_md, "grant": grant, "refuse": refuse}
+        self._refresh_control()
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
-        self._client_gui.pop(client.client_id, None)
-        self.presence.forget(client.client_id)
-        if self.control.holder == client.client_id:
-            self._operator_gone(f"browser {client.client_id} disconnected")
-            self.control.release(client.client_id)
+        cid = client.client_id
+        with self._control_lock:
+            self._client_gui.pop(cid, None)
+        self.presence.forget(cid)
+        self.control.withdraw(cid)
+        if self.control.holder == cid:
+            self._operator_gone(f"{self._who(cid)} disconnected")
+            self.control.release(cid)
+        with self._control_lock:
+            self._operators.pop(cid, None)
+        self._refresh_control()
+
+    def _disconnect(self, client_id: int) -> None:
+        conn = live_connection(self.server, client_id)
+        if conn is not None:
+            asyncio.run_coroutine_threadsafe(conn.close(1008, "no session"),
+                                             self.server.get_event_loop())
 
     def _control_changed(self, old: int | None, new: int | None) -> None:
-        self.control_md.content = ("Control: **nobody** (press *Take control*)" if new is None
-                                   else f"Control: **browser {new}**")
-        for cid, g in list(self._client_gui.items()):
-            with contextlib.suppress(Exception):  # a closing client may vanish under us
-                g["md"].content = (f"You **hold control** (browser {cid})." if cid == new
-                                   else f"You are **observing** (browser {cid}).")
+        self._refresh_control()
+
+    def _refresh_control(self) -> None:
+        """Show who holds control and who is here, and each browser the buttons it may use:
+        the holder release (and grant or refuse a request), the others take or request."""
+        with self._control_lock:
+            holder, pending = self.control.holder, self.control.pending
+            asker = pending.requester if pending is not None else None
+            self.control_md.content = ("Control: **nobody** (press *Take control*)"
+                                       if holder is None else f"Control: {self._who_md(holder)}")
+            here = []
+            for cid in sorted(self._client_gui):
+                role = (" - in control" if cid == holder else
+                        " - asking for control" if cid == asker else "")
+                here.append(f"{self._who_md(cid)}{role}")
+            self.people_md.content = "Logged in here: " + (", ".join(here) or "nobody")
+            for cid, g in list(self._client_gui.items()):
+                mine = cid == holder
+                op = self._operator(cid)
+                me = f"{_md_escape(op.name if op else 'unknown')}, browser {cid}"
+                with contextlib.suppress(Exception):  # a closing client may vanish under us
+                    g["md"].content = (f"You **hold control** ({me})." if mine
+                                       else f"You are **observing** ({me}).")
+                    g["take"].label = "Take control" if holder is None else "Request control"
+                    g["take"].visible = not mine
+                    g["release"].visible = mine
+                    if mine and asker is not None:
+                        g["ask_md"].content = f"{self._who_md(asker)} asks for control."
+                    elif cid == asker and holder is not None:
+                        g["ask_md"].content = (
+                            f"You asked {self._who_md(holder)} for control. It passes to you "
+                            "when they grant it, or when they have been gone for "
+                            f"{self.options.handover_after_s:g} s.")
+                    g["ask_md"].visible = (mine and asker is not None) or cid == asker
+                    g["grant"].visible = g["refuse"].visible = mine and asker is not None
 
     def _notify(self, client: viser.ClientHandle | None, title: str, body: str,
                 colour: str = "red", everyone: bool = False) -> None:
@@ -328,8 +444,23 @@ class OperatorConsole:
                                    with_close_button=True)
         log.info("console notification %s: %s", title, body)
 
+    def _notify_id(self, client_id: int, title: str, body: str, colour: str) -> None:
+        client = self.server.get_clients().get(client_id)
+        if client is not None:
+            self._notify(client, title, body, colour)
+
     def _client_label(self, client_id: int | None) -> str:
-        return f"console/browser-{client_id}"
+        """``X-Client`` of this browser's commands. With a named operator's own token the
+        service logs ``<name>/console-browser-N``; with the console's, ``console/browser-N``."""
+        op = self._operator(client_id)
+        return (f"console-browser-{client_id}" if op is not None and op.named
+                else f"console/browser-{client_id}")
+
+    def _svc(self, client_id: int | None) -> ServiceClient:
+        """The service client acting for this browser's operator (their token and label)."""
+        op = self._operator(client_id)
+        return self.service.acting_as(self._client_label(client_id),
+                                      op.token if op is not None else None)
 
     # -- guards ---------------------------------------------------------------------------------
     def _command(self, ev: viser.GuiEvent, fn: Callable[[int], None]) -> None:
@@ -371,12 +502,13 @@ class OperatorConsole:
 
     # -- safety ---------------------------------------------------------------------------------
     def _safety(self, ev: viser.GuiEvent, what: str) -> None:
-        """STOP / E-STOP from any browser: never queued behind other commands."""
-        who = self._client_label(ev.client_id)
+        """STOP / E-STOP from any logged-in browser: never queued behind other commands."""
+        svc = self._svc(ev.client_id)
         try:
-            res = self.service.estop(who) if what == "estop" else self.service.stop(who)
+            res = svc.estop() if what == "estop" else svc.stop()
+            who = self._who(ev.client_id) if ev.client_id is not None else "the console"
             self._notify(None, "E-STOP" if what == "estop" else "STOP",
-                         f"{res['detail']} (from browser {ev.client_id})",
+                         f"{res['detail']} (from {who})",
                          "red" if what == "estop" else "orange", everyone=True)
         except ConsoleServiceError as exc:
             self._notify(ev.client, f"{what.upper()} FAILED", str(exc))
@@ -385,12 +517,12 @@ class OperatorConsole:
 
     def _on_reset(self, ev: viser.GuiEvent) -> None:
         def reset(cid: int) -> None:
-            st = self.service.state()
-            who = self._client_label(cid)
+            svc = self._svc(cid)
+            st = svc.state()
             if st["estop_latched"] or st["state"] == "ESTOP":
-                res = self.service.reset_estop(who)
+                res = svc.reset_estop()
             elif st["state"] == "FAULT":
-                res = self.service.reset_fault(who)
+                res = svc.reset_fault()
             else:
                 self._notify(ev.client, "Nothing to reset", f"state is {st['state']}", "blue")
                 return
@@ -410,29 +542,87 @@ class OperatorConsole:
                          everyone=True)
 
     # -- control --------------------------------------------------------------------------------
+    def _motion_running(self) -> bool:
+        with self._state_lock:
+            return self.lease is not None
+
     def _on_take(self, ev: viser.GuiEvent) -> None:
-        if ev.client_id is None:
+        """Take control when nobody holds it, else ask the holder for it."""
+        cid = ev.client_id
+        if cid is None or self._operator(cid) is None:
             return
+        outcome = self.control.request(cid)
         holder = self.control.holder
-        if holder is not None and holder != ev.client_id and not self.presence.present(holder):
-            self.control.release(holder)  # the holder is gone: control is free again
-        if self.control.take(ev.client_id):
+        if outcome == "taken":
             self._notify(ev.client, "Control", "you hold control of the robot", "green")
+        elif outcome == "holder":
+            self._notify(ev.client, "Control", "you already hold control", "blue")
+        elif outcome == "asked" and holder is not None:
+            self._notify(ev.client, "Control requested",
+                         f"asked {self._who(holder)}; control passes to you when they grant "
+                         f"it, or when they have been gone for "
+                         f"{self.options.handover_after_s:g} s", "blue")
+            self._notify_id(holder, "Control requested",
+                            f"{self._who(cid)} asks for control: Grant or Refuse", "yellow")
+        elif outcome == "waiting" and holder is not None:
+            self._notify(ev.client, "Control requested",
+                         f"still waiting for {self._who(holder)} to answer", "blue")
         else:
+            pending = self.control.pending
+            first = self._who(pending.requester) if pending is not None else "someone"
             self._notify(ev.client, "Control refused",
-                         f"browser {self.control.holder} holds control", "yellow")
+                         f"{self._who(holder) if holder is not None else 'nobody'} holds "
+                         f"control and {first} asked first", "yellow")
+        self._refresh_control()
 
     def _on_release(self, ev: viser.GuiEvent) -> None:
         if ev.client_id is None:
             return
-        with self._state_lock:
-            running = self.lease is not None
-        if running:
+        if self._motion_running():
             self._notify(ev.client, "Control kept", "a motion is running: stop it first",
                          "yellow")
             return
         if not self.control.release(ev.client_id):
             self._notify(ev.client, "Control", "you do not hold control", "yellow")
+
+    def _on_grant(self, ev: viser.GuiEvent) -> None:
+        cid = ev.client_id
+        if cid is None:
+            return
+        if self._motion_running():
+            self._notify(ev.client, "Control kept", "a motion is running: stop it first",
+                         "yellow")
+            return
+        new = self.control.grant(cid)
+        if new is None:
+            self._notify(ev.client, "Control", "there is no request to grant", "yellow")
+            return
+        self._notify(ev.client, "Control handed over", f"{self._who(new)} holds control",
+                     "blue")
+        self._notify_id(new, "Control", f"you hold control (granted by {self._who(cid)})",
+                        "green")
+
+    def _on_refuse(self, ev: viser.GuiEvent) -> None:
+        cid = ev.client_id
+        if cid is None:
+            return
+        refused = self.control.refuse(cid)
+        if refused is not None:
+            self._notify_id(refused, "Control refused",
+                            f"{self._who(cid)} keeps control", "yellow")
+        self._refresh_control()
+
+    def _check_handover(self) -> None:
+        """A waiting request passes once the holder has been gone for the set time."""
+        if self._motion_running():
+            return  # the presence rule stops the motion first; control passes afterwards
+        old = self.control.holder
+        new = self.control.pass_if_absent(self.presence.silent_for,
+                                          self.options.handover_after_s)
+        if new is not None and old is not None:
+            self._notify(None, "Control passed",
+                         f"{self._who(new)} holds control: {self._who(old)} was gone for "
+                         f"{self.options.handover_after_s:g} s", "yellow", everyone=True)
 
     # =========================================================================================
     # target
@@ -583,8 +773,8 @@ class OperatorConsole:
         goal = {"kind": "position", "position_m": [float(v) for v in target]}
         t0 = time.perf_counter()
         try:
-            plan = self.service.plan(arm, goal, float(self.speed.value) / 100.0,
-                                     self._clearance_mm(), self._client_label(cid))
+            plan = self._svc(cid).plan(arm, goal, float(self.speed.value) / 100.0,
+                                       self._clearance_mm())
             traj = self.service.trajectory(plan["id"], 400)
         except ConsoleServiceError as exc:
             self.plan_md.content = f"<span style='color:#c00'>**No plan**</span>: {exc}"
@@ -697,7 +887,7 @@ class OperatorConsole:
             pv = self.preview
         if pv is None or pv.plan["id"] != plan_id:
             raise ServiceRefused(0, "stale_plan", "the plan on screen changed; approve again")
-        self.service.approve(plan_id, plan_hash, self._client_label(cid))
+        self._svc(cid).approve(plan_id, plan_hash)
         with self._state_lock:
             self.approved_id = plan_id
         self.execute_btn.disabled = False
@@ -712,9 +902,10 @@ class OperatorConsole:
             raise ServiceRefused(0, "not_approved", "approve the previewed plan first")
         if not self.presence.present(cid):
             raise ServiceRefused(0, "no_presence", "this browser's connection is not live")
-        res = self.service.execute(approved, self._client_label(cid))
-        with self._state_lock:
-            self.lease = {**res, "client": cid}
+        op = self._operator(cid)
+        res = self._svc(cid).execute(approved)
+        with self._state_lock:  # renewed with the token that executed (the service checks)
+            self.lease = {**res, "client": cid, "token": op.token if op else None}
             self.executed = []
         self.execute_btn.disabled = True
         self.approve_btn.disabled = True
@@ -789,22 +980,23 @@ class OperatorConsole:
         self._command(ev, self._do_zone_apply)
 
     def _do_zone_add(self, cid: int) -> None:
-        z = self.service.add_zone(self._zone_spec(), self._client_label(cid))
+        z = self._svc(cid).add_zone(self._zone_spec())
         self._zones_changed(z["id"])
 
     def _do_zone_apply(self, cid: int) -> None:
         sel = str(self.zone_dd.value)
         if sel == "(none)":
             raise ServiceRefused(0, "no_zone", "select a zone first")
-        new = self.service.add_zone(self._zone_spec(), self._client_label(cid))
-        self.service.delete_zone(sel, self._client_label(cid))
+        svc = self._svc(cid)
+        new = svc.add_zone(self._zone_spec())
+        svc.delete_zone(sel)
         self._zones_changed(new["id"])
 
     def _do_zone_delete(self, cid: int) -> None:
         sel = str(self.zone_dd.value)
         if sel == "(none)":
             raise ServiceRefused(0, "no_zone", "no zone selected")
-        self.service.delete_zone(sel, self._client_label(cid))
+        self._svc(cid).delete_zone(sel)
         self._zones_changed()
 
     # =========================================================================================
@@ -935,6 +1127,10 @@ class OperatorConsole:
             with self._state_lock:
                 lease = self.lease
             if lease is None:
+                try:
+                    self._check_handover()
+                except Exception:  # the lease keeper must keep running; details in the log
+                    log.exception("control hand-over check failed")
                 continue
             snap = self.feed.snapshot
             if snap.state not in ("EXECUTING", "APPROVED"):
@@ -946,9 +1142,9 @@ class OperatorConsole:
             if not self.presence.present(lease["client"]):
                 self._operator_gone(f"browser {lease['client']} stopped answering")
                 continue
-            if not self.feed.renew(lease["lease_id"]):
+            if not self.feed.renew(lease["lease_id"], lease.get("token")):
                 with contextlib.suppress(ConsoleServiceError):
-                    self.service.renew(lease["lease_id"], self._client_label(lease["client"]))
+                    self._svc(lease["client"]).renew(lease["lease_id"])
 
     def _execution_ended(self, snap: Any) -> None:
         self._update_plot()

@@ -12,13 +12,14 @@ import logging
 import os
 from multiprocessing.connection import Connection
 
+from app.console.access import AccessConfig
 from app.console.console import ConsoleOptions
 
 log = logging.getLogger(__name__)
 
 
 def _console_main(service_url: str, token: str, options: ConsoleOptions,
-                  conn: Connection) -> None:
+                  access: AccessConfig, conn: Connection) -> None:
     logging.basicConfig(level=logging.INFO,
                         format="%(asctime)s console %(levelname)s %(name)s: %(message)s")
     try:  # an ordinary process: the fork server inherited the service's raised priority
@@ -28,7 +29,7 @@ def _console_main(service_url: str, token: str, options: ConsoleOptions,
     from app.console.launch import start_console
 
     try:
-        console = start_console(service_url, token, options)
+        console = start_console(service_url, token, options, access)
     except Exception as exc:  # e.g. the service is unreachable, the port is taken
         conn.send(("err", f"{type(exc).__name__}: {exc}"))
         return
@@ -48,6 +49,7 @@ class ConsoleProcess:
         service_url: The motion service, ``http://host:port``.
         token: Its bearer token.
         options: Console options.
+        access: Who may log in (tokens, extra hosts and origins).
         timeout_s: Longest wait for the console to come up [s].
 
     Raises:
@@ -55,12 +57,12 @@ class ConsoleProcess:
     """
 
     def __init__(self, service_url: str, token: str, options: ConsoleOptions,
-                 timeout_s: float = 90.0) -> None:
+                 access: AccessConfig, timeout_s: float = 90.0) -> None:
         from app.control.client import _CONTEXT  # the shared fork server
 
         self._conn, far = _CONTEXT.Pipe()
         self._proc = _CONTEXT.Process(target=_console_main, name="mandible-console",
-                                      args=(service_url, token, options, far))
+                                      args=(service_url, token, options, access, far))
         self._proc.start()
         far.close()
         if not self._conn.poll(timeout_s):
@@ -74,7 +76,7 @@ class ConsoleProcess:
         if status != "ok":
             self.close()
             raise RuntimeError(f"the console did not start: {value}")
-        self.url: str = value
+        self.url: str = value  # without the login token
 
     def close(self) -> None:
         """Stop the console and wait for its process."""

@@ -7,6 +7,7 @@ error code and message, so the console can show it to the operator.
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import threading
@@ -70,6 +71,16 @@ class ServiceClient:
     def close(self) -> None:
         """Close the connection pool."""
         self._http.close()
+
+    def acting_as(self, client_name: str, token: str | None = None) -> ServiceClient:
+        """A view of this client (same connection pool; do not close it) whose commands carry
+        ``client_name`` as ``X-Client`` and ``token`` (a named operator's own; None: this
+        client's), so the service's audit log records that person."""
+        view = copy.copy(self)
+        view.client_name = client_name
+        if token is not None:
+            view._token = token
+        return view
 
     def request(self, method: str, path: str, *, json_body: Any = None,
                 params: dict[str, Any] | None = None, command: bool = False,
@@ -238,13 +249,15 @@ class TelemetryFeed:
         with self._lock:
             return self._snap
 
-    def renew(self, lease_id: str) -> bool:
-        """Send a lease renewal on the socket; False when not connected."""
+    def renew(self, lease_id: str, token: str | None = None) -> bool:
+        """Send a lease renewal on the socket (with ``token`` when the lease is a named
+        operator's: only the token that executed renews); False when not connected."""
         ws = self._ws
         if ws is None:
             return False
+        msg = {"renew": lease_id} if token is None else {"renew": lease_id, "token": token}
         try:
-            ws.send(json.dumps({"renew": lease_id}))
+            ws.send(json.dumps(msg))
         except (WebSocketException, OSError):
             return False
         return True

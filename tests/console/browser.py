@@ -7,7 +7,7 @@ from collections.abc import Callable
 from typing import Any
 from urllib.parse import urlsplit
 
-from playwright.sync_api import Browser, Page, Playwright
+from playwright.sync_api import Browser, BrowserContext, Page, Playwright, ViewportSize
 
 CHROMIUM = "/usr/bin/chromium"
 TIMEOUT_MS = 30_000  # software WebGL on a shared 2-core machine is slow: be generous
@@ -21,14 +21,23 @@ def launch(pw: Playwright) -> Browser:
               "--disable-component-update", "--no-first-run"])
 
 
-def open_console(browser: Browser, url: str, external: list[str] | None = None) -> Page:
+VIEWPORT: ViewportSize = {"width": 1280, "height": 860}
+
+
+def open_console(browser: Browser | BrowserContext, url: str,
+                 external: list[str] | None = None) -> Page:
     """A new page showing the console, with the software-WebGL alert dismissed.
 
     Args:
+        browser: A browser (the page gets a context of its own: a browser profile of its
+            own, with its own cookies) or a context (e.g. a person's, logged in already).
+        url: The console's address with a login token (``console.login_url``), or without
+            one in a context that has logged in already.
         external: When given, every request to a host other than 127.0.0.1 is aborted and its
             URL appended here (the console must work offline).
     """
-    page = browser.new_page(viewport={"width": 1280, "height": 860})
+    page = (browser.new_page(viewport=VIEWPORT) if isinstance(browser, Browser)
+            else browser.new_page())
     page.set_default_timeout(TIMEOUT_MS)
     if external is not None:
         def guard(route: Any) -> None:
@@ -40,7 +49,7 @@ def open_console(browser: Browser, url: str, external: list[str] | None = None) 
                 route.abort()
         page.route("**/*", guard)
     page.goto(url)
-    page.get_by_role("button", name="Take control").wait_for()
+    page.get_by_role("button", name="EMERGENCY STOP").wait_for()
     page.locator("canvas[data-engine]").wait_for()
     alert = page.locator("#webgl-software-rendering button")
     if alert.count():

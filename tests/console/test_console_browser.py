@@ -18,6 +18,7 @@ from live_server import Server
 from playwright.sync_api import Browser, Page, expect, sync_playwright
 from proxy import FreezableProxy
 
+from app.console.access import AccessConfig
 from app.console.console import ConsoleOptions, OperatorConsole
 from app.console.launch import start_console
 from app.console.procedure import SEPARATION_TIME_PROCEDURE
@@ -26,6 +27,10 @@ from robot_description.position_ik import tool_position
 from robot_description.presets import PAPER_TARGET_DEG, preset_state
 
 TOKEN = "console-browser-token"
+LOGIN = "console-browser-login-0123456789"
+HANDOVER_S = 5.0
+HOLDING = re.compile(r"^You hold control \(operator, browser")
+OBSERVING = re.compile(r"^You are observing \(operator, browser")
 PARAMS = load_parameters()
 
 
@@ -36,7 +41,9 @@ class Rig:
         # A short lease: the console must keep renewing it, or the motion stops.
         self.service = Server(tmp, TOKEN, lease_timeout_s=0.6)
         self.console: OperatorConsole = start_console(
-            self.service.url, TOKEN, ConsoleOptions(port=0, display_hz=15.0))
+            self.service.url, TOKEN,
+            ConsoleOptions(port=0, display_hz=15.0, handover_after_s=HANDOVER_S),
+            AccessConfig(login_token=LOGIN))
         self.pw = sync_playwright().start()
         self.browser: Browser = launch(self.pw)
         self.http = httpx.Client(base_url=self.service.url, timeout=30)
@@ -62,10 +69,13 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
 @pytest.fixture
 def operator(rig: Rig) -> Iterator[Page]:
     """A browser page that holds control."""
-    page = open_console(rig.browser, rig.console.url)
+    page = open_console(rig.browser, rig.console.login_url)
     wait_for(lambda: len(rig.console.server.get_clients()) >= 1, what="viser client")
     click(page, "Take control")
-    expect(page.get_by_text(re.compile(r"^You hold control \(browser"))).to_be_visible()
+    expect(page.get_by_text(HOLDING)).to_be_visible()
+    for offer in ("Take control", "Request control"):  # not offered to the holder
+        expect(page.get_by_role("button", name=offer)).to_have_count(0)
+    expect(page.get_by_role("button", name="Release control")).to_be_visible()
     yield page
     if not page.is_closed():
         page.close()
@@ -122,7 +132,7 @@ def _execute_until_moving(page: Page, rig: Rig, start: np.ndarray) -> None:
 
 def test_page_loads_and_the_scene_and_heatmap_render(rig: Rig) -> None:
     external: list[str] = []
-    page = open_console(rig.browser, rig.console.url, external)
+    page = open_console(rig.browser, rig.console.login_url, external)
     page.wait_for_timeout(2500)  # meshes arrive after the canvas
     canvas = page.locator("canvas[data-engine]").first
     shot = _decode(canvas.screenshot())
@@ -167,10 +177,14 @@ def test_stop_during_motion_stops_it(rig: Rig, operator: Page) -> None:
 def test_a_second_browser_cannot_command_while_the_first_holds_control(
         rig: Rig, operator: Page) -> None:
     before = rig.state()
-    observer = open_console(rig.browser, rig.console.url)
-    expect(observer.get_by_text(re.compile(r"^You are observing \(browser"))).to_be_visible()
-    click(observer, "Take control")
-    expect(observer.get_by_text("Control refused")).to_be_visible()
+    observer = open_console(rig.browser, rig.console.login_url)
+    expect(observer.get_by_text(OBSERVING)).to_be_visible()
+    expect(observer.get_by_role("button", name="Take control")).to_have_count(0)
+    click(observer, "Request control")
+    expect(observer.get_by_text("Control requested").first).to_be_visible()
+    expect(operator.get_by_text(re.compile(r"asks for control\.$"))).to_be_visible()
+    click(operator, "Refuse")
+    expect(observer.get_by_text("Control refused").first).to_be_visible()
     click(observer, "Plan")
     expect(observer.get_by_text("Not in control").first).to_be_visible()
     target = None if rig.console.target is None else rig.console.target.copy()
@@ -269,10 +283,12 @@ def test_a_silent_network_drop_of_the_controlling_browser_stops_the_motion(rig: 
     """The browser's connection goes silent (no close, no reset): the console's pings notice,
     it stops renewing the lease and commands a stop."""
     proxy = FreezableProxy(rig.console.port)
+    via = f"127.0.0.1:{proxy.port}"
+    rig.console.access.allow(hosts=[via], origins=[f"http://{via}"])
     try:
-        page = open_console(rig.browser, f"http://127.0.0.1:{proxy.port}/")
+        page = open_console(rig.browser, f"http://{via}/?token={LOGIN}")
         click(page, "Take control")
-        expect(page.get_by_text(re.compile(r"^You hold control \(browser"))).to_be_visible()
+        expect(page.get_by_text(HOLDING)).to_be_visible()
         start = _joints(rig)
         target = (0.0, 0.0) if np.abs(start).max() > 20 else PAPER_TARGET_DEG
         _plan_and_approve(page, rig, _target_mm(*target))
@@ -282,6 +298,12 @@ def test_a_silent_network_drop_of_the_controlling_browser_stops_the_motion(rig: 
         assert st["state"] == "STOPPED"
         records = rig.http.get("/api/log", params={"limit": 20}).json()["records"]
         assert any(r["kind"] == "stop" for r in records)
+        # The silent browser still holds control; a request passes once it has been gone
+        # for the hand-over time (it never answered again).
+        other = open_console(rig.browser, rig.console.login_url)
+        click(other, "Request control")
+        expect(other.get_by_text(HOLDING)).to_be_visible(timeout=(HANDOVER_S + 30) * 1000)
+        other.close()
         page.close()
     finally:
         proxy.close()

@@ -1,5 +1,6 @@
 """The README's main command: ``python -m app`` starts the service and the console, prints the
-console's address, serves both on loopback, and stops cleanly on SIGTERM."""
+console's address with a generated login token, serves both on loopback, and stops cleanly on
+SIGTERM."""
 
 from __future__ import annotations
 
@@ -46,8 +47,14 @@ def test_python_m_app_starts_service_and_console_and_stops_on_sigterm(tmp_path: 
             seen.append(line)
             if "operator console:" in line:
                 console_url = line.split("operator console:")[1].strip()
-        assert console_url == f"http://127.0.0.1:{ui}/"
-        page = httpx.get(console_url, timeout=10)
+        base, _, token = console_url.partition("?token=")
+        assert base == f"http://127.0.0.1:{ui}/" and len(token) >= 32  # generated, printed
+        assert "".join(seen).count(token) == 1  # once
+        assert httpx.get(base, timeout=10).status_code == 401  # the login page
+        login = httpx.get(console_url, timeout=10)
+        assert login.status_code == 303 and login.headers["location"] == "/"
+        cookie = login.headers["set-cookie"].split(";")[0]
+        page = httpx.get(base, headers={"Cookie": cookie}, timeout=10)
         assert page.status_code == 200 and "<html" in page.text.lower()
         st = httpx.get(f"http://127.0.0.1:{api}/api/state", timeout=10).json()
         assert st["state"] == "IDLE" and len(st["positions"]) == 18
