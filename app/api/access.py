@@ -129,7 +129,6 @@ def install(app: FastAPI, settings: Settings) -> None:
     """Put the guard in front of ``app``; ``app.state.access_origins`` takes further origins."""
     registry = OriginRegistry()
     app.state.access_origins = registry
-    app.state.access_settings = settings
     app.add_middleware(AccessGuard, policy=policy_of(settings, settings.host),  # type: ignore[arg-type]
                        registry=registry)
 
@@ -140,5 +139,5 @@ def allow_console(app: FastAPI, console_url: str, console_host: str) -> None:
     key = origin_key(console_url.split("?", 1)[0].rstrip("/"))
     if key is None:
         return
-    policy = policy_of(app.state.access_settings, console_host)
+    policy = policy_of(app.state.settings, console_host)  # set by app.main.create_app
     app.state.access_origins.add(policy.own_origins(key[2]))
