@@ -38,8 +38,10 @@ REPO = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    # The raw requests below say "Host: t" (port 80 implied): an allowed host name for them,
+    # or the service's Host check (app/api/access.py) would answer 403 before any limit.
     s = Server(tmp_path_factory.mktemp("limits"), TOKEN, header_timeout_s=HEAD_TIMEOUT_S,
-               keep_alive_timeout_s=HEAD_TIMEOUT_S, max_connections=20)
+               keep_alive_timeout_s=HEAD_TIMEOUT_S, max_connections=20, allowed_hosts=("t:80",))
     yield s
     s.stop()
 
