@@ -25,11 +25,15 @@ from pathlib import Path
 
 import httpx
 import pytest
-from browser import TIMEOUT_MS, VIEWPORT, click, launch, open_console, wait_for
+from browser import TIMEOUT_MS, VIEWPORT, click, fill_number, launch, open_console, wait_for
 from live_server import free_port
 from playwright.sync_api import Browser, BrowserContext, Page, expect, sync_playwright
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
+
+from robot_description.parameters import load_parameters
+from robot_description.position_ik import tool_position
+from robot_description.presets import preset_state
 
 REPO = Path(__file__).resolve().parents[2]
 MAIN = "access-app-main-token-0123456789"
@@ -114,6 +118,14 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[App]:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _patient_expect() -> Iterator[None]:
+    """Assertions wait as long as the pages may take on a loaded machine (this module)."""
+    expect.set_options(timeout=TIMEOUT_MS)
+    yield
+    expect.set_options(timeout=5_000)  # Playwright's default
 
 
 @pytest.fixture(scope="module")
@@ -290,6 +302,38 @@ def test_a_page_from_another_local_origin_is_refused_and_presses_nothing(
         evil.server_close()
 
 
+def _small_move_mm() -> tuple[float, float]:
+    """The middle arm's tool at J2 -8 deg, J3 8 deg (from the start pose): a short move."""
+    params = load_parameters()
+    state = preset_state(params, "paper_v_a")
+    state["middle_j2_shoulder"], state["middle_j3_elbow"] = -0.13962634, 0.13962634
+    p = tool_position(params, "middle", state)
+    return float(p[0] * 1e3), float(p[1] * 1e3)
+
+
+def _plan_approve_execute(app: App, page: Page) -> str:
+    """Drive the small move from ``page`` to its end; the plan id."""
+    x, y = _small_move_mm()
+    fill_number(page, "Target x [mm]", x)
+    fill_number(page, "Target y [mm]", y)
+    # the target is set once the ghost shows one of its two elbow solutions
+    ghost = r"ghost: \w+ \(J2 (-8\.0 deg, J3 8\.0|-1\.0 deg, J3 -8\.0) deg"
+    expect(page.get_by_text(re.compile(ghost))).to_be_visible()
+    old = app.state()["latest_plans"].get("middle")
+    click(page, "Plan")
+    plan_id = wait_for(lambda: (p := app.state()["latest_plans"].get("middle")) != old and p,
+                       60, "a new plan")
+    expect(page.get_by_role("button", name="Approve...")).to_be_enabled()
+    click(page, "Approve...")
+    page.get_by_role("dialog").get_by_role("button", name="Confirm approval").click()
+    wait_for(lambda: app.state()["approved_plan"] == plan_id, 30, "approval")
+    click(page, "Execute")
+    end = wait_for(lambda: (s := app.state())["state"] in ("DONE", "STOPPED", "FAULT", "ESTOP")
+                   and s["state"], 90, "the end of the motion")
+    assert end == "DONE", app.log(10)  # the lease was renewed with bob's own token
+    return plan_id
+
+
 def _holder_text(page: Page, name: str) -> None:
     expect(page.get_by_text(re.compile(rf"^Control: {name} \(browser \d+\)$"))).to_be_visible()
 
@@ -332,6 +376,14 @@ def test_two_named_operators_see_each_other_and_control_is_refused_then_granted(
                ).to_be_visible()
         expect(alice.get_by_role("button", name="Request control")).to_be_visible()
         expect(bob.get_by_role("button", name="Request control")).to_have_count(0)
+
+        # bob moves the arm: his commands and lease renewals carry his own token
+        plan_id = _plan_approve_execute(app, bob)
+        records = app.log(100)
+        starts = [r for r in records if r["kind"] == "execute_start"]
+        assert starts and starts[0]["plan_id"] == plan_id
+        assert re.fullmatch(r"bob/console-browser-\d+", starts[0]["client"]), starts[0]
+        assert not [r for r in records if r["kind"] == "refused"], records[:5]
 
         # STOP works for the holder and the observer; the audit log names each person
         click(bob, "STOP")
