@@ -257,7 +257,11 @@ class ConsoleAccess:
                 return _text(401, "Log in first: open the console's address with its token.\n")
             with self._lock:
                 self._by_connection[connection] = operator
-            return viser_http(connection, request) if viser_http is not None else None
+            answer = viser_http(connection, request) if viser_http is not None else None
+            if answer is not None:  # viser serves a file after all (e.g. "Upgrade: WebSocket")
+                for key, value in _FRAME_HEADERS:
+                    answer.headers[key] = value
+            return answer
         params = parse_qsl(query, keep_blank_values=True)
         tokens = [v for k, v in params if k == "token"]
         if tokens:
