@@ -18,6 +18,7 @@ import anyio.to_thread
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
+from app.api import access
 from app.api.errors import register_error_handlers
 from app.api.limits import install_limits
 from app.api.main import api_router
@@ -167,5 +168,6 @@ def create_app(settings: Settings | None = None,
     app.state.settings = settings
     register_error_handlers(app)
     install_limits(app, settings.max_body_bytes)
+    access.install(app, settings)  # outermost: Host and Origin before anything else
     app.include_router(api_router, prefix="/api")
     return app
