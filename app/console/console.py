@@ -76,6 +76,15 @@ CLEARANCE_CHOICES = ("auto (largest of 20/10/5/2/0 mm)", "20 mm", "10 mm", "5 mm
                      "0 mm")
 
 
+def clearance_choices(envelope_mm: float) -> tuple[str, ...]:
+    """The Clearance dropdown for a tracking envelope [mm]: the service refuses any margin
+    below it, so the list ends at it (rounded up to 0.1 mm) and says so."""
+    floor = math.ceil(envelope_mm * 10.0) / 10.0
+    return (f"auto (largest of 20/10/5 mm, at least the envelope {floor:.1f} mm)",
+            *(f"{m:g} mm" for m in (20.0, 10.0, 5.0, 2.0) if m > floor),
+            f"{floor:.1f} mm (tracking envelope: the minimum)")
+
+
 @dataclass(frozen=True)
 class ConsoleOptions:
     """Options of the console.
@@ -196,6 +205,11 @@ class OperatorConsole:
         """Connect to the service and start the background threads."""
         st = self.service.state()
         self._passive = dict(st.get("passive", {}))
+        envelopes = [e.get("total_mm", 0.0) for e in st.get("envelope_mm", {}).values()]
+        if envelopes:  # the largest arm's at the reporting speed; a faster plan says its own
+            choices = clearance_choices(max(envelopes))
+            self.clear_dd.options = choices
+            self.clear_dd.value = choices[0]
         self._zones = self.service.zones()
         self.feed.start()
         self.feed.wait_connected(5.0)
