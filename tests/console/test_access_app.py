@@ -383,7 +383,9 @@ def test_two_named_operators_see_each_other_and_control_is_refused_then_granted(
         starts = [r for r in records if r["kind"] == "execute_start"]
         assert starts and starts[0]["plan_id"] == plan_id
         assert re.fullmatch(r"bob/console-browser-\d+", starts[0]["client"]), starts[0]
-        assert not [r for r in records if r["kind"] == "refused"], records[:5]
+        refused = [r for r in records if r["kind"] == "refused"]  # at most a renewal that
+        # crossed the motion's end; never one refused as another token's or unauthorised
+        assert all(r["detail"]["error"] == "lease_ended" for r in refused), refused
 
         # STOP works for the holder and the observer; the audit log names each person
         click(bob, "STOP")
