@@ -57,10 +57,11 @@ from app.control.shared_state import SharedState
 
 log = logging.getLogger(__name__)
 
-_CONTEXT = multiprocessing.get_context("forkserver")
+PROCESS_CONTEXT = multiprocessing.get_context("forkserver")
+"""The one multiprocessing context of the app (control process, planners, console)."""
 # The fork server imports the control process's modules once; every control process (and
 # planning worker) then starts as a fork of it, in a few ms, without the parent's threads.
-_CONTEXT.set_forkserver_preload(["app.control.process", "app.service.planning"])
+PROCESS_CONTEXT.set_forkserver_preload(["app.control.process", "app.service.planning"])
 
 _ERRORS: dict[str, type[Exception]] = {
     **{name: cls for name, cls in vars(base).items()
@@ -138,14 +139,14 @@ class ControlClient(RobotBridge):
         if self._shm is not None:
             return
         self._shm = SharedState(len(self._names))
-        pairs = [_CONTEXT.Pipe() if self.mode == "process" else multiprocessing.Pipe()
+        pairs = [PROCESS_CONTEXT.Pipe() if self.mode == "process" else multiprocessing.Pipe()
                  for _ in range(4)]
         (self._safety, safety_far), (self._commands, commands_far), \
             (self._events, events_far), (ready, ready_far) = pairs
         if self.mode == "process":
             from app.control.process import control_main
 
-            self._proc = _CONTEXT.Process(
+            self._proc = PROCESS_CONTEXT.Process(
                 target=control_main, name="mandible-control",
                 args=(self.spec, self.options, self._shm.name, len(self._names), safety_far,
                       commands_far, events_far, ready_far))

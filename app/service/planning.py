@@ -542,9 +542,9 @@ class PlannerPool:
                 self._pool.submit(_warm)
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
-        from app.control.client import _CONTEXT  # the shared fork server
+        from app.control.client import PROCESS_CONTEXT  # the shared fork server
 
-        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_CONTEXT,
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=PROCESS_CONTEXT,
                                       initializer=_init_worker,
                                       initargs=(self.params, self.options, self._nice))
 

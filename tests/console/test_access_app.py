@@ -12,19 +12,17 @@ import functools
 import http.server
 import json
 import os
-import queue
 import re
 import signal
 import subprocess
-import sys
 import threading
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import httpx
 import pytest
+from app_process import start_app, wait_console_url
 from browser import TIMEOUT_MS, VIEWPORT, click, fill_number, launch, open_console, wait_for
 from live_server import free_port
 from playwright.sync_api import Browser, BrowserContext, Page, expect, sync_playwright
@@ -76,11 +74,6 @@ class App:
         return r.headers["set-cookie"].split(";")[0]
 
 
-def _reader(stream: object, lines: queue.Queue[str]) -> None:
-    for line in stream:  # type: ignore[attr-defined]
-        lines.put(line)
-
-
 @pytest.fixture(scope="module")
 def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[App]:
     tmp = tmp_path_factory.mktemp("access-app")
@@ -89,27 +82,11 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[App]:
     api, ui = free_port(), free_port()
     env = {**os.environ, "MANDIBLE_TOKEN": MAIN, "MANDIBLE_CONSOLE_TOKEN": CONSOLE,
            "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "app", "--port", str(api), "--console-port", str(ui),
-         "--data-dir", str(tmp / "data"), "--tokens-file", str(tokens),
-         "--control-handover-s", "600"],
-        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=_reader, args=(proc.stdout, lines), daemon=True).start()
-    seen: list[str] = []
+    proc, seen = start_app(["--port", str(api), "--console-port", str(ui),
+                            "--data-dir", str(tmp / "data"), "--tokens-file", str(tokens),
+                            "--control-handover-s", "600"], env)
     try:
-        deadline = time.monotonic() + 120
-        url = None
-        while url is None:
-            assert time.monotonic() < deadline, "no console address:\n" + "".join(seen)
-            assert proc.poll() is None, "python -m app exited:\n" + "".join(seen)
-            try:
-                line = lines.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            seen.append(line)
-            if "operator console:" in line:
-                url = line.split("operator console:")[1].strip()
+        url = wait_console_url(proc, seen, 120)
         yield App(proc, api, ui, url, seen)
     finally:
         proc.send_signal(signal.SIGTERM)

@@ -5,48 +5,21 @@ SIGTERM."""
 from __future__ import annotations
 
 import os
-import queue
 import signal
-import subprocess
-import sys
-import threading
-import time
 from pathlib import Path
 
 import httpx
+from app_process import start_app, wait_console_url
 from live_server import free_port
-
-REPO = Path(__file__).resolve().parents[2]
-
-
-def _reader(stream: object, lines: queue.Queue[str]) -> None:
-    for line in stream:  # type: ignore[attr-defined]
-        lines.put(line)
 
 
 def test_python_m_app_starts_service_and_console_and_stops_on_sigterm(tmp_path: Path) -> None:
     api, ui = free_port(), free_port()
     env = {**os.environ, "MANDIBLE_TOKEN": "main-command-token", "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "app", "--port", str(api), "--console-port", str(ui),
-         "--data-dir", str(tmp_path)],
-        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: queue.Queue[str] = queue.Queue()
-    threading.Thread(target=_reader, args=(proc.stdout, lines), daemon=True).start()
-    seen: list[str] = []
+    proc, seen = start_app(["--port", str(api), "--console-port", str(ui),
+                            "--data-dir", str(tmp_path)], env)
     try:
-        deadline = time.monotonic() + 90
-        console_url = None
-        while console_url is None:
-            assert time.monotonic() < deadline, "no console address printed:\n" + "".join(seen)
-            assert proc.poll() is None, "python -m app exited:\n" + "".join(seen)
-            try:
-                line = lines.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            seen.append(line)
-            if "operator console:" in line:
-                console_url = line.split("operator console:")[1].strip()
+        console_url = wait_console_url(proc, seen, 90)
         base, _, token = console_url.partition("?token=")
         assert base == f"http://127.0.0.1:{ui}/" and len(token) >= 32  # generated, printed
         assert "".join(seen).count(token) == 1  # once
