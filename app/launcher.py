@@ -54,7 +54,8 @@ def run(settings: Settings, console: ConsoleOptions | None,
         except ValueError as exc:
             raise StartupFailed(str(exc)) from None
     app = create_app(settings)
-    server = build_server(app, settings.host, settings.port, settings.limits(), log_level="info")
+    server = build_server(app, settings.host, settings.port, settings.limits(), log_level="info",
+                          front_door=settings.front_door)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):

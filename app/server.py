@@ -283,7 +283,7 @@ def _with_body_limit(app: ASGIApp, max_body_bytes: int) -> ASGIApp:
 
 
 def build_server(app: ASGIApp, host: str, port: int, limits: ServerLimits,
-                 log_level: str = "info") -> uvicorn.Server:
+                 log_level: str = "info", front_door: bool = False) -> uvicorn.Server:
     """A uvicorn server for ``app`` on ``host``:``port`` that enforces ``limits``.
 
     Args:
@@ -292,6 +292,8 @@ def build_server(app: ASGIApp, host: str, port: int, limits: ServerLimits,
         port: TCP port.
         limits: The limits.
         log_level: uvicorn's log level ("info", "warning", ...).
+        front_door: Accept through a front door process that serves stop and e-stop itself
+            (app.gateway; ``app`` must be create_app()'s). False: uvicorn accepts itself.
     """
     ensure_fd_budget(limits.max_connections)
     config = uvicorn.Config(
@@ -312,4 +314,8 @@ def build_server(app: ASGIApp, host: str, port: int, limits: ServerLimits,
         # plan retries) only costs the loop that serves the stop path.
         access_log=False,
     )
+    if front_door:
+        from app.gateway.fronted import FrontedServer
+
+        return FrontedServer(config, app)  # type: ignore[arg-type]
     return uvicorn.Server(config)

@@ -9,6 +9,7 @@ from app.api.routes import control, lease, log, plans, safety, state, telemetry,
 api_router = APIRouter()
 api_router.include_router(state.router)
 api_router.include_router(plans.router)
+api_router.include_router(safety.stop_router)
 api_router.include_router(safety.router)
 api_router.include_router(lease.router)
 api_router.include_router(log.router)

@@ -61,7 +61,8 @@ PROCESS_CONTEXT = multiprocessing.get_context("forkserver")
 """The one multiprocessing context of the app (control process, planners, console)."""
 # The fork server imports the control process's modules once; every control process (and
 # planning worker) then starts as a fork of it, in a few ms, without the parent's threads.
-PROCESS_CONTEXT.set_forkserver_preload(["app.control.process", "app.service.planning"])
+PROCESS_CONTEXT.set_forkserver_preload(["app.control.process", "app.service.planning",
+                                       "app.gateway.process"])
 
 _ERRORS: dict[str, type[Exception]] = {
     **{name: cls for name, cls in vars(base).items()
@@ -117,6 +118,7 @@ class ControlClient(RobotBridge):
         self._safety: Connection | None = None
         self._commands: Connection | None = None
         self._events: Connection | None = None
+        self._front_door: Connection | None = None
         self._safety_lock = threading.Lock()
         self._command_lock = threading.Lock()
         self._quit = threading.Event()
@@ -140,24 +142,26 @@ class ControlClient(RobotBridge):
             return
         self._shm = SharedState(len(self._names))
         pairs = [PROCESS_CONTEXT.Pipe() if self.mode == "process" else multiprocessing.Pipe()
-                 for _ in range(4)]
+                 for _ in range(5)]
         (self._safety, safety_far), (self._commands, commands_far), \
-            (self._events, events_far), (ready, ready_far) = pairs
+            (self._events, events_far), (ready, ready_far), \
+            (self._front_door, front_door_far) = pairs
         if self.mode == "process":
             from app.control.process import control_main
 
             self._proc = PROCESS_CONTEXT.Process(
                 target=control_main, name="mandible-control",
                 args=(self.spec, self.options, self._shm.name, len(self._names), safety_far,
-                      commands_far, events_far, ready_far))
+                      commands_far, events_far, ready_far, front_door_far))
             self._proc.start()
-            for far in (safety_far, commands_far, events_far, ready_far):
+            for far in (safety_far, commands_far, events_far, ready_far, front_door_far):
                 far.close()  # ours are the near ends; the pipes close when the process dies
         else:
             from app.control.bridge_factory import make_bridge
 
             core = self._core = ControlCore(make_bridge(self.spec), self._shm, safety_far,
-                                            commands_far, events_far, self.options)
+                                            commands_far, events_far, self.options,
+                                            front_door_far)
 
             def announce(exc: BaseException | None) -> None:
                 ready_far.send(("ok", None) if exc is None else
@@ -216,7 +220,7 @@ class ControlClient(RobotBridge):
             if self._core is not None:
                 self._core.shutdown()
             self._core_thread.join(timeout=10.0)
-        for conn in (self._safety, self._commands, self._events):
+        for conn in (self._safety, self._commands, self._events, self._front_door):
             if conn is not None:
                 conn.close()
         for t in self._threads:
@@ -230,6 +234,14 @@ class ControlClient(RobotBridge):
     def pid(self) -> int | None:
         """The control process's pid (None in thread mode or before connect())."""
         return self._proc.pid if self._proc is not None else None
+
+    @property
+    def front_door_link(self) -> Connection:
+        """The pipe end for the front door's stop and e-stop (tagged ``(tag, op)`` requests,
+        ``(tag, reply)`` answers; app.gateway.desk), handed to each front door process."""
+        if self._front_door is None:
+            raise NotConnected("front_door_link before connect() or after close()")
+        return self._front_door
 
     @property
     def local_bridge(self) -> RobotBridge:

@@ -7,6 +7,10 @@ Threads of the control process (each waits on its own pipe or clock, none on the
   flags to shared memory (app.control.shared_state) through the bridge's tick observer;
 * *safety*: serves ``stop``, ``estop`` and ``renew`` from their own pipe, so a stop is never
   queued behind a trajectory upload or a reset;
+* *front-door safety*: serves ``stop`` and ``estop`` from the front door process
+  (app.gateway), which answers them without the service. A front door that died is restarted
+  on the same pipe; its requests are tagged, so a reply left behind by the dead one is never
+  taken for the next one's. That pipe closing ends only this thread;
 * *commands*: serves ``execute``, the resets and the queries from a second pipe;
 * *supervisor* (``supervise_hz``): the operator-presence lease of the running motion, and the
   service's heartbeat; either lapsing during a motion brings it to a controlled stop;
@@ -108,16 +112,19 @@ class ControlCore:
         commands: Pipe end for execute, resets and queries.
         events: Pipe end the events are sent on.
         options: Control options.
+        front_door: Pipe end for the front door's stop / estop (tagged requests), or None.
     """
 
     def __init__(self, bridge: RobotBridge, state: SharedState, safety: Connection,
-                 commands: Connection, events: Connection, options: ControlOptions) -> None:
+                 commands: Connection, events: Connection, options: ControlOptions,
+                 front_door: Connection | None = None) -> None:
         self.bridge = bridge
         self.state = state
         self.options = options
         self._safety = safety
         self._commands = commands
         self._events = events
+        self._front_door = front_door
         self._motion_lock = threading.Lock()
         self._epoch = 0
         self._lease_lock = threading.Lock()
@@ -148,10 +155,13 @@ class ControlCore:
         self.state.set_fields(alive=1.0)
         if on_connected is not None:
             on_connected(None)
-        for name, target in (("control-safety", self._serve_safety),
-                             ("control-commands", self._serve_commands),
-                             ("control-supervisor", self._supervise),
-                             ("control-events", self._send_events)):
+        threads = [("control-safety", self._serve_safety),
+                   ("control-commands", self._serve_commands),
+                   ("control-supervisor", self._supervise),
+                   ("control-events", self._send_events)]
+        if self._front_door is not None:
+            threads.append(("control-front-door", self._serve_front_door))
+        for name, target in threads:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -220,6 +230,32 @@ class ControlCore:
     def _serve_safety(self) -> None:
         self._serve(self._safety, {"stop": self.stop, "estop": self.estop,
                                    "renew": self.renew, "ping": lambda: True})
+
+    def _serve_front_door(self) -> None:
+        """Tagged ``(tag, op)`` requests, answered ``(tag, reply)``; EOF ends only this
+        thread."""
+        conn = self._front_door
+        assert conn is not None
+        ops: dict[str, Callable[[], Any]] = {"stop": self.stop, "estop": self.estop,
+                                             "ping": lambda: True}
+        while not self._quit.is_set():
+            try:
+                tag, op = conn.recv()
+            except (EOFError, OSError):
+                return
+            except (ValueError, TypeError):  # not (tag, op): nothing to answer to
+                continue
+            try:
+                reply: Reply = ("ok", ops[op]())
+            except (BridgeError, KeyError) as exc:
+                reply = ("err", type(exc).__name__, str(exc))
+            except Exception as exc:  # keep serving: a broken request must not end control
+                log.exception("control: front door %r failed", op)
+                reply = ("err", type(exc).__name__, str(exc))
+            try:
+                conn.send((tag, reply))
+            except (OSError, EOFError, ValueError):
+                return
 
     def _serve_commands(self) -> None:
         self._serve(self._commands, {

@@ -37,12 +37,13 @@ def _raise_priority(options: ControlOptions) -> None:
 
 def control_main(spec: BridgeSpec, options: ControlOptions, shm_name: str, n_joints: int,
                  safety: Connection, commands: Connection, events: Connection,
-                 ready: Connection) -> None:
+                 ready: Connection, front_door: Connection | None = None) -> None:
     """Build and connect the bridge, serve the service until it shuts us down or is lost,
     halt the bridge and return (the process exits).
 
     ``ready`` receives ``("ok", None)`` once the bridge is connected, or ``("err", name,
-    message)`` when it could not be built or connected."""
+    message)`` when it could not be built or connected. ``front_door`` is the pipe end the
+    front door's stop and e-stop come on (app.gateway)."""
     logging.basicConfig(level=logging.INFO,
                         format="%(asctime)s control %(levelname)s %(name)s: %(message)s")
     _raise_priority(options)
@@ -59,7 +60,7 @@ def control_main(spec: BridgeSpec, options: ControlOptions, shm_name: str, n_joi
         except Exception as exc:  # a bad configuration: the service refuses to start
             announce(exc)
             return
-        core = ControlCore(bridge, state, safety, commands, events, options)
+        core = ControlCore(bridge, state, safety, commands, events, options, front_door)
         # SIGTERM / SIGINT (the service's interpreter exiting, an operator's kill): the
         # service is lost, so a running motion ends in a controlled stop, not mid-path.
         for sig in (signal.SIGTERM, signal.SIGINT):

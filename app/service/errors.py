@@ -146,6 +146,15 @@ class PlannerBusy(ServiceError):
     retry_after_s = 1
 
 
+class ServiceBusy(ServiceError):
+    """The front door could not hand the request to the service (it is not taking
+    connections fast enough, or restarting); stop and e-stop are still served (503)."""
+
+    code = "service_busy"
+    status = 503
+    retry_after_s = 1
+
+
 class PlannerFailed(ServiceError):
     """A planning worker died or timed out (the plan was not made; nothing changed)."""
 

@@ -600,12 +600,18 @@ class MotionService:
         self.audit.append("stop", client=client,
                           detail={"during_execution": executing,
                                   "state": self._sm.state.value})
+        state = self.settle_stop(client)
+        return CommandResult(state=state.value,
+                             detail="decelerating to rest" if executing else "nothing moving")
+
+    def settle_stop(self, client: str) -> State:
+        """The state machine's side of a stop already made and logged (here, or by the front
+        door, app.gateway): with nothing moving, STOP and the approval withdrawn; the state."""
         with self._lock:
             if self._exec is None:
                 self._transition(Event.STOP, f"stop by {client}")
                 self._store.withdraw()
-            return CommandResult(state=self._sm.state.value,
-                                 detail="decelerating to rest" if executing else "nothing moving")
+            return self._sm.state
 
     def stop(self, client: str = "anonymous") -> CommandResult:
         """Controlled stop (always accepted); withdraws an approval when nothing moves."""
@@ -623,10 +629,21 @@ class MotionService:
         """Log the e-stop ``act_estop`` made and latch the state; the answer (the record is
         written before the service lock is taken)."""
         self.audit.append("estop", client=client, detail={"state": self._sm.state.value})
+        state = self.settle_estop(client)
+        return CommandResult(state=state.value, detail="all arms halted, latched")
+
+    def settle_estop(self, client: str) -> State:
+        """The state machine's side of an e-stop already made and logged (here, or by the
+        front door): ESTOP, every plan and approval withdrawn; the state."""
         with self._lock:
             self._transition(Event.ESTOP, f"e-stop by {client}")
             self._store.withdraw(forget_current=True)
-            return CommandResult(state=self._sm.state.value, detail="all arms halted, latched")
+            return self._sm.state
+
+    def add_state_observer(self, observer: Callable[[str], None]) -> None:
+        """Call ``observer(state)`` after every transition of the state machine (on the
+        transitioning thread; keep it short and non-blocking)."""
+        self._sm.add_observer(lambda _old, new: observer(new.state.value))
 
     def estop(self, client: str = "anonymous") -> CommandResult:
         """Immediate halt of every arm, latched until reset_estop() (always accepted)."""
@@ -690,8 +707,13 @@ class MotionService:
     def state(self) -> RobotState:
         """The service state and all joints."""
         with self._lock:
-            snap = self._sm.snapshot()
             js = self.control.read_state()
+            if js.estop_latched and self._sm.state is not State.ESTOP:
+                # Latched in the control process by a stop this service has not heard of yet
+                # (the front door's notice is on its way): report what the robot is in.
+                self._sm.transition(Event.ESTOP, "e-stop latched in the control process")
+                self._store.withdraw(forget_current=True)
+            snap = self._sm.snapshot()
             return RobotState(
                 state=snap.state.value, reason=snap.reason,
                 last_event=snap.event.value if snap.event else None,

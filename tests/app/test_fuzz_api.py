@@ -186,7 +186,9 @@ def test_the_schema_lists_every_http_route(srv: Server, schema: Any) -> None:
     routes = set()
     for info in pkgutil.iter_modules(app.api.routes.__path__):
         module = importlib.import_module(f"app.api.routes.{info.name}")
-        for r in module.router.routes:
+        routers = [getattr(module, name) for name in ("router", "stop_router")
+                   if hasattr(module, name)]
+        for r in (route for router in routers for route in router.routes):
             if isinstance(r, APIRoute):
                 routes |= {(m, f"/api{r.path}") for m in r.methods}
     assert len(routes) >= 14 and routes == listed

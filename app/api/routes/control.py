@@ -1,7 +1,8 @@
 """GET /control: the control process as the service sees it (open, read-only).
 
 Whether it is alive, its pid, the control loop's measured period, the stop count and the armed
-lease: what an OR technician or a benchmark needs to see that the safety core is healthy.
+lease, and the front door process (app.gateway) with its restarts: what an OR technician or a
+benchmark needs to see that the safety core is healthy.
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ class ControlStatus(BaseModel):
     lease_expires_in_s: float | None
     lease_expired: bool
     published_age_s: float
+    front_door_pid: int | None = None
+    front_door_restarts: int = 0
 
 
 @router.get("/control", response_model=ControlStatus)
@@ -61,9 +64,12 @@ def control_status(request: Request) -> ControlStatus:
     except BridgeError:
         pass  # lost: alive is False and lost_reason says why
     lost = control.lost
+    door = getattr(request.app.state, "front_door", None)  # app.gateway.fronted
     return ControlStatus(
         alive=lost is None and snap.alive, mode=control.mode, pid=control.pid,
         lost_reason=lost.reason if lost else None, loop=loop, stop_epoch=snap.stop_epoch,
         lease_execution_id=snap.lease_exec or None,
         lease_expires_in_s=(snap.lease_deadline - now) if snap.lease_exec else None,
-        lease_expired=snap.lease_expired, published_age_s=max(0.0, now - snap.heartbeat))
+        lease_expired=snap.lease_expired, published_age_s=max(0.0, now - snap.heartbeat),
+        front_door_pid=door.pid if door is not None and door.alive() else None,
+        front_door_restarts=door.restarts if door is not None else 0)

@@ -1,5 +1,9 @@
 """Stop, e-stop and resets (commands; stop and e-stop are always accepted).
 
+``stop_router`` holds stop and e-stop alone: the service serves it, and so does the front door
+(app.gateway), where ``app.state.service`` is a FrontDoorDesk with the same ``act_*`` and
+``record_*`` methods. ``router`` holds the resets (the service only).
+
 Stop and e-stop are ``async`` routes with ``async`` dependencies: they run on the event loop
 and never wait for a thread of the shared worker pool that plan requests and reads may hold.
 The stop reaches the control process first, straight from the event loop (one small message
@@ -16,6 +20,7 @@ from fastapi import APIRouter, Request
 from app.api.deps import ClientDep, ServiceDep
 from app.service.models import CommandResult
 
+stop_router = APIRouter(tags=["safety"])
 router = APIRouter(tags=["safety"])
 
 
@@ -25,14 +30,14 @@ async def on_safety_thread(request: Request, fn, *args):  # type: ignore[no-unty
     return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
 
 
-@router.post("/stop", response_model=CommandResult)
+@stop_router.post("/stop", response_model=CommandResult)
 async def stop(request: Request, service: ServiceDep, client: ClientDep) -> CommandResult:
     """Controlled stop: decelerate within the limits along the planned path."""
     acted = service.act_stop()
     return await on_safety_thread(request, service.record_stop, client, acted)
 
 
-@router.post("/estop", response_model=CommandResult)
+@stop_router.post("/estop", response_model=CommandResult)
 async def estop(request: Request, service: ServiceDep, client: ClientDep) -> CommandResult:
     """Emergency stop: halt every arm at once; latched until /estop/reset."""
     acted = service.act_estop()

@@ -776,8 +776,15 @@ class CanopenBridge(StreamingBridge):
             try:
                 self._wait(self._ready, max(0.1, deadline - self.now()), lambda: "")
             except CanopenStartupError:
-                raise FaultLatched("cannot reset: " + self._not_enabled(
-                    "did not reach Operation Enabled")) from None
+                # A drive that went silent only just before the reset was not yet past its
+                # heartbeat timeout at the check above, but it is the cause: name it first.
+                with self._lock, self._rx.lock:
+                    hb_age = self.now() - self._rx.t_hb
+                silent = [f"{self._who(i)}: no heartbeat for {hb_age[i] * 1000:.0f} ms"
+                          for i in range(self._n) if hb_age[i] > bus.heartbeat_timeout]
+                raise FaultLatched("cannot reset: " + ("; ".join(silent) if silent else
+                                   self._not_enabled("did not reach Operation Enabled"))
+                                   ) from None
         with self._lock:
             self._faults.clear()
             self._fault_keys.clear()

@@ -1,0 +1,87 @@
+"""The front door's FastAPI app: stop and e-stop, and 503 for anything it had to keep.
+
+The same guard, limits, auth, routes and error bodies as the service (app.main): the Host
+check (AccessGuard), the body limit, the bearer token, ``stop_router``, the error handlers.
+Every answer carries ``Connection: close``, so a client's next request passes the front door's
+request-line check again.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI, Request
+
+from app.api import access
+from app.api.errors import register_error_handlers
+from app.api.limits import install_limits
+from app.api.routes import safety
+from app.core.config import Settings
+from app.gateway.desk import FrontDoorDesk
+from app.service.errors import ServiceBusy
+
+Scope = MutableMapping[str, Any]
+Message = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[Message]]
+Send = Callable[[Message], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+
+class CloseAfterResponse:
+    """ASGI middleware: ``Connection: close`` on every HTTP response."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def closing(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = [(k, v) for k, v in message.get("headers", ())
+                           if k.lower() != b"connection"]
+                message = {**message, "headers": [*headers, (b"connection", b"close")]}
+            await send(message)
+
+        await self.app(scope, receive, closing)
+
+
+def create_front_door_app(settings: Settings, token: str, named_tokens: dict[str, str],
+                          desk: FrontDoorDesk) -> FastAPI:
+    """The front door's app around ``desk`` (its audit log is closed by the lifespan)."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.safety_pool = ThreadPoolExecutor(max_workers=2,
+                                                   thread_name_prefix="front-safety")
+        try:
+            yield
+        finally:
+            app.state.safety_pool.shutdown(wait=False)
+            desk.audit.close()
+
+    app = FastAPI(title=f"{settings.title} (front door)", lifespan=lifespan,
+                  openapi_url=None, docs_url=None, redoc_url=None)
+    app.state.settings = settings
+    app.state.token = token
+    app.state.named_tokens = dict(named_tokens)
+    app.state.service = desk
+    app.state.audit = desk.audit
+    register_error_handlers(app)
+    install_limits(app, settings.max_body_bytes)
+    access.install(app, settings)
+    app.add_middleware(CloseAfterResponse)  # type: ignore[arg-type]
+    app.include_router(safety.stop_router, prefix="/api")
+
+    @app.api_route("/{path:path}", methods=["GET", "POST", "PUT", "PATCH", "DELETE", "HEAD",
+                                             "OPTIONS"], include_in_schema=False)
+    async def service_busy(request: Request, path: str) -> None:
+        raise ServiceBusy("the motion service is not taking requests at the moment (stop "
+                          "and e-stop still are); retry shortly")
+
+    return app

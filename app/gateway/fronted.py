@@ -1,0 +1,190 @@
+"""The service's uvicorn server behind a front door (app.gateway).
+
+:class:`FrontedServer` binds the service's port itself (a busy port fails the start before
+the control process is started, as uvicorn does), runs the app's lifespan, then starts the
+front door with the listening socket and serves only the connections the front door hands
+over: each is adopted with ``loop.connect_accepted_socket`` into the same protocol class
+uvicorn would have used (the receipt deadline, the connection cap, WebSocket upgrades), fed
+the bytes the front door had read, and served. Every HTTP answer says ``Connection: close``
+(a keep-alive connection would bypass the front door for its next request, a stop included).
+
+The front door's notices (its stops) are settled on the service's safety threads
+(``MotionService.settle_stop`` / ``settle_estop``); the service tells the front door every
+state it enters. A front door that died is restarted at once on the same listening socket
+(:meth:`FrontedServer._supervise`) and the restart is in the audit log.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+import sys
+from typing import Any
+
+import uvicorn
+from fastapi import FastAPI
+from uvicorn.server import STARTUP_FAILURE
+
+from app.audit import AuditError
+from app.gateway import handoff
+from app.gateway.front_app import CloseAfterResponse
+from app.gateway.process import READY_TIMEOUT_S, FrontDoorProcess, FrontDoorSpec
+
+log = logging.getLogger(__name__)
+
+SUPERVISE_EVERY_S = 0.1
+"""How often the service checks that its front door runs [s]."""
+
+
+def bind(host: str, port: int, backlog: int) -> socket.socket:
+    """A listening TCP socket on ``host``:``port`` (IPv6 when ``host`` is an IPv6 literal)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    return socket.create_server((host, port), family=family, backlog=backlog)
+
+
+class FrontedServer(uvicorn.Server):
+    """uvicorn serving ``app`` on connections its front door hands over.
+
+    Args:
+        config: uvicorn's config (host, port, protocol classes, limits).
+        app: The FastAPI app (create_app()): its state has the settings, token, audit log,
+            control client and service once the lifespan ran.
+    """
+
+    def __init__(self, config: uvicorn.Config, app: FastAPI) -> None:
+        super().__init__(config)
+        self._app = app
+        self._listen: socket.socket | None = None
+        self.front_door: FrontDoorProcess | None = None
+        self._ready: asyncio.Event | None = None
+        self._supervisor: asyncio.Task[None] | None = None
+        self._adopting: set[asyncio.Task[None]] = set()  # referenced until done
+
+    # -- life cycle ------------------------------------------------------------------------
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        config = self.config
+        try:
+            self._listen = bind(config.host, config.port, config.backlog)
+        except OSError as exc:
+            log.error("%s", exc)
+            sys.exit(STARTUP_FAILURE)
+        config.port = self._listen.getsockname()[1]
+        config.loaded_app = CloseAfterResponse(config.loaded_app)
+        await super().startup(sockets=[])  # the lifespan; no listener of its own
+        if self.should_exit:
+            return
+        self.started = False  # not before the front door serves
+        self._ready = asyncio.Event()
+        state = self._app.state
+        spec = FrontDoorSpec(settings=state.settings, token=state.token,
+                             named_tokens=dict(state.named_tokens),
+                             audit_path=state.audit.path,
+                             log_level=config.log_level if isinstance(config.log_level, str)
+                             else "warning")
+        self.front_door = FrontDoorProcess(spec, self._listen, state.control.front_door_link)
+        state.front_door = self.front_door  # GET /api/control reports it
+        self._attach(self.front_door.start())
+        state.service.add_state_observer(self._tell_state)
+        try:
+            await asyncio.wait_for(self._ready.wait(), READY_TIMEOUT_S)
+        except TimeoutError:
+            log.error("the front door did not start within %g s", READY_TIMEOUT_S)
+            self.should_exit = True
+            self.started = True  # so that shutdown() runs the lifespan's end
+            return
+        self._supervisor = asyncio.get_running_loop().create_task(self._supervise())
+        self.started = True
+
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        if self._supervisor is not None:
+            self._supervisor.cancel()
+        if self.front_door is not None:
+            self.front_door.stop()  # stop accepting before the connections are shut down
+        if self._listen is not None:
+            self._listen.close()
+        await super().shutdown(sockets)
+
+    # -- the channel -----------------------------------------------------------------------
+    def _attach(self, channel: socket.socket) -> None:
+        asyncio.get_running_loop().add_reader(channel.fileno(), self._on_channel, channel)
+
+    def _on_channel(self, channel: socket.socket) -> None:
+        loop = asyncio.get_running_loop()
+        for _ in range(64):  # then let the loop serve what it adopted
+            try:
+                got = handoff.receive(channel)
+            except EOFError:
+                loop.remove_reader(channel.fileno())
+                return  # the front door died: _supervise restarts it
+            if got is None:
+                return
+            if got.connection is not None:
+                task = loop.create_task(self._adopt(got.connection, got.data))
+                self._adopting.add(task)
+                task.add_done_callback(self._adopting.discard)
+            elif got.notice is not None:
+                self._on_notice(got.notice)
+
+    async def _adopt(self, sock: socket.socket, data: bytes) -> None:
+        loop = asyncio.get_running_loop()
+
+        def protocol() -> asyncio.Protocol:
+            return self.config.http_protocol_class(  # type: ignore[call-arg]
+                config=self.config, server_state=self.server_state,
+                app_state=self.lifespan.state, _loop=loop)
+
+        try:
+            transport, proto = await loop.connect_accepted_socket(protocol, sock=sock)
+        except OSError:
+            sock.close()
+            return
+        if data and not transport.is_closing():
+            proto.data_received(data)  # type: ignore[attr-defined]
+
+    def _on_notice(self, notice: dict[str, Any]) -> None:
+        kind = notice.get("kind")
+        state = self._app.state
+        if kind == "ready":
+            log.info("front door serving (pid %s)", notice.get("pid"))
+            self._tell_state(state.service.current_state())
+            if self._ready is not None:
+                self._ready.set()
+        elif kind in ("stop", "estop"):
+            client = str(notice.get("client", "front door"))
+            settle = (state.service.settle_estop if kind == "estop"
+                      else state.service.settle_stop)
+            future = asyncio.get_running_loop().run_in_executor(state.safety_pool, settle,
+                                                                client)
+            future.add_done_callback(_log_failure)
+
+    def _tell_state(self, value: str) -> None:
+        door = self.front_door
+        if door is not None and door.channel is not None:
+            handoff.send_notice(door.channel, {"kind": "state", "state": value})
+
+    async def _supervise(self) -> None:
+        door = self.front_door
+        assert door is not None
+        while not self.should_exit:
+            await asyncio.sleep(SUPERVISE_EVERY_S)
+            if door.alive() or self.should_exit:
+                continue
+            code = door.exitcode
+            log.error("the front door died (exit code %s); restarting it", code)
+            try:
+                self._app.state.audit.append("error", client="system", detail={
+                    "what": "front_door_restart", "exit_code": code,
+                    "restarts": door.restarts + 1})
+            except AuditError:
+                log.exception("could not log the front door's restart")
+            door.restarts += 1
+            if door.channel is not None:
+                asyncio.get_running_loop().remove_reader(door.channel.fileno())
+            self._attach(door.start())
+
+
+def _log_failure(future: asyncio.Future[Any]) -> None:
+    exc = future.exception()
+    if exc is not None:
+        log.error("settling a front door stop failed: %s", exc)

@@ -1,0 +1,101 @@
+"""The front door's HTTP protocol: read the request line, then serve a stop or hand off.
+
+Per connection the front door reads until the first line of the request is complete (at most
+:data:`MAX_LINE_BYTES`; the receipt deadline of :class:`app.server.LimitedH11Protocol` still
+bounds how long that may take). ``POST /api/stop`` and ``POST /api/estop`` (any query) are
+served here, by the front door's own app; everything else (other routes, WebSocket upgrades,
+malformed requests) goes to the service with the bytes read so far. When the service cannot
+take it, the request is served here too, where every other route answers 503
+``service_busy`` (app.gateway.front_app).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+from typing import Any, ClassVar
+
+from uvicorn.config import Config
+from uvicorn.server import ServerState
+
+from app.gateway import handoff
+from app.server import LimitedH11Protocol, ServerLimits, limited_protocol
+
+log = logging.getLogger(__name__)
+
+FRONT_DOOR_PATHS = frozenset({b"/api/stop", b"/api/estop"})
+"""Paths the front door serves itself (method POST)."""
+MAX_LINE_BYTES = 8192
+"""A request line longer than this is handed to the service (which answers it 414/400)."""
+
+
+def served_here(request_line: bytes) -> bool:
+    """Whether the request with this first line (no CRLF) is a stop or an e-stop."""
+    parts = request_line.split(b" ")
+    if len(parts) != 3:
+        return False
+    method, target, _ = parts
+    return method == b"POST" and target.split(b"?", 1)[0] in FRONT_DOOR_PATHS
+
+
+class FrontDoorProtocol(LimitedH11Protocol):
+    """LimitedH11Protocol that serves stops and hands every other connection to the service.
+
+    Configure through :func:`front_door_protocol` (uvicorn instantiates the class itself).
+    """
+
+    channel: ClassVar[socket.socket | None] = None
+    """The front door's end of the hand-off channel (app.gateway.handoff)."""
+
+    def __init__(self, config: Config, server_state: ServerState, app_state: dict[str, Any],
+                 _loop: asyncio.AbstractEventLoop | None = None) -> None:
+        super().__init__(config, server_state, app_state, _loop)
+        self._first = bytearray()
+        self._serving = False  # this connection's requests are served here
+
+    def data_received(self, data: bytes) -> None:
+        if self._serving:
+            super().data_received(data)
+            return
+        self._first += data
+        end = self._first.find(b"\r\n")
+        if end < 0 and len(self._first) <= MAX_LINE_BYTES:
+            return  # the line is not complete; the receipt deadline runs
+        if end >= 0 and served_here(bytes(self._first[:end])):
+            self._serve_here()
+            return
+        self._hand_off()
+
+    def _serve_here(self) -> None:
+        self._serving = True
+        data, self._first = bytes(self._first), bytearray()
+        super().data_received(data)
+
+    def _hand_off(self) -> None:
+        sock = self.transport.get_extra_info("socket")
+        channel = self.channel
+        try:
+            if channel is None or sock is None:
+                raise handoff.HandoffRefused("no service to hand the connection to")
+            handoff.send_connection(channel, sock.fileno(), bytes(self._first))
+        except handoff.HandoffRefused as exc:
+            log.warning("front door: %s; answering here", exc)
+            self._serve_here()  # the front door's app answers 503 service_busy
+            return
+        # The service holds the connection now (the kernel keeps it open while the message
+        # is in flight): close only this process's descriptor, without a shutdown or a byte.
+        self._first = bytearray()
+        self.transport.close()
+
+
+def front_door_protocol(limits: ServerLimits, channel: socket.socket
+                        ) -> type[FrontDoorProtocol]:
+    """A :class:`FrontDoorProtocol` subclass with ``limits`` that hands off on ``channel``."""
+    base = limited_protocol(limits)
+    return type("FrontDoorProtocol", (FrontDoorProtocol,), {
+        "header_timeout_s": base.header_timeout_s,
+        "max_connections": base.max_connections,
+        "_refusals": base._refusals,
+        "channel": channel,
+    })

@@ -1,0 +1,259 @@
+"""The front door (app.gateway): stop and e-stop served without the service, every other
+request handed to it intact, and a front door that dies restarted.
+
+The shipped command (``python -m app --no-console``) in a subprocess, driven over HTTP and raw
+sockets; the front door's protocol and app also in-process, on a channel with no service.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from multiprocessing import Pipe
+from pathlib import Path
+
+import httpx
+import pytest
+import uvicorn
+from live_server import free_port
+
+from app.audit import AuditLog
+from app.core.config import Settings
+from app.gateway import handoff
+from app.gateway.desk import FrontDoorDesk
+from app.gateway.front_app import create_front_door_app
+from app.gateway.protocol import front_door_protocol, served_here
+from robot_description.presets import PAPER_TARGET_DEG
+
+TOKEN = "test-token-front-door-0123456789"
+AUTH = {"Authorization": f"Bearer {TOKEN}", "X-Client": "pytest"}
+ROOT = Path(__file__).resolve().parents[2]
+
+
+class Service:
+    """``python -m app --no-console`` on a free port, with its data directory."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.port = free_port()
+        self.data = tmp / "data"
+        self.log_path = tmp / "service.log"
+        self._log = self.log_path.open("w")
+        env = {**os.environ, "MANDIBLE_TOKEN": TOKEN, "MANDIBLE_LEASE_TIMEOUT_S": "60"}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "app", "--no-console", "--port", str(self.port),
+             "--data-dir", str(self.data)], cwd=ROOT, env=env, stdout=self._log,
+            stderr=subprocess.STDOUT)
+        self.url = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 60
+        while True:
+            assert self.proc.poll() is None, self.log_path.read_text()
+            try:
+                if httpx.get(self.url + "/api/state", timeout=5).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, "the service did not start"
+            time.sleep(0.1)
+
+    def client(self, timeout: float = 30.0) -> httpx.Client:
+        return httpx.Client(base_url=self.url, timeout=timeout, trust_env=False)
+
+    def records(self, kind: str) -> list[dict]:
+        with AuditLog(self.data / "audit.sqlite3") as audit:
+            return [{"client": r.client, **r.detail}
+                    for r in audit.page(limit=500) if r.kind == kind]
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGCONT)
+            self.proc.terminate()
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self._log.close()
+
+
+@pytest.fixture
+def service(tmp_path: Path) -> Iterator[Service]:
+    s = Service(tmp_path)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def _plan_and_approve(c: httpx.Client) -> dict:
+    goal = {"kind": "joints", "j2_deg": PAPER_TARGET_DEG[0], "j3_deg": PAPER_TARGET_DEG[1]}
+    plan = c.post("/api/plans", json={"arm": "middle", "goal": goal}, headers=AUTH).json()
+    r = c.post(f"/api/plans/{plan['id']}/approve", json={"hash": plan["hash"]}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    return plan
+
+
+def test_estop_is_answered_and_logged_while_the_service_is_frozen(service: Service) -> None:
+    """SIGSTOP the service mid-motion: the e-stop is still acknowledged (by the front door),
+    the arm halts, and the record is in the audit log before the answer. Before the front
+    door the request waited for the service (for ever, here)."""
+    with service.client() as c:
+        plan = _plan_and_approve(c)
+        assert c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code == 202
+        time.sleep(0.5)
+        assert c.get("/api/state").json()["moving"]
+    service.proc.send_signal(signal.SIGSTOP)
+    try:
+        with service.client(timeout=5.0) as c:
+            t0 = time.monotonic()
+            r = c.post("/api/estop", headers=AUTH)
+            took = time.monotonic() - t0
+        assert r.status_code == 200, r.text
+        assert r.json() == {"state": "ESTOP", "detail": "all arms halted, latched"}
+        assert r.headers["connection"] == "close"
+        estops = service.records("estop")
+        assert [e["client"] for e in estops] == ["pytest"]
+        assert estops[0]["via"] == "front_door" and estops[0]["during_execution"] is True
+        assert took < 5.0
+    finally:
+        service.proc.send_signal(signal.SIGCONT)
+    with service.client() as c:
+        deadline = time.monotonic() + 10
+        while True:
+            st = c.get("/api/state").json()
+            if not st["moving"]:
+                break
+            assert time.monotonic() < deadline, "the arm did not halt"
+            time.sleep(0.05)
+        assert st["state"] == "ESTOP" and st["estop_latched"]
+        # The service settled its own state: plans are refused until the reset.
+        goal = {"kind": "joints", "j2_deg": 0.0, "j3_deg": 0.0}
+        r = c.post("/api/plans", json={"arm": "middle", "goal": goal}, headers=AUTH)
+        assert r.status_code == 409, r.text
+
+
+def test_a_stop_through_the_front_door_withdraws_the_approval(service: Service) -> None:
+    with service.client() as c:
+        plan = _plan_and_approve(c)
+        r = c.post("/api/stop", headers=AUTH)
+        assert r.status_code == 200, r.text
+        assert r.json() == {"state": "PLANNED", "detail": "nothing moving"}
+        r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+        assert r.status_code == 409, r.text
+        deadline = time.monotonic() + 5
+        while c.get("/api/state").json()["approved_plan"] is not None:
+            assert time.monotonic() < deadline, "the service kept the approval"
+            time.sleep(0.05)
+        assert not c.get("/api/state").json()["moving"]
+    stops = service.records("stop")
+    assert len(stops) == 1 and stops[0]["via"] == "front_door"
+
+
+def test_other_requests_reach_the_service_intact(service: Service) -> None:
+    """A request whose first line arrives in pieces, a body, a WebSocket: all served by the
+    service after the hand-off, with nothing lost or read twice."""
+    with socket.create_connection(("127.0.0.1", service.port), timeout=10) as s:
+        for piece in (b"GE", b"T /api/sta", b"te HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n" % service.port,
+                      b"\r\n"):
+            s.sendall(piece)
+            time.sleep(0.05)
+        reply = b""
+        while b"\r\n\r\n" not in reply:
+            reply += s.recv(65536)
+        assert reply.startswith(b"HTTP/1.1 200"), reply[:200]
+        assert b"connection: close" in reply.lower()
+    with service.client() as c:
+        spec = {"kind": "box", "center_mm": [0, 0, 0], "size_mm": [10, 10, 10]}
+        r = c.post("/api/zones", json=spec, headers=AUTH)
+        assert r.status_code in (200, 201, 422), r.text  # reached the service's validation
+        assert c.post("/api/estop/reset", headers=AUTH).status_code == 409  # nothing latched
+    from websockets.sync.client import connect
+    with connect(f"ws://127.0.0.1:{service.port}/api/telemetry") as ws:
+        assert '"hello"' in ws.recv(timeout=10)
+
+
+def test_a_killed_front_door_is_restarted(service: Service) -> None:
+    with service.client() as c:
+        status = c.get("/api/control").json()
+        pid = status["front_door_pid"]
+        assert pid and pid != service.proc.pid and status["front_door_restarts"] == 0
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 20
+        while True:  # connections wait in the listen backlog meanwhile
+            try:
+                status = c.get("/api/control").json()
+                if status["front_door_pid"] not in (None, pid):
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, "no new front door"
+            time.sleep(0.1)
+        assert status["front_door_restarts"] == 1
+        r = c.post("/api/estop", headers=AUTH)
+        assert r.status_code == 200 and r.json()["state"] == "ESTOP", r.text
+    restarts = [e for e in service.records("error") if e.get("what") == "front_door_restart"]
+    assert len(restarts) == 1
+
+
+def test_requests_served_here_are_stop_and_estop_only() -> None:
+    assert served_here(b"POST /api/estop HTTP/1.1")
+    assert served_here(b"POST /api/stop?why=x HTTP/1.1")
+    for line in (b"GET /api/estop HTTP/1.1", b"POST /api/estop/reset HTTP/1.1",
+                 b"POST /api/estopx HTTP/1.1", b"POST /api/stop", b"post /api/stop HTTP/1.1",
+                 b"POST  /api/stop HTTP/1.1", b""):
+        assert not served_here(line), line
+
+
+# -- the front door alone: its service gone ---------------------------------------------------
+
+def _fake_control(conn) -> None:  # type: ignore[no-untyped-def]
+    """Answers the front door's tagged requests as the control process would."""
+    while True:
+        try:
+            tag, op = conn.recv()
+        except (EOFError, OSError):
+            return
+        conn.send((tag, ("ok", (False, 0)) if op in ("stop", "estop") else
+                   ("err", "KeyError", op)))
+
+
+def test_without_a_service_the_front_door_still_stops_and_answers_503(tmp_path: Path) -> None:
+    ours, theirs = handoff.channel_pair()
+    ours.close()  # no service: every hand-off is refused
+    near, far = Pipe()
+    threading.Thread(target=_fake_control, args=(far,), daemon=True).start()
+    port = free_port()
+    settings = Settings(port=port, data_dir=tmp_path)
+    audit = AuditLog(tmp_path / "audit.sqlite3")
+    desk = FrontDoorDesk(near, audit, lambda n: handoff.send_notice(theirs, n))
+    app = create_front_door_app(settings, TOKEN, {}, desk)
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
+                            http=front_door_protocol(settings.limits(), theirs), ws="none")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 20
+        while not server.started:
+            assert time.monotonic() < deadline and thread.is_alive()
+            time.sleep(0.02)
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as c:
+            r = c.get("/api/state")
+            assert r.status_code == 503 and r.json()["error"] == "service_busy", r.text
+            assert r.headers["retry-after"] == "1"
+            r = c.post("/api/estop", headers=AUTH)
+            assert r.status_code == 200 and r.json()["state"] == "ESTOP", r.text
+            assert c.post("/api/stop").status_code == 401  # the token, as at the service
+            r = c.post("/api/stop", headers={**AUTH, "Host": "evil.example"})
+            assert r.status_code == 403
+        kinds = [r.kind for r in audit.page(limit=10)]
+        assert kinds == ["estop"]
+    finally:
+        server.should_exit = True
+        thread.join(10)
+        near.close()
+        theirs.close()
