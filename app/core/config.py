@@ -70,7 +70,9 @@ class Settings(BaseSettings):
             (sys.setswitchinterval): how long a busy thread may keep the event loop, which
             serves the stop path, waiting.
         telemetry_frame_budget_hz: Joint-state frames per second over all telemetry clients
-            (each gets ``telemetry_hz`` while that fits, proportionally less beyond).
+            (each gets ``telemetry_hz`` while that fits, proportionally less beyond): 200
+            clients at 60 Hz; beyond, the service's loop keeps time for reads, plans and
+            renewals (stops do not depend on it: the front door serves them).
         max_telemetry_clients: Most telemetry WebSockets at once; a handshake beyond it is
             refused (403), so watchers can never take the connections commands need.
         max_connections: Most open connections (HTTP and WebSocket); newer ones beyond it
@@ -112,7 +114,7 @@ class Settings(BaseSettings):
     keep_alive_timeout_s: float = Field(5.0, gt=0.0, le=300.0)
     max_connections: int = Field(1000, ge=4, le=10000)
     max_telemetry_clients: int = Field(300, ge=1, le=10000)
-    telemetry_frame_budget_hz: float = Field(3000.0, ge=100.0, le=100000.0)
+    telemetry_frame_budget_hz: float = Field(12000.0, ge=100.0, le=100000.0)
     switch_interval_s: float = Field(0.0005, ge=0.0001, le=0.1)
     worker_threads: int = Field(8, ge=2, le=200)
     calibration_margin_mm: float = Field(2.0, ge=0.0, le=50.0)

@@ -44,13 +44,13 @@ class TelemetryHub:
         max_events: Events kept for connections that fall behind.
         max_clients: Connections served at once (join() refuses more).
         frame_budget_hz: Joint-state frames per second over all connections: each gets
-            ``rate_hz`` while that fits (50 clients at 60 Hz), less when more are connected
+            ``rate_hz`` while that fits (200 clients at 60 Hz), less when more are connected
             (send_period()).
     """
 
     def __init__(self, bridge: RobotBridge, service: MotionService, rate_hz: float = 60.0,
                  max_events: int = 1000, max_clients: int = 300,
-                 frame_budget_hz: float = 3000.0) -> None:
+                 frame_budget_hz: float = 12000.0) -> None:
         if not rate_hz >= 1.0:
             raise ValueError(f"rate_hz must be >= 1, got {rate_hz}")
         self.bridge = bridge

@@ -115,9 +115,9 @@ async def _serve(ws: WebSocket, hub: TelemetryHub, service: MotionService) -> No
             while not replies.empty():
                 await ws.send_text(replies.get_nowait())
             tick += 1
-            # The rate each client gets shrinks when many are connected, so the frames per
-            # second this event loop sends stay within the hub's budget and the stop path,
-            # served by the same loop, never waits behind a telemetry storm.
+            # The rate each client gets shrinks when very many are connected, so the frames
+            # per second this event loop sends stay within the hub's budget and reads, plans
+            # and renewals keep their share of it (stops do not use this loop at all).
             period = hub.send_period()
             next_t += period
             delay = next_t - loop.time()
