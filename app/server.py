@@ -111,7 +111,7 @@ class _RefusalLog:
         self.count += 1
         now = time.monotonic()
         if now - self.last >= self.every_s:
-            log.warning("connection limit (%d) reached: closed %d new connection(s)", limit,
+            log.warning("connection limit (%d) reached: closed %d connection(s)", limit,
                         self.count)
             self.count, self.last = 0, now
 
@@ -138,12 +138,17 @@ class LimitedH11Protocol(H11Protocol):
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
-        if len(self.connections) > self.max_connections:
+        if len(self.connections) > self.max_connections and not self._make_room():
             self.connections.discard(self)
             self._refusals.note(self.max_connections)
             transport.close()
             return
         self._update_deadline()
+
+    def _make_room(self) -> bool:
+        """Over the cap: close another connection to keep this one (True), or refuse this
+        one (False, here: established connections keep being served)."""
+        return False
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._cancel_deadline()

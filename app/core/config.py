@@ -75,8 +75,9 @@ class Settings(BaseSettings):
             renewals (stops do not depend on it: the front door serves them).
         max_telemetry_clients: Most telemetry WebSockets at once; a handshake beyond it is
             refused (403), so watchers can never take the connections commands need.
-        max_connections: Most open connections (HTTP and WebSocket); newer ones beyond it
-            are closed at once, before a byte is read.
+        max_connections: Most open connections (HTTP and WebSocket), in the service and again
+            in the front door: beyond it the service closes a new connection at once, before
+            a byte is read; the front door closes the one waiting longest for its request.
         console_token: Login token of the operator console (``MANDIBLE_CONSOLE_TOKEN``); the
             printed console address carries it.
         console_token_file: File holding the console's login token (first line), used when

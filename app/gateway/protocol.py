@@ -7,6 +7,11 @@ served here, by the front door's own app; everything else (other routes, WebSock
 malformed requests) goes to the service with the bytes read so far. When the service cannot
 take it, the request is served here too, where every other route answers 503
 ``service_busy`` (app.gateway.front_app).
+
+At the connection cap, a new connection closes the one that has waited longest for its request
+line (the front door holds no other kind for more than a moment), not itself: connections
+that never send a line (slowloris, a flood of idle sockets) cannot keep an e-stop out, and
+each is dropped after the receipt deadline anyway.
 """
 
 from __future__ import annotations
@@ -53,6 +58,19 @@ class FrontDoorProtocol(LimitedH11Protocol):
         super().__init__(config, server_state, app_state, _loop)
         self._first = bytearray()
         self._serving = False  # this connection's requests are served here
+        self._accepted = self.loop.time()
+
+    def _make_room(self) -> bool:
+        waiting = [c for c in self.connections if isinstance(c, FrontDoorProtocol)
+                   and c is not self and not c._serving and c.transport is not None
+                   and not c.transport.is_closing()]
+        if not waiting:
+            return False
+        oldest = min(waiting, key=lambda c: c._accepted)
+        self.connections.discard(oldest)
+        self._refusals.note(self.max_connections)
+        oldest.transport.close()
+        return True
 
     def data_received(self, data: bytes) -> None:
         if self._serving:

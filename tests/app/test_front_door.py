@@ -39,12 +39,13 @@ ROOT = Path(__file__).resolve().parents[2]
 class Service:
     """``python -m app --no-console`` on a free port, with its data directory."""
 
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, **env_extra: str) -> None:
         self.port = free_port()
         self.data = tmp / "data"
         self.log_path = tmp / "service.log"
         self._log = self.log_path.open("w")
-        env = {**os.environ, "MANDIBLE_TOKEN": TOKEN, "MANDIBLE_LEASE_TIMEOUT_S": "60"}
+        env = {**os.environ, "MANDIBLE_TOKEN": TOKEN, "MANDIBLE_LEASE_TIMEOUT_S": "60",
+               **env_extra}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "app", "--no-console", "--port", str(self.port),
              "--data-dir", str(self.data)], cwd=ROOT, env=env, stdout=self._log,
@@ -197,6 +198,32 @@ def test_a_killed_front_door_is_restarted(service: Service) -> None:
         assert r.status_code == 200 and r.json()["state"] == "ESTOP", r.text
     restarts = [e for e in service.records("error") if e.get("what") == "front_door_restart"]
     assert len(restarts) == 1
+
+
+def test_idle_connections_at_the_cap_cannot_keep_an_estop_out(tmp_path: Path) -> None:
+    """More idle sockets than the connection cap: the front door drops the longest-waiting
+    ones, and an e-stop on a new connection is answered (it used to be closed unread)."""
+    service = Service(tmp_path, MANDIBLE_MAX_CONNECTIONS="16")
+    idle: list[socket.socket] = []
+    try:
+        for _ in range(40):
+            idle.append(socket.create_connection(("127.0.0.1", service.port), timeout=10))
+        time.sleep(0.3)
+        with service.client(timeout=5.0) as c:
+            r = c.post("/api/estop", headers=AUTH)
+        assert r.status_code == 200 and r.json()["state"] == "ESTOP", r.text
+        closed = 0
+        for s in idle:
+            s.settimeout(0.01)
+            try:
+                closed += s.recv(1) == b""
+            except TimeoutError:
+                pass
+        assert closed >= 40 - 16, closed  # the oldest were dropped, silently
+    finally:
+        for s in idle:
+            s.close()
+        service.close()
 
 
 def test_requests_served_here_are_stop_and_estop_only() -> None:
