@@ -11,7 +11,8 @@ the bytes the front door had read, and served. Every HTTP answer says ``Connecti
 The front door's notices (its stops) are settled on the service's safety threads
 (``MotionService.settle_stop`` / ``settle_estop``); the service tells the front door every
 state it enters. A front door that died is restarted at once on the same listening socket
-(:meth:`FrontedServer._supervise`) and the restart is in the audit log.
+(:meth:`FrontedServer._supervise`), and one that no longer answers the service's pings
+(hung) is killed and restarted; every restart is in the audit log.
 """
 
 from __future__ import annotations
@@ -35,6 +36,12 @@ log = logging.getLogger(__name__)
 
 SUPERVISE_EVERY_S = 0.1
 """How often the service checks that its front door runs [s]."""
+PING_EVERY_S = 0.5
+"""How often the service pings its front door [s]."""
+HUNG_AFTER_S = 5.0
+"""A front door that answered no ping for this long is killed and restarted [s]: far above
+what a loaded machine delays a nice -10 process or this loop, far below an operator's
+patience."""
 
 
 def bind(host: str, port: int, backlog: int) -> socket.socket:
@@ -60,6 +67,7 @@ class FrontedServer(uvicorn.Server):
         self._ready: asyncio.Event | None = None
         self._supervisor: asyncio.Task[None] | None = None
         self._adopting: set[asyncio.Task[None]] = set()  # referenced until done
+        self._last_pong = 0.0
 
     # -- life cycle ------------------------------------------------------------------------
     async def startup(self, sockets: list[socket.socket] | None = None) -> None:
@@ -145,7 +153,10 @@ class FrontedServer(uvicorn.Server):
     def _on_notice(self, notice: dict[str, Any]) -> None:
         kind = notice.get("kind")
         state = self._app.state
-        if kind == "ready":
+        if kind == "pong":
+            self._last_pong = asyncio.get_running_loop().time()
+        elif kind == "ready":
+            self._last_pong = asyncio.get_running_loop().time()
             log.info("front door serving (pid %s)", notice.get("pid"))
             self._tell_state(state.service.current_state())
             if self._ready is not None:
@@ -166,15 +177,33 @@ class FrontedServer(uvicorn.Server):
     async def _supervise(self) -> None:
         door = self.front_door
         assert door is not None
+        loop = asyncio.get_running_loop()
+        self._last_pong = loop.time()
+        next_ping, seq = loop.time(), 0
         while not self.should_exit:
             await asyncio.sleep(SUPERVISE_EVERY_S)
-            if door.alive() or self.should_exit:
+            if self.should_exit:
+                break
+            now = loop.time()
+            if door.alive() and now - self._last_pong > HUNG_AFTER_S:
+                log.error("the front door answered no ping for %.1f s; killing it",
+                          now - self._last_pong)
+                door.kill()
+                why = "hung"
+            elif door.alive():
+                if now >= next_ping and door.channel is not None:
+                    seq += 1
+                    handoff.send_notice(door.channel, {"kind": "ping", "seq": seq})
+                    next_ping = now + PING_EVERY_S
                 continue
+            else:
+                why = "died"
             code = door.exitcode
-            log.error("the front door died (exit code %s); restarting it", code)
+            log.error("the front door %s (exit code %s); restarting it", why, code)
+            self._last_pong = now + READY_TIMEOUT_S  # until the new one says it is ready
             try:
                 self._app.state.audit.append("error", client="system", detail={
-                    "what": "front_door_restart", "exit_code": code,
+                    "what": "front_door_restart", "why": why, "exit_code": code,
                     "restarts": door.restarts + 1})
             except AuditError:
                 log.exception("could not log the front door's restart")

@@ -90,6 +90,9 @@ class _FrontDoorServer(uvicorn.Server):
                 got.connection.close()
             elif got.notice is not None and got.notice.get("kind") == "state":
                 self._desk.note_state(str(got.notice.get("state")))
+            elif got.notice is not None and got.notice.get("kind") == "ping":
+                handoff.send_notice(self._channel, {"kind": "pong",
+                                                    "seq": got.notice.get("seq")})
 
 
 def front_door_main(spec: FrontDoorSpec, listen: socket.socket, channel: socket.socket,
@@ -153,6 +156,12 @@ class FrontDoorProcess:
     def exitcode(self) -> int | None:
         """The exit code of a front door that ended (None while it runs)."""
         return self._proc.exitcode if self._proc is not None else None
+
+    def kill(self) -> None:
+        """SIGKILL a front door that stopped answering (check() then restarts it)."""
+        if self._proc is not None and self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(timeout=2.0)
 
     def alive(self) -> bool:
         """Whether the front door process runs."""

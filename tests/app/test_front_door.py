@@ -177,13 +177,14 @@ def test_other_requests_reach_the_service_intact(service: Service) -> None:
         assert '"hello"' in ws.recv(timeout=10)
 
 
-def test_a_killed_front_door_is_restarted(service: Service) -> None:
+@pytest.mark.parametrize("how", ["died", "hung"])
+def test_a_front_door_that_died_or_hung_is_restarted(service: Service, how: str) -> None:
     with service.client() as c:
         status = c.get("/api/control").json()
         pid = status["front_door_pid"]
         assert pid and pid != service.proc.pid and status["front_door_restarts"] == 0
-        os.kill(pid, signal.SIGKILL)
-        deadline = time.monotonic() + 20
+        os.kill(pid, signal.SIGKILL if how == "died" else signal.SIGSTOP)
+        deadline = time.monotonic() + 30
         while True:  # connections wait in the listen backlog meanwhile
             try:
                 status = c.get("/api/control").json()
@@ -197,7 +198,7 @@ def test_a_killed_front_door_is_restarted(service: Service) -> None:
         r = c.post("/api/estop", headers=AUTH)
         assert r.status_code == 200 and r.json()["state"] == "ESTOP", r.text
     restarts = [e for e in service.records("error") if e.get("what") == "front_door_restart"]
-    assert len(restarts) == 1
+    assert [e["why"] for e in restarts] == [how]
 
 
 def test_idle_connections_at_the_cap_cannot_keep_an_estop_out(tmp_path: Path) -> None:
