@@ -124,7 +124,8 @@ def create_app(settings: Settings | None = None,
             raise
         control = ControlClient(
             _bridge_spec(settings, state), active_joint_names(),
-            ControlOptions(audit_path=settings.data_dir / "audit.sqlite3"),
+            ControlOptions(audit_path=settings.data_dir / "audit.sqlite3",
+                           service_timeout_s=settings.service_heartbeat_timeout_s),
             mode=settings.control_mode)
         try:
             control.connect()

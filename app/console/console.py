@@ -1156,9 +1156,12 @@ class OperatorConsole:
             if not self.presence.present(lease["client"]):
                 self._operator_gone(f"browser {lease['client']} stopped answering")
                 continue
-            if not self.feed.renew(lease["lease_id"], lease.get("token")):
-                with contextlib.suppress(ConsoleServiceError):
-                    self._svc(lease["client"]).renew(lease["lease_id"])
+            # Over HTTP first: the service's front door answers renewals however busy the
+            # service is; the telemetry socket (served by the service) is the fallback.
+            try:
+                self._svc(lease["client"]).renew(lease["lease_id"])
+            except ConsoleServiceError:
+                self.feed.renew(lease["lease_id"], lease.get("token"))
 
     def _execution_ended(self, snap: Any) -> None:
         self._update_plot()

@@ -23,6 +23,10 @@ from websockets.sync.client import ClientConnection, connect
 log = logging.getLogger(__name__)
 
 
+RENEW_TIMEOUT_S = 0.5
+"""Timeout of an HTTP lease renewal [s] (the lease itself lasts 0.6 s by default)."""
+
+
 class ConsoleServiceError(Exception):
     """Root of the errors of the service client."""
 
@@ -84,13 +88,14 @@ class ServiceClient:
 
     def request(self, method: str, path: str, *, json_body: Any = None,
                 params: dict[str, Any] | None = None, command: bool = False,
-                client: str | None = None) -> Any:
+                client: str | None = None, timeout_s: float | None = None) -> Any:
         """One request; the decoded JSON answer.
 
         Args:
             command: Send the bearer token (the service's command endpoints need it).
             client: ``X-Client`` for this request (default ``client_name``), e.g. the name of
                 the browser that holds control, so the audit log says who commanded.
+            timeout_s: This request's timeout [s] (default: the client's).
 
         Raises:
             ServiceRefused: a 4xx/5xx answer. ServiceUnavailable: no answer.
@@ -99,7 +104,9 @@ class ServiceClient:
         if command:
             headers["Authorization"] = f"Bearer {self._token}"
         try:
-            r = self._http.request(method, path, json=json_body, params=params, headers=headers)
+            extra: dict[str, Any] = {} if timeout_s is None else {"timeout": timeout_s}
+            r = self._http.request(method, path, json=json_body, params=params, headers=headers,
+                                   **extra)
         except httpx.HTTPError as exc:
             raise ServiceUnavailable(f"motion service at {self.base_url} unreachable: "
                                      f"{exc}") from exc
@@ -150,9 +157,12 @@ class ServiceClient:
         """POST /api/plans/{id}/execute; ExecutionStarted (with the lease to renew)."""
         return self.request("POST", f"/api/plans/{plan_id}/execute", command=True, client=client)
 
-    def renew(self, lease_id: str, client: str | None = None) -> dict[str, Any]:
-        """POST /api/lease/{id}/renew."""
-        return self.request("POST", f"/api/lease/{lease_id}/renew", command=True, client=client)
+    def renew(self, lease_id: str, client: str | None = None,
+              timeout_s: float = RENEW_TIMEOUT_S) -> dict[str, Any]:
+        """POST /api/lease/{id}/renew (answered by the service's front door, whatever load the
+        service carries), with a short timeout: a renewal that late is no use."""
+        return self.request("POST", f"/api/lease/{lease_id}/renew", command=True, client=client,
+                            timeout_s=timeout_s)
 
     def stop(self, client: str | None = None) -> dict[str, Any]:
         """POST /api/stop (always accepted)."""

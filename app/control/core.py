@@ -7,7 +7,7 @@ Threads of the control process (each waits on its own pipe or clock, none on the
   flags to shared memory (app.control.shared_state) through the bridge's tick observer;
 * *safety*: serves ``stop``, ``estop`` and ``renew`` from their own pipe, so a stop is never
   queued behind a trajectory upload or a reset;
-* *front-door safety*: serves ``stop`` and ``estop`` from the front door process
+* *front-door safety*: serves ``stop``, ``estop`` and ``renew`` from the front door process
   (app.gateway), which answers them without the service. A front door that died is restarted
   on the same pipe; its requests are tagged, so a reply left behind by the dead one is never
   taken for the next one's. That pipe closing ends only this thread;
@@ -232,22 +232,22 @@ class ControlCore:
                                    "renew": self.renew, "ping": lambda: True})
 
     def _serve_front_door(self) -> None:
-        """Tagged ``(tag, op)`` requests, answered ``(tag, reply)``; EOF ends only this
-        thread."""
+        """Tagged ``(tag, op, *args)`` requests, answered ``(tag, reply)``; EOF ends only
+        this thread."""
         conn = self._front_door
         assert conn is not None
-        ops: dict[str, Callable[[], Any]] = {"stop": self.stop, "estop": self.estop,
-                                             "ping": lambda: True}
+        ops: dict[str, Callable[..., Any]] = {"stop": self.stop, "estop": self.estop,
+                                              "renew": self.renew, "ping": lambda: True}
         while not self._quit.is_set():
             try:
-                tag, op = conn.recv()
+                tag, op, *args = conn.recv()
             except (EOFError, OSError):
                 return
-            except (ValueError, TypeError):  # not (tag, op): nothing to answer to
+            except (ValueError, TypeError):  # not (tag, op, ...): nothing to answer to
                 continue
             try:
-                reply: Reply = ("ok", ops[op]())
-            except (BridgeError, KeyError) as exc:
+                reply: Reply = ("ok", ops[op](*args))
+            except (BridgeError, LeaseUnknown, KeyError, ValueError, TypeError) as exc:
                 reply = ("err", type(exc).__name__, str(exc))
             except Exception as exc:  # keep serving: a broken request must not end control
                 log.exception("control: front door %r failed", op)

@@ -45,6 +45,8 @@ class Settings(BaseSettings):
         telemetry_hz: Rate of the joint-state messages on the /api/telemetry WebSocket [Hz].
         plan_workers: Planning worker processes (app.service.planning); a plan request
             while all are busy gets 503 with Retry-After.
+        service_heartbeat_timeout_s: A motion whose service has not beaten its heartbeat
+            to the control process for this long comes to a controlled stop [s].
         front_door: Accept connections in a front door process that answers stop and e-stop
             itself and hands every other request to the service (app.gateway); default on.
         control_mode: ``"process"`` (default): the bridge, stop path and lease watchdog run in
@@ -110,6 +112,7 @@ class Settings(BaseSettings):
     plan_workers: int = Field(2, ge=1, le=16)
     control_mode: Literal["process", "thread"] = "process"
     front_door: bool = True
+    service_heartbeat_timeout_s: float = Field(0.5, gt=0.05, le=60.0)
     max_body_bytes: int = Field(65536, ge=1024, le=16 * 1024 * 1024)
     header_timeout_s: float = Field(5.0, gt=0.0, le=300.0)
     keep_alive_timeout_s: float = Field(5.0, gt=0.0, le=300.0)

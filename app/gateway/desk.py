@@ -17,6 +17,12 @@ is a :class:`FrontDoorDesk`:
 The answer's ``state`` is the state the service's machine reaches with that stop, computed
 from the last state the service reported (a notice on every transition) with the same
 transition table (app.motion.state_machine).
+
+Lease renewals of the running execution (``POST /api/lease/{id}/renew``) are served here too:
+the service tells the front door of every lease it issues and retires (id, owner digest,
+execution), so :meth:`FrontDoorDesk.renew` checks the owner and renews the control process's
+lease over the same pipe, and the dead-man lease holds however busy the service is. Refusals
+are audit-logged at a bounded rate (app.service.refusals), as in the service.
 """
 
 from __future__ import annotations
@@ -24,19 +30,48 @@ from __future__ import annotations
 import itertools
 import logging
 import threading
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
 from app.audit import AuditLog
 from app.motion.state_machine import TRANSITIONS, Event, State
 from app.service import errors as err
-from app.service.models import CommandResult
+from app.service.models import CommandResult, LeaseStatus
+from app.service.motion import Caller
+from app.service.refusals import RefusalLimiter, log_refused_renewal, write_summaries
 
 log = logging.getLogger(__name__)
 
 REPLY_TIMEOUT_S = 1.0
 """Longest wait for the control process's answer to a stop [s] (as the service's)."""
+
+
+@dataclass
+class FrontLease:
+    """The running execution's lease as the service described it.
+
+    Attributes:
+        id: The lease id (capability).
+        execution_id: The control process's execution id.
+        plan_id: The plan executing.
+        arm: Its arm.
+        client: Audit name of the client that executed.
+        owner: Digest of the token that may renew it.
+        timeout: Lease timeout [s].
+        renewals: Renewals accepted here.
+    """
+
+    id: str
+    execution_id: int
+    plan_id: str
+    arm: str
+    client: str
+    owner: str
+    timeout: float
+    renewals: int = 0
 
 
 class FrontDoorDesk:
@@ -56,6 +91,9 @@ class FrontDoorDesk:
         self._lock = threading.Lock()
         self._tags = itertools.count(1)
         self._state = State.IDLE
+        self._leases: dict[str, FrontLease] = {}
+        self._leases_lock = threading.Lock()
+        self.refusals = RefusalLimiter()
         self._drain()
 
     # -- the service's state, as it reports it ----------------------------------------------
@@ -65,6 +103,27 @@ class FrontDoorDesk:
             self._state = State(value)
         except ValueError:
             log.error("front door: unknown state %r from the service", value)
+
+    def note_lease(self, notice: dict[str, Any]) -> None:
+        """A ``lease_open`` / ``lease_close`` notice from the service."""
+        try:
+            if notice.get("kind") == "lease_open":
+                lease = FrontLease(str(notice["lease_id"]), int(notice["execution_id"]),
+                                   str(notice["plan_id"]), str(notice["arm"]),
+                                   str(notice["client"]), str(notice["owner"]),
+                                   float(notice["timeout"]))
+                with self._leases_lock:
+                    self._leases = {lease.id: lease}  # one execution at a time
+            else:
+                with self._leases_lock:
+                    self._leases.pop(str(notice.get("lease_id")), None)
+        except (KeyError, TypeError, ValueError):
+            log.error("front door: malformed lease notice %r", notice)
+
+    def knows_lease(self, lease_id: str) -> bool:
+        """Whether renewals of ``lease_id`` are served here (the running execution's)."""
+        with self._leases_lock:
+            return lease_id in self._leases
 
     @property
     def service_state(self) -> State:
@@ -89,10 +148,23 @@ class FrontDoorDesk:
             pass
 
     def _call(self, op: str, what: str) -> tuple[bool, int]:
+        reply = self._request(op, what)
+        if reply[0] != "ok":
+            raise err.ControlUnavailable(f"{what} could not reach the robot: {reply[2]}")
+        running, execution_id = reply[1]
+        return bool(running), int(execution_id)
+
+    def _request(self, op: str, what: str, *args: Any) -> tuple[Any, ...]:
+        """The control process's reply to ``(op, *args)``: ``("ok", value)`` or ``("err",
+        name, message)``.
+
+        Raises:
+            ControlUnavailable: no answer within REPLY_TIMEOUT_S, or the pipe is gone.
+        """
         with self._lock:
             tag = next(self._tags)
             try:
-                self._link.send((tag, op))
+                self._link.send((tag, op, *args))
                 while True:
                     if not self._link.poll(REPLY_TIMEOUT_S):
                         raise err.ControlUnavailable(
@@ -104,10 +176,51 @@ class FrontDoorDesk:
             except (EOFError, OSError) as exc:
                 raise err.ControlUnavailable(f"{what} could not reach the robot: the control "
                                              f"process is gone ({type(exc).__name__})") from None
-        if reply[0] != "ok":
-            raise err.ControlUnavailable(f"{what} could not reach the robot: {reply[2]}")
-        running, execution_id = reply[1]
-        return bool(running), int(execution_id)
+        return tuple(reply)
+
+    # -- the lease -------------------------------------------------------------------------
+    def renew(self, lease_id: str, caller: Caller) -> LeaseStatus:
+        """Renew the running execution's lease, as MotionService.renew does.
+
+        Raises:
+            ServiceBusy: it is not the running lease (it ended since the request arrived, or
+                the service could not take the request): the service answers for it.
+            LeaseEnded: it expired.
+            LeaseForbidden: ``caller`` is not the identity that executed.
+            ControlUnavailable: the control process did not answer.
+        """
+        with self._leases_lock:
+            lease = self._leases.get(lease_id)
+        if lease is None:  # not the running lease (any more): only the service knows more
+            raise err.ServiceBusy(f"lease {lease_id} is not the running execution's; the "
+                                  f"service answers for it (retry)")
+        try:
+            if lease.owner != caller.identity:
+                raise err.LeaseForbidden(
+                    f"lease {lease_id} belongs to the client that started the execution "
+                    f"({lease.client}); only its token can renew it")
+            reply = self._request("renew", "the renewal", lease.execution_id)
+            if reply[0] != "ok":
+                if reply[1] == "LeaseUnknown":
+                    raise err.LeaseEnded(f"lease {lease_id} expired; the motion is stopping")
+                raise err.ControlUnavailable(f"the renewal could not reach the robot: "
+                                             f"{reply[2]}")
+        except err.ServiceError as exc:
+            log_refused_renewal(self.refusals, self.audit, caller.name, exc.code, exc.message,
+                                lease.arm if lease else None, lease.plan_id if lease else None)
+            raise
+        with self._leases_lock:
+            lease.renewals += 1
+            renewals = lease.renewals
+        self._notify({"kind": "renewed", "lease_id": lease.id})
+        return LeaseStatus(lease_id=lease.id, plan_id=lease.plan_id,
+                           execution_id=lease.execution_id, timeout_s=lease.timeout,
+                           expires_in_s=max(0.0, float(reply[1]) - time.monotonic()),
+                           renewals=renewals)
+
+    def write_refusal_summaries(self) -> None:
+        """The summary records of refused renewals that are due (call about once a second)."""
+        write_summaries(self.refusals, self.audit)
 
     # -- record ----------------------------------------------------------------------------
     def record_stop(self, client: str, acted: tuple[bool, int]) -> CommandResult:

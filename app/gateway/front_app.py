@@ -1,13 +1,17 @@
-"""The front door's FastAPI app: stop and e-stop, and 503 for anything it had to keep.
+"""The front door's FastAPI app: stop, e-stop and renewals, and 503 for anything it had to keep.
 
 The same guard, limits, auth, routes and error bodies as the service (app.main): the Host
-check (AccessGuard), the body limit, the bearer token, ``stop_router``, the error handlers.
+check (AccessGuard), the body limit, the bearer token, ``stop_router`` and the lease router,
+the error handlers.
 Every answer carries ``Connection: close``, so a client's next request passes the front door's
 request-line check again.
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import logging
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
@@ -18,10 +22,12 @@ from fastapi import FastAPI, Request
 from app.api import access
 from app.api.errors import register_error_handlers
 from app.api.limits import install_limits
-from app.api.routes import safety
+from app.api.routes import lease, safety
 from app.core.config import Settings
 from app.gateway.desk import FrontDoorDesk
 from app.service.errors import ServiceBusy
+
+log = logging.getLogger(__name__)
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -51,6 +57,17 @@ class CloseAfterResponse:
         await self.app(scope, receive, closing)
 
 
+async def _flush_refusals(app: FastAPI, desk: FrontDoorDesk) -> None:
+    """Every second, the summary records of refused renewals (on a safety thread)."""
+    loop = asyncio.get_running_loop()
+    while True:
+        await asyncio.sleep(1.0)
+        try:
+            await loop.run_in_executor(app.state.safety_pool, desk.write_refusal_summaries)
+        except Exception:  # the audit log failing must not end the flusher
+            log.exception("writing refused-renewal summaries failed")
+
+
 def create_front_door_app(settings: Settings, token: str, named_tokens: dict[str, str],
                           desk: FrontDoorDesk) -> FastAPI:
     """The front door's app around ``desk`` (its audit log is closed by the lifespan)."""
@@ -59,9 +76,13 @@ def create_front_door_app(settings: Settings, token: str, named_tokens: dict[str
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.safety_pool = ThreadPoolExecutor(max_workers=2,
                                                    thread_name_prefix="front-safety")
+        flusher = asyncio.get_running_loop().create_task(_flush_refusals(app, desk))
         try:
             yield
         finally:
+            flusher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await flusher
             app.state.safety_pool.shutdown(wait=False)
             desk.audit.close()
 
@@ -77,6 +98,7 @@ def create_front_door_app(settings: Settings, token: str, named_tokens: dict[str
     access.install(app, settings)
     app.add_middleware(CloseAfterResponse)  # type: ignore[arg-type]
     app.include_router(safety.stop_router, prefix="/api")
+    app.include_router(lease.router, prefix="/api")
 
     @app.api_route("/{path:path}", methods=["GET", "POST", "PUT", "PATCH", "DELETE", "HEAD",
                                              "OPTIONS"], include_in_schema=False)

@@ -8,9 +8,10 @@ uvicorn would have used (the receipt deadline, the connection cap, WebSocket upg
 the bytes the front door had read, and served. Every HTTP answer says ``Connection: close``
 (a keep-alive connection would bypass the front door for its next request, a stop included).
 
-The front door's notices (its stops) are settled on the service's safety threads
-(``MotionService.settle_stop`` / ``settle_estop``); the service tells the front door every
-state it enters. A front door that died is restarted at once on the same listening socket
+The front door's notices (its stops, its accepted renewals) are settled on the service's
+safety threads (``MotionService.settle_stop`` / ``settle_estop``, ``note_renewal``); the
+service tells the front door every state it enters and every lease it issues and retires.
+A front door that died is restarted at once on the same listening socket
 (:meth:`FrontedServer._supervise`), and one that no longer answers the service's pings
 (hung) is killed and restarted; every restart is in the audit log.
 """
@@ -94,6 +95,7 @@ class FrontedServer(uvicorn.Server):
         state.front_door = self.front_door  # GET /api/control reports it
         self._attach(self.front_door.start())
         state.service.add_state_observer(self._tell_state)
+        state.service.add_lease_observer(self._tell_lease)
         try:
             await asyncio.wait_for(self._ready.wait(), READY_TIMEOUT_S)
         except TimeoutError:
@@ -159,8 +161,13 @@ class FrontedServer(uvicorn.Server):
             self._last_pong = asyncio.get_running_loop().time()
             log.info("front door serving (pid %s)", notice.get("pid"))
             self._tell_state(state.service.current_state())
+            lease = state.service.current_lease()
+            if lease is not None:  # a restarted front door serves the running lease too
+                self._tell_lease("open", lease)
             if self._ready is not None:
                 self._ready.set()
+        elif kind == "renewed":
+            state.service.note_renewal(str(notice.get("lease_id")))
         elif kind in ("stop", "estop"):
             client = str(notice.get("client", "front door"))
             settle = (state.service.settle_estop if kind == "estop"
@@ -168,6 +175,17 @@ class FrontedServer(uvicorn.Server):
             future = asyncio.get_running_loop().run_in_executor(state.safety_pool, settle,
                                                                 client)
             future.add_done_callback(_log_failure)
+
+    def _tell_lease(self, event: str, lease: Any) -> None:
+        door = self.front_door
+        if door is None or door.channel is None:
+            return
+        notice: dict[str, Any] = {"kind": f"lease_{event}", "lease_id": lease.id}
+        if event == "open":
+            notice.update(execution_id=lease.execution_id, plan_id=lease.plan_id,
+                          arm=lease.arm, client=lease.client, owner=lease.owner,
+                          timeout=lease.timeout)
+        handoff.send_notice(door.channel, notice)
 
     def _tell_state(self, value: str) -> None:
         door = self.front_door

@@ -90,6 +90,9 @@ class _FrontDoorServer(uvicorn.Server):
                 got.connection.close()
             elif got.notice is not None and got.notice.get("kind") == "state":
                 self._desk.note_state(str(got.notice.get("state")))
+            elif got.notice is not None and got.notice.get("kind") in ("lease_open",
+                                                                      "lease_close"):
+                self._desk.note_lease(got.notice)
             elif got.notice is not None and got.notice.get("kind") == "ping":
                 handoff.send_notice(self._channel, {"kind": "pong",
                                                     "seq": got.notice.get("seq")})
@@ -109,7 +112,7 @@ def front_door_main(spec: FrontDoorSpec, listen: socket.socket, channel: socket.
     limits = spec.settings.limits()
     config = uvicorn.Config(
         app, log_level=spec.log_level, access_log=False, lifespan="on",
-        http=front_door_protocol(limits, channel),
+        http=front_door_protocol(limits, channel, desk.knows_lease),
         timeout_keep_alive=limits.keep_alive_timeout_s,  # type: ignore[arg-type]
         backlog=limits.max_connections, limit_concurrency=None, ws="none")
     _FrontDoorServer(config, channel, desk).run(sockets=[listen])

@@ -2,8 +2,9 @@
 
 Per connection the front door reads until the first line of the request is complete (at most
 :data:`MAX_LINE_BYTES`; the receipt deadline of :class:`app.server.LimitedH11Protocol` still
-bounds how long that may take). ``POST /api/stop`` and ``POST /api/estop`` (any query) are
-served here, by the front door's own app; everything else (other routes, WebSocket upgrades,
+bounds how long that may take). ``POST /api/stop``, ``POST /api/estop`` (any query) and
+``POST /api/lease/<id>/renew`` of the running execution's lease are served here, by the front
+door's own app; everything else (other routes, WebSocket upgrades,
 malformed requests) goes to the service with the bytes read so far. When the service cannot
 take it, the request is served here too, where every other route answers 503
 ``service_busy`` (app.gateway.front_app).
@@ -18,7 +19,9 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import re
 import socket
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 from uvicorn.config import Config
@@ -35,13 +38,27 @@ MAX_LINE_BYTES = 8192
 """A request line longer than this is handed to the service (which answers it 414/400)."""
 
 
-def served_here(request_line: bytes) -> bool:
-    """Whether the request with this first line (no CRLF) is a stop or an e-stop."""
+_RENEW = re.compile(rb"/api/lease/([0-9a-f]{1,64})/renew")
+
+
+def _never(_lease_id: str) -> bool:
+    return False
+
+
+def served_here(request_line: bytes, known_lease: Callable[[str], bool] = _never) -> bool:
+    """Whether the request with this first line (no CRLF) is a stop, an e-stop or a renewal
+    of a lease ``known_lease`` accepts."""
     parts = request_line.split(b" ")
     if len(parts) != 3:
         return False
     method, target, _ = parts
-    return method == b"POST" and target.split(b"?", 1)[0] in FRONT_DOOR_PATHS
+    if method != b"POST":
+        return False
+    path = target.split(b"?", 1)[0]
+    if path in FRONT_DOOR_PATHS:
+        return True
+    renew = _RENEW.fullmatch(path)
+    return renew is not None and known_lease(renew.group(1).decode())
 
 
 class FrontDoorProtocol(LimitedH11Protocol):
@@ -52,6 +69,8 @@ class FrontDoorProtocol(LimitedH11Protocol):
 
     channel: ClassVar[socket.socket | None] = None
     """The front door's end of the hand-off channel (app.gateway.handoff)."""
+    known_lease: ClassVar[Callable[[str], bool]] = staticmethod(_never)
+    """Whether a lease id is the running execution's (FrontDoorDesk.knows_lease)."""
 
     def __init__(self, config: Config, server_state: ServerState, app_state: dict[str, Any],
                  _loop: asyncio.AbstractEventLoop | None = None) -> None:
@@ -80,7 +99,7 @@ class FrontDoorProtocol(LimitedH11Protocol):
         end = self._first.find(b"\r\n")
         if end < 0 and len(self._first) <= MAX_LINE_BYTES:
             return  # the line is not complete; the receipt deadline runs
-        if end >= 0 and served_here(bytes(self._first[:end])):
+        if end >= 0 and served_here(bytes(self._first[:end]), self.known_lease):
             self._serve_here()
             return
         self._hand_off()
@@ -107,13 +126,16 @@ class FrontDoorProtocol(LimitedH11Protocol):
         self.transport.close()
 
 
-def front_door_protocol(limits: ServerLimits, channel: socket.socket
+def front_door_protocol(limits: ServerLimits, channel: socket.socket,
+                        known_lease: Callable[[str], bool] = _never
                         ) -> type[FrontDoorProtocol]:
-    """A :class:`FrontDoorProtocol` subclass with ``limits`` that hands off on ``channel``."""
+    """A :class:`FrontDoorProtocol` subclass with ``limits`` that hands off on ``channel``
+    and serves renewals of the leases ``known_lease`` accepts."""
     base = limited_protocol(limits)
     return type("FrontDoorProtocol", (FrontDoorProtocol,), {
         "header_timeout_s": base.header_timeout_s,
         "max_connections": base.max_connections,
         "_refusals": base._refusals,
         "channel": channel,
+        "known_lease": staticmethod(known_lease),
     })

@@ -9,16 +9,21 @@ started the execution (its bearer token) may renew its lease.
 Refused renewals are audit-logged through the service's RefusalLimiter
 (app.service.refusals): at most one record per lease id and second, with the count.
 
-Everything here is behind one small lock that nothing slow ever holds.
+Everything here is behind one small lock that nothing slow ever holds. Observers learn of
+every lease issued and retired: the front door (app.gateway) renews the current one itself.
 """
 
 from __future__ import annotations
 
+import logging
 import secrets
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
+
+log = logging.getLogger(__name__)
 
 MAX_ENDED = 64
 """Ended leases remembered (so a late renewal learns why its lease ended)."""
@@ -62,6 +67,19 @@ class LeaseBook:
         self._lock = threading.Lock()
         self._current: Lease | None = None
         self._ended: OrderedDict[str, str] = OrderedDict()
+        self._observers: list[Callable[[str, Lease], None]] = []
+
+    def add_observer(self, observer: Callable[[str, Lease], None]) -> None:
+        """Call ``observer("open" | "close", lease)`` after a lease is issued or retired (on
+        that thread, outside the book's lock; keep it short). One that raises is logged."""
+        self._observers.append(observer)
+
+    def _tell(self, event: str, lease: Lease) -> None:
+        for observer in self._observers:
+            try:
+                observer(event, lease)
+            except Exception:
+                log.exception("lease observer failed")
 
     def issue(self, execution_id: int, plan_id: str, arm: str, plan_hash: str, client: str,
               owner: str, timeout: float) -> Lease:
@@ -69,7 +87,10 @@ class LeaseBook:
         lease = Lease(secrets.token_hex(16), execution_id, plan_id, arm, plan_hash, client,
                       owner, timeout, time.monotonic())
         with self._lock:
-            self._current = lease
+            replaced, self._current = self._current, lease
+        if replaced is not None:
+            self._tell("close", replaced)
+        self._tell("open", lease)
         return lease
 
     def current(self) -> Lease | None:
@@ -110,4 +131,5 @@ class LeaseBook:
             self._ended[lease.id] = "expired" if lease.expired else why
             while len(self._ended) > MAX_ENDED:
                 self._ended.popitem(last=False)
-            return lease
+        self._tell("close", lease)
+        return lease

@@ -61,7 +61,7 @@ from app.motion.state_machine import (
     illegal_reason,
 )
 from app.service import errors as err
-from app.service.leases import LeaseBook
+from app.service.leases import Lease, LeaseBook
 from app.service.models import (
     CommandResult,
     ExecutionStarted,
@@ -75,7 +75,7 @@ from app.service.models import (
 from app.service.options import ServiceOptions
 from app.service.plan_store import Approval, PlanRecord, PlanStore
 from app.service.planning import PlanComputer, PlanInputs, PlannerPool, zones_digest
-from app.service.refusals import RefusalLimiter
+from app.service.refusals import RefusalLimiter, log_refused_renewal, write_summaries
 from app.service.zone_store import ZoneStore, ZoneStoreError
 from app.service.zones import MAX_ZONES, Zone, ZoneList, ZoneSpec
 from robot_description.errors import RobotDescriptionError
@@ -188,10 +188,7 @@ class MotionService:
                 log.exception("writing refused-renewal summaries failed")
 
     def _write_refusal_summaries(self) -> None:
-        for (client, code), count in self._refusals.drain():
-            self.audit.append("refused", client=client, detail={
-                "command": "renew", "error": code, "count": count, "summary": True,
-                "reason": f"{count} more renewal(s) refused ({code}) within a second"})
+        write_summaries(self._refusals, self.audit)
 
     # -- events --------------------------------------------------------------------------------
     def add_event_listener(self, listener: EventListener) -> Callable[[], None]:
@@ -551,13 +548,8 @@ class MotionService:
             except BridgeError as exc:
                 raise err.ControlUnavailable(str(exc)) from None
         except err.ServiceError as exc:
-            count = self._refusals.to_log(caller.name, exc.code)
-            if count is not None:
-                self.audit.append("refused", client=caller.name,
-                                  arm=lease.arm if lease else None,
-                                  plan_id=lease.plan_id if lease else None, detail={
-                                      "command": "renew", "error": exc.code,
-                                      "reason": exc.message, "count": count})
+            log_refused_renewal(self._refusals, self.audit, caller.name, exc.code, exc.message,
+                                lease.arm if lease else None, lease.plan_id if lease else None)
             raise
         renewals = self._leases.renewed(lease)
         return LeaseStatus(lease_id=lease.id, plan_id=lease.plan_id,
@@ -639,6 +631,22 @@ class MotionService:
             self._transition(Event.ESTOP, f"e-stop by {client}")
             self._store.withdraw(forget_current=True)
             return self._sm.state
+
+    def add_lease_observer(self, observer: Callable[[str, Lease], None]) -> None:
+        """Call ``observer("open" | "close", lease)`` when a lease is issued or retired
+        (LeaseBook.add_observer)."""
+        self._leases.add_observer(observer)
+
+    def current_lease(self) -> Lease | None:
+        """The running execution's lease, or None."""
+        return self._leases.current()
+
+    def note_renewal(self, lease_id: str) -> None:
+        """Count a renewal the front door accepted (it renewed the control process's lease
+        itself) in the lease's total."""
+        lease, _ = self._leases.find(lease_id)
+        if lease is not None:
+            self._leases.renewed(lease)
 
     def add_state_observer(self, observer: Callable[[str], None]) -> None:
         """Call ``observer(state)`` after every transition of the state machine (on the

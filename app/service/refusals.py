@@ -13,6 +13,10 @@ from __future__ import annotations
 import threading
 import time
 from collections import OrderedDict
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from app.audit import AuditLog
 
 
 class RefusalLimiter:
@@ -60,3 +64,20 @@ class RefusalLimiter:
                 if counted:
                     out.append((k, counted))
         return out
+
+
+def log_refused_renewal(limiter: RefusalLimiter, audit: AuditLog, client: str, code: str,
+                        reason: str, arm: str | None, plan_id: str | None) -> None:
+    """The ``refused`` record of a renewal, when the limiter says it is to be written now."""
+    count = limiter.to_log(client, code)
+    if count is not None:
+        audit.append("refused", client=client, arm=arm, plan_id=plan_id, detail={
+            "command": "renew", "error": code, "reason": reason, "count": count})
+
+
+def write_summaries(limiter: RefusalLimiter, audit: AuditLog) -> None:
+    """One summary record for each kind whose counted repeats are due (RefusalLimiter.drain)."""
+    for (client, code), count in limiter.drain():
+        audit.append("refused", client=client, detail={
+            "command": "renew", "error": code, "count": count, "summary": True,
+            "reason": f"{count} more renewal(s) refused ({code}) within a second"})

@@ -23,6 +23,7 @@ import pytest
 import uvicorn
 from live_server import free_port
 
+from app.api.deps import token_identity
 from app.audit import AuditLog
 from app.core.config import Settings
 from app.gateway import handoff
@@ -32,6 +33,7 @@ from app.gateway.protocol import front_door_protocol, served_here
 from robot_description.presets import PAPER_TARGET_DEG
 
 TOKEN = "test-token-front-door-0123456789"
+BOB = "test-token-of-bob-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}", "X-Client": "pytest"}
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -137,6 +139,48 @@ def test_estop_is_answered_and_logged_while_the_service_is_frozen(service: Servi
         assert r.status_code == 409, r.text
 
 
+def test_renewals_hold_the_lease_while_the_service_is_frozen(tmp_path: Path) -> None:
+    """The lease is renewed by the front door: a service frozen for longer than the lease
+    timeout (but not its heartbeat timeout, raised here) does not let the lease lapse. Before,
+    every renewal waited for the service and the motion stopped with "lease expired"."""
+    service = Service(tmp_path, MANDIBLE_LEASE_TIMEOUT_S="0.6",
+                      MANDIBLE_SERVICE_HEARTBEAT_TIMEOUT_S="10")
+    answers: list[int] = []
+    stop = threading.Event()
+    try:
+        with service.client() as c:
+            plan = _plan_and_approve(c)
+            r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+            assert r.status_code == 202, r.text
+            lease_id = r.json()["lease_id"]
+
+            def renew() -> None:
+                with service.client(timeout=5.0) as rc:
+                    while not stop.wait(0.15):
+                        answers.append(rc.post(f"/api/lease/{lease_id}/renew",
+                                               headers=AUTH).status_code)
+
+            renewer = threading.Thread(target=renew, daemon=True)
+            renewer.start()
+            time.sleep(0.5)
+            other = {"Authorization": "Bearer not-the-token", "X-Client": "intruder"}
+            assert c.post(f"/api/lease/{lease_id}/renew", headers=other).status_code == 403
+            service.proc.send_signal(signal.SIGSTOP)
+            time.sleep(1.5)
+            service.proc.send_signal(signal.SIGCONT)
+            time.sleep(0.3)
+            st = c.get("/api/state").json()
+            assert st["state"] == "EXECUTING" and st["moving"], st
+            stop.set()
+            renewer.join(5)
+            assert answers and set(answers) == {200}, answers
+            assert c.post("/api/stop", headers=AUTH).status_code == 200
+        assert not [r for r in service.records("stop") if r.get("cause") == "lease_expired"]
+    finally:
+        stop.set()
+        service.close()
+
+
 def test_a_stop_through_the_front_door_withdraws_the_approval(service: Service) -> None:
     with service.client() as c:
         plan = _plan_and_approve(c)
@@ -227,9 +271,13 @@ def test_idle_connections_at_the_cap_cannot_keep_an_estop_out(tmp_path: Path) ->
         service.close()
 
 
-def test_requests_served_here_are_stop_and_estop_only() -> None:
+def test_requests_served_here_are_stops_and_known_renewals_only() -> None:
     assert served_here(b"POST /api/estop HTTP/1.1")
     assert served_here(b"POST /api/stop?why=x HTTP/1.1")
+    assert served_here(b"POST /api/lease/ab12/renew HTTP/1.1", lambda i: i == "ab12")
+    assert not served_here(b"POST /api/lease/ab12/renew HTTP/1.1")
+    assert not served_here(b"POST /api/lease/cd34/renew HTTP/1.1", lambda i: i == "ab12")
+    assert not served_here(b"POST /api/lease/AB12/renew HTTP/1.1", lambda i: True)
     for line in (b"GET /api/estop HTTP/1.1", b"POST /api/estop/reset HTTP/1.1",
                  b"POST /api/estopx HTTP/1.1", b"POST /api/stop", b"post /api/stop HTTP/1.1",
                  b"POST  /api/stop HTTP/1.1", b""):
@@ -242,11 +290,14 @@ def _fake_control(conn) -> None:  # type: ignore[no-untyped-def]
     """Answers the front door's tagged requests as the control process would."""
     while True:
         try:
-            tag, op = conn.recv()
+            tag, op, *args = conn.recv()
         except (EOFError, OSError):
             return
-        conn.send((tag, ("ok", (False, 0)) if op in ("stop", "estop") else
-                   ("err", "KeyError", op)))
+        reply = (("ok", (False, 0)) if op in ("stop", "estop") else
+                 ("ok", time.monotonic() + 0.6) if op == "renew" and args == [7] else
+                 ("err", "LeaseUnknown", "no lease") if op == "renew" else
+                 ("err", "KeyError", op))
+        conn.send((tag, reply))
 
 
 def test_without_a_service_the_front_door_still_stops_and_answers_503(tmp_path: Path) -> None:
@@ -258,9 +309,13 @@ def test_without_a_service_the_front_door_still_stops_and_answers_503(tmp_path: 
     settings = Settings(port=port, data_dir=tmp_path)
     audit = AuditLog(tmp_path / "audit.sqlite3")
     desk = FrontDoorDesk(near, audit, lambda n: handoff.send_notice(theirs, n))
-    app = create_front_door_app(settings, TOKEN, {}, desk)
+    desk.note_lease({"kind": "lease_open", "lease_id": "ab12", "execution_id": 7,
+                     "plan_id": "p1", "arm": "middle", "client": "pytest",
+                     "owner": token_identity(TOKEN), "timeout": 0.6})
+    app = create_front_door_app(settings, TOKEN, {BOB: "bob"}, desk)
     config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
-                            http=front_door_protocol(settings.limits(), theirs), ws="none")
+                            http=front_door_protocol(settings.limits(), theirs,
+                                                     desk.knows_lease), ws="none")
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
@@ -278,8 +333,19 @@ def test_without_a_service_the_front_door_still_stops_and_answers_503(tmp_path: 
             assert c.post("/api/stop").status_code == 401  # the token, as at the service
             r = c.post("/api/stop", headers={**AUTH, "Host": "evil.example"})
             assert r.status_code == 403
-        kinds = [r.kind for r in audit.page(limit=10)]
-        assert kinds == ["estop"]
+            # The running lease is renewed here, by its owner only.
+            r = c.post("/api/lease/ab12/renew", headers=AUTH)
+            assert r.status_code == 200, r.text
+            assert r.json()["renewals"] == 1 and 0.3 < r.json()["expires_in_s"] <= 0.6
+            r = c.post("/api/lease/ab12/renew", headers={"Authorization": f"Bearer {BOB}"})
+            assert r.status_code == 403 and r.json()["error"] == "lease_not_yours", r.text
+            # Another lease id is not the front door's: handed off (no service: 503).
+            assert c.post("/api/lease/cd34/renew", headers=AUTH).status_code == 503
+            desk.note_lease({"kind": "lease_close", "lease_id": "ab12"})
+            assert c.post("/api/lease/ab12/renew", headers=AUTH).status_code == 503
+        records = list(audit.page(limit=10))
+        assert [r.kind for r in records] == ["refused", "estop"]  # newest first
+        assert records[0].client == "bob" and records[0].detail["error"] == "lease_not_yours"
     finally:
         server.should_exit = True
         thread.join(10)
