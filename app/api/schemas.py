@@ -1,4 +1,5 @@
-"""Request bodies of the HTTP API (responses are the service models)."""
+"""Request bodies of the HTTP API (the goals are app.service.models; the responses are
+app.api.responses)."""
 
 from __future__ import annotations
 

@@ -31,7 +31,7 @@ from typing import Any
 from app.audit import AuditLog
 from app.motion.state_machine import TRANSITIONS, Event, State
 from app.service import errors as err
-from app.service.models import CommandResult
+from app.service.results import CommandOutcome as CommandResult
 
 log = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ distance from the joint's axis; a lift error moves it by ``e``):
   (:func:`halt_deviation`; zero for the simulator, which halts at once);
 * ``calibration``: the configured margin for robot and registration error.
 
-Units: SI (m, rad, s); the API reports millimetres.
+Units: SI (m, rad, s); the API reports millimetres (app.api.convert.envelope_mm).
 """
 
 from __future__ import annotations
@@ -56,12 +56,6 @@ class Envelope:
     def total(self) -> float:
         """The floor [m]: no approved plan comes closer than this to the other arms or zones."""
         return self.tracking + self.holding + self.stopping + self.calibration
-
-    def mm(self) -> dict[str, float]:
-        """The parts and the total in millimetres (for the API)."""
-        return {"tracking_mm": self.tracking * 1e3, "holding_mm": self.holding * 1e3,
-                "stopping_mm": self.stopping * 1e3, "calibration_mm": self.calibration * 1e3,
-                "total_mm": self.total * 1e3}
 
 
 def held_error(arm: str, bound: MotionBound, windows: Mapping[str, float]) -> float:

@@ -31,7 +31,12 @@ count, the rest folded into a summary record a second later. Zone changes are lo
 Keep-out zones (app/service/zones.py) are obstacles for every plan and part of the plan hash:
 a plan made before a zone was added or removed is stale at approve and execute.
 
-Units: SI inside (m, rad, s); degrees and millimetres only in the Plan model (the API boundary).
+Units: SI inside (m, rad, s). Every answer is a frozen dataclass in SI (app.service.results:
+MotionPlan, PlanStanding, TrajectorySamples, RobotSnapshot, StartedExecution, LeaseRenewal,
+CommandOutcome); the HTTP API converts them to degrees and millimetres (app.api.convert). The
+two other places with degrees and millimetres are the inputs a plan request brings (the goal
+models of app.service.models and ``clearance_mm``, converted in app.service.planning) and the
+audit records, whose ``_deg`` / ``_mm`` fields are converted here (app.core.units).
 """
 
 from __future__ import annotations
@@ -53,6 +58,7 @@ import numpy as np
 from app.audit import AuditLog
 from app.bridge.base import BridgeError, BridgeEvent, EventKind, Outcome
 from app.control import ControlClient, ControlLost, LeaseUnknown, StopRequested
+from app.core.units import chosen_mm, deg, mm
 from app.motion.state_machine import (
     Event,
     IllegalTransition,
@@ -61,21 +67,23 @@ from app.motion.state_machine import (
     illegal_reason,
 )
 from app.service import errors as err
+from app.service.envelope import Envelope
 from app.service.leases import LeaseBook
-from app.service.models import (
-    CommandResult,
-    ExecutionStarted,
-    Goal,
-    LeaseStatus,
-    Plan,
-    PlanStatus,
-    PlanTrajectory,
-    RobotState,
-)
+from app.service.models import Goal
 from app.service.options import ServiceOptions
 from app.service.plan_store import Approval, PlanRecord, PlanStore
 from app.service.planning import PlanComputer, PlanInputs, PlannerPool, zones_digest
 from app.service.refusals import RefusalLimiter
+from app.service.results import (
+    CommandOutcome,
+    JointKind,
+    LeaseRenewal,
+    MotionPlan,
+    PlanStanding,
+    RobotSnapshot,
+    StartedExecution,
+    TrajectorySamples,
+)
 from app.service.zone_store import ZoneStore, ZoneStoreError
 from app.service.zones import MAX_ZONES, Zone, ZoneList, ZoneSpec
 from robot_description.errors import RobotDescriptionError
@@ -157,7 +165,7 @@ class MotionService:
         # (planning keeps its own in the workers).
         self._envelope_computer = PlanComputer(params, self.options)
         self._envelope_lock = threading.Lock()
-        self._envelope_cache: tuple[tuple[float, ...], dict[str, dict[str, float]]] | None = None
+        self._envelope_cache: tuple[tuple[float, ...], dict[str, Envelope]] | None = None
         self._leases = LeaseBook()
         self._refusals = RefusalLimiter()
         self._event_listeners: list[EventListener] = []
@@ -299,8 +307,11 @@ class MotionService:
 
     # -- planning ------------------------------------------------------------------------------
     def plan(self, arm: str, goal: Goal, velocity_scale: float = 0.25,
-             clearance_mm: float | None = None, client: str = "anonymous") -> Plan:
+             clearance_mm: float | None = None, client: str = "anonymous") -> MotionPlan:
         """Plan, time-parameterise and 3D-verify a motion of ``arm`` to ``goal`` (on a worker).
+
+        ``goal`` is the request's goal model (degrees and metres) and ``clearance_mm`` the
+        requested margin [mm] (None: the clearance ladder); the plan comes back in SI.
 
         Raises:
             ServiceError subclasses (InvalidGoal, GoalUnreachable, StartInCollision,
@@ -315,7 +326,7 @@ class MotionService:
         self._pool.check_free()
 
     def _plan(self, arm_name: str, goal: Goal, velocity_scale: float,
-              clearance_mm: float | None, client: str) -> Plan:
+              clearance_mm: float | None, client: str) -> MotionPlan:
         arm = self._arm(arm_name)
         with self._lock:
             self._require_control()
@@ -341,12 +352,13 @@ class MotionService:
                 raise err.StalePlan("the keep-out zones changed while planning; re-plan")
             self.audit.append("plan", client=client, arm=arm.name, plan_id=plan.id,
                               plan_hash=plan.hash, detail={
-                                  "goal_deg": list(plan.goal_deg), "branch": out.branch,
-                                  "clearance_mm": out.margin_mm,
+                                  "goal_deg": [deg(q) for q in plan.goal_rad],
+                                  "branch": out.branch,
+                                  "clearance_mm": chosen_mm(plan.clearance_margin_m),
                                   "velocity_scale": velocity_scale,
                                   "duration_s": plan.trajectory.duration_s,
                                   "min_clearance_mm":
-                                      plan.verification.min_cross_arm_clearance_mm,
+                                      mm(plan.verification.min_cross_arm_clearance_m),
                                   "zones": len(zones)})
             self._transition(Event.PLAN, f"plan {plan.id} for the {arm.name} arm")
             self._store.add(PlanRecord(plan, out.traj, dict(active), zones_digest(zones),
@@ -407,17 +419,17 @@ class MotionService:
         return dict(self._passive)
 
     # -- approve / execute ---------------------------------------------------------------------
-    def get_plan(self, plan_id: str) -> PlanStatus:
+    def get_plan(self, plan_id: str) -> PlanStanding:
         """A plan with its standing (latest for its arm, approved)."""
         with self._lock:
             rec = self._store.get(plan_id)
-            return PlanStatus(plan=rec.plan,
+            return PlanStanding(plan=rec.plan,
                               latest_for_arm=self._store.latest.get(rec.plan.arm) == plan_id,
                               approved=self._store.approved == plan_id)
 
-    def trajectory(self, plan_id: str, max_samples: int = 500) -> PlanTrajectory:
+    def trajectory(self, plan_id: str, max_samples: int = 500) -> TrajectorySamples:
         """A plan's sampled trajectory, decimated to at most ``max_samples`` (>= 2) samples
-        (waypoint instants and the last sample always kept), in deg (revolute) and m (lift)."""
+        (waypoint instants and the last sample always kept), in rad (revolute) and m (lift)."""
         with self._lock:
             rec = self._store.get(plan_id)
         traj = rec.traj
@@ -425,18 +437,13 @@ class MotionService:
         keep = np.unique(np.concatenate([
             np.linspace(0, k - 1, min(k, max(2, max_samples))).round().astype(int),
             np.searchsorted(traj.times, traj.waypoint_times).clip(0, k - 1)]))
-        kinds = [self._arm(traj.arm).joint(n).kind for n in traj.joint_names]
-        cols = np.array(traj.positions[keep], dtype=float)
-        for c, kind in enumerate(kinds):
-            if kind != "prismatic":
-                cols[:, c] = np.degrees(cols[:, c])
-        return PlanTrajectory(
-            plan_id=plan_id, joint_names=traj.joint_names,
-            units=tuple("m" if kind == "prismatic" else "deg" for kind in kinds),
-            times_s=tuple(float(t) for t in traj.times[keep]),
-            positions=tuple(tuple(float(v) for v in row) for row in cols))
+        kinds: tuple[JointKind, ...] = tuple(self._arm(traj.arm).joint(n).kind
+                                             for n in traj.joint_names)
+        return TrajectorySamples(plan_id=plan_id, joint_names=traj.joint_names,
+                                 joint_kinds=kinds, times_s=traj.times[keep],
+                                 positions=traj.positions[keep])
 
-    def approve(self, plan_id: str, plan_hash: str, client: str = "anonymous") -> PlanStatus:
+    def approve(self, plan_id: str, plan_hash: str, client: str = "anonymous") -> PlanStanding:
         """Approve the latest, verified plan whose hash the client echoes."""
         with self._lock:
             found = self._store.find(plan_id)
@@ -466,9 +473,9 @@ class MotionService:
                                   plan_hash=rec.plan.hash)
                 self._transition(Event.APPROVE, f"plan {plan_id} approved by {client}")
                 self._store.approval = Approval(plan_id, self.control.stop_epoch())
-                return PlanStatus(plan=rec.plan, latest_for_arm=True, approved=True)
+                return PlanStanding(plan=rec.plan, latest_for_arm=True, approved=True)
 
-    def execute(self, plan_id: str, caller: Caller | str = "anonymous") -> ExecutionStarted:
+    def execute(self, plan_id: str, caller: Caller | str = "anonymous") -> StartedExecution:
         """Start the approved plan after re-checking limits and the robot state; its lease is
         renewable by ``caller``'s identity only."""
         if isinstance(caller, str):
@@ -516,13 +523,13 @@ class MotionService:
                 self._exec = (exec_id, plan_id)
                 self._store.withdraw()
                 self._transition(Event.EXECUTE, f"executing plan {plan_id}")
-                return ExecutionStarted(plan_id=plan_id, execution_id=exec_id,
+                return StartedExecution(plan_id=plan_id, execution_id=exec_id,
                                         state=self._sm.state.value, duration_s=duration,
                                         lease_id=lease.id, lease_timeout_s=timeout,
                                         lease_renew_interval_s=min(0.2, timeout / 3))
 
     # -- operator-presence lease ---------------------------------------------------------------
-    def renew(self, lease_id: str, caller: Caller | str = "anonymous") -> LeaseStatus:
+    def renew(self, lease_id: str, caller: Caller | str = "anonymous") -> LeaseRenewal:
         """Renew the running execution's lease (accepted renewals are not audit-logged).
 
         Raises:
@@ -560,10 +567,10 @@ class MotionService:
                                       "reason": exc.message, "count": count})
             raise
         renewals = self._leases.renewed(lease)
-        return LeaseStatus(lease_id=lease.id, plan_id=lease.plan_id,
-                           execution_id=lease.execution_id, timeout_s=lease.timeout,
-                           expires_in_s=max(0.0, deadline - time.monotonic()),
-                           renewals=renewals)
+        return LeaseRenewal(lease_id=lease.id, plan_id=lease.plan_id,
+                            execution_id=lease.execution_id, timeout_s=lease.timeout,
+                            expires_in_s=max(0.0, deadline - time.monotonic()),
+                            renewals=renewals)
 
     def progress(self) -> dict[str, Any] | None:
         """The running execution: plan id, execution id, t and duration [s]; None when idle
@@ -593,7 +600,7 @@ class MotionService:
             raise err.ControlUnavailable(f"the stop could not reach the robot: {exc}") \
                 from None
 
-    def record_stop(self, client: str, acted: tuple[bool, int]) -> CommandResult:
+    def record_stop(self, client: str, acted: tuple[bool, int]) -> CommandOutcome:
         """Log the stop ``act_stop`` made and update the state; the answer. The record is
         written before the service lock is taken: nothing the lock's holders do delays it."""
         executing = self._exec is not None or acted[0]
@@ -601,7 +608,7 @@ class MotionService:
                           detail={"during_execution": executing,
                                   "state": self._sm.state.value})
         state = self.settle_stop(client)
-        return CommandResult(state=state.value,
+        return CommandOutcome(state=state.value,
                              detail="decelerating to rest" if executing else "nothing moving")
 
     def settle_stop(self, client: str) -> State:
@@ -613,7 +620,7 @@ class MotionService:
                 self._store.withdraw()
             return self._sm.state
 
-    def stop(self, client: str = "anonymous") -> CommandResult:
+    def stop(self, client: str = "anonymous") -> CommandOutcome:
         """Controlled stop (always accepted); withdraws an approval when nothing moves."""
         return self.record_stop(client, self.act_stop())
 
@@ -625,12 +632,12 @@ class MotionService:
             raise err.ControlUnavailable(f"the e-stop could not reach the robot: {exc}") \
                 from None
 
-    def record_estop(self, client: str, acted: tuple[bool, int]) -> CommandResult:
+    def record_estop(self, client: str, acted: tuple[bool, int]) -> CommandOutcome:
         """Log the e-stop ``act_estop`` made and latch the state; the answer (the record is
         written before the service lock is taken)."""
         self.audit.append("estop", client=client, detail={"state": self._sm.state.value})
         state = self.settle_estop(client)
-        return CommandResult(state=state.value, detail="all arms halted, latched")
+        return CommandOutcome(state=state.value, detail="all arms halted, latched")
 
     def settle_estop(self, client: str) -> State:
         """The state machine's side of an e-stop already made and logged (here, or by the
@@ -645,11 +652,11 @@ class MotionService:
         transitioning thread; keep it short and non-blocking)."""
         self._sm.add_observer(lambda _old, new: observer(new.state.value))
 
-    def estop(self, client: str = "anonymous") -> CommandResult:
+    def estop(self, client: str = "anonymous") -> CommandOutcome:
         """Immediate halt of every arm, latched until reset_estop() (always accepted)."""
         return self.record_estop(client, self.act_estop())
 
-    def reset_estop(self, client: str = "anonymous") -> CommandResult:
+    def reset_estop(self, client: str = "anonymous") -> CommandOutcome:
         """Release the e-stop latch (the robot stays where it halted); plans must be redone."""
         with self._lock, self._command("reset_estop", client):
             self._require(Event.RESET_ESTOP)
@@ -668,13 +675,13 @@ class MotionService:
                 raise err.ControlUnavailable(str(exc)) from None
             if faults:
                 self._transition(Event.FAULT, faults[-1].reason)
-                return CommandResult(state=self._sm.state.value,
+                return CommandOutcome(state=self._sm.state.value,
                                      detail="e-stop released; a fault is still latched: "
                                      "reset the fault")
             self._resume_recovery()
-            return CommandResult(state=self._sm.state.value, detail="e-stop released; re-plan")
+            return CommandOutcome(state=self._sm.state.value, detail="e-stop released; re-plan")
 
-    def acknowledge(self, client: str = "anonymous") -> CommandResult:
+    def acknowledge(self, client: str = "anonymous") -> CommandOutcome:
         """The operator checked the robot after an unclean end: leave RECOVERY."""
         with self._lock, self._command("acknowledge", client):
             self._require(Event.ACKNOWLEDGE)
@@ -682,7 +689,7 @@ class MotionService:
                               detail={"recovery": self._recovery})
             self._recovery = None
             self._transition(Event.ACKNOWLEDGE, f"recovery acknowledged by {client}")
-            return CommandResult(state=self._sm.state.value,
+            return CommandOutcome(state=self._sm.state.value,
                                  detail="recovery acknowledged; plan from the robot's state")
 
     def _resume_recovery(self) -> None:
@@ -690,7 +697,7 @@ class MotionService:
         if self._recovery is not None and self._sm.state is State.IDLE:
             self._transition(Event.RESUME_RECOVERY, self._recovery)
 
-    def reset_fault(self, client: str = "anonymous") -> CommandResult:
+    def reset_fault(self, client: str = "anonymous") -> CommandOutcome:
         """Clear a latched fault (refused while its cause is present)."""
         with self._lock, self._command("reset_fault", client):
             self._require(Event.RESET_FAULT)
@@ -701,10 +708,10 @@ class MotionService:
             self.audit.append("reset", client=client, detail={"what": "fault"})
             self._transition(Event.RESET_FAULT, f"fault reset by {client}")
             self._resume_recovery()
-            return CommandResult(state=self._sm.state.value, detail="fault cleared; re-plan")
+            return CommandOutcome(state=self._sm.state.value, detail="fault cleared; re-plan")
 
     # -- state ---------------------------------------------------------------------------------
-    def state(self) -> RobotState:
+    def state(self) -> RobotSnapshot:
         """The service state and all joints."""
         with self._lock:
             js = self.control.read_state()
@@ -714,7 +721,7 @@ class MotionService:
                 self._sm.transition(Event.ESTOP, "e-stop latched in the control process")
                 self._store.withdraw(forget_current=True)
             snap = self._sm.snapshot()
-            return RobotState(
+            return RobotSnapshot(
                 state=snap.state.value, reason=snap.reason,
                 last_event=snap.event.value if snap.event else None,
                 positions=dict(js.positions), velocities=dict(js.velocities),
@@ -723,10 +730,10 @@ class MotionService:
                 latest_plans=dict(self._store.latest), approved_plan=self._store.approved,
                 executing_plan=self._exec[1] if self._exec else None,
                 passive=dict(self._passive), recovery=self._recovery,
-                envelope_mm=self._envelopes())
+                envelopes=self._envelopes())
 
-    def _envelopes(self) -> dict[str, dict[str, float]]:
-        """Each arm's tracking envelope [mm] at the current joints (at the reporting speed);
+    def _envelopes(self) -> dict[str, Envelope]:
+        """Each arm's tracking envelope [m] at the current joints (at the reporting speed);
         cached until a held joint (lift, wrist) moves."""
         js = self.control.read_state()
         # r2 and r3 depend on the held joints only (lift and wrist), not on J2 and J3: a
@@ -741,7 +748,7 @@ class MotionService:
         with self._envelope_lock:
             out = {arm: self._envelope_computer.envelope(
                        arm, state, tracking, self.options.envelope_velocity_scale,
-                       self.options.calibration_margin_m).mm()
+                       self.options.calibration_margin_m)
                    for arm in self.params.arms}
         self._envelope_cache = (key, out)
         return out
@@ -750,7 +757,8 @@ class MotionService:
         """The state machine's state (no service lock; for telemetry)."""
         return self._sm.state.value
 
-    def wait_until(self, predicate: Callable[[RobotState], bool], timeout: float) -> RobotState:
+    def wait_until(self, predicate: Callable[[RobotSnapshot], bool],
+                   timeout: float) -> RobotSnapshot:
         """Poll state() until predicate holds or timeout [s] passes (for tools and tests)."""
         deadline = time.monotonic() + timeout
         while True:

@@ -12,7 +12,7 @@ from typing import Any
 
 from app.motion.trajectory import JointTrajectory
 from app.service import errors as err
-from app.service.models import Plan
+from app.service.results import MotionPlan
 
 
 @dataclass(frozen=True)
@@ -20,14 +20,14 @@ class PlanRecord:
     """A plan with what the service needs to approve and execute it.
 
     Attributes:
-        plan: The plan as the API shows it.
+        plan: The plan (SI; the API converts it for its answers).
         traj: Its sampled trajectory.
         state: The 18 active joints at planning time [m or rad].
         zones: Digest of the keep-out zones at planning time.
         tracking: The bridge's tracking limits at planning time (TrackingLimits.digest()).
     """
 
-    plan: Plan
+    plan: MotionPlan
     traj: JointTrajectory
     state: Mapping[str, float]
     zones: str = ""

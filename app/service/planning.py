@@ -8,7 +8,11 @@ worker process: a plan in progress can never hold a lock, a thread or the interp
 stop, a renewal or the telemetry needs. When every worker is busy a new request is refused at
 once (``PlannerBusy``, 503 with Retry-After), never queued.
 
-Units: SI inside (m, rad, s); degrees and millimetres only in the Plan model (API boundary).
+Units: SI inside (m, rad, s). A plan comes out as an app.service.results.MotionPlan in SI;
+the HTTP API converts it to degrees and millimetres (app.api.convert). What comes in is the
+request's: the goal models (app.service.models, angles in degrees, converted to radians here)
+and the clearance in millimetres, which the clearance ladder (``ServiceOptions``, in mm) is
+compared with; each margin is handed to the planner, and recorded in the plan, in metres.
 """
 
 from __future__ import annotations
@@ -35,17 +39,16 @@ from app.bridge.base import TrackingLimits
 from app.motion.trajectory import JointTrajectory, parameterise
 from app.service import errors as err
 from app.service.envelope import Envelope, envelope
-from app.service.models import (
-    Candidate,
-    Goal,
-    JointGoal,
-    Plan,
-    PlannerStats,
-    PositionGoal,
-    TrajectorySummary,
-    Verification,
-)
+from app.service.models import Goal, JointGoal, PositionGoal
 from app.service.options import ServiceOptions
+from app.service.results import (
+    JointKind,
+    MotionPlan,
+    PlannerAttempt,
+    PlannerReport,
+    TrajectoryProfile,
+    VerificationResult,
+)
 from app.service.zones import (
     Zone,
     planar_zone_obstacles,
@@ -112,16 +115,14 @@ class PlanOutcome:
     """A computed, verified plan.
 
     Attributes:
-        plan: The plan as the API shows it.
+        plan: The plan (SI).
         traj: Its sampled trajectory (what the robot executes).
-        branch: The IK branch (or "joints").
-        margin_mm: The clearance margin the path was found at [mm].
+        branch: The IK branch (or "joints", which the plan itself reports as None).
     """
 
-    plan: Plan
+    plan: MotionPlan
     traj: JointTrajectory
     branch: str
-    margin_mm: float
 
 
 class PlanComputer:
@@ -309,7 +310,7 @@ class PlanComputer:
         env = self.envelope(arm.name, state, inputs.tracking, velocity_scale,
                             inputs.calibration_m)
         ladder = self._ladder(clearance_mm, env)
-        tried: list[Candidate] = []
+        tried: list[PlannerAttempt] = []
         found: list[tuple[str, planner.PlanResult]] = []
         last: dict[str, str] = {}
         margin = 0.0
@@ -321,8 +322,8 @@ class PlanComputer:
                     res = planner.plan(parm, obstacles, start, q, opts)
                 except planner.InvalidInput as exc:
                     raise err.InvalidGoal(str(exc)) from None
-                tried.append(Candidate(branch=branch, clearance_mm=margin, status=res.status,
-                                       length_deg=math.degrees(res.length)))
+                tried.append(PlannerAttempt(branch=branch, clearance_m=opts.clearance,
+                                            status=res.status, length_rad=float(res.length)))
                 last[res.status] = res.message
                 if res.ok:
                     found.append((branch, res))
@@ -380,9 +381,9 @@ class PlanComputer:
                                          + "; ".join(failures))
         digest = self._hash(arm.name, state, obstacles, res.path, traj, zones,
                             (inputs.tracking.digest(), round(inputs.calibration_m, 9)))
-        plan = self._make_plan(arm, branch, res, traj, report, n_samples, margin, tried,
-                               digest, t0, goal, env)
-        return PlanOutcome(plan, traj, branch, margin)
+        plan = self._motion_plan(arm, branch, res, traj, report, n_samples, margin / 1e3,
+                                 tried, digest, t0, goal, env)
+        return PlanOutcome(plan, traj, branch)
 
     def bounds(self, state: Mapping[str, float]) -> dict[str, MotionBound]:
         """Every arm's displacement bound (radii r2, r3) at ``state``."""
@@ -442,46 +443,45 @@ class PlanComputer:
                 f"({env.first_collision_pairs})")
         return planar_zone_obstacles(zones, Cinv, band)
 
-    def _make_plan(self, arm: ArmParams, branch: str, res: planner.PlanResult,
-                   traj: JointTrajectory, report: Any, n_samples: int, margin: float,
-                   tried: list[Candidate], digest: str, t0: float, goal: Goal,
-                   env: Envelope) -> Plan:
-        speeds, limits = {}, {}
-        for c, name in enumerate(traj.joint_names):
-            kind = arm.joint(name).kind
-            speeds[name] = _to_display(kind, traj.peak_velocity[c])
-            limits[name] = _to_display(kind, traj.max_velocity[c])
+    def _motion_plan(self, arm: ArmParams, branch: str, res: planner.PlanResult,
+                     traj: JointTrajectory, report: PathCheckReport, n_samples: int,
+                     margin_m: float, tried: list[PlannerAttempt], digest: str, t0: float,
+                     goal: Goal, env: Envelope) -> MotionPlan:
+        """The verified plan (SI): the winning planner call ``res`` at margin ``margin_m`` [m],
+        its trajectory, the 3D ``report`` over ``n_samples`` samples and the ``tried`` calls."""
+        kinds: tuple[JointKind, ...] = tuple(arm.joint(n).kind for n in traj.joint_names)
         goal_q = res.path[-1]
-        return Plan(
+        return MotionPlan(
             id=uuid.uuid4().hex,
             hash=digest,
-            arm=arm.name,  # type: ignore[arg-type]
-            created_at=datetime.now(UTC).isoformat(timespec="milliseconds"),
-            goal_deg=(math.degrees(goal_q[0]), math.degrees(goal_q[1])),
+            arm=arm.name,
+            created_at=datetime.now(UTC),
+            goal_rad=(float(goal_q[0]), float(goal_q[1])),
             branch=None if isinstance(goal, JointGoal) else branch,
-            path_deg=tuple((math.degrees(a), math.degrees(b)) for a, b in res.path),
-            clearance_margin_mm=margin,
-            trajectory=TrajectorySummary(
+            path_rad=res.path,
+            clearance_margin_m=margin_m,
+            trajectory=TrajectoryProfile(
                 duration_s=traj.duration, velocity_scale=traj.velocity_scale, dt_s=traj.dt,
                 n_samples=int(traj.times.size), joint_names=traj.joint_names,
+                joint_kinds=kinds,
                 waypoint_times_s=tuple(float(t) for t in traj.waypoint_times),
-                peak_speeds=speeds, speed_limits=limits),
-            verification=Verification(
+                peak_speeds=tuple(float(v) for v in traj.peak_velocity),
+                speed_limits=tuple(float(v) for v in traj.max_velocity)),
+            verification=VerificationResult(
                 passed=True, certified=bool(report.certified), n_samples=n_samples,
-                step_deg=math.degrees(self.options.verify_step_rad),
-                min_cross_arm_clearance_mm=report.min_cross_arm_distance * 1e3,
-                min_distance_mm=report.min_distance * 1e3,
+                max_step_rad=self.options.verify_step_rad,
+                min_cross_arm_clearance_m=float(report.min_cross_arm_distance),
+                min_distance_m=float(report.min_distance),
                 closest_pair=report.closest_pair),
-            planner=PlannerStats(
-                message=res.message, expanded=res.expanded,
-                length_deg=math.degrees(res.length), resolution_deg=self.options.resolution_deg,
-                map_ms=res.timing.map_ms, search_ms=res.timing.search_ms,
-                shortcut_ms=res.timing.shortcut_ms, total_ms=res.timing.total_ms,
-                candidates=tuple(tried)),
-            planning_ms=(time.perf_counter() - t0) * 1e3,
-            envelope=env.mm(),
+            planner=PlannerReport(
+                message=res.message, expanded=res.expanded, length_rad=float(res.length),
+                resolution_rad=math.radians(self.options.resolution_deg),
+                map_s=res.timing.map_ms / 1e3, search_s=res.timing.search_ms / 1e3,
+                shortcut_s=res.timing.shortcut_ms / 1e3, total_s=res.timing.total_ms / 1e3,
+                attempts=tuple(tried)),
+            planning_time_s=time.perf_counter() - t0,
+            envelope=env,
         )
-
 
 
 # ---------------------------------------------------------------------------------------------

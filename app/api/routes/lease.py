@@ -6,9 +6,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Request
 
+from app.api.convert import lease_response
 from app.api.deps import CallerDep, ServiceDep
+from app.api.responses import LeaseStatus
 from app.api.routes.safety import on_safety_thread
-from app.service.models import LeaseStatus
 
 router = APIRouter(prefix="/lease", tags=["lease"])
 
@@ -21,4 +22,4 @@ async def renew_lease(request: Request, lease_id: LeaseId, service: ServiceDep,
     """Renew the lease execute returned (about every 200 ms), with the token that executed;
     unknown ids answer 404, another token 403, leases that expired or whose execution ended
     409. Served on the safety threads, like stop, so planning load cannot let it lapse."""
-    return await on_safety_thread(request, service.renew, lease_id, caller)
+    return lease_response(await on_safety_thread(request, service.renew, lease_id, caller))

@@ -7,9 +7,15 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query
 from starlette.concurrency import run_in_threadpool
 
+from app.api.convert import (
+    execution_response,
+    plan_response,
+    plan_status_response,
+    trajectory_response,
+)
 from app.api.deps import CallerDep, ClientDep, ServiceDep
+from app.api.responses import ExecutionStarted, Plan, PlanStatus, PlanTrajectory
 from app.api.schemas import ApproveRequest, PlanRequest
-from app.service.models import ExecutionStarted, Plan, PlanStatus, PlanTrajectory
 
 router = APIRouter(prefix="/plans", tags=["plans"])
 
@@ -21,32 +27,33 @@ async def create_plan(body: PlanRequest, service: ServiceDep, client: ClientDep)
     """Plan, time-parameterise and 3D-verify a motion; the plan must then be approved. Plans
     run on worker processes; when all are busy the answer is 503 with Retry-After at once."""
     service.check_planner_free()  # 503 at once, on the event loop, without taking a thread
-    return await run_in_threadpool(service.plan, body.arm, body.goal, body.velocity_scale,
+    plan = await run_in_threadpool(service.plan, body.arm, body.goal, body.velocity_scale,
                                    body.clearance_mm, client)
+    return plan_response(plan)
 
 
 @router.get("/{plan_id}", response_model=PlanStatus)
 def read_plan(plan_id: PlanId, service: ServiceDep) -> PlanStatus:
     """A plan and whether it is the latest for its arm and approved."""
-    return service.get_plan(plan_id)
+    return plan_status_response(service.get_plan(plan_id))
 
 
 @router.get("/{plan_id}/trajectory", response_model=PlanTrajectory)
 def read_trajectory(plan_id: PlanId, service: ServiceDep,
                     max_samples: Annotated[int, Query(ge=2, le=5000)] = 500) -> PlanTrajectory:
     """A plan's sampled joint trajectory (for the console's joint plot and path preview)."""
-    return service.trajectory(plan_id, max_samples)
+    return trajectory_response(service.trajectory(plan_id, max_samples))
 
 
 @router.post("/{plan_id}/approve", response_model=PlanStatus)
 def approve_plan(plan_id: PlanId, body: ApproveRequest, service: ServiceDep,
                  client: ClientDep) -> PlanStatus:
     """Approve the latest verified plan; the body echoes the plan's hash."""
-    return service.approve(plan_id, body.hash, client)
+    return plan_status_response(service.approve(plan_id, body.hash, client))
 
 
 @router.post("/{plan_id}/execute", response_model=ExecutionStarted, status_code=202)
 def execute_plan(plan_id: PlanId, service: ServiceDep, caller: CallerDep) -> ExecutionStarted:
     """Start the approved plan (refused when stale, busy or e-stopped, or when a stop came
     after the approval); only the same token can renew its lease."""
-    return service.execute(plan_id, caller)
+    return execution_response(service.execute(plan_id, caller))

@@ -17,8 +17,9 @@ import asyncio
 
 from fastapi import APIRouter, Request
 
+from app.api.convert import command_response
 from app.api.deps import ClientDep, ServiceDep
-from app.service.models import CommandResult
+from app.api.responses import CommandResult
 
 stop_router = APIRouter(tags=["safety"])
 router = APIRouter(tags=["safety"])
@@ -34,30 +35,32 @@ async def on_safety_thread(request: Request, fn, *args):  # type: ignore[no-unty
 async def stop(request: Request, service: ServiceDep, client: ClientDep) -> CommandResult:
     """Controlled stop: decelerate within the limits along the planned path."""
     acted = service.act_stop()
-    return await on_safety_thread(request, service.record_stop, client, acted)
+    return command_response(await on_safety_thread(request, service.record_stop, client,
+                                                   acted))
 
 
 @stop_router.post("/estop", response_model=CommandResult)
 async def estop(request: Request, service: ServiceDep, client: ClientDep) -> CommandResult:
     """Emergency stop: halt every arm at once; latched until /estop/reset."""
     acted = service.act_estop()
-    return await on_safety_thread(request, service.record_estop, client, acted)
+    return command_response(await on_safety_thread(request, service.record_estop, client,
+                                                   acted))
 
 
 @router.post("/estop/reset", response_model=CommandResult)
 def reset_estop(service: ServiceDep, client: ClientDep) -> CommandResult:
     """Release the e-stop latch."""
-    return service.reset_estop(client)
+    return command_response(service.reset_estop(client))
 
 
 @router.post("/fault/reset", response_model=CommandResult)
 def reset_fault(service: ServiceDep, client: ClientDep) -> CommandResult:
     """Clear a latched fault (refused while its cause persists)."""
-    return service.reset_fault(client)
+    return command_response(service.reset_fault(client))
 
 
 @router.post("/recovery/acknowledge", response_model=CommandResult)
 def acknowledge_recovery(service: ServiceDep, client: ClientDep) -> CommandResult:
     """After an unclean end (RECOVERY): the operator checked the robot; plans are accepted
     again."""
-    return service.acknowledge(client)
+    return command_response(service.acknowledge(client))

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
+from app.api.convert import robot_state_response
 from app.api.deps import ServiceDep
-from app.service.models import RobotState
+from app.api.responses import RobotState
 
 router = APIRouter(prefix="/state", tags=["state"])
 
@@ -13,4 +14,4 @@ router = APIRouter(prefix="/state", tags=["state"])
 @router.get("", response_model=RobotState)
 def read_state(service: ServiceDep) -> RobotState:
     """State machine state, joint positions (m / rad) and velocities, plans."""
-    return service.state()
+    return robot_state_response(service.state())

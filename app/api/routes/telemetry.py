@@ -19,6 +19,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.security.utils import get_authorization_scheme_param
 
+from app.api.convert import lease_response
 from app.api.deps import caller_from
 from app.service.errors import ServiceError
 from app.service.motion import Caller, MotionService
@@ -69,7 +70,7 @@ async def _handle(text: str, ws: WebSocket, service: MotionService) -> dict[str,
     except ServiceError as exc:
         return {"type": "lease", "ok": False, "lease_id": lease_id, "error": exc.code,
                 "detail": exc.message}
-    return {"type": "lease", "ok": True, **st.model_dump()}
+    return {"type": "lease", "ok": True, **lease_response(st).model_dump()}
 
 
 async def _receive(ws: WebSocket, service: MotionService, replies: asyncio.Queue[str]) -> None:
