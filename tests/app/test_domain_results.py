@@ -27,6 +27,7 @@ from app.core.units import chosen_deg, chosen_mm, mm
 from app.service.envelope import Envelope
 from app.service.results import (
     CommandOutcome,
+    JointKind,
     MotionPlan,
     PlannerAttempt,
     PlannerReport,
@@ -62,7 +63,7 @@ def test_chosen_mm_gives_back_every_figure_of_up_to_nine_decimals() -> None:
 
 # -- the conversion on hand-made results -------------------------------------------------------
 NAMES = ("middle_j1_lift", "middle_j2_shoulder", "middle_j3_elbow")
-KINDS = ("prismatic", "revolute", "revolute")
+KINDS: tuple[JointKind, ...] = ("prismatic", "revolute", "revolute")
 ENVELOPE = Envelope(tracking=0.001, holding=0.0005, stopping=0.00397, calibration=0.002)
 
 
