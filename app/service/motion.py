@@ -424,8 +424,8 @@ class MotionService:
         with self._lock:
             rec = self._store.get(plan_id)
             return PlanStanding(plan=rec.plan,
-                              latest_for_arm=self._store.latest.get(rec.plan.arm) == plan_id,
-                              approved=self._store.approved == plan_id)
+                                latest_for_arm=self._store.latest.get(rec.plan.arm) == plan_id,
+                                approved=self._store.approved == plan_id)
 
     def trajectory(self, plan_id: str, max_samples: int = 500) -> TrajectorySamples:
         """A plan's sampled trajectory, decimated to at most ``max_samples`` (>= 2) samples
@@ -609,7 +609,7 @@ class MotionService:
                                   "state": self._sm.state.value})
         state = self.settle_stop(client)
         return CommandOutcome(state=state.value,
-                             detail="decelerating to rest" if executing else "nothing moving")
+                              detail="decelerating to rest" if executing else "nothing moving")
 
     def settle_stop(self, client: str) -> State:
         """The state machine's side of a stop already made and logged (here, or by the front
@@ -676,8 +676,8 @@ class MotionService:
             if faults:
                 self._transition(Event.FAULT, faults[-1].reason)
                 return CommandOutcome(state=self._sm.state.value,
-                                     detail="e-stop released; a fault is still latched: "
-                                     "reset the fault")
+                                      detail="e-stop released; a fault is still latched: "
+                                      "reset the fault")
             self._resume_recovery()
             return CommandOutcome(state=self._sm.state.value, detail="e-stop released; re-plan")
 
@@ -690,7 +690,7 @@ class MotionService:
             self._recovery = None
             self._transition(Event.ACKNOWLEDGE, f"recovery acknowledged by {client}")
             return CommandOutcome(state=self._sm.state.value,
-                                 detail="recovery acknowledged; plan from the robot's state")
+                                  detail="recovery acknowledged; plan from the robot's state")
 
     def _resume_recovery(self) -> None:
         """After a reset to IDLE: back to RECOVERY while an unclean end waits (lock held)."""
