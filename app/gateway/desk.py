@@ -39,9 +39,9 @@ from typing import Any
 from app.audit import AuditLog
 from app.motion.state_machine import TRANSITIONS, Event, State
 from app.service import errors as err
-from app.service.models import CommandResult, LeaseStatus
 from app.service.motion import Caller
 from app.service.refusals import RefusalLimiter, log_refused_renewal, write_summaries
+from app.service.results import CommandOutcome, LeaseRenewal
 
 log = logging.getLogger(__name__)
 
@@ -179,7 +179,7 @@ class FrontDoorDesk:
         return tuple(reply)
 
     # -- the lease -------------------------------------------------------------------------
-    def renew(self, lease_id: str, caller: Caller) -> LeaseStatus:
+    def renew(self, lease_id: str, caller: Caller) -> LeaseRenewal:
         """Renew the running execution's lease, as MotionService.renew does.
 
         Raises:
@@ -213,7 +213,7 @@ class FrontDoorDesk:
             lease.renewals += 1
             renewals = lease.renewals
         self._notify({"kind": "renewed", "lease_id": lease.id})
-        return LeaseStatus(lease_id=lease.id, plan_id=lease.plan_id,
+        return LeaseRenewal(lease_id=lease.id, plan_id=lease.plan_id,
                            execution_id=lease.execution_id, timeout_s=lease.timeout,
                            expires_in_s=max(0.0, float(reply[1]) - time.monotonic()),
                            renewals=renewals)
@@ -223,7 +223,7 @@ class FrontDoorDesk:
         write_summaries(self.refusals, self.audit)
 
     # -- record ----------------------------------------------------------------------------
-    def record_stop(self, client: str, acted: tuple[bool, int]) -> CommandResult:
+    def record_stop(self, client: str, acted: tuple[bool, int]) -> CommandOutcome:
         """Log the stop ``act_stop`` made, tell the service; the answer."""
         moving = acted[0]
         self.audit.append("stop", client=client, detail={
@@ -232,15 +232,15 @@ class FrontDoorDesk:
         # While a motion runs the service stays EXECUTING until it has ended (at rest).
         state = self._state if moving else TRANSITIONS.get((self._state, Event.STOP),
                                                            self._state)
-        return CommandResult(state=state.value,
+        return CommandOutcome(state=state.value,
                              detail="decelerating to rest" if moving else "nothing moving")
 
-    def record_estop(self, client: str, acted: tuple[bool, int]) -> CommandResult:
+    def record_estop(self, client: str, acted: tuple[bool, int]) -> CommandOutcome:
         """Log the e-stop ``act_estop`` made, tell the service; the answer."""
         self.audit.append("estop", client=client, detail={
             "state": self._state.value, "during_execution": acted[0], "via": "front_door"})
         self._tell("estop", client, acted)
-        return CommandResult(state=TRANSITIONS[(self._state, Event.ESTOP)].value,
+        return CommandOutcome(state=TRANSITIONS[(self._state, Event.ESTOP)].value,
                              detail="all arms halted, latched")
 
     def _tell(self, kind: str, client: str, acted: tuple[bool, int]) -> None:
