@@ -162,6 +162,8 @@ class OperatorConsole:
         self._state_lock = threading.RLock()
         self._quit = threading.Event()
         self._heat_wake = threading.Event()
+        self._renew_wake = threading.Event()
+        self._renew_due: tuple[str, str] | None = None  # (client, lease id) to renew over HTTP
         self.heatmap_latency_ms: list[float] = []
         self._heat_requested = 0.0
         # shared state (guarded by _state_lock)
@@ -217,7 +219,8 @@ class OperatorConsole:
         self._reset_target()
         self.scene.show_zones(self._zones)
         self._refresh_zone_list()
-        for target in (self._display_loop, self._lease_loop, self._heatmap_loop):
+        for target in (self._display_loop, self._lease_loop, self._heatmap_loop,
+                       self._http_renew_loop):
             threading.Thread(target=target, name=f"console-{target.__name__}",
                              daemon=True).start()
         self._request_heatmap()
@@ -226,6 +229,7 @@ class OperatorConsole:
         """Stop the threads, the feed and the viser server."""
         self._quit.set()
         self._heat_wake.set()
+        self._renew_wake.set()
         self.presence.stop()
         self.feed.close()
         self.server.stop()
@@ -1156,12 +1160,24 @@ class OperatorConsole:
             if not self.presence.present(lease["client"]):
                 self._operator_gone(f"browser {lease['client']} stopped answering")
                 continue
-            # Over HTTP first: the service's front door answers renewals however busy the
-            # service is; the telemetry socket (served by the service) is the fallback.
-            try:
-                self._svc(lease["client"]).renew(lease["lease_id"])
-            except ConsoleServiceError:
-                self.feed.renew(lease["lease_id"], lease.get("token"))
+            # Both ways at once: on the telemetry socket (never blocks; served by the service)
+            # and over HTTP from a thread of its own (answered by the service's front door
+            # however busy the service is). Whichever arrives first keeps the lease.
+            self.feed.renew(lease["lease_id"], lease.get("token"))
+            self._renew_due = (lease["client"], lease["lease_id"])
+            self._renew_wake.set()
+
+    def _http_renew_loop(self) -> None:
+        """Send the lease loop's latest renewal over HTTP (one in flight at a time; a newer
+        one replaces a waiting one, so a slow answer never queues renewals)."""
+        while not self._quit.is_set():
+            self._renew_wake.wait()
+            self._renew_wake.clear()
+            due, self._renew_due = self._renew_due, None
+            if due is None or self._quit.is_set():
+                continue
+            with contextlib.suppress(ConsoleServiceError):
+                self._svc(due[0]).renew(due[1])
 
     def _execution_ended(self, snap: Any) -> None:
         self._update_plot()
