@@ -4,13 +4,16 @@ Conventions: all poses are 4x4 transforms in the robot frame (``world`` link), l
 metres, angles in radians. Joint values are addressed by full joint name
 (e.g. ``"middle_j2_shoulder"``); a joint that is not given is 0.
 
-IK of one arm (``solve_ik``): the wrist is spherical (J5, J6 axes meet at the wrist centre on
-the J4 axis), so with the passive joints held at given values the target tool pose fixes the
-wrist-centre frame ``W = T_target @ inv(M)`` (``M``: wrist roll link -> tool, through the passive
-joints). Then ``J1 = W_z - W_z(q = 0)``; the J4 axis point in the arm's planar C-space frame
-gives (J2, J3) by the two-link law of cosines with link lengths ``l1`` and
-``forearm.wrist_axis``; and ``R_W = Rz(J2 + J3 + J4) Ry(J5) Rx(J6)`` in the arm frame gives the
-wrist angles (Z-Y-X Euler angles, J5 in [-90, 90] deg; at J5 = +-90 deg J6 is set to 0).
+IK of one arm (``solve_ik_all``, ``solve_ik``): the wrist is spherical (J5, J6 axes meet at the
+wrist centre on the J4 axis), so with the passive joints held at given values the target tool
+pose fixes the wrist-centre frame ``W = T_target @ inv(M)`` (``M``: wrist roll link -> tool,
+through the passive joints). Then ``J1 = W_z - W_z(q = 0)``; the J4 axis point in the arm's
+planar C-space frame gives (J2, J3) by the two-link law of cosines with link lengths ``l1`` and
+``forearm.wrist_axis`` (robot_description.two_link, both elbow branches); and
+``R_W = Rz(J2 + J3 + J4) Ry(J5) Rx(J6)`` in the arm frame gives the wrist angles, two
+solutions for a generic R (robot_description.wrist: ``no_flip`` with cos(J5) >= 0, ``flip``
+with cos(J5) <= 0), one family at J5 = +-90 deg. Every revolute value is fitted to its limits
+by two_link.fit_angle.
 """
 
 from __future__ import annotations
@@ -26,13 +29,13 @@ from planner.arm import PlanarArm
 from robot_description.errors import InvalidPose, UnknownName
 from robot_description.parameters import ArmParams, RobotParams
 from robot_description.structure import WORLD, JointSpec, arm_joints, robot_joints
+from robot_description.two_link import BRANCHES, Branch, ReachFailure, fit_joint, solve_two_link
+from robot_description.wrist import WRIST_VARIANTS, WristVariant, split_singular, wrist_solutions
 
-Branch = Literal["elbow_up", "elbow_down"]
-BRANCHES: tuple[Branch, Branch] = ("elbow_up", "elbow_down")
-"""IK branches: ``elbow_up`` has J3 (planner theta2) >= 0, ``elbow_down`` has J3 <= 0."""
+# BRANCHES (from two_link): ``elbow_up`` has J3 (planner theta2) >= 0, ``elbow_down`` J3 <= 0.
+# WRIST_VARIANTS (from wrist): ``no_flip`` has cos(J5) >= 0, ``flip`` cos(J5) <= 0.
 
 _ORTHO_TOL = 1e-6
-_LIMIT_TOL = 1e-9
 
 
 def _rot(axis: tuple[float, float, float], angle: float) -> np.ndarray:
@@ -150,6 +153,7 @@ def to_cspace(params: RobotParams, arm_name: str, points: np.ndarray) -> np.ndar
     return p @ T[:3, :3].T + T[:3, 3]
 
 
+
 @dataclass(frozen=True)
 class IKSolution:
     """One IK solution of one arm.
@@ -159,12 +163,17 @@ class IKSolution:
         branch: ``"elbow_up"`` (J3 >= 0) or ``"elbow_down"`` (J3 <= 0).
         joint_names: Full joint names, chain order (active J1-J6, then passive).
         values: Joint values [m or rad], same order; passive joints as given.
+        wrist: Wrist solution: ``"no_flip"`` (cos(J5) >= 0) or ``"flip"`` (cos(J5) <= 0).
+        wrist_singular: J5 = +-90 deg (J4 and J6 axes aligned): only ``J4 - sign(sin J5) J6``
+            is fixed by the pose; this solution keeps J6 as near 0 as J4's limits allow.
     """
 
     arm: str
     branch: Branch
     joint_names: tuple[str, ...]
     values: tuple[float, ...]
+    wrist: WristVariant = "no_flip"
+    wrist_singular: bool = False
 
     @property
     def ok(self) -> bool:
@@ -185,7 +194,7 @@ class IKSolution:
 
 @dataclass(frozen=True)
 class IKFailure:
-    """Why a branch has no solution.
+    """Why a branch (and wrist solution) has no solution.
 
     Attributes:
         kind: ``"out_of_reach"`` (wrist centre farther than l1 + a2), ``"too_close"``
@@ -193,7 +202,9 @@ class IKFailure:
             whose height J2 and J3 cannot change; see robot_description.position_ik).
         message: Human-readable reason (names the joint, value and limits for joint_limit).
         joint: Full joint name for ``"joint_limit"``, else None.
-        value, lower, upper: The offending value and its limits [m or rad] (joint_limit only).
+        value, lower, upper: The offending value and its limits [m or rad] (joint_limit only;
+            a revolute value is reported as its principal angle in (-pi, pi]).
+        wrist: The wrist solution the failure belongs to (``"no_flip"`` or ``"flip"``).
     """
 
     arm: str
@@ -204,6 +215,7 @@ class IKFailure:
     value: float | None = None
     lower: float | None = None
     upper: float | None = None
+    wrist: WristVariant = "no_flip"
 
     @property
     def ok(self) -> bool:
@@ -231,6 +243,58 @@ class IKResult:
         return self.elbow_up if name == "elbow_up" else self.elbow_down
 
 
+@dataclass(frozen=True)
+class IKCandidates:
+    """Every IK candidate of one arm's tool pose: elbow branch x wrist solution.
+
+    Attributes:
+        arm: Arm name.
+        candidates: A solution or a failure per candidate, in the order (elbow_up, no_flip),
+            (elbow_up, flip), (elbow_down, no_flip), (elbow_down, flip); without the ``flip``
+            entries when ``wrist_singular`` (the flip is then part of the no_flip family).
+        wrist_singular: The pose needs J5 = +-90 deg (J4 and J6 axes aligned).
+    """
+
+    arm: str
+    candidates: tuple[IKSolution | IKFailure, ...]
+    wrist_singular: bool
+
+    @property
+    def solutions(self) -> tuple[IKSolution, ...]:
+        """The candidates that are solutions, in candidate order, without repeats.
+
+        Two candidates repeat when all their joint values agree to 1e-12 (both elbow branches
+        at a fully stretched or folded elbow, J3 = 0 or +-180 deg).
+        """
+        out: list[IKSolution] = []
+        for c in self.candidates:
+            if isinstance(c, IKSolution) and not any(
+                    max(abs(a - b) for a, b in zip(c.values, o.values, strict=True)) <= 1e-12
+                    for o in out):
+                out.append(c)
+        return tuple(out)
+
+    @property
+    def failures(self) -> tuple[IKFailure, ...]:
+        """The candidates that failed, in candidate order."""
+        return tuple(c for c in self.candidates if isinstance(c, IKFailure))
+
+    def candidate(self, branch: Branch, wrist: WristVariant) -> IKSolution | IKFailure | None:
+        """The entry of (``branch``, ``wrist``); None for ``"flip"`` when ``wrist_singular``."""
+        if branch not in BRANCHES:
+            raise UnknownName(f"unknown branch {branch!r}; valid: {BRANCHES}")
+        if wrist not in WRIST_VARIANTS:
+            raise UnknownName(f"unknown wrist solution {wrist!r}; valid: {WRIST_VARIANTS}")
+        return next((c for c in self.candidates if c.branch == branch and c.wrist == wrist),
+                    None)
+
+    def as_result(self) -> IKResult:
+        """The ``no_flip`` entries as an IKResult (what ``solve_ik`` returns)."""
+        up, down = (self.candidate(b, "no_flip") for b in BRANCHES)
+        assert up is not None and down is not None  # no_flip is always a candidate
+        return IKResult(self.arm, up, down)
+
+
 def _as_pose(target: object) -> np.ndarray:
     try:
         T = np.array(target, dtype=float)
@@ -249,18 +313,6 @@ def _as_pose(target: object) -> np.ndarray:
             f"target rotation must be orthonormal with det +1 (max |R^T R - I| = {err:.3g})"
         )
     return T
-
-
-def _fit_angle(q: float, lo: float, hi: float) -> float:
-    """q, or q -+ 2 pi if that lies inside [lo, hi] and q does not."""
-    for cand in (q, q - 2 * math.pi, q + 2 * math.pi):
-        if lo - _LIMIT_TOL <= cand <= hi + _LIMIT_TOL:
-            return cand
-    return q
-
-
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 def _passive_values(arm: ArmParams, passive: Mapping[str, float] | None) -> dict[str, float]:
@@ -282,20 +334,29 @@ def _passive_values(arm: ArmParams, passive: Mapping[str, float] | None) -> dict
     return {n: out.get(n, 0.0) for n in names}
 
 
-def solve_ik(
+def _reach_message(arm: str, f: ReachFailure) -> str:
+    return (f"{arm} wrist centre at {f.distance:.6f} m from the J2 axis: "
+            + (f"beyond the reach l1 + a2 = {f.bound:.6f} m" if f.kind == "out_of_reach"
+               else f"inside the inner radius |l1 - a2| = {f.bound:.6f} m"))
+
+
+def solve_ik_all(
     params: RobotParams,
     arm_name: str,
     target: np.ndarray,
     passive: Mapping[str, float] | None = None,
-) -> IKResult:
-    """Analytic IK of ``arm_name``'s tool frame for both elbow branches.
+) -> IKCandidates:
+    """Analytic IK of ``arm_name``'s tool frame: both elbow branches x both wrist solutions.
 
     Args:
         target: (4, 4) desired pose of the ``"<arm>_tool"`` link in the robot frame [m].
         passive: Passive joint values (full name or suffix) [m or rad]; missing ones are 0.
 
     Returns:
-        IKResult with a solution or a reason per branch.
+        IKCandidates: per candidate a solution (joint values fitted to the limits by
+        two_link.fit_angle) or the reason it has none: ``out_of_reach`` / ``too_close`` (all
+        candidates), or ``joint_limit`` naming the first joint in chain order that cannot
+        take its value. ``.solutions`` are the poses' solutions the joint limits allow.
 
     Raises:
         InvalidPose: target not a finite 4x4 rigid transform, or bad passive values.
@@ -317,52 +378,68 @@ def solve_ik(
     # The roll link lies before the passive joints: its zero-pose frame ignores them.
     zero = np.linalg.inv(C0) @ frames[roll_link]
     lift = float(Wc[2, 3] - zero[2, 3])
-    x, y = float(Wc[0, 3]), float(Wc[1, 3])
-    a1, a2 = arm.upper_arm.length, arm.forearm.wrist_axis
-    r = math.hypot(x, y)
+    wrist = wrist_solutions(Wc[:3, :3])
+    planar = solve_two_link(arm.upper_arm.length, arm.forearm.wrist_axis,
+                            float(Wc[0, 3]), float(Wc[1, 3]))
     names = arm.joint_names
-    if r > a1 + a2 + 1e-12 or r < abs(a1 - a2) - 1e-12:
-        kind: Literal["out_of_reach", "too_close"] = "out_of_reach" if r > a1 + a2 else "too_close"
-        msg = (
-            f"{n} wrist centre at {r:.6f} m from the J2 axis: "
-            + (f"beyond the reach l1 + a2 = {a1 + a2:.6f} m" if kind == "out_of_reach"
-               else f"inside the inner radius |l1 - a2| = {abs(a1 - a2):.6f} m")
-        )
-        up, down = IKFailure(n, "elbow_up", kind, msg), IKFailure(n, "elbow_down", kind, msg)
-        return IKResult(n, up, down)
-    c2 = min(1.0, max(-1.0, (r * r - a1 * a1 - a2 * a2) / (2 * a1 * a2)))
-    R = Wc[:3, :3]
-    pitch = math.atan2(-R[2, 0], math.hypot(R[0, 0], R[1, 0]))
-    if math.hypot(R[0, 0], R[1, 0]) > 1e-9:
-        psi = math.atan2(R[1, 0], R[0, 0])
-        roll = math.atan2(R[2, 1], R[2, 2])
-    else:  # J5 = +-90 deg: J4 and J6 rotate about the same axis; put it all on J4.
-        roll = 0.0
-        psi = math.atan2(-R[0, 1], R[1, 1])
-    results: list[IKSolution | IKFailure] = []
-    for branch, sign in (("elbow_up", 1.0), ("elbow_down", -1.0)):
-        s2 = sign * math.sqrt(max(0.0, 1.0 - c2 * c2))
-        t2 = math.atan2(s2, c2)
-        t1 = math.atan2(y, x) - math.atan2(a2 * s2, a1 + a2 * c2)
-        raw = [lift, _wrap(t1), t2, _wrap(psi - t1 - t2), pitch, roll]
-        values = []
-        failure = None
-        for lim, v in zip(arm.joints[:6], raw, strict=True):
-            if lim.kind == "revolute":
-                v = _fit_angle(v, lim.lower, lim.upper)
-            values.append(v)
-            if failure is None and not lim.contains(v, _LIMIT_TOL):
-                unit = "m" if lim.kind == "prismatic" else "deg"
-                k = 1.0 if lim.kind == "prismatic" else 180.0 / math.pi
-                failure = IKFailure(
-                    n, branch, "joint_limit",  # type: ignore[arg-type]
-                    f"{lim.name} = {v * k:.6g} {unit} outside its limits "
-                    f"[{lim.lower * k:.6g}, {lim.upper * k:.6g}] {unit}",
-                    lim.name, v, lim.lower, lim.upper,
-                )
-        values += [pas[nm] for nm in names[6:]]
-        results.append(
-            failure if failure is not None
-            else IKSolution(n, branch, names, tuple(values))  # type: ignore[arg-type]
-        )
-    return IKResult(n, results[0], results[1])
+    lims = arm.joints[:6]
+    out: list[IKSolution | IKFailure] = []
+    for k, branch in enumerate(BRANCHES):
+        for w in wrist.variants:
+            if isinstance(planar, ReachFailure):
+                out.append(IKFailure(n, branch, planar.kind, _reach_message(n, planar),
+                                     wrist=w.variant))
+                continue
+            t1, t2 = planar[k].shoulder, planar[k].elbow
+            raw = [lift, t1, t2, w.yaw - t1 - t2, w.pitch, w.roll]
+            if wrist.singular:
+                split = split_singular(raw[3], wrist.sign, lims[3], lims[5])
+                if split is None:
+                    lim, (value, msg) = lims[3], fit_joint(lims[3], raw[3])
+                    out.append(IKFailure(
+                        n, branch, "joint_limit",
+                        f"{msg}; at J5 = {math.degrees(w.pitch):+.0f} deg J4 and J6 share one "
+                        "axis and no split of the angle fits both", lim.name, value, lim.lower,
+                        lim.upper, w.variant))
+                    continue
+                raw[3], raw[5] = split
+            values: list[float] = []
+            failure: IKFailure | None = None
+            for lim, q in zip(lims, raw, strict=True):
+                value, msg = fit_joint(lim, q)
+                if msg is not None:
+                    failure = IKFailure(n, branch, "joint_limit", msg, lim.name, value,
+                                        lim.lower, lim.upper, w.variant)
+                    break
+                values.append(value)
+            if failure is not None:
+                out.append(failure)
+                continue
+            values += [pas[nm] for nm in names[6:]]
+            out.append(IKSolution(n, branch, names, tuple(values), w.variant, wrist.singular))
+    return IKCandidates(n, tuple(out), wrist.singular)
+
+
+def solve_ik(
+    params: RobotParams,
+    arm_name: str,
+    target: np.ndarray,
+    passive: Mapping[str, float] | None = None,
+) -> IKResult:
+    """Analytic IK of ``arm_name``'s tool frame for both elbow branches, wrist ``no_flip``.
+
+    The ``no_flip`` entries of ``solve_ik_all`` (J5 in [-90, 90] deg); ``solve_ik_all`` also
+    has the ``flip`` wrist solutions.
+
+    Args:
+        target: (4, 4) desired pose of the ``"<arm>_tool"`` link in the robot frame [m].
+        passive: Passive joint values (full name or suffix) [m or rad]; missing ones are 0.
+
+    Returns:
+        IKResult with a solution or a reason per branch.
+
+    Raises:
+        InvalidPose: target not a finite 4x4 rigid transform, or bad passive values.
+        UnknownName: unknown arm or passive joint name.
+    """
+    return solve_ik_all(params, arm_name, target, passive).as_result()

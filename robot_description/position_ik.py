@@ -14,8 +14,9 @@ against the upper arm, ``cos(beta) = (r^2 - l1^2 - a^2) / (2 l1 a)`` for a targe
 ``r`` from the J2 axis, and then ``t2 = beta - phi`` and
 ``t1 = atan2(y, x) - atan2(a sin(beta), l1 + a cos(beta))``. Branch ``elbow_up`` takes
 ``beta >= 0``, ``elbow_down`` ``beta <= 0`` (the same as kinematics.solve_ik when the tool lies
-on the forearm's axis, phi = 0). The tool's orientation follows from the held joints; only its
-position is a target.
+on the forearm's axis, phi = 0). The two-link solve and the fitting of J2, J3 to their limits
+are robot_description.two_link's, shared with kinematics.solve_ik. The tool's orientation
+follows from the held joints; only its position is a target.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import numpy as np
 
 from robot_description.errors import InvalidPose
 from robot_description.kinematics import (
-    BRANCHES,
     IKFailure,
     IKResult,
     IKSolution,
@@ -36,18 +36,11 @@ from robot_description.kinematics import (
     tool_link,
 )
 from robot_description.parameters import RobotParams
+from robot_description.two_link import BRANCHES, ReachFailure, fit_joint, solve_two_link
+from robot_description.wrist import wrist_variant_of
 
 HEIGHT_TOLERANCE_M = 5e-4
 """How far [m] a target may lie above or below the tool's fixed height and still count."""
-
-_LIMIT_TOL = 1e-9
-
-
-def _fit(q: float, lo: float, hi: float) -> float:
-    for cand in (q, q - 2 * math.pi, q + 2 * math.pi):
-        if lo - _LIMIT_TOL <= cand <= hi + _LIMIT_TOL:
-            return cand
-    return math.atan2(math.sin(q), math.cos(q))
 
 
 def tool_position(params: RobotParams, arm_name: str,
@@ -97,43 +90,36 @@ def solve_tool_position(
     v = p0[:2] - np.array([l1, 0.0])
     a, phi = float(np.hypot(*v)), float(math.atan2(v[1], v[0]))
     x, y = float(pt[0]), float(pt[1])
-    r = math.hypot(x, y)
+    wrist, singular = wrist_variant_of(held[f"{n}_j5_wrist_pitch"])
 
     def fail(kind: str, msg: str) -> IKResult:
-        return IKResult(n, IKFailure(n, "elbow_up", kind, msg),  # type: ignore[arg-type]
-                        IKFailure(n, "elbow_down", kind, msg))  # type: ignore[arg-type]
+        return IKResult(n, IKFailure(n, "elbow_up", kind, msg, wrist=wrist),  # type: ignore[arg-type]
+                        IKFailure(n, "elbow_down", kind, msg, wrist=wrist))  # type: ignore[arg-type]
 
     dz = float(pt[2] - p0[2])
     if abs(dz) > HEIGHT_TOLERANCE_M:
         return fail("wrong_height",
                     f"{n} tool height is fixed at z = {target[2] - dz:.4f} m by J1 and the wrist "
                     f"(target z = {target[2]:.4f} m); J2 and J3 only move it horizontally")
-    if r > l1 + a + 1e-12:
-        return fail("out_of_reach", f"{n} tool target {r:.4f} m from the J2 axis is beyond the "
-                    f"reach {l1 + a:.4f} m")
-    if r < abs(l1 - a) - 1e-12:
+    planar = solve_two_link(l1, a, x, y, phi)
+    if isinstance(planar, ReachFailure):
+        r = planar.distance
+        if planar.kind == "out_of_reach":
+            return fail("out_of_reach", f"{n} tool target {r:.4f} m from the J2 axis is beyond "
+                        f"the reach {planar.bound:.4f} m")
         return fail("too_close", f"{n} tool target {r:.4f} m from the J2 axis is inside the "
-                    f"inner radius {abs(l1 - a):.4f} m")
-    c = min(1.0, max(-1.0, (r * r - l1 * l1 - a * a) / (2.0 * l1 * a)))
+                    f"inner radius {planar.bound:.4f} m")
     j2, j3 = arm.joint("j2_shoulder"), arm.joint("j3_elbow")
     out: list[IKSolution | IKFailure] = []
-    for branch, sign in zip(BRANCHES, (1.0, -1.0), strict=True):
-        beta = sign * math.acos(c)
-        t1 = _fit(math.atan2(y, x) - math.atan2(a * math.sin(beta), l1 + a * math.cos(beta)),
-                  j2.lower, j2.upper)
-        t2 = _fit(beta - phi, j3.lower, j3.upper)
-        bad = next(((lim, q) for lim, q in ((j2, t1), (j3, t2))
-                    if not lim.contains(q, _LIMIT_TOL)), None)
-        if bad is not None:
-            lim, q = bad
-            out.append(IKFailure(
-                n, branch, "joint_limit",
-                f"{lim.name} = {math.degrees(q):.4g} deg outside its limits "
-                f"[{math.degrees(lim.lower):.4g}, {math.degrees(lim.upper):.4g}] deg",
-                lim.name, q, lim.lower, lim.upper))
+    for branch, angles in zip(BRANCHES, planar, strict=True):
+        (t1, bad1), (t2, bad2) = fit_joint(j2, angles.shoulder), fit_joint(j3, angles.elbow)
+        if bad1 is not None or bad2 is not None:
+            lim, q, msg = (j2, t1, bad1) if bad1 is not None else (j3, t2, bad2)
+            out.append(IKFailure(n, branch, "joint_limit", str(msg), lim.name, q, lim.lower,
+                                 lim.upper, wrist))
             continue
         values = dict(held)
         values[j2_name], values[j3_name] = t1, t2
         out.append(IKSolution(n, branch, arm.joint_names,
-                              tuple(values[k] for k in arm.joint_names)))
+                              tuple(values[k] for k in arm.joint_names), wrist, singular))
     return IKResult(n, out[0], out[1])
