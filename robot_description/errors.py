@@ -25,3 +25,20 @@ class InvalidPose(RobotDescriptionError, ValueError):
 
 class MissingJoint(InvalidPose):
     """A joint state lacks joint values that are needed; the message lists the missing ones."""
+
+
+class RegistrationError(RobotDescriptionError, ValueError):
+    """A fiducial set that cannot be registered or whose registration error is above the limit.
+
+    Attributes:
+        registration: The fit that was refused (its FRE), or None when no fit could be made
+            (fewer than 3 fiducials, collinear ones, malformed input).
+    """
+
+    def __init__(self, message: str, registration: object | None = None) -> None:
+        super().__init__(message)
+        self.registration = registration
+
+
+class PlanError(RobotDescriptionError, ValueError):
+    """A surgical plan file that cannot be read or is invalid; the message names the field."""
