@@ -169,11 +169,13 @@ def register_fiducials(
     T.setflags(write=False)
     errors = np.linalg.norm(a @ T[:3, :3].T + T[:3, 3] - b, axis=1)
     reg = Registration(T, labels, tuple(float(e) for e in errors))
-    if reg.fre_rms_mm > lim.max_rms_mm or reg.fre_max_mm > lim.max_fiducial_mm:
-        which = (f"RMS above the limit {lim.max_rms_mm:g} mm"
-                 if reg.fre_rms_mm > lim.max_rms_mm
-                 else f"{reg.worst} above the single-fiducial limit {lim.max_fiducial_mm:g} mm")
+    over = []
+    if reg.fre_rms_mm > lim.max_rms_mm:
+        over.append(f"RMS above the limit {lim.max_rms_mm:g} mm")
+    if reg.fre_max_mm > lim.max_fiducial_mm:
+        over.append(f"{reg.worst} above the single-fiducial limit {lim.max_fiducial_mm:g} mm")
+    if over:
         raise RegistrationError(
-            f"registration refused: {reg.summary()}, {which}; check fiducial {reg.worst} "
-            "(re-measure it or leave it out)", reg)
+            f"registration refused: {reg.summary()}, {' and '.join(over)}; check fiducial "
+            f"{reg.worst} (re-measure it or leave it out)", reg)
     return reg
