@@ -6,11 +6,12 @@ that the committed file is what this script writes).
 How it is built: the targets are chosen as tool poses in the robot frame, in front of the
 middle column where the patient's mandible lies (x ~ 0.47-0.52 m, z ~ 0.88-0.90 m), each with
 IK solutions inside the joint limits (kinematics.solve_ik_all, passive joints at 0) and, with
-the first solution per arm and the arms a step does not name parked or holding, no collision
-in the 3D model. A made-up CT frame (the image frame) is related to the robot frame by
-``T_ROBOT_FROM_IMAGE``; the targets and the fiducials' image coordinates are that frame's view
-of them, and the fiducials' robot coordinates carry 0.2 mm (per axis, Gaussian, fixed seed) of
-simulated pointer error, so the plan registers with an FRE of a few tenths of a millimetre.
+the first solution per arm, the arms not yet used at PARK_DEG and the others holding their last
+target, no collision in the 3D model (tests/robot_description/test_plan_file.py checks both).
+A made-up CT frame (the image frame) is related to the robot frame by ``T_ROBOT_FROM_IMAGE``;
+the targets and the fiducials' image coordinates are that frame's view of them, and the
+fiducials' robot coordinates carry 0.2 mm (per axis, Gaussian, fixed seed) of simulated pointer
+error, so the plan registers with an FRE of a few tenths of a millimetre.
 Numbers are rounded to 0.01 mm and 0.001 deg.
 """
 
@@ -44,6 +45,13 @@ FIDUCIALS_ROBOT = {
     "ramus_R": (0.432, -0.050, 0.931),
 }
 POINTER_ERROR_M = 0.2e-3
+
+# Where an arm waits before its first step: (J1 [m], J2 .. J6 [deg]), passive joints at 0.
+PARK_DEG = {
+    "middle": (0.0, 0.0, 150.0, 0.0, 90.0, 0.0),
+    "left": (0.0, 90.0, -120.0, 0.0, 90.0, 0.0),
+    "right": (0.0, -90.0, 120.0, 0.0, 90.0, 0.0),
+}
 
 # Procedure steps: arm -> tool pose in the robot frame: position [m], URDF rpy [deg].
 STEPS = [

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from robot_description.collision import RobotCollisionChecker
 from robot_description.errors import PlanError, RegistrationError, UnknownName
 from robot_description.kinematics import IKSolution, forward_kinematics, rpy_matrix
 from robot_description.parameters import ARM_NAMES, load_parameters
@@ -189,3 +190,15 @@ def test_example_plan_is_what_its_script_writes() -> None:
             assert np.linalg.norm(T[:3, 3] - pos) < 1e-3
             R = rpy_matrix(tuple(math.radians(a) for a in rpy))
             assert Rotation.from_matrix(R.T @ T[:3, :3]).magnitude() < math.radians(0.5)
+    # Step by step, with each moved arm on its first solution and the others parked or
+    # holding, the robot does not collide with itself.
+    state: dict[str, float] = {}
+    for arm, (lift, *deg) in module.PARK_DEG.items():
+        names = PARAMS.arm(arm).joint_names
+        state |= {n: 0.0 for n in names} | {names[0]: lift}
+        state |= {n: math.radians(d) for n, d in zip(names[1:6], deg, strict=True)}
+    checker = RobotCollisionChecker(PARAMS)
+    for (_, arm_step), res in plan_ik(PARAMS, plan).items():
+        state |= res.solutions[0].as_dict()
+        report = checker.check(state)
+        assert not report.in_collision, (arm_step, report.pairs)
