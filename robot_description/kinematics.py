@@ -153,7 +153,6 @@ def to_cspace(params: RobotParams, arm_name: str, points: np.ndarray) -> np.ndar
     return p @ T[:3, :3].T + T[:3, 3]
 
 
-
 @dataclass(frozen=True)
 class IKSolution:
     """One IK solution of one arm.
