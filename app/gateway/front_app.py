@@ -30,7 +30,6 @@ from app.service.errors import ServiceBusy
 log = logging.getLogger(__name__)
 
 
-
 class CloseAfterResponse:
     """ASGI middleware: ``Connection: close`` on every HTTP response."""
 
