@@ -490,13 +490,39 @@ class PlanComputer:
 _WORKER: PlanComputer | None = None
 
 
-def _init_worker(params: RobotParams, options: ServiceOptions, nice: int) -> None:
-    """Worker initialiser: behind the control process and the service, then build the model."""
+SERVICE_CHECK_S = 0.5
+"""How often a planning worker checks that its service still runs [s]."""
+
+
+def _service_gone(pid: int) -> bool:
+    """True once process ``pid`` has ended (gone, or a zombie not yet reaped)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            return f.read().rsplit(b")", 1)[-1].split()[0] == b"Z"
+    except OSError:
+        return True
+
+
+def _exit_with(service_pid: int) -> None:
+    """End this worker when the service has ended. Its parent is the fork server, not the
+    service, so neither the pool's shutdown nor a parent-death signal reaches it after the
+    service was killed; without this it would wait on its queue for ever."""
+    while not _service_gone(service_pid):
+        time.sleep(SERVICE_CHECK_S)
+    os._exit(0)
+
+
+def _init_worker(params: RobotParams, options: ServiceOptions, nice: int,
+                 service_pid: int) -> None:
+    """Worker initialiser: behind the control process and the service, end with the service,
+    then build the model."""
     global _WORKER
     try:  # absolute: the fork server inherited the service's (raised) priority
         os.setpriority(os.PRIO_PROCESS, 0, nice)
     except OSError:
         pass
+    threading.Thread(target=_exit_with, args=(service_pid,), name="service-watch",
+                     daemon=True).start()
     _WORKER = PlanComputer(params, options)
 
 
@@ -546,7 +572,8 @@ class PlannerPool:
 
         return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=PROCESS_CONTEXT,
                                       initializer=_init_worker,
-                                      initargs=(self.params, self.options, self._nice))
+                                      initargs=(self.params, self.options, self._nice,
+                                                os.getpid()))
 
     def close(self) -> None:
         """Stop the workers (a plan in progress is abandoned)."""

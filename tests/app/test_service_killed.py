@@ -32,6 +32,22 @@ def _exited(pid: int) -> bool:
     return "State:\tZ" in status
 
 
+def _descendants(pid: int) -> set[int]:
+    """Every process below ``pid`` (children, grandchildren, ...)."""
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids = [int(x) for x in (task / "children").read_text().split()]
+            except OSError:
+                continue
+            todo += [k for k in kids if k not in out]
+            out.update(kids)
+    return out
+
+
 def test_service_killed_during_a_motion_ends_in_a_controlled_stop(tmp_path: Path) -> None:
     port = free_port()
     env = {**os.environ, "MANDIBLE_TOKEN": TOKEN, "MANDIBLE_LEASE_TIMEOUT_S": "60"}
@@ -64,6 +80,8 @@ def test_service_killed_during_a_motion_ends_in_a_controlled_stop(tmp_path: Path
         time.sleep(1.0)
         assert c.get("/api/state").json()["moving"]
         c.close()
+        helpers = _descendants(proc.pid)  # fork server, control, front door, planners
+        assert control_pid in helpers and len(helpers) >= 4, helpers
         proc.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         proc.wait(10)
@@ -71,6 +89,13 @@ def test_service_killed_during_a_motion_ends_in_a_controlled_stop(tmp_path: Path
             assert time.monotonic() < t_kill + 20, "the control process did not end"
             time.sleep(0.05)
         ended_after = time.monotonic() - t_kill
+        # Nothing of the service outlives it: not the front door, not the planning workers
+        # (they used to wait on their queue for ever), not the fork server.
+        while [p for p in helpers if not _exited(p)]:
+            assert time.monotonic() < t_kill + 20, [
+                (p, Path(f"/proc/{p}/cmdline").read_bytes()[:80]) for p in helpers
+                if not _exited(p)]
+            time.sleep(0.1)
     finally:
         if proc.poll() is None:
             proc.kill()
