@@ -1,26 +1,51 @@
-"""Certified, adaptive 3D check of a joint-space polyline in which only J2 and J3 of one arm move.
+"""Certified, adaptive 3D check of a joint-space polyline of one arm's six active joints.
 
 ``RobotCollisionChecker.check_trajectory`` tests the samples it is given and nothing in between.
-This module certifies the *continuous* motion along straight (J2, J3) segments, everything else
-(the other arms, the moving arm's J1 and J4-J6 and passive joints, the environment objects)
-held still.
+This module certifies the *continuous* motion along straight segments in the arm's active joints
+(J1 lift [m], J2 shoulder, J3 elbow, J4 wrist yaw, J5 wrist pitch, J6 wrist roll [rad]), all of
+which may move together; everything else (the other arms, the moving arm's passive joints, the
+environment objects) is held still. A (J2, J3) path is the special case with J1 and J4-J6 held.
 
-Displacement bound. J2 and J3 are revolute joints about parallel axes (vertical for these SCARA
-arms; :func:`motion_bound` checks that they are parallel). Let ``r3`` be the largest distance of
-any vertex of the links J3 carries from the J3 axis and ``r2`` the largest distance of any point
-J2 carries from the J2 axis: the upper arm's vertices directly, the J3-carried ones through
-``dist(p, axis2) <= dist(axis2, axis3) + dist(p, axis3)`` (which holds at every J3 value). Both are
-constant along the path (the held joints fix the links' shapes relative to the axes). A point
-turning about an axis at distance rho moves at speed rho |dq/dt|, so along a straight joint
-segment a step (dq2, dq3) moves every point carried by J2 by at most::
+Motion groups. A link's group is the last *moving* joint between the arm's base and the link
+(0: none, the link is static); a joint whose column is constant along the whole path is held,
+and its links join the group above it (held joints fix the links' shapes relative to that
+group's frame). Two links move relative to each other exactly when some joint between them
+moves, i.e. when their groups differ. J2 and J3 always count as moving.
 
-    B(dq2, dq3) = r2 |dq2| + r3 |dq3|                                   [m]
+Displacement bound. Let the moving joints be ``m_1 < m_2 < ...`` in chain order, ``o_m`` the
+origin of joint m's child frame (on joint m's axis for a revolute joint: the child turns about
+its own origin; fixed in the links of the group above m, so constant relative to them) and
+``u_m`` its axis. Along a straight step ``dq`` the velocity of any point p is
+``sum_k J_k(p) dq_k/dt`` with ``|J_k(p)| = dist(p, axis_k)`` for a revolute joint k carrying p
+and ``|J_k(p)| = 1`` for the prismatic J1 (every point it carries moves by |dq1|). So with
+``R_k`` an upper bound on ``dist(p, axis_k)`` over every point p carried by k that holds for
+*every* value of the joints after k, every carried point moves by at most::
 
-(path length, hence also straight-line displacement). The links' parts are convex hulls of their
-vertices (fcl ``Convex``), so the vertex maximum is the maximum over the solid. The same bound
-holds for the moving arm's links relative to one another (a J3-carried link relative to the upper
-arm moves by at most ``r3 |dq3|``; relative to the column by at most ``B``), and the static links
-(other arms, the moving arm's base and carriage, the environment) do not move.
+    B(dq) = sum_k R_k |dq_k|                                            [m]
+
+(path length, hence also straight-line displacement). R_k is derived from the last moving joint
+backwards, with the triangle inequality through the downstream origins (no assumption that the
+axes are parallel: J5 is horizontal). For joint m with next moving joint n:
+
+* ``D_m`` = max |p - o_m| over the points m carries: the points of m's own group directly
+  (constant), the rest through ``|p - o_m| <= |o_n - o_m| + |p - o_n| <= |o_n - o_m| + D_n``;
+* ``R_m`` = max of ``dist(p, axis_m)`` over m's own group directly, and for the points n carries
+  ``dist(p, axis_m) <= dist(o_n, axis_m) + |p - o_n| <= dist(o_n, axis_m) + D_n`` (distance to
+  a line is 1-Lipschitz); when axis n is parallel to axis m, also
+  ``dist(p, axis_m) <= dist(axis_n, axis_m) + dist(p, axis_n) <= dist(o_n, axis_m) + R_n``
+  (in the plane normal to both), and the smaller of the two bounds is used.
+
+``|o_n - o_m|``, ``dist(o_n, axis_m)`` and the own-group distances are constant while the joints
+move (rigid bodies), and ``D_n``, ``R_n`` hold for every value of the joints after n by
+induction, so R_m holds for every value of the joints after m. Each radius gets a relative
+1e-9 and an absolute ``RADIUS_EPS_M`` of margin. For a (J2, J3) path (vertical parallel axes)
+this is ``r3`` = the largest distance of a J3-carried vertex from the J3 axis and
+``r2 = max(upper-arm vertices' distance, dist(axis2, axis3) + r3)``: the former bound exactly.
+The links' parts are convex hulls of their vertices (fcl ``Convex``), so the vertex maximum is
+the maximum over the solid. The same bound holds for the moving arm's links relative to one
+another (a link of group b relative to one of group a < b moves only through the joints between
+them, by at most the sum of their terms), and the static links (other arms, the moving arm's
+static links, the environment) do not move.
 
 Certification. The distance between two solids changes by at most the largest displacement of
 their points, so if ``d`` is the smallest distance over the pairs whose distance can change (the
@@ -28,12 +53,12 @@ moving links against the other arms, the checked same-arm pairs whose links move
 other, the moving links against the environment) at a sample, every pose up to a step with
 ``B < d`` is collision-free. The check steps by ``B = safety * d`` (0.9: fcl's GJK distances are
 exact up to its 1e-6 m tolerance, the floor below keeps 10 % of d above that), capped by
-``max_step_rad`` per joint and by the segment end, and fails when a sample collides (``d <= 0``;
-all distances here are fcl's *unsigned* ones, -1 for intersecting parts: see
-:func:`_min_distance`), when ``d`` falls below ``min_distance_m`` (0.05 mm: the steps would
-shrink towards zero at a grazing contact and the float error of fcl would matter), or after
-``max_samples`` samples. Pairs whose distance is constant along the path (both links static, or
-both carried by J3, or both by J2 alone) are checked once, at the start, on the checker's
+``max_step_rad`` per joint (read as metres for J1) and by the segment end, and fails when a
+sample collides (``d <= 0``; all distances here are fcl's *unsigned* ones, -1 for intersecting
+parts: see :func:`_min_distance`), when ``d`` falls below ``min_distance_m`` (0.05 mm: the steps
+would shrink towards zero at a grazing contact and the float error of fcl would matter), or
+after ``max_samples`` samples. Pairs whose distance is constant along the path (both links
+static, or both in the same motion group) are checked once, at the start, on the checker's
 per-link managers; like the sampled check they fail only on contact.
 
 Exact touching counts as contact: e.g. with all arms at the same lift, the middle forearm's
@@ -75,21 +100,25 @@ RADIUS_EPS_M = 1e-6
 """Absolute margin added to both radii [m] (float rounding of the vertex transforms)."""
 
 _PARALLEL_TOL = 1e-9
-"""Largest |u2 x u3| for the J2 and J3 axes to count as parallel."""
+"""Largest |u_m x u_n| for two joint axes to count as parallel (the tighter radius applies)."""
 
-_STATIC, _J2, _J3 = 0, 2, 3
-"""Motion groups of a link: static, carried by J2 only (upper arm), carried by J3."""
+_STATIC = 0
+"""Motion group of a link no moving joint carries (groups 1..6: the last moving joint)."""
 
 
 @dataclass(frozen=True)
 class MotionBound:
-    """Displacement bound of the links J2 carries, for one arm with its held joints.
+    """Displacement bound of the links an arm's moving joints carry (module docstring).
 
     Attributes:
-        r2: Largest distance of any point carried by J2 from the J2 axis [m].
-        r3: Largest distance of any point carried by J3 from the J3 axis [m].
+        r2: Largest distance of any point carried by J2 from the J2 axis [m] (``radii[1]``).
+        r3: Largest distance of any point carried by J3 from the J3 axis [m] (``radii[2]``).
         j2_axis, j3_axis: Unit axis directions in the robot frame (3,).
-        axis_distance: Distance between the (parallel) J2 and J3 axes [m].
+        axis_distance: Distance between the J2 axis and the J3 joint origin [m] (the distance
+            of the two axes: they are parallel for these arms).
+        radii: (6,) R_k of the active joints J1..J6: 1 for the prismatic J1 [m/m], the radius
+            [m] of a revolute one; 0 for a joint the path holds (it contributes nothing). Empty
+            for a bound made by hand with r2 and r3 only.
     """
 
     r2: float
@@ -97,10 +126,26 @@ class MotionBound:
     j2_axis: tuple[float, float, float]
     j3_axis: tuple[float, float, float]
     axis_distance: float
+    radii: tuple[float, ...] = ()
 
     def displacement(self, dq2: float, dq3: float) -> float:
         """Upper bound [m] on any J2-carried point's motion for a straight step (dq2, dq3) [rad]."""
         return self.r2 * abs(dq2) + self.r3 * abs(dq3)
+
+    def displacement_joints(self, dq: np.ndarray) -> float:
+        """Upper bound [m] on any carried point's motion for a straight step ``dq`` (6,) of
+        the active joints [m, rad]: ``sum_k R_k |dq_k|``.
+
+        Raises:
+            InvalidPose: ``dq`` is not (6,), or moves a joint whose radius is 0 (held).
+        """
+        d = np.abs(np.asarray(dq, dtype=float))
+        if d.shape != (len(self.radii),) or len(self.radii) == 0:
+            raise InvalidPose(f"dq must have shape ({len(self.radii)},), got {d.shape}")
+        r = np.asarray(self.radii)
+        if np.any((r == 0.0) & (d > 0.0)):
+            raise InvalidPose("the step moves a joint this bound holds fixed")
+        return float(r @ d)
 
 
 @dataclass(frozen=True)
@@ -111,7 +156,7 @@ class PathSample:
         segment: Index of the path segment (path[segment] -> path[segment + 1]).
         t: Segment parameter in [0, 1].
         q: (J2, J3) [rad].
-        s: Joint-space arc length from the path start, sqrt(dq2^2 + dq3^2) summed [rad].
+        s: (J2, J3) arc length from the path start, sqrt(dq2^2 + dq3^2) summed [rad].
         d_robot: Smallest distance of the varying robot pairs (cross-arm and same-arm) [m];
             this and the other distances are -1 when two parts intersect (unsigned query).
         robot_pair: The pair realising it.
@@ -119,6 +164,7 @@ class PathSample:
         cross_pair: The pair realising it.
         d_env: Smallest distance between the moving links and the environment [m] (inf: none).
         env_pair: (link, object) realising it.
+        joints: (6,) the arm's active joints J1..J6 at this sample [m, rad].
     """
 
     segment: int
@@ -131,6 +177,7 @@ class PathSample:
     cross_pair: LinkPair
     d_env: float
     env_pair: tuple[str, str]
+    joints: tuple[float, ...]
 
     @property
     def d(self) -> float:
@@ -154,7 +201,7 @@ class PathCheckReport:
             than ``max_samples`` samples were needed).
         failure_in_environment: The failure is against an environment object (else the robot).
         n_samples: Poses checked (the start counts once).
-        max_step_rad: Largest per-joint step between two consecutive samples [rad].
+        max_step_rad: Largest per-joint step between two consecutive samples [rad; m for J1].
         min_distance: Smallest sampled distance over every checked robot pair [m] (constant
             pairs included); an attained value, so >= the true minimum; -1 when the failure is
             an intersection (unsigned distances: no penetration depth).
@@ -258,12 +305,35 @@ def _axis_distances(points: np.ndarray, c: np.ndarray, u: np.ndarray) -> np.ndar
     return np.linalg.norm(v - np.outer(v @ u, u), axis=1)
 
 
+@dataclass
+class _Layout:
+    """Which links move, and the fcl managers for one set of moving joints (internal).
+
+    Attributes:
+        moving_joints: The joints (1..6, chain index) that move, J2 and J3 always included.
+        group: Effective motion group of each of the arm's links: the last moving joint
+            between the arm's base and the link (0: none, the link is static).
+        moving: The links of a group > 0.
+    """
+
+    moving_joints: tuple[int, ...]
+    group: dict[str, int]
+    moving: tuple[str, ...]
+    moving_mgr: CollisionManager
+    same: list[tuple[str, CollisionManager, CollisionManager]]
+    constant: tuple[LinkPair, ...]
+    holders: dict[str, list[CollisionManager]]
+    static_mgrs: list[tuple[str, CollisionManager]]
+    partners: dict[str, tuple[str, ...]]
+
+
 class PathChecker:
-    """Certified check of (J2, J3) paths of one arm, on the geometry of ``checker``.
+    """Certified check of joint-space paths of one arm, on the geometry of ``checker``.
 
     Builds its own fcl managers from the checker's convex parts (the very meshes whose distances
     it measures and whose vertices give the radii), so that one sample only moves the moving
-    arm's parts. Use :func:`path_checker` to get a cached instance.
+    arm's parts; one set of managers per set of moving joints (cached). Use
+    :func:`path_checker` to get a cached instance.
 
     Args:
         checker: The robot's collision checker (its allowed pairs decide what is checked; its
@@ -280,6 +350,15 @@ class PathChecker:
         arm_params = checker.params.arm(arm)  # raises UnknownName
         joints = arm_joints(arm_params)
         by_name = {j.name: j for j in joints}
+        self.joint_names: tuple[str, ...] = tuple(
+            j.name for j in arm_params.joints if not j.passive)
+        """The six active joints in chain order (the columns of a (N, 6) path)."""
+        self._active: tuple[JointSpec, ...] = tuple(by_name[n] for n in self.joint_names)
+        for a, b in itertools.pairwise(self._active):
+            if a.child != b.parent:  # the per-sample chain composes them directly
+                raise InvalidPose(f"{arm}: active joints {a.name}, {b.name} are not adjacent")
+        if any(j.kind == "prismatic" for j in self._active[1:]):
+            raise InvalidPose(f"{arm}: only the first active joint may be prismatic")
         self._j2: JointSpec = by_name[f"{arm}_j2_shoulder"]
         self._j3: JointSpec = by_name[f"{arm}_j3_elbow"]
         children: dict[str, list[str]] = {}
@@ -296,133 +375,204 @@ class PathChecker:
 
         # Package-internal: the checker's own convex parts ("<link>#<k>" -> mesh), so that the
         # distances and the radii come from one and the same geometry.
-        parts: dict[str, list[tuple[str, trimesh.Trimesh]]] = checker._parts
-        by_j2, by_j3 = carried(self._j2.child), carried(self._j3.child)
-        own = [lk for lk in checker.links if lk.startswith(f"{arm}_")]
-        self.group: dict[str, int] = {
-            lk: _J3 if lk in by_j3 else _J2 if lk in by_j2 else _STATIC for lk in own}
-        self.moving: tuple[str, ...] = tuple(lk for lk in own if self.group[lk] != _STATIC)
-        self._parts = {lk: parts[lk] for lk in self.moving}
-        others = [lk for lk in checker.links if not lk.startswith(f"{arm}_")]
+        self._all_parts: dict[str, list[tuple[str, trimesh.Trimesh]]] = checker._parts
+        self._own = [lk for lk in checker.links if lk.startswith(f"{arm}_")]
+        # Raw group of a link: the chain index (1..6) of the last active joint above it.
+        self._raw: dict[str, int] = {}
+        for lk in self._own:
+            self._raw[lk] = max((k for k, j in enumerate(self._active, start=1)
+                                 if lk in carried(j.child)), default=0)
+        self._others = [lk for lk in checker.links if not lk.startswith(f"{arm}_")]
+        self._others_mgr = self._manager(self._others)
+        self._link_of = {name: lk for lk, ps in self._all_parts.items() for name, _ in ps}
+        self._origins = [joint_transform(j, 0.0) for j in self._active]  # (4, 4) at q = 0
+        self._layouts: dict[tuple[int, ...], _Layout] = {}
+        self._lay = self._layout(())
+        # The J2/J3-only layout, as attributes (its pairs are those of a (J2, J3) path).
+        self.group: dict[str, int] = self._lay.group
+        self.moving: tuple[str, ...] = self._lay.moving
+        self._constant: tuple[LinkPair, ...] = self._lay.constant
+        self._partners = self._lay.partners
 
-        def manager(links: list[str] | tuple[str, ...]) -> CollisionManager:
-            m = CollisionManager()
-            for lk in links:
-                for name, mesh in parts[lk]:
-                    m.add_object(name, mesh)
-            return m
+    def _manager(self, links: list[str] | tuple[str, ...]) -> CollisionManager:
+        m = CollisionManager()
+        for lk in links:
+            for name, mesh in self._all_parts[lk]:
+                m.add_object(name, mesh)
+        return m
 
-        self._moving_mgr = manager(self.moving)
-        self._others = others
-        self._others_mgr = manager(others)
+    def _layout(self, extra: tuple[int, ...]) -> _Layout:
+        """The (cached) layout for J2, J3 and the joints ``extra`` (chain indices) moving."""
+        key = tuple(sorted({2, 3, *extra}))
+        if key in self._layouts:
+            return self._layouts[key]
+        group = {lk: max((m for m in key if m <= self._raw[lk]), default=0) for lk in self._own}
+        moving = tuple(lk for lk in self._own if group[lk] != _STATIC)
+        moving_mgr = self._manager(moving)
         # Same-arm checked pairs whose distance changes: links in different motion groups.
         # For each lower-group link, one query against all its higher-group partners.
         partners: dict[str, list[str]] = {}
         constant: list[LinkPair] = []
-        for a, b in checker.same_arm_checked:
-            if not a.startswith(f"{arm}_"):
+        for a, b in self.checker.same_arm_checked:
+            if not a.startswith(f"{self.arm}_") or group[a] == group[b]:
                 constant.append((a, b))
                 continue
-            if self.group[a] == self.group[b]:
-                constant.append((a, b))
-                continue
-            lo, hi = (a, b) if self.group[a] < self.group[b] else (b, a)
+            lo, hi = (a, b) if group[a] < group[b] else (b, a)
             partners.setdefault(lo, []).append(hi)
-        self._same: list[tuple[str, CollisionManager, CollisionManager]] = [
-            (lo, manager([lo]), manager(sorted(his))) for lo, his in sorted(partners.items())]
+        same = [(lo, self._manager([lo]), self._manager(sorted(his)))
+                for lo, his in sorted(partners.items())]
         # Cross-arm pairs between static links never change either: between the other arms,
-        # and the moving arm's own column and carriage against the other arms.
+        # and the moving arm's static links against the other arms.
+        others = self._others
         constant += [_pair(a, b) for i, a in enumerate(others) for b in others[i + 1:]
                      if a.split("_", 1)[0] != b.split("_", 1)[0]]
-        constant += [_pair(a, b) for a in own if self.group[a] == _STATIC for b in others]
-        self._constant: tuple[LinkPair, ...] = tuple(sorted(constant))
+        constant += [_pair(a, b) for a in self._own if group[a] == _STATIC for b in others]
         # Every manager holding a moving part, to move it at each sample.
-        self._holders: dict[str, list[CollisionManager]] = {lk: [self._moving_mgr]
-                                                            for lk in self.moving}
-        self._static_mgrs: list[tuple[str, CollisionManager]] = []
-        for lo, lo_mgr, hi_mgr in self._same:
-            (self._holders[lo].append(lo_mgr) if lo in self._holders
-             else self._static_mgrs.append((lo, lo_mgr)))
+        holders: dict[str, list[CollisionManager]] = {lk: [moving_mgr] for lk in moving}
+        static_mgrs: list[tuple[str, CollisionManager]] = []
+        for lo, lo_mgr, hi_mgr in same:
+            (holders[lo].append(lo_mgr) if lo in holders else static_mgrs.append((lo, lo_mgr)))
             for hi in partners[lo]:
-                self._holders[hi].append(hi_mgr)
-        self._link_of = {name: lk for lk, ps in parts.items() for name, _ in ps}
-        self._partners = {lo: tuple(sorted(his)) for lo, his in partners.items()}
-        self._o2 = joint_transform(self._j2, 0.0)  # (4, 4) joint origins (rotation at q = 0)
-        self._o3 = joint_transform(self._j3, 0.0)
+                holders[hi].append(hi_mgr)
+        lay = _Layout(key, group, moving, moving_mgr, same, tuple(sorted(constant)), holders,
+                      static_mgrs, {lo: tuple(sorted(his)) for lo, his in partners.items()})
+        self._layouts[key] = lay
+        return lay
 
     # -- geometry -------------------------------------------------------------------------------
-    def motion_bound(self, state: Mapping[str, float]) -> MotionBound:
+    def motion_bound(self, state: Mapping[str, float],
+                     moving: tuple[str, ...] = ()) -> MotionBound:
         """The displacement bound for the held joints of ``state`` (see the module docstring).
 
-        Raises:
-            InvalidPose: the J2 and J3 axes are not parallel (the bound assumes they are).
-        """
-        frames = forward_kinematics(self.checker.params, state)
-        return self._bound(frames)
+        Args:
+            state: Joint values [m or rad] (those of the moving joints fix nothing: the radii
+                hold for every value of the joints that move).
+            moving: Full names of the arm's active joints that move besides J2 and J3 (J1,
+                J4-J6); the radii of J2 and J3 grow when a wrist joint moves too.
 
-    def _bound(self, frames: Mapping[str, np.ndarray]) -> MotionBound:
+        Raises:
+            UnknownName: a name in ``moving`` that is not an active joint of the arm.
+        """
+        for n in moving:
+            if n not in self.joint_names:
+                raise UnknownName(f"{n!r} is not an active joint of the {self.arm} arm; valid: "
+                                  f"{self.joint_names}")
+        extra = tuple(self.joint_names.index(n) + 1 for n in moving)
+        frames = forward_kinematics(self.checker.params, state)
+        return self._bound(frames, self._layout(extra))
+
+    def _bound(self, frames: Mapping[str, np.ndarray], lay: _Layout) -> MotionBound:
+        """Radii R_k of the moving joints (module docstring, "Displacement bound")."""
+        radii = [0.0] * len(self._active)
+        reach: dict[int, float] = {}  # D_m: largest |p - o_m| over the points J_m carries
+        nxt: int | None = None
+        for m in reversed(lay.moving_joints):
+            j = self._active[m - 1]
+            T = frames[j.child]
+            o = T[:3, 3]
+            pts = [np.asarray(mesh.vertices) @ frames[lk][:3, :3].T + frames[lk][:3, 3]
+                   for lk in lay.moving if lay.group[lk] == m for _, mesh in self._all_parts[lk]]
+            v = np.vstack(pts) if pts else np.zeros((0, 3))
+            rho = float(np.linalg.norm(v - o, axis=1).max()) if len(v) else 0.0
+            own = 0.0
+            if j.kind == "revolute":
+                c, u = _axis(frames, j)
+                own = float(_axis_distances(v, c, u).max()) if len(v) else 0.0
+            if nxt is not None:
+                jn = self._active[nxt - 1]
+                cn, un = _axis(frames, jn)  # o_n: on J_n's axis, fixed in J_m's rigid group
+                rho = max(rho, float(np.linalg.norm(cn - o)) + reach[nxt])
+                if j.kind == "revolute":
+                    off = float(_axis_distances(cn[None, :], c, u)[0])
+                    cand = off + reach[nxt]
+                    if np.linalg.norm(np.cross(u, un)) <= _PARALLEL_TOL:
+                        cand = min(cand, off + radii[nxt - 1])  # parallel: through the axis
+                    own = max(own, cand)
+            reach[m] = rho * (1 + 1e-9) + RADIUS_EPS_M
+            radii[m - 1] = 1.0 if j.kind == "prismatic" else own * (1 + 1e-9) + RADIUS_EPS_M
+            nxt = m
         c2, u2 = _axis(frames, self._j2)
         c3, u3 = _axis(frames, self._j3)
-        if np.linalg.norm(np.cross(u2, u3)) > _PARALLEL_TOL:
-            raise InvalidPose(f"{self.arm}: the J2 and J3 axes are not parallel; the "
-                              "displacement bound needs them parallel")
         axis_dist = float(_axis_distances(c3[None, :], c2, u2)[0])
-        r_up, r3 = 0.0, 0.0
-        for lk in self.moving:
-            T = frames[lk]
-            for _, mesh in self._parts[lk]:
-                v = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
-                if self.group[lk] == _J3:
-                    r3 = max(r3, float(_axis_distances(v, c3, u3).max()))
-                else:
-                    r_up = max(r_up, float(_axis_distances(v, c2, u2).max()))
-        # Conservative: relative rounding plus an absolute margin on both radii.
-        r3 = r3 * (1 + 1e-9) + RADIUS_EPS_M
-        r2 = max(r_up, axis_dist + r3) * (1 + 1e-9) + RADIUS_EPS_M
-        return MotionBound(r2, r3, tuple(map(float, u2)), tuple(map(float, u3)), axis_dist)
+        return MotionBound(radii[1], radii[2], tuple(map(float, u2)), tuple(map(float, u3)),
+                           axis_dist, tuple(radii))
 
     # -- one sample -----------------------------------------------------------------------------
-    def _prepare(self, state: Mapping[str, float]) -> tuple[dict[str, np.ndarray], MotionBound]:
-        """Pose the static managers at ``state``; relative transforms of the moving links."""
+    def _prepare(self, state: Mapping[str, float], lay: _Layout
+                 ) -> tuple[dict[str, np.ndarray], MotionBound]:
+        """Pose the static managers at ``state``; moving links relative to their raw group's
+        frame (the child of the last active joint above them)."""
         frames = forward_kinematics(self.checker.params, state)
         for lk in self._others:
-            for name, _ in self.checker._parts[lk]:
+            for name, _ in self._all_parts[lk]:
                 self._others_mgr.set_transform(name, frames[lk])
-        for lk, mgr in self._static_mgrs:
-            for name, _ in self.checker._parts[lk]:
+        for lk, mgr in lay.static_mgrs:
+            for name, _ in self._all_parts[lk]:
                 mgr.set_transform(name, frames[lk])
-        up, fore = frames[self._j2.child], frames[self._j3.child]
-        rel = {lk: np.linalg.inv(fore if self.group[lk] == _J3 else up) @ frames[lk]
-               for lk in self.moving}
-        self._carriage = frames[self._j2.parent]
-        return rel, self._bound(frames)
+        chain = [frames[self._active[0].parent]] + [frames[j.child] for j in self._active]
+        rel = {lk: np.linalg.inv(chain[self._raw[lk]]) @ frames[lk] for lk in lay.moving}
+        self._root = chain[0]
+        return rel, self._bound(frames, lay)
 
-    def _sample(self, rel: Mapping[str, np.ndarray], q2: float, q3: float,
+    def _sample(self, rel: Mapping[str, np.ndarray], q: np.ndarray, lay: _Layout,
                 env: CollisionManager | None) -> tuple[float, LinkPair, float, LinkPair, float,
                                                        tuple[str, str]]:
-        """Distances [m] at (q2, q3) [rad]: (robot, pair, cross-arm, pair, environment, pair)."""
-        # joint_transform(j, q) = origin @ rotation(axis, q); the origins are precomputed.
-        up = self._carriage @ self._o2 @ _rotation(self._j2.axis, q2)
-        fore = up @ self._o3 @ _rotation(self._j3.axis, q3)
-        for lk in self.moving:
-            T = (fore if self.group[lk] == _J3 else up) @ rel[lk]
-            for name, _ in self._parts[lk]:
-                for mgr in self._holders[lk]:
+        """Distances [m] at the six active joints ``q`` (6,) [m, rad]: (robot, pair, cross-arm,
+        pair, environment, pair)."""
+        # joint_transform(j, q) = origin @ motion(axis, q); the origins are precomputed.
+        chain = [self._root]
+        for j, org, v in zip(self._active, self._origins, q, strict=True):
+            if j.kind == "revolute":
+                M = _rotation(j.axis, float(v))
+            else:
+                M = np.eye(4)
+                M[:3, 3] = np.asarray(j.axis, dtype=float) * float(v)
+            chain.append(chain[-1] @ org @ M)
+        for lk in lay.moving:
+            T = chain[self._raw[lk]] @ rel[lk]
+            for name, _ in self._all_parts[lk]:
+                for mgr in lay.holders[lk]:
                     mgr.set_transform(name, T)
-        d, (na, nb) = _min_distance(self._moving_mgr, self._others_mgr)
+        d, (na, nb) = _min_distance(lay.moving_mgr, self._others_mgr)
         cross, cross_pair = float(d), _pair(self._link_of[na], self._link_of[nb])
         robot, robot_pair = cross, cross_pair
-        for lo, lo_mgr, hi_mgr in self._same:
+        for lo, lo_mgr, hi_mgr in lay.same:
             d, (_, nb) = _min_distance(lo_mgr, hi_mgr)
             if d < robot:
                 robot, robot_pair = float(d), _pair(lo, self._link_of[nb])
         d_env, env_pair = math.inf, ("", "")
         if env is not None:
-            d, (na, obj) = _min_distance(self._moving_mgr, env)
+            d, (na, obj) = _min_distance(lay.moving_mgr, env)
             d_env, env_pair = float(d), (self._link_of[na], obj)
         return robot, robot_pair, cross, cross_pair, d_env, env_pair
 
     # -- the path -------------------------------------------------------------------------------
+    def _full_path(self, state: Mapping[str, float], path: np.ndarray) -> np.ndarray:
+        """(N, 6) active-joint waypoints [m, rad] of an (N, 6) or (N, 2) (J2, J3) ``path``.
+
+        Raises:
+            InvalidPose: a path of another shape, empty or not finite, a held joint missing or
+                not finite.
+            UnknownName: a joint of ``state`` the robot does not have.
+        """
+        q = np.asarray(path, dtype=float)
+        n = len(self.joint_names)
+        if (q.ndim != 2 or q.shape[1] not in (2, n) or len(q) < 1
+                or not np.all(np.isfinite(q))):
+            raise InvalidPose(f"path must be a finite (N >= 1, 2) or (N >= 1, {n}) array, "
+                              f"got shape {q.shape}")
+        for name in state:
+            if name not in self.checker._joint_set:
+                raise UnknownName(f"unknown joint {name!r}")
+        if q.shape[1] == n:
+            return q
+        held = np.array([float(state.get(j, 0.0)) for j in self.joint_names])
+        if not np.all(np.isfinite(held)):
+            raise InvalidPose(f"held joints of the {self.arm} arm must be finite, got {held}")
+        full = np.tile(held, (len(q), 1))
+        full[:, 1:3] = q
+        return full
+
     def check_path(
         self,
         state: Mapping[str, float],
@@ -433,13 +583,16 @@ class PathChecker:
         min_tol_m: float | None = 5e-4,
         max_samples: int = 20000,
     ) -> PathCheckReport:
-        """Certify the straight (J2, J3) segments through the rows of ``path``.
+        """Certify the straight joint-space segments through the rows of ``path``.
 
         Args:
-            state: Full joint state [m or rad]; its values hold every joint but the arm's J2 and
-                J3 (whose values here are ignored: the path gives them).
-            path: (N, 2) waypoints (J2, J3) [rad], N >= 1.
-            max_step_rad: Largest per-joint step between two samples [rad].
+            state: Full joint state [m or rad]; its values hold every joint the path does not
+                give (the other arms, the passive joints, and for an (N, 2) path the arm's J1
+                and J4-J6).
+            path: (N, 6) waypoints of the arm's active joints (J1 [m], J2-J6 [rad], the order
+                of ``joint_names``), or (N, 2) waypoints (J2, J3) [rad] with J1 and J4-J6 held
+                at ``state``; N >= 1.
+            max_step_rad: Largest per-joint step between two samples [rad; for J1 read as m].
             safety: Fraction (0, 1) of the sampled distance a step may use up.
             min_distance_m: Below this varying distance [m] the path is not certified.
             min_tol_m: Refine until the reported minima are within this of their certified
@@ -448,31 +601,28 @@ class PathChecker:
                 ``"budget"``); the refinement of the minima stops at it (still certified).
 
         Raises:
-            InvalidPose: a bad path or option, a NaN joint value, non-parallel J2/J3 axes.
+            InvalidPose: a bad path or option, a NaN joint value.
             UnknownName: a joint the robot does not have.
         """
-        q = np.asarray(path, dtype=float)
-        if q.ndim != 2 or q.shape[1] != 2 or len(q) < 1 or not np.all(np.isfinite(q)):
-            raise InvalidPose(f"path must be a finite (N >= 1, 2) array, got shape {q.shape}")
+        q = self._full_path(state, path)
         for name, v, ok in (("max_step_rad", max_step_rad, max_step_rad > 0),
                             ("safety", safety, 0 < safety < 1),
                             ("min_distance_m", min_distance_m, min_distance_m > 0),
                             ("max_samples", max_samples, max_samples >= 1)):
             if not (math.isfinite(v) and ok):
                 raise InvalidPose(f"{name} out of range: {v!r}")
-        n2, n3 = f"{self.arm}_j2_shoulder", f"{self.arm}_j3_elbow"
-        for name in state:
-            if name not in self.checker._joint_set:
-                raise UnknownName(f"unknown joint {name!r}")
-        start = {**state, n2: float(q[0, 0]), n3: float(q[0, 1])}
-        rel, bound = self._prepare(start)
+        # Exactly constant columns are held: their joints join the group above them.
+        extra = tuple(k + 1 for k in range(q.shape[1]) if np.any(q[:, k] != q[0, k]))
+        lay = self._layout(extra)
+        start = {**state, **{n: float(v) for n, v in zip(self.joint_names, q[0], strict=True)}}
+        rel, bound = self._prepare(start, lay)
         env = self.checker._env  # the checker's environment objects (set_environment)
-        self._rel, self._env, self._start = rel, env, start
+        self._rel, self._env, self._start, self._cur = rel, env, start, lay
         # Constant pairs: once, exactly; they fail only on contact (as the sampled check).
         # Unsigned, on the checker's per-link managers (see _min_distance for why not signed).
         self.checker._pose(start)  # package-internal: poses the checker's per-link managers
         links = self.checker._link_mgr
-        const = {(a, b): _min_distance(links[a], links[b])[0] for a, b in self._constant}
+        const = {(a, b): _min_distance(links[a], links[b])[0] for a, b in lay.constant}
         const_pair = min(const, key=const.__getitem__) if const else ("", "")
         const_min = const.get(const_pair, math.inf)
         cross_const = {p: v for p, v in const.items()
@@ -481,15 +631,16 @@ class PathChecker:
                             else ("", ""))
         cross_const_min = cross_const.get(cross_const_pair, math.inf)
 
-        seg_len = np.linalg.norm(np.diff(q, axis=0), axis=1)
+        seg_len = np.linalg.norm(np.diff(q[:, 1:3], axis=0), axis=1)  # (J2, J3) arc [rad]
         s0 = np.concatenate([[0.0], np.cumsum(seg_len)])
 
         def sample(i: int, t: float) -> PathSample:
             a, b = q[i], q[i + 1] if i + 1 < len(q) else q[i]
             p = a + (b - a) * t
-            vals = self._sample(rel, float(p[0]), float(p[1]), env)
+            vals = self._sample(rel, p, lay, env)
             s = float(s0[i] + (seg_len[i] * t if i < len(seg_len) else 0.0))
-            return PathSample(i, t, (float(p[0]), float(p[1])), s, *vals)
+            return PathSample(i, t, (float(p[1]), float(p[2])), s, *vals,
+                              joints=tuple(float(x) for x in p))
 
         samples = [sample(0, 0.0)]
         # A sample's worst problem: (reason, in_env) or None.
@@ -507,7 +658,7 @@ class PathChecker:
             failure = ("collision", False, 0)
         elif (pr := problem(samples[0])) is not None:
             failure = (*pr, 0)
-        ks = [bound.displacement(*(q[i + 1] - q[i])) for i in range(len(q) - 1)]
+        ks = [bound.displacement_joints(q[i + 1] - q[i]) for i in range(len(q) - 1)]
         spans = [float(np.max(np.abs(q[i + 1] - q[i]))) for i in range(len(q) - 1)]
         i = 0
         while failure is None and i < len(q) - 1:
@@ -626,7 +777,7 @@ class PathChecker:
             min_c, cpair, cidx = cross_const_min, cross_const_pair, 0
         else:
             min_c, cpair, cidx = cro.d_cross, cro.cross_pair, ic
-        steps = [float(np.max(np.abs(np.subtract(b.q, a.q))))
+        steps = [float(np.max(np.abs(np.subtract(b.joints, a.joints))))
                  for a, b in itertools.pairwise(samples)]
         first_idx = first_s = first_q = None
         pairs: tuple[tuple[str, str], ...] = ()
@@ -664,28 +815,28 @@ class PathChecker:
         """
         if reason != "collision":
             return (x.env_pair,) if in_env else (x.robot_pair,)
-        full = {**self._start, f"{self.arm}_j2_shoulder": x.q[0],
-                f"{self.arm}_j3_elbow": x.q[1]}
+        full = {**self._start, **dict(zip(self.joint_names, x.joints, strict=True))}
         self.checker._pose(full)  # package-internal: poses the checker's per-link managers
         links = self.checker._link_mgr
         found: set[tuple[str, str]] = set()
         if in_env:
             env = self._env
             if env is not None:
-                for lk in self.moving:
+                for lk in self._cur.moving:
                     d, (_, obj) = _min_distance(links[lk], env)
                     if d <= 0.0:
                         found.add((lk, obj))
             return tuple(sorted(found)) or (x.env_pair,)
-        pairs = [_pair(a, b) for a in self.moving for b in self._others]
-        pairs += [_pair(lo, hi) for lo, his in self._partners.items() for hi in his]
+        pairs = [_pair(a, b) for a in self._cur.moving for b in self._others]
+        pairs += [_pair(lo, hi) for lo, his in self._cur.partners.items() for hi in his]
         for a, b in pairs:
             if _min_distance(links[a], links[b])[0] <= 0.0:
                 found.add((a, b))
         return tuple(sorted(found)) or (x.robot_pair,)
 
 
-_FIELDS = ("q", "s", "d_robot", "robot_pair", "d_cross", "cross_pair", "d_env", "env_pair")
+_FIELDS = ("q", "s", "d_robot", "robot_pair", "d_cross", "cross_pair", "d_env", "env_pair",
+           "joints")
 
 
 _CACHE: weakref.WeakKeyDictionary[RobotCollisionChecker, dict[str, PathChecker]] = (
@@ -702,5 +853,5 @@ def path_checker(checker: RobotCollisionChecker, arm: str) -> PathChecker:
 
 def check_path(checker: RobotCollisionChecker, arm: str, state: Mapping[str, float],
                path: np.ndarray, **options: float | int | None) -> PathCheckReport:
-    """Certified check of ``arm``'s (J2, J3) path (:meth:`PathChecker.check_path`)."""
+    """Certified check of ``arm``'s (N, 6) or (J2, J3) path (:meth:`PathChecker.check_path`)."""
     return path_checker(checker, arm).check_path(state, path, **options)  # type: ignore[arg-type]
