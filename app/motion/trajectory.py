@@ -1,11 +1,16 @@
-"""Time parameterisation of a planned (J2, J3) path into a jerk-limited joint trajectory.
+"""Time parameterisation of a planned joint-space polyline into a jerk-limited joint trajectory.
+
+A path is either (N, 6) waypoints of the arm's six active joints (J1 lift [m], J2-J6 [rad]; all
+of them may change along a segment) or (N, 2) waypoints of (J2, J3) with J1 and J4-J6 held.
 
 The planner returns waypoints whose *straight* segments are certified collision-free, so the
 timed motion must stay exactly on each segment: no blending and no corner cutting. Each
 segment therefore becomes one rest-to-rest move computed by ruckig (community version, offline)
-with ``Synchronization.Phase``: every moving joint follows the same normalised time profile
-scaled by its displacement, so ``q(t) = q_a + f(t) (q_b - q_a)`` with ``f`` rising from 0 to 1,
-which is a point of the segment at every instant. The robot stops at every waypoint.
+with ``Synchronization.Phase`` over every joint that moves on the segment (up to all six): each
+follows the same normalised time profile scaled by its displacement, so
+``q(t) = q_a + f(t) (q_b - q_a)`` with ``f`` rising from 0 to 1, which is a point of the segment
+(in all six joints) at every instant, and every joint stays within its own limits (ruckig
+slows the others down to the slowest joint's profile). The robot stops at every waypoint.
 
 Why ruckig rather than toppra: toppra finds the time-optimal speed along a *given smooth*
 geometric path under velocity/acceleration limits, but it has no jerk limit and its output is
@@ -25,7 +30,8 @@ Limits (per joint, SI units: rad or m, s):
   field, otherwise :data:`DEFAULT_JERK_PER_ACCELERATION` times the scaled acceleration
   (full acceleration reached in 0.1 s).
 
-Joints not in the path (J1, J4, J5, J6) are held at the given values for the whole motion.
+For an (N, 2) path the joints not in it (J1, J4, J5, J6) are held at the given values for the
+whole motion; a joint whose column is constant over a segment is held over that segment.
 """
 
 from __future__ import annotations
@@ -85,7 +91,7 @@ class JointTrajectory:
     Attributes:
         arm: Arm name, e.g. ``"middle"``.
         joint_names: The n active joints in chain order (``"<arm>_j1_lift"`` ... ``_j6_...``).
-        path_joints: Indices into ``joint_names`` of the two path joints (J2, J3).
+        path_joints: Indices into ``joint_names`` of the two planar joints (J2, J3).
         times: (K,) sample instants [s], strictly increasing, from 0 to ``duration``; a grid
             of step ``dt`` plus every waypoint time (so no sample interval spans a corner).
         positions: (K, n) joint positions [m for J1, rad otherwise].
@@ -95,10 +101,12 @@ class JointTrajectory:
         peak_velocity: (n,) max |velocity| per joint over the samples [m/s, rad/s].
         velocity_scale: The scale applied to the joint limits, in [0.01, 1].
         waypoint_times: (N,) time [s] at which each path waypoint is reached (at rest).
-        waypoints: (N, 2) the (J2, J3) path [rad] that was parameterised.
+        waypoints: (N, 2) the (J2, J3) columns [rad] of the path that was parameterised.
         max_velocity, max_acceleration, max_jerk: (n,) the scaled limits used
             [m/s, rad/s; m/s^2, rad/s^2; m/s^3, rad/s^3].
         dt: Sampling step [s] of the grid.
+        joint_waypoints: (N, n) the full path of all active joints [m for J1, rad otherwise]
+            (for an (N, 2) input: the held joints filled in).
     """
 
     arm: str
@@ -117,6 +125,7 @@ class JointTrajectory:
     max_acceleration: np.ndarray
     max_jerk: np.ndarray
     dt: float
+    joint_waypoints: np.ndarray
 
 
 def _jerk_limit(limits: JointLimits, velocity_scale: float) -> float:
@@ -146,25 +155,34 @@ def _arm(params: RobotParams, arm_name: str) -> ArmParams:
         raise TrajectoryInputError(str(exc) or f"unknown arm {arm_name!r}") from None
 
 
-def _path(path: object, j2: JointLimits, j3: JointLimits) -> np.ndarray:
+def _limit_text(lim: JointLimits, v: float) -> str:
+    if lim.kind == "prismatic":
+        return f"{lim.name} = {v:.6g} m, outside [{lim.lower:.6g}, {lim.upper:.6g}] m"
+    return (f"{lim.name} = {math.degrees(v):.4f} deg, outside [{math.degrees(lim.lower):.4f}, "
+            f"{math.degrees(lim.upper):.4f}] deg")
+
+
+def _path(path: object, active: Sequence[JointLimits], path_idx: tuple[int, int]) -> np.ndarray:
+    """The validated (N, 2) (J2, J3) or (N, n) all-active-joint path, read-only."""
+    n = len(active)
     try:
         arr = np.array(path, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise TrajectoryInputError(f"path must be an (N, 2) array of angles [rad]: {exc}") from None
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise TrajectoryInputError(f"path must have shape (N, 2), got {arr.shape}")
+        raise TrajectoryInputError(
+            f"path must be an (N, 2) or (N, {n}) array [m, rad]: {exc}") from None
+    if arr.ndim != 2 or arr.shape[1] not in (2, n):
+        raise TrajectoryInputError(f"path must have shape (N, 2), got {arr.shape}; or (N, {n}) "
+                                   "of all active joints")
     if arr.shape[0] < 2:
         raise TrajectoryInputError(f"path needs at least 2 waypoints, got {arr.shape[0]}")
     if not np.all(np.isfinite(arr)):
         raise TrajectoryInputError("path must be finite (no NaN or inf)")
-    for col, lim in enumerate((j2, j3)):
+    limits = [active[i] for i in path_idx] if arr.shape[1] == 2 else list(active)
+    for col, lim in enumerate(limits):
         bad = np.flatnonzero((arr[:, col] < lim.lower - 1e-9) | (arr[:, col] > lim.upper + 1e-9))
         if bad.size:
             k = int(bad[0])
-            raise TrajectoryInputError(
-                f"path waypoint {k} has {lim.name} = {math.degrees(arr[k, col]):.4f} deg, outside "
-                f"[{math.degrees(lim.lower):.4f}, {math.degrees(lim.upper):.4f}] deg"
-            )
+            raise TrajectoryInputError(f"path waypoint {k} has {_limit_text(lim, arr[k, col])}")
     arr.setflags(write=False)
     return arr
 
@@ -173,9 +191,11 @@ def _held(
     held: Mapping[str, float],
     arm: ArmParams,
     active: Sequence[JointLimits],
-    path_idx: tuple[int, int],
+    path_idx: Sequence[int],
     start: np.ndarray,
 ) -> np.ndarray:
+    """(n,) start values of the active joints: ``held``, with the path's joints ``path_idx``
+    taken from its first waypoint ``start`` (a held value given for one must match it)."""
     if not isinstance(held, Mapping):
         raise TrajectoryInputError(f"held must be a mapping of joint name to value, got {held!r}")
     names = [j.name for j in active]
@@ -195,8 +215,8 @@ def _held(
     for k, i in enumerate(path_idx):
         if not math.isnan(values[i]) and abs(values[i] - start[k]) > HELD_MATCH_TOL:
             raise TrajectoryInputError(
-                f"held[{names[i]!r}] = {float(values[i])!r} rad disagrees with the path's first "
-                f"waypoint {float(start[k])!r} rad (tolerance {HELD_MATCH_TOL} rad)"
+                f"held[{names[i]!r}] = {float(values[i])!r} disagrees with the path's first "
+                f"waypoint {float(start[k])!r} [m or rad] (tolerance {HELD_MATCH_TOL})"
             )
         values[i] = start[k]
     missing = [names[i] for i in range(len(active)) if math.isnan(values[i])]
@@ -213,19 +233,20 @@ def _held(
 def _segment(
     a: np.ndarray, b: np.ndarray, vmax: np.ndarray, amax: np.ndarray, jmax: np.ndarray
 ) -> ruckig.Trajectory:
-    """One rest-to-rest, phase-synchronised ruckig trajectory from a to b (2 DoF)."""
-    inp = ruckig.InputParameter(2)
+    """One rest-to-rest, phase-synchronised ruckig trajectory from a to b (len(a) DoF)."""
+    dof = len(a)
+    inp = ruckig.InputParameter(dof)
     inp.current_position = a.tolist()
     inp.target_position = b.tolist()
-    inp.current_velocity = inp.target_velocity = [0.0, 0.0]
-    inp.current_acceleration = inp.target_acceleration = [0.0, 0.0]
+    inp.current_velocity = inp.target_velocity = [0.0] * dof
+    inp.current_acceleration = inp.target_acceleration = [0.0] * dof
     inp.max_velocity = vmax.tolist()
     inp.max_acceleration = amax.tolist()
     inp.max_jerk = jmax.tolist()
     inp.synchronization = ruckig.Synchronization.Phase
-    traj = ruckig.Trajectory(2)
+    traj = ruckig.Trajectory(dof)
     try:
-        result = ruckig.Ruckig(2).calculate(inp, traj)
+        result = ruckig.Ruckig(dof).calculate(inp, traj)
     except RuntimeError as exc:  # ruckig raises on invalid input in the Python bindings
         raise ParameterisationError(f"ruckig refused the segment {a} -> {b}: {exc}") from None
     if result not in (ruckig.Result.Working, ruckig.Result.Finished):
@@ -253,17 +274,19 @@ def parameterise(
     velocity_scale: float = 0.25,
     dt: float = 0.01,
 ) -> JointTrajectory:
-    """Time-parameterise a (J2, J3) polyline into a trajectory of all the arm's active joints.
+    """Time-parameterise a joint-space polyline into a trajectory of all the arm's active joints.
 
     Args:
         params: The robot parameters (joint limits in SI units).
         arm_name: ``"middle"``, ``"left"`` or ``"right"``.
-        path: (N, 2) waypoints [rad] of (J2, J3), N >= 2, finite, inside the joint limits.
-            Consecutive duplicate waypoints are allowed (a zero-length segment takes 0 s; so
-            does a segment too short for ruckig to time, below ~1e-12 rad).
-        held: Values of the joints not in the path (J1 [m], J4, J5, J6 [rad]), keyed by full
-            name (``"middle_j1_lift"``) or suffix (``"j1_lift"``). Values for J2/J3 may be
-            given; they must match the first waypoint within :data:`HELD_MATCH_TOL`.
+        path: (N, 6) waypoints of the active joints J1..J6 [m, rad] (the order of
+            ``joint_names``), or (N, 2) waypoints of (J2, J3) [rad]; N >= 2, finite, inside the
+            joint limits. Consecutive duplicate waypoints are allowed (a zero-length segment
+            takes 0 s; so does a segment too short for ruckig to time, below ~1e-12).
+        held: Values of the joints not in the path (for an (N, 2) path: J1 [m], J4, J5, J6
+            [rad]), keyed by full name (``"middle_j1_lift"``) or suffix (``"j1_lift"``). Values
+            for joints in the path may be given; they must match the first waypoint within
+            :data:`HELD_MATCH_TOL`.
         velocity_scale: Fraction of the joint velocity (and acceleration, jerk) limits to use,
             in [0.01, 1.0].
         dt: Sampling step [s], > 0.
@@ -286,47 +309,56 @@ def parameterise(
         names.index(f"{arm.name}_{PATH_JOINT_SUFFIXES[0]}"),
         names.index(f"{arm.name}_{PATH_JOINT_SUFFIXES[1]}"),
     )
-    waypoints = _path(path, active[path_idx[0]], active[path_idx[1]])
-    rest = _held(held, arm, active, path_idx, waypoints[0])
+    given = _path(path, active, path_idx)
+    cols = path_idx if given.shape[1] == 2 else tuple(range(len(active)))
+    rest = _held(held, arm, active, cols, given[0])
+    full = np.tile(rest, (given.shape[0], 1))
+    full[:, list(cols)] = given
+    full.setflags(write=False)
+    waypoints = full[:, list(path_idx)]
+    waypoints.setflags(write=False)
 
     vmax = np.array([j.velocity * scale for j in active])
     amax = np.array([j.acceleration * scale for j in active])
     jmax = np.array([_jerk_limit(j, scale) for j in active])
-    pidx = list(path_idx)
 
-    segments: list[ruckig.Trajectory | None] = []
+    segments: list[tuple[ruckig.Trajectory, np.ndarray] | None] = []
     durations = []
-    for a, b in itertools.pairwise(waypoints):
-        if np.array_equal(a, b):
+    for a, b in itertools.pairwise(full):
+        mv = np.flatnonzero(a != b)  # the joints this segment moves; the others stay exact
+        if mv.size == 0:
             segments.append(None)
             durations.append(0.0)
             continue
-        traj = _segment(a, b, vmax[pidx], amax[pidx], jmax[pidx])
-        segments.append(traj)
+        traj = _segment(a[mv], b[mv], vmax[mv], amax[mv], jmax[mv])
+        segments.append((traj, mv))
         durations.append(float(traj.duration))
     waypoint_times = np.concatenate([[0.0], np.cumsum(durations)])
     times = _sample_times(waypoint_times, dt)
 
     K, n = times.size, len(active)
-    pos = np.tile(rest, (K, 1))
+    pos = np.tile(rest, (K, 1))  # overwritten below from the segments and waypoints
     vel = np.zeros((K, n))
     acc = np.zeros((K, n))
     # Segment k owns (t_k, t_{k+1}]; waypoint instants get the exact waypoint at rest.
     seg_of = np.clip(np.searchsorted(waypoint_times, times, side="left") - 1, 0, len(segments) - 1)
     at_waypoint = np.isin(times, waypoint_times)
-    for s, traj in enumerate(segments):
-        if traj is None:
+    for s, seg in enumerate(segments):
+        if seg is None:
             continue
-        for k in np.flatnonzero((seg_of == s) & ~at_waypoint):
+        traj, mv = seg
+        ks = np.flatnonzero((seg_of == s) & ~at_waypoint)
+        pos[ks] = full[s]  # the joints this segment holds
+        for k in ks:
             p, v, a = traj.at_time(float(times[k] - waypoint_times[s]))
-            pos[k, pidx], vel[k, pidx], acc[k, pidx] = p, v, a
+            pos[k, mv], vel[k, mv], acc[k, mv] = p, v, a
     # The last waypoint reached at that instant (several share one when segments take 0 s),
     # except at t = 0, which is always the first waypoint (where the robot is).
     wp_index = np.searchsorted(waypoint_times, times[at_waypoint], side="right") - 1
     wp_index[times[at_waypoint] == 0.0] = 0
-    pos[np.ix_(np.flatnonzero(at_waypoint), pidx)] = waypoints[wp_index]
+    pos[np.flatnonzero(at_waypoint)] = full[wp_index]
 
-    _self_check(times, pos[:, pidx], vel, acc, waypoints, waypoint_times, vmax, amax)
+    _self_check(times, pos, vel, acc, full, waypoint_times, vmax, amax)
     for arr in (times, pos, vel, acc, waypoint_times, vmax, amax, jmax):
         arr.setflags(write=False)
     peak = np.max(np.abs(vel), axis=0)
@@ -348,6 +380,7 @@ def parameterise(
         max_acceleration=amax,
         max_jerk=jmax,
         dt=dt,
+        joint_waypoints=full,
     )
 
 
@@ -361,25 +394,29 @@ def _self_check(
     vmax: np.ndarray,
     amax: np.ndarray,
 ) -> None:
-    """Refuse a result that leaves its segment or exceeds a limit (defence in depth)."""
+    """Refuse a result that leaves its segment or exceeds a limit (defence in depth).
+
+    q, vel, acc: (K, n); waypoints: (N, n) [m, rad]. The deviation from the segment is the
+    Euclidean one in the joint coordinates (m for J1, rad otherwise).
+    """
     seg = np.clip(np.searchsorted(waypoint_times, times, side="left") - 1, 0, len(waypoints) - 2)
     a, b = waypoints[seg], waypoints[seg + 1]
     d = b - a
-    length = np.hypot(d[:, 0], d[:, 1])
+    length = np.linalg.norm(d, axis=1)
     rel = q - a
     moving = length > 0
     u = np.zeros_like(d)
     u[moving] = d[moving] / length[moving, None]
-    perp = np.abs(rel[:, 0] * u[:, 1] - rel[:, 1] * u[:, 0])
-    along = rel[:, 0] * u[:, 0] + rel[:, 1] * u[:, 1]
-    off = np.where(moving, perp, np.hypot(rel[:, 0], rel[:, 1]))
+    along = np.sum(rel * u, axis=1)
+    perp = np.linalg.norm(rel - along[:, None] * u, axis=1)
+    off = np.where(moving, perp, np.linalg.norm(rel, axis=1))
     if (
         np.any(off > ON_SEGMENT_TOL)
         or np.any(along < -ON_SEGMENT_TOL)
         or np.any(along > length + ON_SEGMENT_TOL)
     ):
         raise ParameterisationError(
-            f"trajectory leaves its straight segment by {float(np.max(off)):.3e} rad "
+            f"trajectory leaves its straight segment by {float(np.max(off)):.3e} "
             "(phase synchronisation failed)"
         )
     if np.any(np.abs(vel) > vmax + LIMIT_TOL) or np.any(np.abs(acc) > amax + LIMIT_TOL):

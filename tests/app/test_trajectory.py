@@ -276,3 +276,86 @@ class TestBadInput:
         assert issubclass(TrajectoryInputError, TrajectoryError)
         assert issubclass(ParameterisationError, TrajectoryError)
         assert issubclass(TrajectoryError, ValueError)
+
+
+# -- paths of all six active joints ------------------------------------------------------------
+_J = [j for j in PARAMS.arm("middle").joints if not j.passive]
+
+
+@st.composite
+def _six_paths(draw: st.DrawFn) -> np.ndarray:
+    """(N, 6) polylines inside the middle arm's limits; some columns constant on a segment."""
+    n = draw(st.integers(2, 4))
+    rows = []
+    for _ in range(n):
+        row = [draw(st.floats(j.lower, j.upper)) for j in _J]
+        if rows and draw(st.booleans()):  # hold a random subset of the joints on this segment
+            keep = draw(st.lists(st.integers(0, 5), max_size=5))
+            for k in keep:
+                row[k] = rows[-1][k]
+        rows.append(row)
+    return np.array(rows)
+
+
+def _deviation_nd(traj: JointTrajectory) -> float:
+    """Largest distance of a sample from the point of its segment at the same joint progress,
+    per joint relative to the segment's own displacement (independent of the module's check):
+    on the segment, (q - a) = f (b - a) with one f in [0, 1] for every joint."""
+    wt, wp = traj.waypoint_times, traj.joint_waypoints
+    seg = np.clip(np.searchsorted(wt, traj.times, side="left") - 1, 0, len(wp) - 2)
+    worst = 0.0
+    for k, s in enumerate(seg):
+        a, b, q = wp[s], wp[s + 1], traj.positions[k]
+        d = b - a
+        if not np.any(d):
+            worst = max(worst, float(np.max(np.abs(q - a))))
+            continue
+        i = int(np.argmax(np.abs(d)))
+        f = (q[i] - a[i]) / d[i]
+        worst = max(worst, float(np.max(np.abs(q - (a + f * d)))), max(-f, f - 1.0, 0.0))
+    return worst
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(_six_paths(), st.sampled_from([0.1, 0.5, 1.0]))
+def test_six_joint_paths_stay_on_their_segments_within_every_limit(
+        path: np.ndarray, scale: float) -> None:
+    traj = parameterise(PARAMS, "middle", path, {}, velocity_scale=scale, dt=0.05)
+    assert traj.joint_waypoints.shape == path.shape
+    assert _deviation_nd(traj) <= 1e-8
+    _limits_ok(traj)
+    # At rest on every waypoint, in all six joints.
+    for t, wp in zip(traj.waypoint_times, path, strict=True):
+        k = int(np.flatnonzero(traj.times == t)[-1])
+        assert traj.positions[k] == pytest.approx(wp, abs=1e-12)
+        assert np.all(traj.velocities[k] == 0.0)
+    assert traj.positions[-1] == pytest.approx(path[-1], abs=1e-12)
+
+
+def test_six_joint_segment_moves_every_joint_and_the_slowest_joint_sets_the_pace() -> None:
+    a = np.array([0.10, 0.0, 0.0, 0.0, 0.5, 0.0])
+    b = a + np.array([0.04, 0.02, -0.02, math.radians(15), math.radians(-10), math.radians(25)])
+    traj = parameterise(PARAMS, "middle", [a, b], {}, velocity_scale=1.0)
+    moved = np.ptp(traj.positions, axis=0)
+    assert moved == pytest.approx(np.abs(b - a), abs=1e-12)
+    # J1 needs at least 0.04 m / 0.05 m/s = 0.8 s alone; J6 25 deg / 45 deg/s = 0.56 s.
+    assert traj.duration >= 0.8
+    _limits_ok(traj)
+    assert _deviation_nd(traj) <= 1e-8
+
+
+def test_two_column_path_is_the_six_joint_path_with_the_rest_held() -> None:
+    two = np.array([[0.0, 0.0], [0.5, -0.3], [0.9, 0.2]])
+    held = np.array([0.12, 0.0, 0.0, 0.3, -0.2, 1.0])
+    six = np.tile(held, (3, 1))
+    six[:, 1:3] = two
+    t2 = parameterise(PARAMS, "middle", two, HELD)
+    t6 = parameterise(PARAMS, "middle", six, {})
+    assert np.array_equal(t2.positions, t6.positions) and np.array_equal(t2.times, t6.times)
+    assert np.array_equal(t2.joint_waypoints, six)
+    with pytest.raises(TrajectoryInputError, match="disagrees"):
+        parameterise(PARAMS, "middle", six, {"j1_lift": 0.2})
+    bad = six.copy()
+    bad[1, 0] = 0.5  # J1 beyond its 0.30 m limit
+    with pytest.raises(TrajectoryInputError, match=r"j1_lift = 0\.5 m"):
+        parameterise(PARAMS, "middle", bad, {})
