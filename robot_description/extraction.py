@@ -43,6 +43,33 @@ disk that contains their footprint in the forearm frame, and the band is stretch
 to their full height. Then a planar configuration the obstacles call free keeps every part of the
 moving arm that J2 and J3 move clear of the other arms, in 3D (tested against the full 3D model).
 
+Motions that also move the lift and the wrist (:func:`planar_scene` with ``goal``). J2 and J3
+are planned in the plane while J1 and J4-J6 interpolate linearly from start to goal (in the arc
+length of the planned (J2, J3) polyline), so over the motion:
+
+- J1 takes every value between the start and goal lift, and the moving links' band, which moves
+  rigidly with J1, sweeps the band at the start lift stretched by ``min(0, dJ1)`` below and
+  ``max(0, dJ1)`` above (the planar frame stays the one at the start lift: J1 is vertical, so
+  a lift changes heights only, not the planar x, y). Every part of another arm that meets this
+  swept band at any lift of the motion is an obstacle, so parts entering or leaving the band
+  during the lift count.
+- each of J4, J5, J6 stays in the interval between its start and goal values, so the wrist
+  angles stay in the box ``B = [J4] x [J5] x [J6]``. The wrist and end are taken at the nodes of
+  a grid over B with spacing ``h_k <= WRIST_GRID_RAD`` (``h_k`` = 0 for a joint that does not
+  move) and grown by ``delta = (R4 h4 + R5 h5 + R6 h6) / 2``: every angle triple in B is within
+  ``h_k / 2`` of a node in each coordinate, and along the straight joint segment between them a
+  point J4 carries moves by at most ``sum_k R_k |dq_k|`` (the displacement bound of
+  robot_description.path_check), with, in the forearm frame and for *every* J4-J6 value
+  (``o5 = o6`` the wrist centre, on the J5 and J6 axes; the J4 axis passes through it):
+  ``R6`` = largest distance of a roll-carried point (roll link, end, implant) from the J6 axis;
+  ``R5`` = the larger of the pitch link's distance from the J5 axis and ``D5`` =
+  ``max |p - o5|`` over the J5-carried points (``dist(p, axis5) <= dist(o5, axis5) + |p - o5|``
+  and ``o5`` is on axis 5; ``|p - o5|`` does not change with J5, J6); ``R4`` = the larger of the
+  wrist housing's distance from the J4 axis and ``D5`` (``o5`` is on the J4 axis). So the nodes'
+  points grown by ``delta`` in every direction contain the wrist and end at every angle of B;
+  the planar forearm and the band are fitted to them as above (a point whose grown disk reaches
+  behind the elbow axis must lie inside the elbow disk with its whole disk).
+
 Not modelled: the moving arm's own parts are never obstacles (self-collision is not modelled by
 the planar planner), nor its lift column and carriage, which J2 and J3 do not move. Nothing
 outside the band counts, so a part just above or below it gives no obstacle however close it
@@ -64,6 +91,7 @@ from robot_description.errors import InvalidPose, MissingJoint, UnknownName
 from robot_description.kinematics import cspace_frame, forward_kinematics, planar_arm
 from robot_description.meshes import arm_link_meshes
 from robot_description.parameters import ArmParams, RobotParams
+from robot_description.structure import arm_joints
 
 _RIM_SIDES = 64
 """Sides of the circumscribed polygon that bounds a cylinder's end circles."""
@@ -73,6 +101,9 @@ _LIMIT_TOL = 1e-9
 
 _MEC_EPS = 1e-9
 """Added to every enclosing-circle radius [m] against round-off."""
+
+WRIST_GRID_RAD = math.radians(1.0)
+"""Largest grid spacing [rad] over the wrist angles a motion passes through."""
 
 
 def height_band(params: RobotParams, moving_arm: str, margin: float = 0.0) -> tuple[float, float]:
@@ -313,6 +344,132 @@ _DISTAL = ("wrist_yaw_link", "wrist_pitch_link", "wrist_roll_link", "end_effecto
 """Links after the forearm: J2 and J3 carry them along, J4-J6 and the passive joints are held."""
 
 
+def _distal_local(params: RobotParams, joint_state: Mapping[str, float], moving_arm: str
+                  ) -> tuple[np.ndarray, list[tuple[str, np.ndarray]], np.ndarray]:
+    """The wrist and end's points by the frame that carries them (forearm frame, J4-J6 = 0).
+
+    Returns:
+        base: (4, 4) forearm frame <- J4's child frame at J4 = 0 (the J4 joint origin).
+        parts: (joint suffix, (M, 3) points [m]) in the frame of the child of J4, J5 or J6:
+            the wrist housing (J4), the pitch link (J5), the roll link, end effector and
+            implant (J6; the passive joints at ``joint_state``).
+        (3,): origins of J5 and J6 in their parents' frames (J6 at the J5 child's origin).
+    """
+    arm = params.arm(moving_arm)
+    n = moving_arm
+    js = {j.name: j for j in arm_joints(arm)}
+    for suffix, axis in (("j4_wrist_yaw", (0.0, 0.0, 1.0)), ("j5_wrist_pitch", (0.0, 1.0, 0.0)),
+                         ("j6_wrist_roll", (1.0, 0.0, 0.0))):
+        j = js[f"{n}_{suffix}"]  # the sweep below composes Rz, Ry, Rx with these origins
+        if tuple(j.axis) != axis or any(j.rpy) or (suffix == "j6_wrist_roll" and any(j.xyz)):
+            raise InvalidPose(f"{j.name}: the wrist sweep assumes a z-y-x wrist with J6 at the "
+                              "J5 origin")
+    values = {k: float(v) for k, v in joint_state.items() if k.startswith(f"{n}_")}
+    for s in ("j1_lift", "j2_shoulder", "j3_elbow", "j4_wrist_yaw", "j5_wrist_pitch",
+              "j6_wrist_roll"):
+        values[f"{n}_{s}"] = 0.0
+    frames = forward_kinematics(params, values)
+    to_fore = np.linalg.inv(cspace_frame(params, n, 0.0))
+    to_fore[0, 3] -= arm.upper_arm.length  # the elbow is at (l1, 0) when J2 = J3 = 0
+    w = arm.wrist
+    meshes = _meshes(arm)
+    yaw_z = np.asarray(meshes[f"{n}_wrist_yaw_link"].bounds)[:, 2]
+    shapes = {  # cylinders as circumscribed prisms, the rest as their mesh vertices
+        "wrist_yaw_link": _rims("z", w.housing_radius, float(yaw_z[0]), float(yaw_z[1])),
+        "wrist_pitch_link": _rims("y", w.pitch_radius, -w.pitch_length / 2, w.pitch_length / 2),
+        "wrist_roll_link": _rims("x", w.roll_radius, 0.0, w.roll_length),
+    }
+    carrier = {"wrist_yaw_link": "wrist_yaw_link", "wrist_pitch_link": "wrist_pitch_link"}
+    parts: list[tuple[str, np.ndarray]] = []
+    for suffix in _DISTAL:
+        link = f"{n}_{suffix}"
+        if link not in meshes:
+            continue
+        local = shapes.get(suffix, np.asarray(meshes[link].vertices))
+        frame = f"{n}_{carrier.get(suffix, 'wrist_roll_link')}"
+        joint = {"wrist_yaw_link": "j4", "wrist_pitch_link": "j5"}.get(suffix, "j6")
+        parts.append((joint, _transform(np.linalg.inv(frames[frame]) @ frames[link], local)))
+    base = to_fore @ frames[f"{n}_wrist_yaw_link"]
+    o5 = (np.linalg.inv(frames[f"{n}_wrist_yaw_link"]) @ frames[f"{n}_wrist_pitch_link"])[:3, 3]
+    return base, parts, o5
+
+
+def _rz(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros((len(a), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def _ry(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros((len(a), 3, 3))
+    R[:, 0, 0], R[:, 0, 2], R[:, 2, 0], R[:, 2, 2], R[:, 1, 1] = c, s, -s, c, 1.0
+    return R
+
+
+def _rx(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros((len(a), 3, 3))
+    R[:, 1, 1], R[:, 1, 2], R[:, 2, 1], R[:, 2, 2], R[:, 0, 0] = c, -s, s, c, 1.0
+    return R
+
+
+def _grid(a: float, b: float) -> tuple[np.ndarray, float]:
+    """Nodes over [min(a, b), max(a, b)] [rad] with spacing <= WRIST_GRID_RAD, and the spacing."""
+    lo, hi = min(a, b), max(a, b)
+    if hi == lo:
+        return np.array([lo]), 0.0
+    n = math.ceil((hi - lo) / WRIST_GRID_RAD)
+    return np.linspace(lo, hi, n + 1), (hi - lo) / n
+
+
+def wrist_sweep(
+    params: RobotParams, joint_state: Mapping[str, float], moving_arm: str,
+    wrist_goal: tuple[float, float, float] | None = None,
+) -> tuple[np.ndarray, float]:
+    """Points covering the wrist and end over every wrist angle between start and goal.
+
+    Args:
+        joint_state: The start (J4-J6 and the passive joints of the moving arm) [rad, m].
+        wrist_goal: (J4, J5, J6) at the goal [rad]; None: the start's (the wrist is held).
+
+    Returns:
+        points: (N, 3) [m] in the forearm frame (see :func:`distal_points`): the wrist and end at
+            the grid nodes over the box of wrist angles (module docstring).
+        delta: The pad [m]: every point of the wrist and end, at every wrist angle in the box,
+            lies within ``delta`` of ``points`` (0 when the wrist is held).
+    """
+    n = moving_arm
+    q0 = tuple(float(joint_state.get(f"{n}_{s}", 0.0))
+               for s in ("j4_wrist_yaw", "j5_wrist_pitch", "j6_wrist_roll"))
+    q1 = q0 if wrist_goal is None else tuple(float(v) for v in wrist_goal)
+    base, parts, o5 = _distal_local(params, joint_state, n)
+    (g4, h4), (g5, h5), (g6, h6) = (_grid(a, b) for a, b in zip(q0, q1, strict=True))
+    by = {k: np.vstack([p for j, p in parts if j == k] or [np.zeros((0, 3))])
+          for k in ("j4", "j5", "j6")}
+    # Radii (module docstring): roll-carried points about the J6 axis (its x axis through o6),
+    # J5-carried ones from o5, the pitch link about the J5 axis (its y axis through o5).
+    r6 = float(np.hypot(by["j6"][:, 1], by["j6"][:, 2]).max(initial=0.0))
+    d5 = float(np.linalg.norm(np.vstack([by["j5"], by["j6"]]), axis=1).max(initial=0.0))
+    r5 = max(float(np.hypot(by["j5"][:, 0], by["j5"][:, 2]).max(initial=0.0)), d5)
+    r4 = max(float(np.hypot(by["j4"][:, 0], by["j4"][:, 1]).max(initial=0.0)), d5)
+    delta = (r4 * h4 + r5 * h5 + r6 * h6) / 2.0
+    delta = delta * (1 + 1e-9) + (_MEC_EPS if delta > 0 else 0.0)
+    R4, R5, R6 = _rz(g4), _ry(g5), _rx(g6)
+    B, t = base[:3, :3], base[:3, 3]
+    out = []
+    for R in R4:  # frame of J4's child in the forearm frame: (B R, t)
+        A = B @ R
+        out.append(by["j4"] @ A.T + t)
+        P = A[None] @ R5  # (n5, 3, 3): J5's child (J5 origin o5 in J4's child frame)
+        tp = A @ o5 + t
+        out.append((by["j5"] @ P.transpose(0, 2, 1) + tp).reshape(-1, 3))
+        Q = P[:, None] @ R6[None]  # (n5, n6, 3, 3): J6's child, at o6 = o5
+        out.append((by["j6"][None, None] @ Q.transpose(0, 1, 3, 2) + tp).reshape(-1, 3))
+    return np.vstack(out), float(delta)
+
+
 def distal_points(
     params: RobotParams, joint_state: Mapping[str, float], moving_arm: str
 ) -> np.ndarray:
@@ -322,30 +479,7 @@ def distal_points(
     the planar frame's (from the bottom face of the upper arm). The points depend only on J4-J6
     and the passive joints, which a planar motion holds. Cylinders use circumscribed polygons.
     """
-    arm = params.arm(moving_arm)
-    values = {k: float(v) for k, v in joint_state.items() if k.startswith(f"{moving_arm}_")}
-    values[f"{moving_arm}_j1_lift"] = 0.0
-    values[f"{moving_arm}_j2_shoulder"] = 0.0
-    values[f"{moving_arm}_j3_elbow"] = 0.0
-    frames = forward_kinematics(params, values)
-    base = cspace_frame(params, moving_arm, 0.0)
-    to_fore = np.linalg.inv(base)
-    to_fore[0, 3] -= arm.upper_arm.length  # the elbow is at (l1, 0) when J2 = J3 = 0
-    w = arm.wrist
-    meshes = _meshes(arm)
-    yaw_z = np.asarray(meshes[f"{moving_arm}_wrist_yaw_link"].bounds)[:, 2]
-    shapes = {  # cylinders as circumscribed prisms, the rest as their mesh vertices
-        "wrist_yaw_link": _rims("z", w.housing_radius, float(yaw_z[0]), float(yaw_z[1])),
-        "wrist_pitch_link": _rims("y", w.pitch_radius, -w.pitch_length / 2, w.pitch_length / 2),
-        "wrist_roll_link": _rims("x", w.roll_radius, 0.0, w.roll_length),
-    }
-    pts = []
-    for suffix in _DISTAL:
-        link = f"{moving_arm}_{suffix}"
-        if link in meshes:
-            local = shapes.get(suffix, np.asarray(meshes[link].vertices))
-            pts.append(_transform(to_fore @ frames[link], local))
-    return np.vstack(pts)
+    return wrist_sweep(params, joint_state, moving_arm)[0]
 
 
 def moving_arm_model(
@@ -353,27 +487,41 @@ def moving_arm_model(
     joint_state: Mapping[str, float],
     moving_arm: str,
     band_margin: float = 0.0,
+    goal: Mapping[str, float] | None = None,
 ) -> tuple[PlanarArm, tuple[float, float]]:
     """The moving arm's planar model with its wrist and end folded into the forearm.
 
+    Args:
+        goal: The moving arm's goal J1 [m] and J4-J6 [rad] by full name (a missing one: held
+            at ``joint_state``); the model then covers the whole lift and wrist motion
+            (module docstring). None: J1 and J4-J6 are held.
+
     Returns:
         arm: PlanarArm whose forearm (rectangle ``l2 x w2`` from the elbow plus the elbow disk)
-            contains both the forearm and the footprint of :func:`distal_points`.
-        band: (z_bottom, z_top) [m]: the links' band stretched to the wrist and end's heights,
-            grown by ``band_margin``.
+            contains both the forearm and the footprint of the wrist and end (at every wrist
+            angle of the motion).
+        band: (z_bottom, z_top) [m] in the planar frame at the start lift: the links' band
+            stretched to the wrist and end's heights, swept over the lift range of the motion
+            and grown by ``band_margin``.
     """
+    n = moving_arm
+    goal = dict(goal or {})
+    wrist = tuple(float(goal.get(f"{n}_{s}", joint_state.get(f"{n}_{s}", 0.0)))
+                  for s in ("j4_wrist_yaw", "j5_wrist_pitch", "j6_wrist_roll"))
     base = planar_arm(params, moving_arm)
-    pts = distal_points(params, joint_state, moving_arm)
+    pts, pad = wrist_sweep(params, joint_state, moving_arm, wrist)
     x, y = pts[:, 0], pts[:, 1]
-    half = max(base.w2 / 2.0, float(np.abs(y).max()))
-    behind = x < 0.0
+    half = max(base.w2 / 2.0, float(np.abs(y).max()) + pad)
+    behind = x < pad
     if np.any(behind):  # only the elbow disk covers what lies behind the elbow axis
-        half = max(half, float(np.hypot(x[behind], y[behind]).max()))
-    length = max(base.l2, float(x.max()), half)
+        half = max(half, float(np.hypot(x[behind], y[behind]).max()) + pad)
+    length = max(base.l2, float(x.max()) + pad, half)
     lo, hi = height_band(params, moving_arm, band_margin)
+    lift0 = float(joint_state.get(f"{n}_j1_lift", 0.0))
+    dz = float(goal.get(f"{n}_j1_lift", lift0)) - lift0
     band = (
-        min(lo, float(pts[:, 2].min()) - band_margin),
-        max(hi, float(pts[:, 2].max()) + band_margin),
+        min(lo, float(pts[:, 2].min()) - pad - band_margin) + min(0.0, dz),
+        max(hi, float(pts[:, 2].max()) + pad + band_margin) + max(0.0, dz),
     )
     arm = PlanarArm(base.l1, base.w1, length + _MEC_EPS, 2.0 * (half + _MEC_EPS), base.limits)
     return arm, band
@@ -385,11 +533,15 @@ def planar_scene(
     moving_arm: str,
     *,
     band_margin: float = 0.0,
+    goal: Mapping[str, float] | None = None,
 ) -> tuple[PlanarArm, tuple[Obstacle, ...], np.ndarray]:
     """The planner's inputs for the moving arm at the given joint state.
 
     The moving arm's wrist and end are folded into its planar forearm and its band
-    (:func:`moving_arm_model`), so every joint of the moving arm must be given too.
+    (:func:`moving_arm_model`), so every joint of the moving arm must be given too. With
+    ``goal`` (the goal's J1 [m], J4-J6 [rad] by full name) the model and the band cover the
+    lift and wrist motion from the start to it (module docstring); the planar frame is the one
+    at the start lift.
 
     Returns:
         arm: The moving arm's PlanarArm (l1, w1 [m]; l2, w2 [m] grown to cover the wrist and
@@ -407,7 +559,17 @@ def planar_scene(
             f"joint state lacks {missing}: planning the {moving_arm} arm needs its wrist and "
             "passive joints too (they fix the shape of what J2 and J3 carry)"
         )
-    arm, band = moving_arm_model(params, joint_state, moving_arm, band_margin)
+    if goal is not None:
+        arm_p = params.arm(moving_arm)
+        for name, v in goal.items():
+            lim = next((j for j in arm_p.joints if j.name == name and not j.passive), None)
+            if lim is None or name.endswith(("_j2_shoulder", "_j3_elbow")):
+                raise UnknownName(f"goal joint {name!r} is not J1 or J4-J6 of the {moving_arm} "
+                                  "arm")
+            if not (math.isfinite(v) and lim.contains(float(v), _LIMIT_TOL)):
+                raise InvalidPose(f"goal {name} = {v!r} outside its limits "
+                                  f"[{lim.lower:.6g}, {lim.upper:.6g}]")
+    arm, band = moving_arm_model(params, joint_state, moving_arm, band_margin, goal)
     obstacles = extract_obstacles(params, joint_state, moving_arm, band=band)
     start = np.array([float(joint_state[f"{moving_arm}_j2_shoulder"]),
                       float(joint_state[f"{moving_arm}_j3_elbow"])])

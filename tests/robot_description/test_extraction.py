@@ -12,12 +12,14 @@ from hypothesis import strategies as st
 from planner.cspace import colliding_theta2
 from planner.distance import clearance
 from planner.obstacles import PointObstacle, SegmentObstacle, obstacle_arrays
+from robot_description import extraction
 from robot_description.errors import InvalidPose, UnknownName
 from robot_description.extraction import (
     MissingJoint,
     enclosing_circle,
     extract_obstacles,
     height_band,
+    moving_arm_model,
     planar_scene,
 )
 from robot_description.kinematics import forward_kinematics, planar_arm
@@ -378,3 +380,92 @@ def test_free_in_the_plane_is_free_in_3d(scene: tuple[str, dict[str, float], int
     for t in picks[:48]:
         qq = q | {f"{moving}_j2_shoulder": float(t[0]), f"{moving}_j3_elbow": float(t[1])}
         assert not _collides_3d(moving, qq), (moving, np.degrees(t))
+
+
+# -- motions that move the lift and the wrist -----------------------------------------------------
+_W = ("j4_wrist_yaw", "j5_wrist_pitch", "j6_wrist_roll")
+
+
+def _fore_points(state: dict[str, float], arm: str) -> np.ndarray:
+    """Oracle: the wrist and end's mesh vertices in the forearm frame [m], by full forward
+    kinematics at J1 = J2 = J3 = 0 (the planar frame shifted by l1 along x)."""
+    q = {**state, f"{arm}_j1_lift": 0.0, f"{arm}_j2_shoulder": 0.0, f"{arm}_j3_elbow": 0.0}
+    frames = forward_kinematics(PARAMS, q)
+    C = np.linalg.inv(frames[f"{arm}_upper_arm"])
+    pts = []
+    for suffix in ("wrist_yaw_link", "wrist_pitch_link", "wrist_roll_link", "end_effector",
+                   "implant"):
+        link = f"{arm}_{suffix}"
+        if link in MESHES[arm]:
+            T = C @ frames[link]
+            pts.append(np.asarray(MESHES[arm][link].vertices) @ T[:3, :3].T + T[:3, 3])
+    p = np.vstack(pts)
+    p[:, 0] -= PARAMS.arm(arm).upper_arm.length
+    return p
+
+
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(st.tuples(*(st.floats(-1.5, 1.5) for _ in range(3))),
+       st.tuples(*(st.floats(-0.4, 0.4) for _ in range(3))),
+       st.tuples(*(st.floats(0.0, 1.0) for _ in range(3))), st.floats(-0.1, 0.1),
+       st.sampled_from([extraction.WRIST_GRID_RAD, math.radians(15.0)]))
+def test_swept_model_covers_the_wrist_at_every_angle_of_the_motion(
+        q0: tuple[float, ...], dq: tuple[float, ...], f: tuple[float, ...], dlift: float,
+        grid: float) -> None:
+    with pytest.MonkeyPatch.context() as mp:  # a coarse grid: the pad must cover the gaps
+        mp.setattr(extraction, "WRIST_GRID_RAD", grid)
+        _check_swept(q0, dq, f, dlift)
+
+
+def _check_swept(q0: tuple[float, ...], dq: tuple[float, ...], f: tuple[float, ...],
+                 dlift: float) -> None:
+    arm = "middle"
+    state = {j.name: 0.0 for a in PARAMS.arms.values() for j in a.joints}
+    state[f"{arm}_j1_lift"] = 0.15
+    state |= {f"{arm}_{s}": v for s, v in zip(_W, q0, strict=True)}
+    goal = {f"{arm}_{s}": v + d for s, v, d in zip(_W, q0, dq, strict=True)}
+    goal[f"{arm}_j1_lift"] = 0.15 + dlift
+    model, band = moving_arm_model(PARAMS, state, arm, goal=goal)
+    # A wrist angle inside the box the motion passes through (any point between start, goal).
+    mid = {**state, **{f"{arm}_{s}": v + t * d
+                       for s, v, d, t in zip(_W, q0, dq, f, strict=True)}}
+    p = _fore_points(mid, arm)
+    half = model.w2 / 2
+    assert np.all(np.abs(p[:, 1]) <= half + 1e-12)
+    assert np.all(p[:, 0] <= model.l2 + 1e-12)
+    behind = p[:, 0] < 0
+    assert np.all(np.hypot(p[behind, 0], p[behind, 1]) <= half + 1e-12)
+    # Heights: at every lift between start and goal (the band is in the start-lift frame).
+    for s in (0.0, 0.5, 1.0):
+        z = p[:, 2] + s * dlift
+        assert band[0] - 1e-12 <= z.min() and z.max() <= band[1] + 1e-12
+    # The held wrist gives the model of today (pad 0), and a moving wrist a wider one.
+    held, held_band = moving_arm_model(PARAMS, state, arm)
+    assert model.w2 >= held.w2 and model.l2 >= held.l2
+    assert band[0] <= held_band[0] + min(0.0, dlift) + 1e-12
+    assert band[1] >= held_band[1] + max(0.0, dlift) - 1e-12
+
+
+def test_lift_range_band_takes_in_an_arm_that_enters_it_during_the_lift() -> None:
+    # The left arm 0.2 m higher than the middle arm: outside the middle band at the start
+    # lift; a motion lifting the middle arm by 0.2 m meets its links.
+    state = _state({"middle": (0.0, 0.0, 0.0), "left": (0.2, 36.3, -92.8),
+                    "right": (0.0, -100.0, 0.0)})
+    _, still, _ = planar_scene(PARAMS, state, "middle")
+    _, lifted, _ = planar_scene(PARAMS, state, "middle", goal={"middle_j1_lift": 0.2})
+    tags = {o.tag for o in lifted} - {o.tag for o in still}
+    assert "left forearm" in tags and "left upper arm" in tags
+    with pytest.raises(UnknownName):
+        planar_scene(PARAMS, state, "middle", goal={"middle_j2_shoulder": 0.1})
+    with pytest.raises(InvalidPose):
+        planar_scene(PARAMS, state, "middle", goal={"middle_j1_lift": 0.5})
+
+
+def test_the_pad_covers_the_wrist_between_grid_nodes() -> None:
+    # J6 from 10 to 25 deg on a 15 deg grid: the only nodes are the ends, and the implant's
+    # corners (0.07 m across the tool axis, 0.025 m high) reach their widest footprint near
+    # J6 = 17.5 deg, between them (found by scanning); only the pad delta covers it there.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(extraction, "WRIST_GRID_RAD", math.radians(15.0))
+        _check_swept((0.0, 0.0, math.radians(10.0)), (0.0, 0.0, math.radians(15.0)),
+                     (0.0, 0.0, 0.5), 0.0)
