@@ -107,6 +107,10 @@ def plan_response(plan: MotionPlan) -> Plan:
         goal_deg=(deg(plan.goal_rad[0]), deg(plan.goal_rad[1])),
         branch=plan.branch,
         path_deg=tuple((deg(a), deg(b)) for a, b in plan.path_rad),
+        goal_joints={n: float(v) for n, v in plan.goal_joints.items()},
+        joint_names=plan.joint_names,
+        joint_path=(() if plan.joint_path is None
+                    else tuple(tuple(float(x) for x in row) for row in plan.joint_path)),
         clearance_margin_mm=chosen_mm(plan.clearance_margin_m),
         trajectory=trajectory_summary(plan.trajectory),
         verification=verification(plan.verification),

@@ -85,6 +85,15 @@ class Plan(BaseModel):
     goal_deg: tuple[float, float] = Field(description="(J2, J3) reached [deg]")
     branch: str | None = Field(description="IK branch for a pose goal, else None")
     path_deg: tuple[tuple[float, float], ...]
+    goal_joints: dict[str, float] = Field(
+        default_factory=dict, description="all six active joints of the goal by name, SI "
+        "(m for J1, rad otherwise), as RobotState.positions")
+    joint_names: tuple[str, ...] = Field(
+        default=(), description="the columns of joint_path: the arm's six active joints")
+    joint_path: tuple[tuple[float, ...], ...] = Field(
+        default=(), description="the waypoints of all six active joints, one row per "
+        "waypoint, columns as joint_names, SI (m for J1, rad otherwise); path_deg is its "
+        "(J2, J3) part in deg. J1 and J4-J6 move along it with J2 and J3")
     clearance_margin_mm: float
     trajectory: TrajectorySummary
     verification: Verification

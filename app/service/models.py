@@ -32,8 +32,8 @@ class JointGoal(BaseModel):
 class PoseGoal(BaseModel):
     """A goal as the tool pose in the robot frame: position [m] and roll/pitch/yaw [deg].
 
-    The planar planner moves only J2 and J3, so the pose must be reachable with the arm's
-    current J1 and J4-J6 (both elbow branches are tried).
+    Both elbow branches are tried; the IK gives all six active joints, so the lift J1 and the
+    wrist J4-J6 move too, together with the planned J2 and J3 (app.service.planning).
     """
 
     model_config = _CONFIG

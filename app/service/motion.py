@@ -285,6 +285,16 @@ class MotionService:
                     f"(tolerance {tol:g}) since planning; re-plan")
         if now.moving:
             raise err.StalePlan(f"plan {rec.plan.id}: the robot is moving; wait and re-plan")
+        # The start of the full path: every joint the trajectory drives (J1..J6, all of which
+        # may move along it) must be where its first sample is, not only J2 and J3.
+        start = rec.traj.positions[0]
+        for c, name in enumerate(rec.traj.joint_names):
+            cur = float(now.positions[name])
+            if abs(cur - float(start[c])) > tol:
+                raise err.StalePlan(
+                    f"plan {rec.plan.id} is stale: its path starts at {name} = "
+                    f"{float(start[c]):.6g}, the robot is at {cur:.6g} (tolerance {tol:g}); "
+                    "re-plan")
 
     def _check_limits(self, rec: PlanRecord) -> None:
         """Re-check the trajectory against the joint position and (scaled) velocity limits."""
@@ -350,6 +360,7 @@ class MotionService:
             self.audit.append("plan", client=client, arm=arm.name, plan_id=plan.id,
                               plan_hash=plan.hash, detail={
                                   "goal_deg": [deg(q) for q in plan.goal_rad],
+                                  "goal_joints": dict(plan.goal_joints),
                                   "branch": out.branch,
                                   "clearance_mm": chosen_mm(plan.clearance_margin_m),
                                   "velocity_scale": velocity_scale,
@@ -744,8 +755,8 @@ class MotionService:
         """Each arm's tracking envelope [m] at the current joints (at the reporting speed);
         cached until a held joint (lift, wrist) moves."""
         js = self.control.read_state()
-        # r2 and r3 depend on the held joints only (lift and wrist), not on J2 and J3: a
-        # motion does not invalidate the figures, and GET /api/state stays cheap while it runs.
+        # r2 and r3 depend on the lift and wrist only, not on J2 and J3: a (J2, J3) motion
+        # does not invalidate the figures; one that moves the lift or wrist recomputes them.
         key = tuple(round(v, 6) for k, v in js.positions.items()
                     if not k.endswith(("_j2_shoulder", "_j3_elbow")))
         cached = self._envelope_cache

@@ -22,8 +22,8 @@ class ServiceOptions:
             certified lower bounds [m].
         state_tolerance: Largest change of any joint [m or rad] between planning and
             approve/execute before the plan counts as stale.
-        held_tolerance: How close an IK solution's J1/J4-J6 must be to the current values
-            [m or rad] (the planar planner moves only J2 and J3).
+        held_tolerance: How close an IK solution's J1/J4-J6 must be to the current values to
+            count as held [m or rad] (snapped to them; farther ones move along the path).
         dt: Trajectory sampling step [s].
         max_plans: Plans kept for GET /plans/{id} (oldest dropped first).
         lease_timeout_s: Operator-presence lease timeout [s] (no renewal for this long: stop).

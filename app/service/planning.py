@@ -13,6 +13,26 @@ the HTTP API converts it to degrees and millimetres (app.api.convert). What come
 request's: the goal models (app.service.models, angles in degrees, converted to radians here)
 and the clearance in millimetres, which the clearance ladder (``ServiceOptions``, in mm) is
 compared with; each margin is handed to the planner, and recorded in the plan, in metres.
+
+Motions of all six active joints. A pose goal may need the lift J1 and the wrist J4-J6 to move
+as well as J2 and J3. J2 and J3 are planned by the planar C-space planner; J1 and J4-J6 move
+*together* with them, each interpolating linearly from its start to its goal value in the arc
+length parameter of the planned (J2, J3) polyline, which gives an (N, 6) polyline of straight
+segments in all six joints; a segment's (J2, J3) part is the planner's. For the planar model
+to stand for every instant of that motion (robot_description.extraction): the moving arm's
+height band is swept over the whole lift range of the motion (start lift to goal lift), so the
+other arms' parts that enter or leave the band during the lift are obstacles, and its planar
+forearm covers the wrist and end at every wrist angle between start and goal. The (N, 6)
+polyline is then what the certified 3D check (robot_description.path_check, all six joints
+moving) proves free and what the trajectory (app.motion.trajectory) times, so the robot executes
+exactly what was certified.
+
+Why the band over the lift range and not a sequenced lift (lift first, then plan in the band at
+the goal lift, or the reverse): a sequenced lift is safe only where the lift itself is free at
+the start (or goal) J2/J3, which needs its own proof per motion, and its planar step would plan
+in a band that does not hold during the lift. The swept band is conservative (an obstacle
+anywhere in the lift range blocks the whole motion in the plane) but sound for one combined
+motion, and the 3D check certifies the combination in any case.
 """
 
 from __future__ import annotations
@@ -67,6 +87,7 @@ from robot_description.position_ik import solve_tool_position
 log = logging.getLogger(__name__)
 
 _HELD_SUFFIXES = ("j1_lift", "j4_wrist_yaw", "j5_wrist_pitch", "j6_wrist_roll")
+"""The joints that are not planned in the plane: they interpolate along the planned path."""
 
 
 def _r(x: float, nd: int = 9) -> float:
@@ -164,8 +185,14 @@ class PlanComputer:
         self._passive = {k: float(v) for k, v in inputs.passive.items()}
         return self._plan(inputs)
 
+    @staticmethod
+    def _active_names(arm: ArmParams) -> tuple[str, ...]:
+        """The arm's six active joints in chain order (J1 .. J6)."""
+        return tuple(j.name for j in arm.joints if not j.passive)
+
     def _goal_candidates(self, arm: ArmParams, goal: Goal,
                          state: Mapping[str, float]) -> list[tuple[str, np.ndarray]]:
+        """The (branch, (6,) goal of J1..J6 [m, rad]) candidates of ``goal``."""
         j2, j3 = arm.joint("j2_shoulder"), arm.joint("j3_elbow")
         if isinstance(goal, JointGoal):
             q = np.radians([goal.j2_deg, goal.j3_deg])
@@ -174,7 +201,9 @@ class PlanComputer:
                     raise err.InvalidGoal(
                         f"goal {lim.name} = {math.degrees(v):.4f} deg is outside its limits "
                         f"[{math.degrees(lim.lower):.4f}, {math.degrees(lim.upper):.4f}] deg")
-            return [("joints", q)]
+            full = np.array([float(state[n]) for n in self._active_names(arm)])
+            full[1:3] = q
+            return [("joints", full)]
         if isinstance(goal, PositionGoal):
             try:
                 ik = solve_tool_position(self.params, arm.name, np.array(goal.position_m),
@@ -194,32 +223,43 @@ class PlanComputer:
 
     def _ik_candidates(self, up: Any, down: Any, arm: ArmParams,
                        state: Mapping[str, float]) -> list[tuple[str, np.ndarray]]:
-        """The (branch, (J2, J3)) goals of IK solutions that keep J1 and J4-J6 where they are."""
+        """The (branch, (6,) J1..J6 goal [m, rad]) of each IK branch that has a solution.
+
+        All six joints come from the IK; a J1 or J4-J6 value within ``held_tolerance`` of the
+        current one is taken as the current one (the joint is held, not moved by a rounding).
+        A value outside its limits is refused with the joint, value and limits.
+        """
         out: list[tuple[str, np.ndarray]] = []
         reasons: list[str] = []
+        names = self._active_names(arm)
         for branch, sol in (("elbow_up", up), ("elbow_down", down)):
             if not isinstance(sol, IKSolution):
                 reasons.append(f"{branch}: {sol.message}")
                 continue
-            moved = []
-            for suffix in _HELD_SUFFIXES:
-                name = f"{arm.name}_{suffix}"
-                if abs(sol[suffix] - state[name]) > self.options.held_tolerance:
-                    lim = arm.joint(name)
+            q = np.array([float(sol[n]) for n in names])
+            bad = []
+            for k, name in enumerate(names):
+                lim = arm.joint(name)
+                if name.endswith(_HELD_SUFFIXES) and (
+                        abs(q[k] - state[name]) <= self.options.held_tolerance):
+                    q[k] = float(state[name])
+                if not lim.contains(float(q[k])):
                     unit = "m" if lim.kind == "prismatic" else "deg"
-                    moved.append(f"{name} = {_to_display(lim.kind, sol[suffix]):.4f} {unit} "
-                                 f"(now {_to_display(lim.kind, state[name]):.4f})")
-            if moved:
-                reasons.append(f"{branch}: needs {', '.join(moved)}; only J2 and J3 are planned")
+                    bad.append(f"{name} = {_to_display(lim.kind, q[k]):.4f} {unit} outside its "
+                               f"limits [{_to_display(lim.kind, lim.lower):.4f}, "
+                               f"{_to_display(lim.kind, lim.upper):.4f}] {unit}")
+            if bad:
+                reasons.append(f"{branch}: needs {', '.join(bad)}")
                 continue
-            out.append((branch, np.array([sol["j2_shoulder"], sol["j3_elbow"]])))
+            out.append((branch, q))
         if not out:
             raise err.GoalUnreachable("no IK branch reaches the pose: " + "; ".join(reasons))
         return out
 
     def _verify(self, arm: str, path: np.ndarray, state: Mapping[str, float],
                 zones: tuple[Zone, ...] = ()) -> tuple[PathCheckReport, EnvironmentReport, int]:
-        """Certified 3D check of the (J2, J3) polyline ``path`` (N, 2) [rad] of ``arm``.
+        """Certified 3D check of ``arm``'s polyline ``path``: (N, 6) of J1..J6 [m, rad] (or
+        (N, 2) of (J2, J3) [rad] with J1 and J4-J6 held at ``state``).
 
         robot_description.path_check: adaptive steps whose displacement bound stays below the
         sampled distance to everything that can be hit (the other arms, the arm's own checked
@@ -246,6 +286,27 @@ class PlanComputer:
                         report.first_collision_q, report.first_collision_pairs)
         return report, report.environment_report(), report.n_samples
 
+    @staticmethod
+    def joint_path(start: np.ndarray, goal: np.ndarray, planar: np.ndarray) -> np.ndarray:
+        """The (N, 6) J1..J6 polyline [m, rad] of a planned (J2, J3) polyline ``planar`` (N, 2)
+        [rad] from ``start`` to ``goal`` (6,): J2, J3 from ``planar``, J1 and J4-J6 linear in
+        its arc length parameter (start at the first row, goal at the last; for a planar path
+        of zero length, linear in the row index). The last row is ``goal`` exactly.
+        """
+        p = np.asarray(planar, dtype=float)
+        if len(p) == 1:
+            p = np.vstack([p, p])
+        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        total = float(seg.sum())
+        u = (np.concatenate([[0.0], np.cumsum(seg)]) / total if total > 0.0
+             else np.linspace(0.0, 1.0, len(p)))
+        u[-1] = 1.0
+        full = start[None, :] + u[:, None] * (goal - start)[None, :]
+        full[:, 1:3] = p
+        full[-1] = goal
+        full[-1, 1:3] = p[-1]
+        return full
+
     def _moving_links(self, arm: str) -> list[str]:
         """The links of ``arm`` that J2 and J3 carry (everything but column and carriage)."""
         fixed = {f"{arm}_base", f"{arm}_carriage"}
@@ -265,7 +326,11 @@ class PlanComputer:
     @staticmethod
     def _hash(arm: str, state: Mapping[str, float], obstacles: tuple[Any, ...],
               path: np.ndarray, traj: JointTrajectory, zones: tuple[Zone, ...] = (),
-              tracking: Any = None) -> str:
+              tracking: Any = None, joint_path: np.ndarray | None = None) -> str:
+        """sha256 of the plan's inputs and motion. ``path``: the (N, 2) (J2, J3) polyline
+        [rad]; ``joint_path``: the (N, 6) J1..J6 polyline [m, rad], in the payload when it moves
+        J1 or J4-J6 (otherwise it is ``path`` with the state's J1, J4-J6, already covered, and
+        the hash of a (J2, J3) motion is what it always was)."""
         obs = []
         for o in obstacles:
             if isinstance(o, planner.SegmentObstacle):
@@ -286,6 +351,10 @@ class PlanComputer:
                 "waypoint_times": [_r(t) for t in traj.waypoint_times],
             },
         }
+        if joint_path is not None:
+            jp = np.asarray(joint_path, dtype=float)
+            if np.any(jp[:, [0, 3, 4, 5]] != jp[0, [0, 3, 4, 5]]):
+                payload["joint_path"] = [[_r(x) for x in row] for row in jp]
         blob = json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
 
@@ -302,31 +371,42 @@ class PlanComputer:
         active = {k: float(v) for k, v in inputs.active.items()}
         state = self._full_state(active)
         candidates = self._goal_candidates(arm, goal, state)
-        try:
-            parm, obstacles, start = planar_scene(self.params, state, arm.name)
-        except RobotDescriptionError as exc:
-            raise err.InvalidGoal(f"cannot build the planning scene: {exc}") from None
-        obstacles = obstacles + self._zone_scene(arm.name, state, zones, parm, start)
+        names = self._active_names(arm)
+        start6 = np.array([float(state[n]) for n in names])
+        # One planar scene per candidate: the band and the wrist's envelope follow its lift and
+        # wrist motion (module docstring).
+        scenes: dict[str, tuple[planner.PlanarArm, tuple[Any, ...]]] = {}
+        for branch, q in candidates:
+            moving = {n: float(q[k]) for k, n in enumerate(names)
+                      if n.endswith(_HELD_SUFFIXES) and q[k] != start6[k]}
+            try:
+                parm, obstacles, start = planar_scene(self.params, state, arm.name,
+                                                      goal=moving or None)
+            except RobotDescriptionError as exc:
+                raise err.InvalidGoal(f"cannot build the planning scene: {exc}") from None
+            scenes[branch] = (parm, obstacles + self._zone_scene(
+                arm.name, state, zones, parm, start, moving or None))
         env = self.envelope(arm.name, state, inputs.tracking, velocity_scale,
                             inputs.calibration_m)
         ladder = self._ladder(clearance_mm, env)
         tried: list[PlannerAttempt] = []
-        found: list[tuple[str, planner.PlanResult]] = []
+        found: list[tuple[str, planner.PlanResult, np.ndarray]] = []
         last: dict[str, str] = {}
         margin = 0.0
         for margin in ladder:
             opts = planner.PlannerOptions(resolution=math.radians(self.options.resolution_deg),
                                           clearance=margin / 1e3)
             for branch, q in candidates:
+                parm, obstacles = scenes[branch]
                 try:
-                    res = planner.plan(parm, obstacles, start, q, opts)
+                    res = planner.plan(parm, obstacles, start, q[1:3], opts)
                 except planner.InvalidInput as exc:
                     raise err.InvalidGoal(str(exc)) from None
                 tried.append(PlannerAttempt(branch=branch, clearance_m=opts.clearance,
                                             status=res.status, length_rad=float(res.length)))
                 last[res.status] = res.message
                 if res.ok:
-                    found.append((branch, res))
+                    found.append((branch, res, q))
             if found:
                 break
         if not found:
@@ -350,14 +430,15 @@ class PlanComputer:
                 f"the {arm.name} arm's current configuration collides {where}: "
                 f"{last.get('invalid_start', '')}")
         found.sort(key=lambda br: br[1].length)
-        if found[0][1].length < 1e-9:  # a plan to where the arm is could never execute
+        if found[0][1].length < 1e-9 and np.array_equal(found[0][2], start6):
+            # a plan to where the arm is could never execute
             raise err.InvalidGoal(f"the {arm.name} arm is already at the goal; nothing to plan")
-        held = {n: active[n] for n in (j.name for j in arm.joints if not j.passive)}
         failures = []
-        for branch, res in found:
-            traj = parameterise(self.params, arm.name, res.path, held, velocity_scale,
+        for branch, res, q in found:
+            full = self.joint_path(start6, q, res.path)
+            traj = parameterise(self.params, arm.name, full, {}, velocity_scale,
                                 self.options.dt)
-            report, zone_rep, n_samples = self._verify(arm.name, res.path, state, zones)
+            report, zone_rep, n_samples = self._verify(arm.name, full, state, zones)
             if report.in_collision:
                 failures.append(f"{branch}: sample {report.first_collision_index} of {n_samples} "
                                 f"collides ({report.first_collision_pairs})")
@@ -379,8 +460,9 @@ class PlanComputer:
         else:
             raise err.VerificationFailed("3D verification rejected every path: "
                                          + "; ".join(failures))
-        digest = self._hash(arm.name, state, obstacles, res.path, traj, zones,
-                            (inputs.tracking.digest(), round(inputs.calibration_m, 9)))
+        obstacles = scenes[branch][1]
+        digest = self._hash(arm.name, state, obstacles, full[:, 1:3], traj, zones,
+                            (inputs.tracking.digest(), round(inputs.calibration_m, 9)), full)
         plan = self._motion_plan(arm, branch, res, traj, report, n_samples, margin / 1e3,
                                  tried, digest, t0, goal, env)
         return PlanOutcome(plan, traj, branch)
@@ -413,11 +495,13 @@ class PlanComputer:
                         reverse=True), floor)
 
     def _zone_scene(self, arm: str, state: Mapping[str, float], zones: tuple[Zone, ...],
-                    parm: planner.PlanarArm, start: np.ndarray) -> tuple[Any, ...]:
-        """Planar obstacles of the zones; raises StartInCollision for a start inside one."""
+                    parm: planner.PlanarArm, start: np.ndarray,
+                    goal: Mapping[str, float] | None = None) -> tuple[Any, ...]:
+        """Planar obstacles of the zones over the band of the motion to ``goal`` (J1, J4-J6;
+        None: held); raises StartInCollision for a start inside one."""
         if not zones:
             return ()
-        _, band = moving_arm_model(self.params, state, arm)
+        _, band = moving_arm_model(self.params, state, arm, goal=goal)
         Cinv = np.linalg.inv(cspace_frame(self.params, arm, state[f"{arm}_j1_lift"]))
         t1, t2 = float(start[0]), float(start[1])
         s = np.linspace(0.0, 1.0, 64)[:, None]
@@ -451,6 +535,7 @@ class PlanComputer:
         its trajectory, the 3D ``report`` over ``n_samples`` samples and the ``tried`` calls."""
         kinds: tuple[JointKind, ...] = tuple(arm.joint(n).kind for n in traj.joint_names)
         goal_q = res.path[-1]
+        full = traj.joint_waypoints
         return MotionPlan(
             id=uuid.uuid4().hex,
             hash=digest,
@@ -458,7 +543,10 @@ class PlanComputer:
             created_at=datetime.now(UTC),
             goal_rad=(float(goal_q[0]), float(goal_q[1])),
             branch=None if isinstance(goal, JointGoal) else branch,
-            path_rad=res.path,
+            path_rad=full[:, 1:3],
+            joint_names=traj.joint_names,
+            goal_joints={n: float(v) for n, v in zip(traj.joint_names, full[-1], strict=True)},
+            joint_path=full,
             clearance_margin_m=margin_m,
             trajectory=TrajectoryProfile(
                 duration_s=traj.duration, velocity_scale=traj.velocity_scale, dt_s=traj.dt,

@@ -12,7 +12,7 @@ for the revolute joints (``joint_kinds`` says which).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Literal
 
@@ -130,7 +130,7 @@ class PlannerReport:
 
 @dataclass(frozen=True, eq=False)
 class MotionPlan:
-    """A verified plan of one arm's (J2, J3) motion.
+    """A verified plan of one arm's motion (all six active joints; J2, J3 planned in the plane).
 
     ``hash`` is the sha256 over the robot state at planning time, the obstacles, the zones, the
     tracking limits, the path and the timing (app.service.planning.PlanComputer); approve
@@ -144,6 +144,11 @@ class MotionPlan:
         goal_rad: (J2, J3) reached [rad].
         branch: The IK branch for a pose or position goal; None for a joint goal.
         path_rad: (N, 2) the (J2, J3) waypoints [rad], from the start to the goal.
+        joint_names: The arm's six active joints J1..J6 (the columns of ``joint_path``).
+        goal_joints: Joint name -> goal value of all six active joints [m for J1, rad].
+        joint_path: (N, 6) the waypoints of all six active joints [m, rad], from the start to
+            the goal; its (J2, J3) columns are ``path_rad``. J1 and J4-J6 move along it too
+            (linear in the (J2, J3) arc length); this is the path certified and executed.
         clearance_margin_m: The margin the path was found at [m].
         trajectory: The timed trajectory, summarised.
         verification: The 3D check.
@@ -165,12 +170,22 @@ class MotionPlan:
     planner: PlannerReport
     planning_time_s: float
     envelope: Envelope
+    joint_names: tuple[str, ...] = ()
+    goal_joints: Mapping[str, float] = field(default_factory=dict)
+    joint_path: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         path = _readonly(self.path_rad, 2)
         if path.shape[1] != 2:
             raise ValueError(f"path_rad must be (N, 2), got {path.shape}")
         object.__setattr__(self, "path_rad", path)
+        if self.joint_path is not None:
+            full = _readonly(self.joint_path, 2)
+            if full.shape != (path.shape[0], len(self.joint_names)):
+                raise ValueError(f"joint_path must be ({path.shape[0]}, "
+                                 f"{len(self.joint_names)}), got {full.shape}")
+            object.__setattr__(self, "joint_path", full)
+        object.__setattr__(self, "goal_joints", dict(self.goal_joints))  # a copy (picklable)
 
 
 @dataclass(frozen=True)
