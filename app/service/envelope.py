@@ -15,7 +15,9 @@ distance from the joint's axis; a lift error moves it by ``e``):
 * ``stopping``: how far the moving arm may get off its path between the error leaving its
   window and standstill, at the plan's speed limits ``V_j``: ``sum_j r_j V_j t_trip`` during
   the bridge's trip delay, plus the deviation of the per-joint halt from the path's line
-  (:func:`halt_deviation`; zero for the simulator, which halts at once);
+  (:func:`halt_deviation`; zero for the simulator, which halts at once); a motion that also
+  moves the lift or the wrist adds ``R_k V_k (t_trip + t_halt)`` for each of those joints
+  (:func:`stopping_travel`);
 * ``calibration``: the configured margin for robot and registration error.
 
 Units: SI (m, rad, s); the API reports millimetres (app.api.convert.envelope_mm).
@@ -107,20 +109,48 @@ def halt_deviation(radii: tuple[float, float], speeds: tuple[float, float],
     for k in range(2):
         dev = (r * np.abs(q - s_cand[:, :, k:k + 1] * v[:, None, :])).sum(axis=2)
         best = np.minimum(best, dev)
-    return float(best.max())
+    # Between two of the 101 instants the deviation changes at most at its rate bound
+    # sum_j r_j |q_j'| <= sum_j r_j v_j: half a grid step of that covers the unsampled ones.
+    slack = (v @ r) * t_stop.max(axis=1) / 200.0  # (P,) [m]
+    return float((best.max(axis=1) + slack).max())
+
+
+_EXTRA_RADIUS = {"j1_lift": 0, "j4_wrist_yaw": 3, "j5_wrist_pitch": 4, "j6_wrist_roll": 5}
+"""The joints besides J2/J3 a motion may move, and their index in ``MotionBound.radii``."""
 
 
 def stopping_travel(arm: str, bound: MotionBound, params: RobotParams, limits: TrackingLimits,
                     velocity_scale: float) -> float:
     """Largest displacement [m] of the moving arm off its path between the error leaving its
-    window and standstill, with J2 and J3 at their scaled speed limits: the travel during the
-    trip delay, ``sum_j r_j V_j t_trip``, plus the halt's deviation (:func:`halt_deviation`)."""
+    window and standstill, with every moving joint at its scaled speed limit: the travel during
+    the trip delay, ``sum_j r_j V_j t_trip``, plus the halt's deviation (:func:`halt_deviation`
+    for J2 and J3).
+
+    The lift and the wrist joints a six-joint motion moves (``bound.radii`` nonzero for them:
+    the certified check's bound of that motion) add ``R_k V_k (t_trip + t_halt)`` each, with
+    ``t_halt`` the longest time any moving joint takes to stand still. Derived here: during
+    the trip delay joint k moves by at most ``V_k t_trip``; during the halt the deviation is
+    ``min_s sum_j r_j |q_j(t) - s v_j|`` over all moving joints, at most the J2/J3 minimum at
+    its own best ``s*`` plus ``R_k |q_k(t) - s* v_k|`` per further joint, and both ``q_k(t)``
+    and ``s* v_k`` lie in ``[0, V_k t_halt]`` (``s*`` is a breakpoint ``q_j(t) / v_j <= t``,
+    and nothing moves after ``t_halt``), so each such term is at most ``R_k V_k t_halt``."""
+    joint = params.arm(arm).joint
     names = (f"{arm}_j2_shoulder", f"{arm}_j3_elbow")
-    speeds = tuple(params.arm(arm).joint(n).velocity * velocity_scale for n in names)
+    speeds = tuple(joint(n).velocity * velocity_scale for n in names)
     decels = tuple(float(limits.stop_decel.get(n, math.inf)) for n in names)
     radii = (bound.r2, bound.r3)
     delay = sum(r * v for r, v in zip(radii, speeds, strict=True)) * limits.trip_delay_s
-    return delay + halt_deviation(radii, speeds, decels)  # type: ignore[arg-type]
+    travel = delay + halt_deviation(radii, speeds, decels)  # type: ignore[arg-type]
+    extra = [(f"{arm}_{s}", bound.radii[i]) for s, i in _EXTRA_RADIUS.items()
+             if len(bound.radii) == 6 and bound.radii[i] > 0.0]
+    if not extra:
+        return travel
+    moving = [*names, *(n for n, _ in extra)]
+    t_halt = max(joint(n).velocity * velocity_scale / float(limits.stop_decel[n])
+                 if math.isfinite(float(limits.stop_decel.get(n, math.inf))) else 0.0
+                 for n in moving)
+    return travel + sum(r * joint(n).velocity * velocity_scale * (limits.trip_delay_s + t_halt)
+                        for n, r in extra)
 
 
 def envelope(arm: str, bounds: Mapping[str, MotionBound], params: RobotParams,

@@ -449,13 +449,18 @@ class PlanComputer:
                                 f"({zone_rep.first_collision_pairs})")
                 continue
             closest = min(report.min_cross_arm_distance, zone_rep.min_distance)
-            if closest < env.total:
+            # This motion's own envelope: with the bound of the joints it moves (a lift or
+            # wrist motion adds their stopping travel); the ladder's floor was J2/J3's.
+            env_c = envelope(arm.name, {**self.bounds(state), arm.name: report.bound},
+                             self.params, inputs.tracking, velocity_scale, inputs.calibration_m)
+            if closest < env_c.total:
                 failures.append(
                     f"{branch}: certified clearance {closest * 1e3:.2f} mm is below the "
-                    f"tracking envelope {env.total * 1e3:.2f} mm (tracking "
-                    f"{env.tracking * 1e3:.2f}, holding {env.holding * 1e3:.2f}, stopping "
-                    f"{env.stopping * 1e3:.2f}, calibration {env.calibration * 1e3:.2f} mm)")
+                    f"tracking envelope {env_c.total * 1e3:.2f} mm (tracking "
+                    f"{env_c.tracking * 1e3:.2f}, holding {env_c.holding * 1e3:.2f}, stopping "
+                    f"{env_c.stopping * 1e3:.2f}, calibration {env_c.calibration * 1e3:.2f} mm)")
                 continue
+            env = env_c
             break
         else:
             raise err.VerificationFailed("3D verification rejected every path: "
