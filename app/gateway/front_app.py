@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
@@ -31,21 +32,30 @@ log = logging.getLogger(__name__)
 
 
 class CloseAfterResponse:
-    """ASGI middleware: ``Connection: close`` on every HTTP response."""
+    """ASGI middleware: ``Connection: close`` on every HTTP response; with ``timing``, also a
+    ``Server-Timing: app;dur=<ms>`` header: the time from the request reaching the app to its
+    answer (in the front door: the stop, its record and the answer), so that a client can tell
+    the server's share of a stop's latency from its own and the network's."""
 
-    def __init__(self, app: ASGIApp) -> None:
+    def __init__(self, app: ASGIApp, timing: bool = False) -> None:
         self.app = app
+        self.timing = timing
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        t0 = time.perf_counter()
 
         async def closing(message: Message) -> None:
             if message["type"] == "http.response.start":
                 headers = [(k, v) for k, v in message.get("headers", ())
                            if k.lower() != b"connection"]
-                message = {**message, "headers": [*headers, (b"connection", b"close")]}
+                headers.append((b"connection", b"close"))
+                if self.timing:
+                    ms = (time.perf_counter() - t0) * 1e3
+                    headers.append((b"server-timing", f"app;dur={ms:.2f}".encode()))
+                message = {**message, "headers": headers}
             await send(message)
 
         await self.app(scope, receive, closing)
@@ -90,7 +100,7 @@ def create_front_door_app(settings: Settings, token: str, named_tokens: dict[str
     register_error_handlers(app)
     install_limits(app, settings.max_body_bytes)
     access.install(app, settings)
-    app.add_middleware(CloseAfterResponse)  # type: ignore[arg-type]
+    app.add_middleware(CloseAfterResponse, timing=True)  # type: ignore[arg-type]
     app.include_router(safety.stop_router, prefix="/api")
     app.include_router(lease.router, prefix="/api")
 

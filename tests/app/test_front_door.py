@@ -118,6 +118,7 @@ def test_estop_is_answered_and_logged_while_the_service_is_frozen(service: Servi
         assert r.status_code == 200, r.text
         assert r.json() == {"state": "ESTOP", "detail": "all arms halted, latched"}
         assert r.headers["connection"] == "close"
+        assert 0.0 < float(r.headers["server-timing"].removeprefix("app;dur=")) < 5000.0
         estops = service.records("estop")
         assert [e["client"] for e in estops] == ["pytest"]
         assert estops[0]["via"] == "front_door" and estops[0]["during_execution"] is True

@@ -38,8 +38,11 @@ class Rig:
     """Service + console + browser for one test module."""
 
     def __init__(self, tmp: Path) -> None:
-        # A short lease: the console must keep renewing it, or the motion stops.
-        self.service = Server(tmp, TOKEN, lease_timeout_s=0.6)
+        # A short lease: the console must keep renewing it, or the motion stops. Not the
+        # product's 0.6 s: this rig runs the service, the console and the browser driver in
+        # one Python process, which stalled for 0.5 s twice under the full suite (the service
+        # heartbeat lapsed too); the product runs them in processes of their own.
+        self.service = Server(tmp, TOKEN, lease_timeout_s=1.5, service_heartbeat_timeout_s=2.0)
         self.console: OperatorConsole = start_console(
             self.service.url, TOKEN,
             ConsoleOptions(port=0, display_hz=15.0, handover_after_s=HANDOVER_S),
