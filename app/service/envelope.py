@@ -145,10 +145,11 @@ def stopping_travel(arm: str, bound: MotionBound, params: RobotParams, limits: T
              if len(bound.radii) == 6 and bound.radii[i] > 0.0]
     if not extra:
         return travel
-    moving = [*names, *(n for n, _ in extra)]
-    t_halt = max(joint(n).velocity * velocity_scale / float(limits.stop_decel[n])
-                 if math.isfinite(float(limits.stop_decel.get(n, math.inf))) else 0.0
-                 for n in moving)
+    def halt_time(name: str) -> float:  # [s] to stand still from the speed limit
+        decel = float(limits.stop_decel.get(name, math.inf))
+        return joint(name).velocity * velocity_scale / decel if math.isfinite(decel) else 0.0
+
+    t_halt = max(halt_time(n) for n in (*names, *(n for n, _ in extra)))
     return travel + sum(r * joint(n).velocity * velocity_scale * (limits.trip_delay_s + t_halt)
                         for n, r in extra)
 

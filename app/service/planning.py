@@ -386,8 +386,9 @@ class PlanComputer:
                 raise err.InvalidGoal(f"cannot build the planning scene: {exc}") from None
             scenes[branch] = (parm, obstacles + self._zone_scene(
                 arm.name, state, zones, parm, start, moving or None))
-        env = self.envelope(arm.name, state, inputs.tracking, velocity_scale,
-                            inputs.calibration_m)
+        bounds = self.bounds(state)  # every arm's, at the planning state: once per plan
+        env = envelope(arm.name, bounds, self.params, inputs.tracking, velocity_scale,
+                       inputs.calibration_m)
         ladder = self._ladder(clearance_mm, env)
         tried: list[PlannerAttempt] = []
         found: list[tuple[str, planner.PlanResult, np.ndarray]] = []
@@ -451,7 +452,7 @@ class PlanComputer:
             closest = min(report.min_cross_arm_distance, zone_rep.min_distance)
             # This motion's own envelope: with the bound of the joints it moves (a lift or
             # wrist motion adds their stopping travel); the ladder's floor was J2/J3's.
-            env_c = envelope(arm.name, {**self.bounds(state), arm.name: report.bound},
+            env_c = envelope(arm.name, {**bounds, arm.name: report.bound},
                              self.params, inputs.tracking, velocity_scale, inputs.calibration_m)
             if closest < env_c.total:
                 failures.append(
