@@ -20,6 +20,7 @@ import json
 import math
 import sqlite3
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -49,6 +50,14 @@ KINDS: tuple[str, ...] = (
 stop is an unclean end), ``acknowledge`` is the operator's acknowledgement of the recovery
 after one; app/service/recovery.py reads them and describes their detail.
 """
+
+WRITE_WAIT_S = 5.0
+"""Longest an append waits for another connection's write (then AuditWriteError)."""
+_RETRY_S = 2e-4
+"""Poll period while another connection writes. SQLite's own busy handler sleeps 1, 2, 5,
+10 ms ... between tries, so a stop's record behind one fsync of another process's record
+waited up to 8 ms more than the write itself; polling every 0.2 ms takes the lock within a
+fraction of a millisecond of its release."""
 
 URGENT_KINDS = frozenset({"stop", "estop", "fault", "execute_end"})
 """Records that go ahead of any waiting write: a stop's acknowledgement waits for at most the
@@ -166,6 +175,10 @@ class AuditLog:
     Args:
         path: The database file (e.g. ``<data dir>/audit.sqlite3``). It and its parent
             directories are created if missing; an existing log is reopened and extended.
+        checkpoints: Whether this connection's commits checkpoint the WAL into the database
+            (SQLite's auto-checkpoint, every 1000 pages). The front door, whose appends are
+            stops, passes False: a checkpoint (a copy and an fsync of the database file)
+            then never lands on a stop's acknowledgement; the service's connection does them.
 
     Raises:
         AuditError: The file is not an audit log of this schema version, or SQLite cannot
@@ -174,7 +187,7 @@ class AuditLog:
     Use it as a context manager, or call :meth:`close`.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, checkpoints: bool = True) -> None:
         self._path = Path(path)
         self._lock = threading.Lock()  # the reading connection (and open/close)
         self._write_lock = _PriorityLock()  # the writing connection
@@ -187,6 +200,10 @@ class AuditLog:
         )
         try:
             self._init_schema(conn)
+            # Waits for another connection's write are ours (_begin), not SQLite's.
+            conn.execute("PRAGMA busy_timeout=0")
+            if not checkpoints:
+                conn.execute("PRAGMA wal_autocheckpoint=0")
             # Reads on a connection of their own: in WAL mode they never wait for a write
             # (nor a write for them), so log polling cannot delay a stop's record.
             reader = sqlite3.connect(self._path, timeout=5.0, isolation_level=None,
@@ -302,7 +319,7 @@ class AuditLog:
             return
         try:
             conn = self._require_open()
-            conn.execute("BEGIN IMMEDIATE")
+            _begin(conn)
             try:
                 for p in batch:
                     ts = _utc_now()
@@ -385,6 +402,26 @@ class AuditLog:
         if self._reader is None:
             raise AuditWriteError(f"the audit log {self._path} is closed")
         return self._reader
+
+
+def _begin(conn: sqlite3.Connection) -> None:
+    """``BEGIN IMMEDIATE`` (take the write lock), polling every :data:`_RETRY_S` while
+    another connection holds it, for at most :data:`WRITE_WAIT_S`.
+
+    Raises:
+        sqlite3.OperationalError: still locked after the wait, or another error.
+    """
+    deadline = time.monotonic() + WRITE_WAIT_S
+    while True:
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+            return
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) and "busy" not in str(exc):
+                raise
+            if time.monotonic() >= deadline:
+                raise
+        time.sleep(_RETRY_S)
 
 
 def _check_kind(kind: object) -> None:

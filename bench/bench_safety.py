@@ -661,11 +661,11 @@ class Bench:
             fire = max(su.t_exec_sent + ESTOP_AFTER_S, su.t_exec_ack)
             time.sleep(max(fire - time.monotonic(), 0.0))
             t0 = time.monotonic()
-            server_ms = math.nan
+            stages: dict[str, float] = {}
             try:
                 r = self.estop_http.post("/api/estop")
                 status = str(r.status_code)
-                server_ms = server_timing_ms(r.headers.get("server-timing"))
+                stages = server_timing(r.headers.get("server-timing"))
             except httpx.HTTPError as exc:
                 status = type(exc).__name__
             t1 = time.monotonic()
@@ -681,7 +681,10 @@ class Bench:
         lease_first = any(e.get("kind") == "lease_expired"
                           for e in self.rec.events_between(su.t_exec_sent, t0))
         rest_ms = (rest.t - t0) * 1e3 if rest is not None else math.inf
-        return {"ack_ms": ack_ms, "status": status, "rest_ms": rest_ms, "server_ms": server_ms,
+        return {"ack_ms": ack_ms, "status": status, "rest_ms": rest_ms,
+                "server_ms": stages.get("app", math.nan) + stages.get("wait", 0.0),
+                "ctl_ms": stages.get("ctl", math.nan), "rec_ms": stages.get("rec", math.nan),
+                "wait_ms": stages.get("wait", math.nan),
                 "moving_seen": valid, "lease_expired_first": lease_first,
                 "rest_state": rest.state if rest else None,
                 "exec_ack_ms": (su.t_exec_ack - su.t_exec_sent) * 1e3,
@@ -766,18 +769,21 @@ class Bench:
         return {"expired": expired, "outcome": outcome, "searched": searched}
 
 
-def server_timing_ms(header: str | None) -> float:
-    """The ``dur`` [ms] of a ``Server-Timing`` header (the first metric), NaN without one."""
-    if not header:
-        return math.nan
-    for part in header.split(",")[0].split(";"):
-        key, _, value = part.strip().partition("=")
-        if key == "dur":
-            try:
-                return float(value)
-            except ValueError:
-                return math.nan
-    return math.nan
+def server_timing(header: str | None) -> dict[str, float]:
+    """Metric -> ``dur`` [ms] of a ``Server-Timing`` header (``app``: the front door's whole
+    share; ``ctl``: its round trip to the control process; ``rec``: the durable audit
+    record; ``wait``: from the accept to the app); empty without one."""
+    out: dict[str, float] = {}
+    for metric in (header or "").split(","):
+        name, *params = (p.strip() for p in metric.split(";"))
+        for param in params:
+            key, _, value = param.partition("=")
+            if key == "dur" and name:
+                try:
+                    out[name] = float(value)
+                except ValueError:
+                    pass
+    return out
 
 
 def _error(r: httpx.Response) -> str:
@@ -896,8 +902,8 @@ def summarise(visits: list[Visit], conds: Sequence[Condition]) -> dict[str, dict
         out[c.key] = {
             "visits": len(vs), "seconds": seconds,
             "ack_ms": [e["ack_ms"] for e in es], "rest_ms": valid_rest,
-            "server_ms": [e["server_ms"] for e in es
-                          if math.isfinite(e.get("server_ms", math.nan))],
+            **{f: [e[f] for e in es if math.isfinite(e.get(f, math.nan))]
+               for f in ("server_ms", "ctl_ms", "rec_ms", "wait_ms")},
             "no_motion_seen": sum(not e["moving_seen"] for e in es),
             "lease_first": sum(e["lease_expired_first"] for e in es),
             "estop_status": dict(Counter(e["status"] for e in es)),
@@ -958,10 +964,15 @@ def report(s: dict[str, dict[str, Any]], conds: Sequence[Condition], control_not
     for k in keys:
         x = s[k]
         extra = [f"answers {x['estop_status']}"]
-        if x["server_ms"]:  # the front door's Server-Timing: its own share of the latency
+        if x["server_ms"]:  # the front door's Server-Timing: its share (accept to answer)
             extra.append(f"server's share (Server-Timing) median {fmt(pct(x['server_ms'], 50))}"
                          f" / p99 {fmt(pct(x['server_ms'], 99))} / max "
                          f"{fmt(max(x['server_ms']))} ms")
+            for f, what in (("ctl_ms", "control round trip"), ("rec_ms", "durable record"),
+                            ("wait_ms", "accept to app (reading the request)")):
+                if x[f]:
+                    extra.append(f"{what} median {fmt(pct(x[f], 50))} / p99 "
+                                 f"{fmt(pct(x[f], 99))} / max {fmt(max(x[f]))} ms")
         if x["exec_ack_ms"]:
             extra.append(f"execute answered in {fmt(pct(x['exec_ack_ms'], 50))} ms median "
                          f"(max {fmt(max(x['exec_ack_ms']))}), e-stop sent "

@@ -33,9 +33,12 @@ log = logging.getLogger(__name__)
 
 class CloseAfterResponse:
     """ASGI middleware: ``Connection: close`` on every HTTP response; with ``timing``, also a
-    ``Server-Timing: app;dur=<ms>`` header: the time from the request reaching the app to its
-    answer (in the front door: the stop, its record and the answer), so that a client can tell
-    the server's share of a stop's latency from its own and the network's."""
+    ``Server-Timing`` header: ``app;dur=<ms>``, the time from the request reaching the app to
+    its answer (in the front door: the stop, its record and the answer), so that a client can
+    tell the server's share of a stop's latency from its own and the network's; and the stages
+    a route noted in ``scope["state"]["timing"]`` (stage -> ms; for a stop ``ctl``, the round
+    trip to the control process, and ``rec``, the durable audit record), and ``wait``, from
+    the connection's accept to the app (reading the request; app.gateway.protocol)."""
 
     def __init__(self, app: ASGIApp, timing: bool = False) -> None:
         self.app = app
@@ -46,6 +49,12 @@ class CloseAfterResponse:
             await self.app(scope, receive, send)
             return
         t0 = time.perf_counter()
+        stages: dict[str, float] = {}
+        state = scope.setdefault("state", {})
+        state["timing"] = stages
+        accepted = state.get("accepted_at")
+        if isinstance(accepted, float):  # the front door: from the accept to this call
+            stages["wait"] = (time.monotonic() - accepted) * 1e3
 
         async def closing(message: Message) -> None:
             if message["type"] == "http.response.start":
@@ -54,7 +63,9 @@ class CloseAfterResponse:
                 headers.append((b"connection", b"close"))
                 if self.timing:
                     ms = (time.perf_counter() - t0) * 1e3
-                    headers.append((b"server-timing", f"app;dur={ms:.2f}".encode()))
+                    timing = ", ".join([f"app;dur={ms:.2f}"] + [
+                        f"{k};dur={v:.2f}" for k, v in stages.items()])
+                    headers.append((b"server-timing", timing.encode()))
                 message = {**message, "headers": headers}
             await send(message)
 

@@ -106,7 +106,7 @@ def front_door_main(spec: FrontDoorSpec, listen: socket.socket, channel: socket.
     with contextlib.suppress(OSError):
         os.setpriority(os.PRIO_PROCESS, 0, spec.nice)
     channel.setblocking(False)
-    audit = AuditLog(spec.audit_path)
+    audit = AuditLog(spec.audit_path, checkpoints=False)  # the service's connection does them
     desk = FrontDoorDesk(link, audit, lambda notice: handoff.send_notice(channel, notice))
     app = create_front_door_app(spec.settings, spec.token, spec.named_tokens, desk)
     limits = spec.settings.limits()

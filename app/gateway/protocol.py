@@ -21,6 +21,7 @@ import asyncio
 import logging
 import re
 import socket
+import time
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -77,7 +78,7 @@ class FrontDoorProtocol(LimitedH11Protocol):
         super().__init__(config, server_state, app_state, _loop)
         self._first = bytearray()
         self._serving = False  # this connection's requests are served here
-        self._accepted = self.loop.time()
+        self._accepted = time.monotonic()
 
     def _make_room(self) -> bool:
         waiting = [c for c in self.connections if isinstance(c, FrontDoorProtocol)
@@ -108,6 +109,9 @@ class FrontDoorProtocol(LimitedH11Protocol):
         self._serving = True
         data, self._first = bytes(self._first), bytearray()
         super().data_received(data)
+        scope = getattr(self, "scope", None)  # set once the headers are in (h11)
+        if isinstance(scope, dict):  # for the Server-Timing stage ``wait`` (front_app)
+            scope.setdefault("state", {})["accepted_at"] = self._accepted
 
     def _hand_off(self) -> None:
         sock = self.transport.get_extra_info("socket")

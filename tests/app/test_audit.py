@@ -310,3 +310,66 @@ def test_every_acknowledged_record_survives_sigkill(tmp_path: Path) -> None:
             before = page[-1].id
         assert set(printed) <= stored
         assert log.count() >= len(printed)
+
+
+def test_append_behind_another_process_write_polls_finely(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    # The front door and the service write one file. A stop's record behind the other's
+    # write must take the lock soon after its release: polled every 0.2 ms, not SQLite's
+    # busy handler (sleeps of 1, 2, 5, 10 ms ... between tries).
+    import app.audit as audit_mod
+
+    sleeps: list[float] = []
+    real_sleep = audit_mod.time.sleep
+    monkeypatch.setattr(audit_mod.time, "sleep", lambda s: (sleeps.append(s), real_sleep(s)))
+    path = tmp_path / "audit.sqlite3"
+    with AuditLog(path) as log:
+        other = sqlite3.connect(path, isolation_level=None)
+        other.execute("BEGIN IMMEDIATE")  # another connection is writing
+        done = threading.Event()
+        worker = threading.Thread(target=lambda: (log.append("estop", client="fd"),
+                                                  done.set()))
+        worker.start()
+        assert not done.wait(0.1)  # it waits while the other holds the lock
+        other.execute("COMMIT")
+        other.close()
+        worker.join(5.0)
+        assert done.is_set()
+        assert [r.kind for r in log.page()] == ["estop"]
+    assert sleeps and max(sleeps) <= 1e-3
+
+
+def test_append_gives_up_after_the_write_wait(tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    import app.audit as audit_mod
+
+    monkeypatch.setattr(audit_mod, "WRITE_WAIT_S", 0.2)
+    path = tmp_path / "audit.sqlite3"
+    with AuditLog(path) as log:
+        other = sqlite3.connect(path, isolation_level=None)
+        other.execute("BEGIN IMMEDIATE")
+        try:
+            with pytest.raises(AuditWriteError, match=r"could not store the 'stop'.*locked"):
+                log.append("stop", client="fd")
+        finally:
+            other.execute("ROLLBACK")
+            other.close()
+        assert log.count() == 0
+        assert log.append("stop", client="fd").kind == "stop"  # and works once free
+
+
+def test_a_log_without_checkpoints_leaves_them_to_the_other(tmp_path: Path) -> None:
+    # The front door's log (checkpoints=False) never checkpoints, so a stop's record never
+    # pays for one; the service's log (default) does, and the WAL stays bounded.
+    big = {"pad": "x" * 3000}
+
+    def wal_pages_after(checkpoints: bool, sub: str) -> int:
+        path = tmp_path / sub / "audit.sqlite3"
+        with AuditLog(path, checkpoints=checkpoints) as log:
+            for _ in range(1500):  # ~ 1500 pages, past the auto-checkpoint's 1000
+                log.append("stop", client="fd", detail=big)
+            with sqlite3.connect(path) as raw:
+                return int(raw.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()[1])
+
+    assert wal_pages_after(False, "front") > 1400
+    assert wal_pages_after(True, "service") < 1000

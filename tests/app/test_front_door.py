@@ -118,7 +118,10 @@ def test_estop_is_answered_and_logged_while_the_service_is_frozen(service: Servi
         assert r.status_code == 200, r.text
         assert r.json() == {"state": "ESTOP", "detail": "all arms halted, latched"}
         assert r.headers["connection"] == "close"
-        assert 0.0 < float(r.headers["server-timing"].removeprefix("app;dur=")) < 5000.0
+        stages = dict((m.split(";dur=")[0].strip(), float(m.split(";dur=")[1]))
+                      for m in r.headers["server-timing"].split(","))
+        assert set(stages) == {"app", "wait", "ctl", "rec"}  # the server's share, by stage
+        assert 0.0 < stages["ctl"] + stages["rec"] <= stages["app"] < 5000.0
         estops = service.records("estop")
         assert [e["client"] for e in estops] == ["pytest"]
         assert estops[0]["via"] == "front_door" and estops[0]["during_execution"] is True

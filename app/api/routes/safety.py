@@ -14,6 +14,9 @@ state change then run on the service's own safety threads, and the answer follow
 from __future__ import annotations
 
 import asyncio
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 from fastapi import APIRouter, Request
 
@@ -25,16 +28,34 @@ stop_router = APIRouter(tags=["safety"])
 router = APIRouter(tags=["safety"])
 
 
-async def on_safety_thread(request: Request, fn, *args):  # type: ignore[no-untyped-def]
-    """Run ``fn(*args)`` on the safety threads (not the shared worker pool) and await it."""
+_T = TypeVar("_T")
+
+
+def _note(request: Request, stage: str, t0: float) -> None:
+    """Note ``stage``'s duration since ``t0`` [perf_counter s] for the front door's
+    Server-Timing header (a no-op where no middleware collects it)."""
+    stages = getattr(request.state, "timing", None)
+    if isinstance(stages, dict):
+        stages[stage] = (time.perf_counter() - t0) * 1e3
+
+
+async def on_safety_thread(request: Request, fn: Callable[..., _T], *args: Any) -> _T:
+    """Run ``fn(*args)`` on the safety threads (not the shared worker pool) and await it;
+    its time is noted as the stage ``rec``."""
     pool = request.app.state.safety_pool
-    return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
+    t0 = time.perf_counter()
+    try:
+        return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
+    finally:
+        _note(request, "rec", t0)
 
 
 @stop_router.post("/stop", response_model=CommandResult)
 async def stop(request: Request, service: ServiceDep, client: ClientDep) -> CommandResult:
     """Controlled stop: decelerate within the limits along the planned path."""
+    t0 = time.perf_counter()
     acted = service.act_stop()
+    _note(request, "ctl", t0)
     return command_response(await on_safety_thread(request, service.record_stop, client,
                                                    acted))
 
@@ -42,7 +63,9 @@ async def stop(request: Request, service: ServiceDep, client: ClientDep) -> Comm
 @stop_router.post("/estop", response_model=CommandResult)
 async def estop(request: Request, service: ServiceDep, client: ClientDep) -> CommandResult:
     """Emergency stop: halt every arm at once; latched until /estop/reset."""
+    t0 = time.perf_counter()
     acted = service.act_estop()
+    _note(request, "ctl", t0)
     return command_response(await on_safety_thread(request, service.record_estop, client,
                                                    acted))
 
