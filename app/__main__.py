@@ -8,7 +8,8 @@ Flags override the environment (MANDIBLE_HOST, MANDIBLE_PORT, MANDIBLE_BRIDGE,
 MANDIBLE_CAN_INTERFACE, MANDIBLE_CAN_CHANNEL, MANDIBLE_BRIDGE_CONFIG, MANDIBLE_DATA_DIR,
 MANDIBLE_TOKEN, MANDIBLE_TOKEN_FILE, MANDIBLE_TOKENS_FILE, MANDIBLE_LEASE_TIMEOUT_S,
 MANDIBLE_TELEMETRY_HZ, MANDIBLE_PLAN_WORKERS, MANDIBLE_CONSOLE_TOKEN,
-MANDIBLE_CONSOLE_TOKEN_FILE, MANDIBLE_ALLOWED_HOSTS, MANDIBLE_ALLOWED_ORIGINS), which
+MANDIBLE_CONSOLE_TOKEN_FILE, MANDIBLE_ALLOWED_HOSTS, MANDIBLE_ALLOWED_ORIGINS,
+MANDIBLE_LOG_LEVEL), which
 overrides the defaults.
 """
 
@@ -21,6 +22,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from app.core.config import Settings
+from app.core.logs import LEVELS
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -37,7 +39,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--bridge-config", type=Path,
                         help="drive configuration TOML of the canopen bridge "
                         "(default: app/bridge/canopen/drives.toml)")
-    parser.add_argument("--data-dir", type=Path, help="directory of the audit log")
+    parser.add_argument("--data-dir", type=Path,
+                        help="directory of the audit log and the keep-out zones (default "
+                        "$XDG_DATA_HOME/mandible-robot, else ~/.local/share/mandible-robot)")
+    parser.add_argument("--log-level", choices=LEVELS,
+                        help="log level of every process of the service (default info)")
     parser.add_argument("--token-file", type=Path, help="file holding the bearer token")
     parser.add_argument("--tokens-file", type=Path,
                         help="file of named tokens, '<name> <token>' per line (audit identity)")

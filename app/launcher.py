@@ -22,6 +22,7 @@ from app.api.access import allow_console
 from app.console.access import AccessConfig, login_url
 from app.console.console import ConsoleOptions
 from app.core.config import Settings, resolve_console_token
+from app.core.logs import configure_logging
 from app.main import create_app
 from app.server import build_server
 
@@ -47,6 +48,7 @@ def run(settings: Settings, console: ConsoleOptions | None,
     Raises:
         StartupFailed: the service did not start.
     """
+    configure_logging("service", settings.log_level)
     login_token: str | None = None
     if console is not None:
         try:  # before anything starts: a bad console token file fails fast
@@ -54,7 +56,8 @@ def run(settings: Settings, console: ConsoleOptions | None,
         except ValueError as exc:
             raise StartupFailed(str(exc)) from None
     app = create_app(settings)
-    server = build_server(app, settings.host, settings.port, settings.limits(), log_level="info",
+    server = build_server(app, settings.host, settings.port, settings.limits(),
+                          log_level=settings.log_level,
                           front_door=settings.front_door)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -69,6 +72,8 @@ def run(settings: Settings, console: ConsoleOptions | None,
         time.sleep(0.02)
     url = f"http://{_loopback(settings.host)}:{settings.port}"
     print(f"mandible motion service: {url}  (API docs {url}/docs)", flush=True)
+    print(f"mandible data directory (audit log, keep-out zones): "
+          f"{settings.data_dir.resolve()}", flush=True)
     operator = None
     try:
         if console is not None:

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Install everything the tests need (Python packages, Debian's chromium for the browser tests),
-# then run them all. Extra arguments go to pytest.
+# then run them all. Extra arguments go to pytest. Packages go into .venv unless a virtual
+# environment is active (tools/venv.sh).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m pip install --quiet --disable-pip-version-check -e ".[test]"
+. tools/venv.sh
+"$PY" -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[test]"
 if [ ! -x /usr/bin/chromium ]; then
     # The console's browser tests drive Debian's chromium through Playwright; Playwright's own
     # browser download does not work on these machines.
@@ -14,7 +16,7 @@ if [ ! -x /usr/bin/chromium ]; then
         || { $sudo apt-get update -qq && $sudo apt-get install -y -qq chromium; }
 fi
 set +e
-python3 -m pytest "$@"
+"$PY" -m pytest "$@"
 rc=$?
 set -e
 if [ "$rc" -eq 5 ]; then

@@ -14,14 +14,14 @@ from multiprocessing.connection import Connection
 
 from app.console.access import AccessConfig
 from app.console.console import ConsoleOptions
+from app.core.logs import configure_logging
 
 log = logging.getLogger(__name__)
 
 
 def _console_main(service_url: str, token: str, options: ConsoleOptions,
                   access: AccessConfig, conn: Connection) -> None:
-    logging.basicConfig(level=logging.INFO,
-                        format="%(asctime)s console %(levelname)s %(name)s: %(message)s")
+    configure_logging("console")
     try:  # an ordinary process: the fork server inherited the service's raised priority
         os.setpriority(os.PRIO_PROCESS, 0, 0)
     except OSError:

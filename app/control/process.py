@@ -10,6 +10,7 @@ from multiprocessing.connection import Connection
 from app.control.bridge_factory import BridgeSpec, make_bridge
 from app.control.core import ControlCore, ControlOptions
 from app.control.shared_state import SharedState
+from app.core.logs import configure_logging
 
 log = logging.getLogger(__name__)
 
@@ -44,8 +45,7 @@ def control_main(spec: BridgeSpec, options: ControlOptions, shm_name: str, n_joi
     ``ready`` receives ``("ok", None)`` once the bridge is connected, or ``("err", name,
     message)`` when it could not be built or connected. ``front_door`` is the pipe end the
     front door's stop and e-stop come on (app.gateway)."""
-    logging.basicConfig(level=logging.INFO,
-                        format="%(asctime)s control %(levelname)s %(name)s: %(message)s")
+    configure_logging("control")
     _raise_priority(options)
     # The service created the block and removes it. This process shares the service's
     # resource tracker (a fork of the fork server), so attaching registers nothing new.

@@ -5,6 +5,7 @@ Read them through :func:`get_settings` (cached), so tests can override the depen
 
 from __future__ import annotations
 
+import os
 import secrets
 from functools import lru_cache
 from pathlib import Path
@@ -14,9 +15,17 @@ from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from app.core.access import AccessConfigError, HostPolicy
+from app.core.logs import LogLevel
 
 if TYPE_CHECKING:
     from app.server import ServerLimits
+
+
+def default_data_dir() -> Path:
+    """``$XDG_DATA_HOME/mandible-robot`` (default ``~/.local/share/mandible-robot``): the
+    audit log and the zones live outside the source tree, whatever the working directory."""
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "mandible-robot"
 
 
 class Settings(BaseSettings):
@@ -32,7 +41,9 @@ class Settings(BaseSettings):
         can_channel: CAN channel of the CANopen bridge, e.g. ``"can0"``.
         bridge_config: Drive configuration (TOML) of the CANopen bridge; None: the shipped
             app/bridge/canopen/drives.toml.
-        data_dir: Directory of the audit log (``audit.sqlite3``).
+        data_dir: Directory of the audit log (``audit.sqlite3``) and the keep-out zones;
+            default :func:`default_data_dir`, outside the source tree.
+        log_level: Level of every process's log (app.core.logs).
         token: Bearer token of the command endpoints (``MANDIBLE_TOKEN``).
         token_file: File holding the token (first line), used when ``token`` is not set.
         tokens_file: Optional file of named tokens (app.core.tokens), one per person or
@@ -101,7 +112,8 @@ class Settings(BaseSettings):
     can_interface: str = "socketcan"
     can_channel: str = "can0"
     bridge_config: Path | None = None
-    data_dir: Path = Path("data")
+    data_dir: Path = Field(default_factory=lambda: default_data_dir())
+    log_level: LogLevel = "info"
     token: SecretStr | None = None
     token_file: Path | None = None
     tokens_file: Path | None = None

@@ -27,6 +27,7 @@ import uvicorn
 
 from app.audit import AuditLog
 from app.core.config import Settings
+from app.core.logs import configure_logging
 from app.gateway import handoff
 from app.gateway.desk import FrontDoorDesk
 from app.gateway.front_app import create_front_door_app
@@ -101,8 +102,7 @@ class _FrontDoorServer(uvicorn.Server):
 def front_door_main(spec: FrontDoorSpec, listen: socket.socket, channel: socket.socket,
                     link: Connection) -> None:
     """Serve the listening socket until the hand-off channel closes."""
-    logging.basicConfig(level=logging.INFO,
-                        format="%(asctime)s front-door %(levelname)s %(name)s: %(message)s")
+    configure_logging("front-door")
     with contextlib.suppress(OSError):
         os.setpriority(os.PRIO_PROCESS, 0, spec.nice)
     channel.setblocking(False)
