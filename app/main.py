@@ -30,9 +30,9 @@ from app.service.motion import MotionService, ServiceOptions
 from app.service.recovery import assess, record_service_start, record_service_stop
 from app.service.telemetry import TelemetryHub
 from app.service.zone_store import ZoneStore, cross_check
-from app.service.zones import Zone
 from robot_description.parameters import ARM_NAMES, load_parameters
 from robot_description.presets import preset_state
+from robot_description.zones import Zone
 
 log = logging.getLogger(__name__)
 

@@ -63,7 +63,6 @@ from app.console.heatmap import (  # noqa: E402
     render,
     source_of,
 )
-from app.service.zones import BoxZone, CylinderZone, SphereZone, Zone, planar_zone_obstacles  # noqa: E402
 from bench.baseline import centre_clearance, displacement_bound  # noqa: E402
 from bench.machine import load_average  # noqa: E402
 from planner.grid import build_grid  # noqa: E402
@@ -71,6 +70,7 @@ from robot_description.extraction import moving_arm_model, planar_scene  # noqa:
 from robot_description.kinematics import cspace_frame  # noqa: E402
 from robot_description.parameters import RobotParams, load_parameters  # noqa: E402
 from robot_description.presets import PAPER_TARGET_DEG, preset_state  # noqa: E402
+from robot_description.zones import BoxZone, CylinderZone, SphereZone, Zone, planar_zone_obstacles  # noqa: E402
 
 MOVING = "middle"
 JPEG_QUALITY = 80

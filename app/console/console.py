@@ -60,9 +60,9 @@ from app.console.service_client import (
 from app.console.targeting import TargetAssessment, assess_target
 from app.console.viser_guard import live_connection
 from app.core.access import bind_name
-from app.service.zones import Zone
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 from robot_description.position_ik import tool_position
+from robot_description.zones import Zone
 
 log = logging.getLogger(__name__)
 

@@ -40,7 +40,7 @@ the worst cell it covers (an occupied cell never disappears from the picture).
 
 Known limit: a box keep-out zone reaches the planner as its four edges only, so the set of
 configurations that lie wholly inside a box's footprint shows as free (an island enclosed by
-the zone's colour). The motion service refuses such a start (see :mod:`app.service.zones`).
+the zone's colour). The motion service refuses such a start (see :mod:`robot_description.zones`).
 """
 
 from __future__ import annotations
@@ -55,13 +55,13 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from app.service.zones import Zone, planar_zone_obstacles
 from planner.arm import PlanarArm
 from planner.grid import build_grid
 from planner.obstacles import Obstacle
 from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import cspace_frame
 from robot_description.parameters import PRISMATIC_SUFFIXES, RobotParams
+from robot_description.zones import Zone, planar_zone_obstacles
 
 __all__ = [
     "BACKGROUND",
@@ -139,7 +139,7 @@ def source_of(tag: str) -> str:
     """The source of an obstacle from its tag: the arm name before the first space, or zone.
 
     ``"left forearm"`` -> ``"left"``; ``"zone 3fa2c1d0 head"`` (what
-    :func:`app.service.zones.planar_zone_obstacles` gives) -> ``"zone"``; anything else,
+    :func:`robot_description.zones.planar_zone_obstacles` gives) -> ``"zone"``; anything else,
     including ``""``, -> ``"other"``.
     """
     word = tag.strip().split(" ", 1)[0].lower() if tag else ""

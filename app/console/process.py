@@ -58,7 +58,7 @@ class ConsoleProcess:
 
     def __init__(self, service_url: str, token: str, options: ConsoleOptions,
                  access: AccessConfig, timeout_s: float = 90.0) -> None:
-        from app.control.client import PROCESS_CONTEXT  # the shared fork server
+        from app.core.processes import PROCESS_CONTEXT  # the shared fork server
 
         self._conn, far = PROCESS_CONTEXT.Pipe()
         self._proc = PROCESS_CONTEXT.Process(target=_console_main, name="mandible-console",

@@ -17,8 +17,8 @@ import numpy as np
 import viser
 from viser.extras import ViserUrdf
 
-from app.service.zones import Zone, zone_mesh
 from robot_description.parameters import ARM_NAMES, RobotParams
+from robot_description.zones import Zone, zone_mesh
 
 URDF_PATH = Path(__file__).resolve().parents[2] / "robot_description" / "urdf" / "robot.urdf"
 

@@ -54,15 +54,10 @@ from app.control import errors as cerr
 from app.control.bridge_factory import BridgeSpec
 from app.control.core import ControlCore, ControlOptions
 from app.control.shared_state import SharedState
+from app.core.processes import PROCESS_CONTEXT
 
 log = logging.getLogger(__name__)
 
-PROCESS_CONTEXT = multiprocessing.get_context("forkserver")
-"""The one multiprocessing context of the app (control process, planners, console)."""
-# The fork server imports the control process's modules once; every control process (and
-# planning worker) then starts as a fork of it, in a few ms, without the parent's threads.
-PROCESS_CONTEXT.set_forkserver_preload(["app.control.process", "app.service.planning",
-                                       "app.gateway.process"])
 
 _ERRORS: dict[str, type[Exception]] = {
     **{name: cls for name, cls in vars(base).items()

@@ -137,7 +137,7 @@ class FrontDoorProcess:
 
     def start(self) -> socket.socket:
         """Start a front door; the service's end of its hand-off channel (non-blocking)."""
-        from app.control.client import PROCESS_CONTEXT
+        from app.core.processes import PROCESS_CONTEXT
 
         ours, theirs = handoff.channel_pair()
         self._proc = PROCESS_CONTEXT.Process(

@@ -85,9 +85,9 @@ from app.service.results import (
     TrajectorySamples,
 )
 from app.service.zone_store import ZoneStore, ZoneStoreError
-from app.service.zones import MAX_ZONES, Zone, ZoneList, ZoneSpec
 from robot_description.errors import RobotDescriptionError
 from robot_description.parameters import ArmParams, RobotParams
+from robot_description.zones import MAX_ZONES, Zone, ZoneList, ZoneSpec
 
 log = logging.getLogger(__name__)
 

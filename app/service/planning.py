@@ -69,13 +69,6 @@ from app.service.results import (
     TrajectoryProfile,
     VerificationResult,
 )
-from app.service.zones import (
-    Zone,
-    planar_zone_obstacles,
-    start_inside_footprint,
-    zone_meshes,
-    zones_payload,
-)
 from robot_description.collision import EnvironmentReport, RobotCollisionChecker
 from robot_description.errors import RobotDescriptionError
 from robot_description.extraction import moving_arm_model, planar_scene
@@ -83,6 +76,13 @@ from robot_description.kinematics import IKSolution, cspace_frame, rpy_matrix, s
 from robot_description.parameters import ARM_NAMES, ArmParams, RobotParams
 from robot_description.path_check import MotionBound, PathCheckReport, check_path, path_checker
 from robot_description.position_ik import solve_tool_position
+from robot_description.zones import (
+    Zone,
+    planar_zone_obstacles,
+    start_inside_footprint,
+    zone_meshes,
+    zones_payload,
+)
 
 log = logging.getLogger(__name__)
 
@@ -662,7 +662,7 @@ class PlannerPool:
                 self._pool.submit(_warm)
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
-        from app.control.client import PROCESS_CONTEXT  # the shared fork server
+        from app.core.processes import PROCESS_CONTEXT  # the shared fork server
 
         return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=PROCESS_CONTEXT,
                                       initializer=_init_worker,

@@ -34,7 +34,7 @@ from typing import Any
 from pydantic import TypeAdapter, ValidationError
 
 from app.audit import MAX_PAGE, AuditLog, AuditRecord
-from app.service.zones import MAX_ZONES, Zone, ZoneSpec
+from robot_description.zones import MAX_ZONES, Zone, ZoneSpec
 
 ZONES_FILE = "zones.json"
 """The store's file name in the data directory."""

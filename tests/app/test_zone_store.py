@@ -33,7 +33,7 @@ from app.service.zone_store import (
     cross_check,
     zones_from_audit,
 )
-from app.service.zones import MAX_ZONES, BoxZone, CylinderZone, SphereZone, Zone
+from robot_description.zones import MAX_ZONES, BoxZone, CylinderZone, SphereZone, Zone
 
 _REPO = Path(__file__).resolve().parents[2]
 
@@ -122,7 +122,7 @@ def test_a_failed_write_keeps_the_old_file(store: ZoneStore,
 _WRITER = """
 import sys, uuid
 from app.service.zone_store import ZoneStore
-from app.service.zones import SphereZone, Zone
+from robot_description.zones import SphereZone, Zone
 store = ZoneStore(sys.argv[1])
 sets = [[Zone(id=f"{k:032x}", created_at="t", zone=SphereZone(center_m=(0, 0, 0),
          radius_m=0.01 * (k + 1))) for k in range(n)] for n in (3, 40)]

@@ -30,7 +30,6 @@ from app.console.heatmap import (
     source_of,
     to_pixel,
 )
-from app.service.zones import CylinderZone, Zone, planar_zone_obstacles
 from planner.arm import PlanarArm
 from planner.distance import clearance
 from planner.grid import build_grid
@@ -39,6 +38,7 @@ from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import cspace_frame
 from robot_description.parameters import RobotParams, load_parameters
 from robot_description.presets import PAPER_TARGET_DEG, preset_state
+from robot_description.zones import CylinderZone, Zone, planar_zone_obstacles
 from tests.planner.scenes import arms, obstacle_lists
 
 RES = math.radians(1.0)

@@ -18,7 +18,6 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from trimesh.collision import CollisionManager
 
-from app.service.zones import CylinderZone, zone_mesh
 from robot_description.collision import RobotCollisionChecker, samples_for_segment
 from robot_description.errors import InvalidPose
 from robot_description.kinematics import forward_kinematics
@@ -26,6 +25,7 @@ from robot_description.meshes import robot_link_meshes
 from robot_description.parameters import load_parameters
 from robot_description.path_check import PathChecker, path_checker
 from robot_description.presets import preset_state
+from robot_description.zones import CylinderZone, zone_mesh
 
 fcl = pytest.importorskip("fcl")
 

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Body, Path
 
 from app.api.deps import ClientDep, ServiceDep
-from app.service.zones import Zone, ZoneList, ZoneSpec
+from robot_description.zones import Zone, ZoneList, ZoneSpec
 
 router = APIRouter(prefix="/zones", tags=["zones"])
 

@@ -23,8 +23,9 @@ obstacles in the moving arm's C-space frame:
 and cylinders as circumscribing polytopes) checked against the moving arm's links that J2 and
 J3 carry, at every verification sample (RobotCollisionChecker.check_environment).
 
-Zones are held in memory by the service (not persisted across restarts) and are part of every
-plan's hash.
+The geometry lives with the robot model, so that the console draws and maps zones without
+importing the service; the service keeps them in its data directory (app.service.zone_store)
+and puts them in every plan's hash.
 """
 
 from __future__ import annotations
