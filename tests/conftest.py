@@ -17,11 +17,12 @@ _MARK_RULES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("browser", ("playwright", "from browser import", "import browser")),
     ("canopen", ("app.bridge.canopen", "canopen_")),
     ("slow", ("live_server", "app_process", "subprocess", "uvicorn", "LiveServer",
-              "multiprocessing", "bench_")),
+              "multiprocessing", "bench_", "import httpx", "websockets", "create_app")),
 )
 """Markers by module, so a test is marked from what it uses, not by hand: ``browser`` drives
 chromium, ``canopen`` runs the CANopen stack on the virtual bus, ``slow`` starts servers or
-processes. ``pytest -m "not slow and not browser and not canopen"`` is the fast loop (the
+processes or drives a server over HTTP; a heavy property test carries ``slow`` itself.
+``pytest -m "not slow and not browser and not canopen"`` is the fast loop (the
 README's development command); ``bash tools/test.sh`` runs everything."""
 
 _module_marks: dict[str, tuple[str, ...]] = {}

@@ -17,6 +17,7 @@ import math
 import os
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from interval_checks import (
@@ -129,6 +130,7 @@ def scenes(
 # ------------------------------------------------------------------ forearm over theta2
 
 
+@pytest.mark.slow  # heavy: the fast loop skips it
 @settings(max_examples=150 * SCALE, **SETTINGS)
 @given(scenes("point"))
 def test_forearm_intervals_point_obstacles(scene: tuple) -> None:
@@ -136,6 +138,7 @@ def test_forearm_intervals_point_obstacles(scene: tuple) -> None:
     check_forearm(forearm_intervals(arm, obs, theta1, clearance), arm, obs, theta1, clearance)
 
 
+@pytest.mark.slow  # heavy: the fast loop skips it
 @settings(max_examples=150 * SCALE, **SETTINGS)
 @given(scenes("segment"))
 def test_forearm_intervals_segment_obstacles(scene: tuple) -> None:

@@ -355,6 +355,7 @@ def _scenes(draw: st.DrawFn) -> tuple[str, dict[str, float], int]:
     return moving, q, draw(st.integers(0, 2**31 - 1))
 
 
+@pytest.mark.slow  # heavy: the fast loop skips it
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(_scenes())
 def test_free_in_the_plane_is_free_in_3d(scene: tuple[str, dict[str, float], int]) -> None:

@@ -69,6 +69,7 @@ _q = st.tuples(st.floats(0.0, 0.3), st.floats(-2.9, 2.9), st.floats(-2.9, 2.9),
 _dq = st.tuples(*(st.one_of(st.just(0.0), st.floats(-0.06, 0.06)) for _ in range(6)))
 
 
+@pytest.mark.slow  # heavy: the fast loop skips it
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(_q, _dq)
 def test_displacement_bound_holds_for_every_vertex_of_every_moving_link(
