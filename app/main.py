@@ -10,11 +10,12 @@ import logging
 import math
 import os
 import sys
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
 import anyio.to_thread
+import numpy as np
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
@@ -26,11 +27,13 @@ from app.audit import AuditLog
 from app.control import BridgeSpec, ControlClient, ControlOptions
 from app.core.config import Settings, get_settings, resolve_token
 from app.core.tokens import load_named_tokens
+from app.recordings.recorder import Recorder
 from app.service.motion import MotionService, ServiceOptions
 from app.service.recovery import assess, record_service_start, record_service_stop
 from app.service.telemetry import TelemetryHub
 from app.service.zone_store import ZoneStore, cross_check
-from robot_description.parameters import ARM_NAMES, load_parameters
+from robot_description.kinematics import forward_kinematics, tool_link
+from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 from robot_description.presets import preset_state
 from robot_description.zones import Zone
 
@@ -50,6 +53,18 @@ def _raise_priority(nice: int) -> None:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
     except OSError:
         log.info("service priority left as it is (setpriority %d refused)", nice)
+
+
+def _recorder(settings: Settings, params: RobotParams, control: ControlClient,
+              passive: Mapping[str, float]) -> Recorder:
+    """Every execution's MCAP recording, in ``<data dir>/recordings`` (app.recordings); the
+    tool pose is the URDF FK of the executed joints with the passive joints as they are."""
+
+    def tool_pose(arm: str, values: Mapping[str, float]) -> np.ndarray:
+        return forward_kinematics(params, {**passive, **values})[tool_link(arm)]
+
+    return Recorder(settings.data_dir / "recordings", tuple(control.joint_names),
+                    control.snapshot, control.control_period, tool_pose)
 
 
 def _bridge_spec(settings: Settings, joint_state: dict[str, float]) -> BridgeSpec:
@@ -137,7 +152,8 @@ def create_app(settings: Settings | None = None,
                                       plan_workers=settings.plan_workers,
                                       calibration_margin_m=settings.calibration_margin_mm / 1e3)
         service = MotionService(params, control, audit, passive, options,
-                                recovery=recovery, zone_store=zone_store, zones=zones)
+                                recovery=recovery, zone_store=zone_store, zones=zones,
+                                recorder=_recorder(settings, params, control, passive))
         telemetry = TelemetryHub(control, service, settings.telemetry_hz,
                                  max_clients=settings.max_telemetry_clients,
                                  frame_budget_hz=settings.telemetry_frame_budget_hz)

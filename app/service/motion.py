@@ -66,6 +66,7 @@ from app.motion.state_machine import (
     State,
     illegal_reason,
 )
+from app.recordings.recorder import Recorder, RecordingStart, jsonable
 from app.service import errors as err
 from app.service.envelope import Envelope
 from app.service.leases import Lease, LeaseBook
@@ -146,8 +147,10 @@ class MotionService:
                  planner_pool: PlannerPool | None = None,
                  recovery: str | None = None,
                  zone_store: ZoneStore | None = None,
-                 zones: tuple[Zone, ...] = ()) -> None:
+                 zones: tuple[Zone, ...] = (),
+                 recorder: Recorder | None = None) -> None:
         self.params = params
+        self.recorder = recorder  # every execution as an MCAP file (app.recordings)
         self.control = control
         self.audit = audit
         self.options = options or ServiceOptions()
@@ -187,6 +190,8 @@ class MotionService:
         self._write_refusal_summaries()
         self._pool.close()
         self._remove_listener()
+        if self.recorder is not None:
+            self.recorder.close()
 
     def _flush_refusals(self) -> None:
         while not self._quit.wait(0.5):
@@ -505,8 +510,13 @@ class MotionService:
                 self._check_limits(rec)
                 self._check_unchanged(rec)
                 duration = rec.plan.trajectory.duration_s
+                recording = (self.recorder.name_for(plan_id) if self.recorder is not None
+                             else None)
+                detail: dict[str, Any] = {"duration_s": duration}
+                if recording is not None:
+                    detail["recording"] = recording
                 self.audit.append("execute_start", client=client, arm=arm, plan_id=plan_id,
-                                  plan_hash=rec.plan.hash, detail={"duration_s": duration})
+                                  plan_hash=rec.plan.hash, detail=detail)
                 timeout = self.options.lease_timeout_s
                 try:
                     exec_id = self.control.execute(
@@ -526,6 +536,8 @@ class MotionService:
                                       plan_hash=rec.plan.hash,
                                       detail={"outcome": outcome, "reason": error.message})
                     raise error from None
+                if recording is not None:
+                    self._begin_recording(recording, exec_id, rec, client)
                 lease = self._leases.issue(exec_id, plan_id, rec.plan.arm, rec.plan.hash,
                                            client, caller.identity, timeout)
                 self._exec = (exec_id, plan_id)
@@ -535,6 +547,23 @@ class MotionService:
                                         state=self._sm.state.value, duration_s=duration,
                                         lease_id=lease.id, lease_timeout_s=timeout,
                                         lease_renew_interval_s=min(0.2, timeout / 3))
+
+    def _begin_recording(self, name: str, exec_id: int, rec: PlanRecord, client: str) -> None:
+        """Start the MCAP recording of this execution (never raises: a recording that
+        cannot be written is logged, and the motion goes on)."""
+        assert self.recorder is not None
+        try:
+            now = dict(self.control.read_state().positions)
+            scene = {"joints": now, "passive": dict(self._passive),
+                     "zones": [z.model_dump(mode="json") for z in self._zones.values()],
+                     "moving_arm": rec.plan.arm, "client": client}
+            self.recorder.begin(name, RecordingStart(
+                execution_id=exec_id, plan_id=rec.plan.id, plan_hash=rec.plan.hash,
+                arm=rec.plan.arm, joint_names=tuple(rec.traj.joint_names),
+                plan=jsonable(rec.plan), scene=scene, planned_times=rec.traj.times,
+                planned_positions=rec.traj.positions, planned_velocities=rec.traj.velocities))
+        except Exception:
+            log.exception("execution %s: the recording %s was not started", exec_id, name)
 
     # -- operator-presence lease ---------------------------------------------------------------
     def renew(self, lease_id: str, caller: Caller | str = "anonymous") -> LeaseRenewal:
@@ -617,6 +646,8 @@ class MotionService:
     def settle_stop(self, client: str) -> State:
         """The state machine's side of a stop already made and logged (here, or by the front
         door, app.gateway): with nothing moving, STOP and the approval withdrawn; the state."""
+        if self.recorder is not None:
+            self.recorder.event("stop", f"stop by {client}", {"client": client})
         with self._lock:
             if self._exec is None:
                 self._transition(Event.STOP, f"stop by {client}")
@@ -645,6 +676,8 @@ class MotionService:
     def settle_estop(self, client: str) -> State:
         """The state machine's side of an e-stop already made and logged (here, or by the
         front door): ESTOP, every plan and approval withdrawn; the state."""
+        if self.recorder is not None:
+            self.recorder.event("estop", f"e-stop by {client}", {"client": client})
         with self._lock:
             self._transition(Event.ESTOP, f"e-stop by {client}")
             self._store.withdraw(forget_current=True)
@@ -802,6 +835,9 @@ class MotionService:
         if lease is None:
             return
         since = float(detail["since_last_renewal_s"])
+        if self.recorder is not None:
+            self.recorder.event("lease_expired", LEASE_EXPIRED,
+                                {"lease_id": lease.id, "since_last_renewal_s": since})
         log.warning("execution %s: %s (%.3f s without renewal)", lease.execution_id,
                     LEASE_EXPIRED, since)
         try:
@@ -823,6 +859,8 @@ class MotionService:
             if event.kind is EventKind.EXECUTION_ENDED and event.result is not None:
                 self._on_execution_ended(event)
             elif event.kind is EventKind.FAULT and event.execution_id is None:
+                if self.recorder is not None:
+                    self.recorder.event("fault", event.reason, {})
                 with self._lock:
                     self.audit.append("fault", client="system",
                                       detail={"reason": event.reason})
@@ -850,6 +888,10 @@ class MotionService:
             if result.outcome is Outcome.FAULT:
                 self.audit.append("fault", client="system", arm=rec.plan.arm if rec else None,
                                   plan_id=plan_id, detail={"reason": result.reason})
+            if self.recorder is not None:
+                if result.outcome is Outcome.FAULT:
+                    self.recorder.event("fault", result.reason, {})
+                self.recorder.end(result.execution_id, result.outcome.value, reason or "")
             try:
                 self._sm.transition(_OUTCOME_EVENT[result.outcome], reason)
             except IllegalTransition:
