@@ -32,7 +32,7 @@ from app.service.motion import MotionService, ServiceOptions
 from app.service.recovery import assess, record_service_start, record_service_stop
 from app.service.telemetry import TelemetryHub
 from app.service.zone_store import ZoneStore, cross_check
-from robot_description.kinematics import forward_kinematics, tool_link
+from robot_description.kinematics import arm_forward_kinematics, tool_link
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 from robot_description.presets import preset_state
 from robot_description.zones import Zone
@@ -61,7 +61,8 @@ def _recorder(settings: Settings, params: RobotParams, control: ControlClient,
     tool pose is the URDF FK of the executed joints with the passive joints as they are."""
 
     def tool_pose(arm: str, values: Mapping[str, float]) -> np.ndarray:
-        return forward_kinematics(params, {**passive, **values})[tool_link(arm)]
+        mine = {k: v for k, v in {**passive, **values}.items() if k.startswith(f"{arm}_")}
+        return arm_forward_kinematics(params, arm, mine)[tool_link(arm)]
 
     return Recorder(settings.data_dir / "recordings", tuple(control.joint_names),
                     control.snapshot, control.control_period, tool_pose)

@@ -7,7 +7,8 @@ control rate and writes every new tick of the execution (its ``tick`` counter sh
 missed on a saturated machine; nothing is interpolated). Messages are written as they come
 (MCAP chunks of :data:`CHUNK_BYTES`, flushed), so a recording of a service that died part-way
 is readable up to its last chunk. The tool poses are the URDF FK of the executed joints,
-computed and written when the motion has ended (off the sampling path).
+computed at :data:`TOOL_POSE_HZ` and written when the motion has ended (off the sampling
+path).
 
 Time stamps: MCAP ``log_time`` is wall-clock UTC [ns], mapped from the bridge's monotonic
 clock once at the start; each joint message also carries ``t_s``, the time since the
@@ -34,6 +35,9 @@ from app.recordings.schemas import CHANNELS, LEVELS
 
 log = logging.getLogger(__name__)
 
+TOOL_POSE_HZ = 50.0
+"""Rate of the ``/tool_pose`` samples (and always the last one): each is an FK of the arm,
+about 1 ms of Python in the service process, so not every control tick."""
 CHUNK_BYTES = 64 * 1024
 """MCAP chunk size: what a crash of the service can lose at most."""
 PROFILE = "mandible.execution.v1"
@@ -135,6 +139,7 @@ class ExecutionRecording:
         self._t0_state: float | None = None
         self._executed: list[tuple[int, float, np.ndarray]] = []  # (tick, t_state, q (N,))
         self._ended = threading.Event()
+        self._settle = True  # after the end, sample on until the arm is at rest
         self._closed = False
         self._end: tuple[str, str] | None = None
         now = time.time_ns()
@@ -181,8 +186,8 @@ class ExecutionRecording:
                 if snap.ticks != last_tick and (mine or self._t0_state is not None):
                     last_tick = snap.ticks
                     self._take(snap, mine)
-                if self._ended.is_set() and not snap.moving and snap.exec_id != (
-                        self.start.execution_id):
+                if self._ended.is_set() and (not self._settle or (
+                        not snap.moving and snap.exec_id != self.start.execution_id)):
                     break
                 time.sleep(self._period / 2)
         except Exception:  # a broken read ends the sampling, not the service
@@ -205,7 +210,12 @@ class ExecutionRecording:
     def _finish(self) -> None:
         try:
             tool = f"{self.start.arm}_tool"
-            for _, t_state, q in self._executed:
+            last_t = -math.inf
+            for k, (_, t_state, q) in enumerate(self._executed):
+                if t_state - last_t < 1.0 / TOOL_POSE_HZ and k != len(self._executed) - 1:
+                    continue
+                last_t = t_state
+                time.sleep(0)  # let the service's other threads in between two FKs
                 T = self._tool_pose(dict(zip(self._names, q.tolist(), strict=True)))
                 x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
                 p = T[:3, 3]
@@ -228,9 +238,11 @@ class ExecutionRecording:
                 self._file.close()
         log.info("recording %s: %d executed samples", self.path.name, len(self._executed))
 
-    def end(self, outcome: str, reason: str = "") -> None:
-        """The execution ended: sample until the arm is at rest, then close (asynchronously)."""
+    def end(self, outcome: str, reason: str = "", settle: bool = True) -> None:
+        """The execution ended: sample until the arm is at rest (unless not ``settle``), then
+        close (asynchronously)."""
         self._end = (outcome, reason)
+        self._settle = settle
         self._ended.set()
 
     def wait_closed(self, timeout_s: float) -> bool:
@@ -301,7 +313,8 @@ class Recorder:
         """End the open recording (the service stops) and wait for its file."""
         rec, self._current = self._current, None
         if rec is not None:
-            rec.end("service_stopped", "the service stopped during the execution")
+            # Not waiting for rest: the control process halts the robot after the service.
+            rec.end("service_stopped", "the service stopped during the execution", settle=False)
             rec.wait_closed(timeout_s)
 
     def end(self, execution_id: int, outcome: str, reason: str = "") -> None:

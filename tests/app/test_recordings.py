@@ -90,7 +90,7 @@ def _messages(path: Path) -> dict[str, list[dict]]:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
-        for sid, schema in summary.schemas.items():
+        for schema in summary.schemas.values():
             assert schema.encoding == "jsonschema" and json.loads(schema.data)["type"] == "object"
         assert {ch.message_encoding for ch in summary.channels.values()} == {"json"}
         for _, channel, message in reader.iter_messages(log_time_order=False):
@@ -125,7 +125,8 @@ def test_a_completed_motion_is_recorded_as_the_bridge_ran_it(srv: Server) -> Non
     # Tool poses: the URDF FK (yourdfpy) of the executed joints.
     robot = yourdfpy.URDF.load(str(URDF_DIR / "robot.urdf"), load_meshes=False)
     poses = m["/tool_pose"]
-    assert len(poses) == len(executed)
+    duration = executed[-1]["t_s"] - executed[0]["t_s"]
+    assert 0.8 * 50 * duration <= len(poses) <= 50 * duration + 2  # at 50 Hz, and the last
     cfg = {**st["positions"], **st["passive"]}
     robot.update_cfg({j: cfg[j] for j in robot.actuated_joint_names})
     T = robot.get_transform(f"{ARM}_tool", robot.base_link)
