@@ -42,6 +42,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data-dir", type=Path,
                         help="directory of the audit log and the keep-out zones (default "
                         "$XDG_DATA_HOME/mandible-robot, else ~/.local/share/mandible-robot)")
+    parser.add_argument("--igtl-port", type=int,
+                        help="serve OpenIGTLink on this port (off by default; 18944 is the "
+                        "usual one): targets and fiducials in, tool poses and state out")
+    parser.add_argument("--igtl-host", help="interface of the OpenIGTLink server (default "
+                        "127.0.0.1)")
+    parser.add_argument("--igtl-rate-hz", type=float,
+                        help="tool poses sent per second over OpenIGTLink (default 20)")
     parser.add_argument("--log-level", choices=LEVELS,
                         help="log level of every process of the service (default info)")
     parser.add_argument("--token-file", type=Path, help="file holding the bearer token")

@@ -43,12 +43,15 @@ KINDS: tuple[str, ...] = (
     "service_start",
     "service_stop",
     "acknowledge",
+    "target",
+    "registration",
 )
 """Every kind of record the log accepts.
 
 ``service_start`` and ``service_stop`` bracket one run of the service (a start without a later
 stop is an unclean end), ``acknowledge`` is the operator's acknowledgement of the recovery
-after one; app/service/recovery.py reads them and describes their detail.
+after one; app/service/recovery.py reads them and describes their detail. ``target`` and
+``registration`` are proposed targets and fiducial registrations (app.service.targets).
 """
 
 WRITE_WAIT_S = 5.0

@@ -75,7 +75,19 @@ def run(settings: Settings, console: ConsoleOptions | None,
     print(f"mandible data directory (audit log, keep-out zones): "
           f"{settings.data_dir.resolve()}", flush=True)
     operator = None
+    igtl = None
     try:
+        if settings.igtl_port is not None:
+            from app.igtl.bridge import IgtlOptions
+            from app.igtl.process import IgtlProcess
+
+            try:
+                igtl = IgtlProcess(url, app.state.token, IgtlOptions(
+                    host=settings.igtl_host, port=settings.igtl_port,
+                    rate_hz=settings.igtl_rate_hz))
+            except RuntimeError as exc:
+                raise StartupFailed(str(exc)) from None
+            print(f"mandible OpenIGTLink server: {settings.igtl_host}:{igtl.port}", flush=True)
         if console is not None:
             from app.console.process import ConsoleProcess
 
@@ -98,5 +110,7 @@ def run(settings: Settings, console: ConsoleOptions | None,
     finally:
         if operator is not None:
             operator.close()
+        if igtl is not None:
+            igtl.close()
         server.should_exit = True
         thread.join(timeout=15.0)

@@ -30,6 +30,7 @@ from app.core.tokens import load_named_tokens
 from app.recordings.recorder import Recorder
 from app.service.motion import MotionService, ServiceOptions
 from app.service.recovery import assess, record_service_start, record_service_stop
+from app.service.targets import TargetBoard
 from app.service.telemetry import TelemetryHub
 from app.service.zone_store import ZoneStore, cross_check
 from robot_description.kinematics import arm_forward_kinematics, tool_link
@@ -169,6 +170,7 @@ def create_app(settings: Settings | None = None,
         app.state.control = control
         app.state.service = service
         app.state.telemetry = telemetry
+        app.state.targets = TargetBoard(audit, tuple(ARM_NAMES))
         log.info("motion service up: bridge=%s data_dir=%s", settings.bridge, settings.data_dir)
         try:
             yield

@@ -44,6 +44,9 @@ class Settings(BaseSettings):
         data_dir: Directory of the audit log (``audit.sqlite3``) and the keep-out zones;
             default :func:`default_data_dir`, outside the source tree.
         log_level: Level of every process's log (app.core.logs).
+        igtl_port: OpenIGTLink server port (app.igtl); None: off (the default).
+        igtl_host: Its interface (loopback unless configured).
+        igtl_rate_hz: Tool poses and state it sends per second.
         token: Bearer token of the command endpoints (``MANDIBLE_TOKEN``).
         token_file: File holding the token (first line), used when ``token`` is not set.
         tokens_file: Optional file of named tokens (app.core.tokens), one per person or
@@ -114,6 +117,9 @@ class Settings(BaseSettings):
     bridge_config: Path | None = None
     data_dir: Path = Field(default_factory=lambda: default_data_dir())
     log_level: LogLevel = "info"
+    igtl_port: int | None = Field(None, ge=0, le=65535)
+    igtl_host: str = "127.0.0.1"
+    igtl_rate_hz: float = Field(20.0, ge=1.0, le=100.0)
     token: SecretStr | None = None
     token_file: Path | None = None
     tokens_file: Path | None = None

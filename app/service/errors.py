@@ -190,3 +190,17 @@ class ZoneStoreFailed(ServiceError):
 
     code = "zone_store_failed"
     status = 503
+
+
+class NoRegistration(ServiceError):
+    """An image-frame target before any fiducial registration was accepted."""
+
+    code = "no_registration"
+    status = 409
+
+
+class RegistrationRefused(ServiceError):
+    """A fiducial set the registration refuses (too few, collinear, error above the limits)."""
+
+    code = "registration_refused"
+    status = 422

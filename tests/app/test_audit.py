@@ -76,7 +76,7 @@ def test_every_kind_is_accepted(log: AuditLog) -> None:
     assert set(KINDS) == {
         "plan", "approve", "execute_start", "execute_end", "stop",
         "estop", "reset", "fault", "refused", "error", "zone",
-        "service_start", "service_stop", "acknowledge",
+        "service_start", "service_stop", "acknowledge", "target", "registration",
     }  # fmt: skip
 
 
