@@ -6,14 +6,18 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import socket
 import struct
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
-from live_server import Server
+from live_server import Server, free_port
 from pyigtl import OpenIGTLinkClient, PointMessage, StringMessage, TransformMessage
 from scipy.spatial.transform import Rotation
 
@@ -180,3 +184,32 @@ def test_malformed_and_unknown_messages_change_nothing_and_the_server_goes_on(
     assert c.get("/api/registration").json() == before_reg
     # The well-behaved client is still served.
     assert client.wait_for_message("MiddleTool", timeout=5) is not None
+
+
+def test_python_m_app_serves_openigtlink_when_asked(tmp_path: Path) -> None:
+    api, igtl = free_port(), free_port()
+    env = {**os.environ, "MANDIBLE_TOKEN": TOKEN, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "app", "--no-console", "--port", str(api),
+                             "--data-dir", str(tmp_path), "--igtl-port", str(igtl)],
+                            cwd=Path(__file__).resolve().parents[2], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines: list[str] = []
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if "OpenIGTLink server:" in line:
+                break
+        assert f"127.0.0.1:{igtl}" in "".join(lines), "".join(lines)
+        c = OpenIGTLinkClient(port=igtl)
+        try:
+            msg = c.wait_for_message("MiddleTool", timeout=10)
+            assert isinstance(msg, TransformMessage)
+        finally:
+            c.stop()
+        proc.terminate()
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
