@@ -25,6 +25,7 @@ import contextlib
 import json
 import logging
 import threading
+import warnings
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -257,7 +258,9 @@ class IgtlBridge:
             return
         u, _, vt = np.linalg.svd(R)  # float32 on the wire: round to the nearest rotation
         R = u @ vt
-        rpy = Rotation.from_matrix(R).as_euler("xyz", degrees=True)
+        with warnings.catch_warnings():  # at pitch +-90 deg (tools down) any split is exact
+            warnings.simplefilter("ignore", UserWarning)
+            rpy = Rotation.from_matrix(R).as_euler("xyz", degrees=True)
         body = {"arm": target.arm, "step": target.step, "frame": target.frame,
                 "position_m": [float(v) for v in pose[:3, 3]],
                 "rpy_deg": [float(v) for v in rpy], "source": f"igtl:{name}"}

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import threading
+import warnings
 import uuid
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -65,7 +66,9 @@ class ProposedTarget:
     @property
     def rpy_deg(self) -> tuple[float, float, float]:
         """Roll, pitch, yaw [deg] (as pose goals take them: R = Rz(yaw) Ry(pitch) Rx(roll))."""
-        r, p, y = Rotation.from_matrix(self.pose[:3, :3]).as_euler("xyz", degrees=True)
+        with warnings.catch_warnings():  # at pitch +-90 deg any split of roll/yaw is exact
+            warnings.simplefilter("ignore", UserWarning)
+            r, p, y = Rotation.from_matrix(self.pose[:3, :3]).as_euler("xyz", degrees=True)
         return (float(r), float(p), float(y))
 
 

@@ -213,3 +213,5 @@ def test_python_m_app_serves_openigtlink_when_asked(tmp_path: Path) -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
