@@ -25,8 +25,8 @@ import contextlib
 import json
 import logging
 import threading
-import warnings
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import math
 import threading
-import warnings
 import uuid
+import warnings
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Literal
