@@ -184,7 +184,8 @@ def allowed_pairs(
             out.add(_pair(child, parent))
             if parent in gp:
                 candidates.append((child, gp[parent]))
-        states = [{}] + [_random_state(params, arm.name, rng) for _ in range(n_random_poses)]
+        states: list[dict[str, float]] = [{}] + [
+            _random_state(params, arm.name, rng) for _ in range(n_random_poses)]
         frames = [arm_forward_kinematics(params, arm.name, s) for s in states]
         for a, b in candidates:
             if all(_mesh_distance(meshes[a], f[a], meshes[b], f[b]) <= contact_tol
@@ -287,7 +288,8 @@ class RobotCollisionChecker:
         env = self._env
         if env is None or not names:
             return EnvironmentReport(len(states), None, (), math.inf, 0, ("", ""))
-        first, first_pairs = None, ()
+        first: int | None = None
+        first_pairs: tuple[tuple[str, str], ...] = ()
         best, best_i, best_pair = math.inf, 0, ("", "")
         for i, s in enumerate(states):
             self._pose(s)
@@ -326,8 +328,8 @@ class RobotCollisionChecker:
         """
         self._pose(joint_state)
         _, names = self._all.in_collision_internal(return_names=True)
-        pairs = {_pair(self._part_link[a], self._part_link[b]) for a, b in names}
-        pairs = sorted(p for p in pairs if p[0] != p[1] and p not in self.allowed)
+        found = {_pair(self._part_link[a], self._part_link[b]) for a, b in names}
+        pairs = sorted(p for p in found if p[0] != p[1] and p not in self.allowed)
         best, best_pair = math.inf, ("", "")
         for a, b in self._arm_pairs:
             d, (na, nb) = self._arm_mgr[a].min_distance_other(self._arm_mgr[b],
@@ -385,7 +387,8 @@ class RobotCollisionChecker:
             InvalidPose: no samples, or an array of the wrong shape / without joint names.
         """
         states = _as_states(joint_states, joint_names)
-        first, first_pairs = None, ()
+        first: int | None = None
+        first_pairs: tuple[tuple[str, str], ...] = ()
         best, best_i, best_pair = math.inf, 0, ("", "")
         cross, cross_i = math.inf, 0
         for i, s in enumerate(states):

@@ -506,8 +506,9 @@ def moving_arm_model(
     """
     n = moving_arm
     goal = dict(goal or {})
-    wrist = tuple(float(goal.get(f"{n}_{s}", joint_state.get(f"{n}_{s}", 0.0)))
+    w4, w5, w6 = (float(goal.get(f"{n}_{s}", joint_state.get(f"{n}_{s}", 0.0)))
                   for s in ("j4_wrist_yaw", "j5_wrist_pitch", "j6_wrist_roll"))
+    wrist = (w4, w5, w6)
     base = planar_arm(params, moving_arm)
     pts, pad = wrist_sweep(params, joint_state, moving_arm, wrist)
     x, y = pts[:, 0], pts[:, 1]

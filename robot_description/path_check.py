@@ -494,8 +494,9 @@ class PathChecker:
         c2, u2 = _axis(frames, self._j2)
         c3, u3 = _axis(frames, self._j3)
         axis_dist = float(_axis_distances(c3[None, :], c2, u2)[0])
-        return MotionBound(radii[1], radii[2], tuple(map(float, u2)), tuple(map(float, u3)),
-                           axis_dist, tuple(radii))
+        a2 = (float(u2[0]), float(u2[1]), float(u2[2]))
+        a3 = (float(u3[0]), float(u3[1]), float(u3[2]))
+        return MotionBound(radii[1], radii[2], a2, a3, axis_dist, tuple(radii))
 
     # -- one sample -----------------------------------------------------------------------------
     def _prepare(self, state: Mapping[str, float], lay: _Layout

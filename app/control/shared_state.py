@@ -182,12 +182,14 @@ class SharedState:
         size, off = _TEXT[key], self._text_off[key]
         raw = text.encode("utf-8")[: size - 2]
         buf = self._shm.buf
+        assert buf is not None  # the block is open while this object lives
         buf[off: off + 2] = len(raw).to_bytes(2, "little")
         buf[off + 2: off + 2 + len(raw)] = raw
 
     def _read_text(self, key: str) -> str:
         off = self._text_off[key]
         buf = self._shm.buf
+        assert buf is not None
         n = int.from_bytes(bytes(buf[off: off + 2]), "little")
         return bytes(buf[off + 2: off + 2 + min(n, _TEXT[key] - 2)]).decode("utf-8", "replace")
 

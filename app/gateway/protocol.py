@@ -100,7 +100,7 @@ class FrontDoorProtocol(LimitedH11Protocol):
         end = self._first.find(b"\r\n")
         if end < 0 and len(self._first) <= MAX_LINE_BYTES:
             return  # the line is not complete; the receipt deadline runs
-        if end >= 0 and served_here(bytes(self._first[:end]), self.known_lease):
+        if end >= 0 and served_here(bytes(self._first[:end]), type(self).known_lease):
             self._serve_here()
             return
         self._hand_off()

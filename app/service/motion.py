@@ -525,7 +525,8 @@ class MotionService:
                         tag={"plan_id": plan_id, "arm": arm, "plan_hash": rec.plan.hash})
                 except (BridgeError, ValueError) as exc:
                     self._store.withdraw()
-                    outcome, error = "not_started", err.BridgeRefused(
+                    outcome = "not_started"
+                    error: err.ServiceError = err.BridgeRefused(
                         f"the robot refused the trajectory: {exc}")
                     if isinstance(exc, StopRequested):
                         error = err.StopRequested(
