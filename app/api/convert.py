@@ -80,7 +80,8 @@ def verification(result: VerificationResult) -> Verification:
         passed=result.passed, certified=result.certified, n_samples=result.n_samples,
         step_deg=deg(result.max_step_rad),
         min_cross_arm_clearance_mm=mm(result.min_cross_arm_clearance_m),
-        min_distance_mm=mm(result.min_distance_m), closest_pair=result.closest_pair)
+        min_distance_mm=mm(result.min_distance_m), closest_pair=result.closest_pair,
+        cross_arm_pair=result.cross_arm_pair)
 
 
 def candidate(attempt: PlannerAttempt) -> Candidate:

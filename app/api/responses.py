@@ -45,6 +45,9 @@ class Verification(BaseModel):
     min_cross_arm_clearance_mm: float
     min_distance_mm: float
     closest_pair: tuple[str, str]
+    cross_arm_pair: tuple[str, str] = Field(
+        ("", ""), description="the links of different arms at min_cross_arm_clearance_mm "
+        "(closest_pair belongs to min_distance_mm, which may be two links of one arm)")
     certified: bool = False
 
 

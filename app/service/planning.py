@@ -566,7 +566,8 @@ class PlanComputer:
                 max_step_rad=self.options.verify_step_rad,
                 min_cross_arm_clearance_m=float(report.min_cross_arm_distance),
                 min_distance_m=float(report.min_distance),
-                closest_pair=report.closest_pair),
+                closest_pair=report.closest_pair,
+                cross_arm_pair=report.cross_arm_pair),
             planner=PlannerReport(
                 message=res.message, expanded=res.expanded, length_rad=float(res.length),
                 resolution_rad=math.radians(self.options.resolution_deg),

@@ -74,6 +74,8 @@ class VerificationResult:
         min_cross_arm_clearance_m: The smallest distance to the other arms [m].
         min_distance_m: The smallest distance to anything checked [m].
         closest_pair: The two links (or link and zone) at ``min_distance_m``.
+        cross_arm_pair: The two links (of different arms) at ``min_cross_arm_clearance_m``
+            (("", "") when no other arm was checked).
     """
 
     passed: bool
@@ -83,6 +85,7 @@ class VerificationResult:
     min_cross_arm_clearance_m: float
     min_distance_m: float
     closest_pair: tuple[str, str]
+    cross_arm_pair: tuple[str, str] = ("", "")
 
 
 @dataclass(frozen=True)

@@ -215,3 +215,19 @@ def test_python_m_app_serves_openigtlink_when_asked(tmp_path: Path) -> None:
             proc.wait()
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+def test_a_target_beyond_the_goal_bounds_is_refused_before_anything_is_logged(
+        rig: tuple[Server, IgtlBridge]) -> None:
+    # Found by the API fuzzer: 6 m passed the target's bounds but not the pose goal's, so the
+    # answer was a 500 after the audit record (fixed: one set of bounds).
+    c = rig[0].client
+    before = c.get("/api/targets").json()
+    last = c.get("/api/log", params={"limit": 1}).json()["records"][0]["id"]
+    r = c.post("/api/targets", headers=AUTH, json={"arm": "left", "position_m": [0, 0, 6.0],
+                                                    "rpy_deg": [0, 0, 0]})
+    assert r.status_code == 422 and r.json()["error"] == "invalid_input", r.text
+    new = [x for x in c.get("/api/log", params={"limit": 50}).json()["records"]
+           if x["id"] > last]
+    assert [x["kind"] for x in new] == ["refused"]  # the refusal, no target record
+    assert c.get("/api/targets").json() == before

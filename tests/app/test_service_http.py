@@ -497,3 +497,14 @@ def test_a_foreign_host_header_gets_403_on_every_route_and_commands_nothing(
             assert c.get("/api/state", headers={"Host": host}).status_code == 200, host
     finally:
         srv.stop()
+
+
+def test_the_cross_arm_clearance_names_its_own_pair_of_arms(srv: Server) -> None:
+    # The plan's cross-arm clearance is between links of two different arms; closest_pair
+    # belongs to min_distance_mm (which may be two links of one arm): the console showed
+    # that pair beside the cross-arm figure (issue 13, defect 2).
+    v = _plan(srv.client, TARGET)["verification"]
+    a, b = v["cross_arm_pair"]
+    assert a.split("_")[0] != b.split("_")[0], v
+    assert {a.split("_")[0], b.split("_")[0]} >= {"middle"}
+    assert v["min_cross_arm_clearance_mm"] >= v["min_distance_mm"]

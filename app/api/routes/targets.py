@@ -11,16 +11,14 @@ from fastapi import APIRouter, Body, Depends, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.deps import ClientDep
-from app.service.models import PoseGoal
+from app.service.models import Angle, Coord, PoseGoal
 from app.service.targets import ProposedTarget, TargetBoard, pose_matrix
 from robot_description.registration import Registration
 
 router = APIRouter(tags=["targets"])
 
 _CONFIG = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-Coord = Annotated[float, Field(ge=-10.0, le=10.0)]
-Point = tuple[Coord, Coord, Coord]
-Angle = Annotated[float, Field(ge=-360.0, le=360.0)]
+Point = tuple[Coord, Coord, Coord]  # the pose goal's own bounds: a target is a goal
 
 
 async def get_targets(request: Request) -> TargetBoard:
