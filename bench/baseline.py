@@ -32,10 +32,13 @@ import numpy as np
 
 from planner.arm import PlanarArm
 from planner.distance import clearance as exact_clearance
+from planner.distance import point_segment_distance, segment_box_distance
 from planner.obstacles import Obstacle, obstacle_arrays
 
 #: Configurations per vectorised clearance call (bounds the temporaries to a few MB each).
 CHUNK = 16384
+#: Spacing of the map's coarse theta2 samples [rad] (about 8 deg, a whole number of cells).
+COARSE_STEP = math.radians(8.0)
 #: Default shortcut certification tolerance [m].
 SHORTCUT_TOL = 1e-3
 
@@ -134,12 +137,101 @@ def centre_clearance(
 def build_grid(
     arm: PlanarArm, obstacles: Sequence[Obstacle], resolution: float, clearance: float = 0.0
 ) -> BaselineGrid:
-    """Brute-force conservative grid: blocked where centre clearance <= half-cell bound.
+    """Brute-force conservative grid: blocked where centre clearance <= the half-diagonal bound.
+
+    The same grid as thresholding :func:`centre_clearance` at ``(R1 + R2) res / 2``, computed
+    the way a competent engineer would vectorise it: the upper arm's clearance depends on
+    theta1 alone, so it is evaluated once per row and a row it blocks is blocked whole; the
+    forearm lies within ``R2`` of the elbow, so an obstacle farther than ``R2 + bound`` from
+    the elbow of a row cannot block any cell of it (broad phase); the remaining
+    (row, obstacle) pairs get the exact forearm distance at every column (narrow phase).
 
     Args:
         resolution: Cell size [rad].
         clearance: Extra margin on every obstacle [m].
     """
+    n1, n2 = grid_shape(arm, resolution)
+    t1, t2 = cell_centres(arm, resolution)
+    lo = np.array([arm.limits[0][0], arm.limits[1][0]])
+    occupied = np.zeros((n1, n2), dtype=bool)
+    a, b, r = obstacle_arrays(obstacles)
+    if len(a) == 0:
+        return BaselineGrid(resolution=resolution, lo=lo, occupied=occupied)
+    bound = displacement_bound(arm, resolution / 2.0, resolution / 2.0)
+    r = r + clearance
+    ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+    c1, s1 = np.cos(t1)[:, None], np.sin(t1)[:, None]  # (n1, 1)
+    # Obstacle end points in the upper-arm frame, (n1, M).
+    uax, uay = ax * c1 + ay * s1, ay * c1 - ax * s1
+    ubx, uby = bx * c1 + by * s1, by * c1 - bx * s1
+    upper = segment_box_distance(uax, uay, ubx, uby, arm.l1, 0.0) - arm.h1 - r
+    rows = np.min(upper, axis=1) <= bound
+    occupied[rows] = True
+    # Broad phase: the elbow is at (l1, 0) in the upper-arm frame.
+    elbow = point_segment_distance(arm.l1, 0.0, uax, uay, ubx, uby) - r  # (n1, M)
+    near = ~rows[:, None] & (elbow <= arm.forearm_reach + bound)
+    ii, mm = np.nonzero(near)  # row-major: ii sorted
+    if ii.size == 0:
+        return BaselineGrid(resolution=resolution, lo=lo, occupied=occupied)
+    # Narrow phase, coarse to fine along theta2: the forearm's clearance is R2-Lipschitz in
+    # theta2, so its value at every k-th column bounds it below at the columns in between;
+    # the exact distance is computed only where that bound does not clear the cell.
+    k = max(2, round(COARSE_STEP / resolution))
+    coarse = np.arange(0, n2, k)
+    lip = arm.forearm_reach * resolution  # [m] per column
+    cols = np.arange(n2)
+    left = np.minimum(cols // k, len(coarse) - 1)  # coarse sample at or before each column
+    right = np.minimum(left + 1, len(coarse) - 1)
+    dist_left = lip * np.abs(cols - coarse[left])
+    dist_right = lip * np.abs(cols - coarse[right])
+    step = max(1, CHUNK * 4 // len(coarse))
+    for p0 in range(0, ii.size, step):
+        i, m = ii[p0 : p0 + step], mm[p0 : p0 + step]
+        ends = (uax[i, m] - arm.l1, uay[i, m], ubx[i, m] - arm.l1, uby[i, m], r[m])
+        c = _forearm_clearance(arm, ends, t2[coarse][None, :], slice(None))  # (P, len(coarse))
+        lower = np.maximum(c[:, left] - dist_left, c[:, right] - dist_right)  # (P, n2)
+        pp, jj = np.nonzero(lower <= bound)
+        hit = np.zeros((len(i), n2), dtype=bool)
+        if pp.size:
+            exact = _forearm_clearance(arm, ends, t2[jj], pp)
+            hit[pp, jj] = exact <= bound
+        # OR over the obstacles of each row: the pairs are sorted by row.
+        starts = np.flatnonzero(np.r_[True, i[1:] != i[:-1]])
+        occupied[i[starts]] |= np.logical_or.reduceat(hit, starts, axis=0)
+    return BaselineGrid(resolution=resolution, lo=lo, occupied=occupied)
+
+
+def _forearm_clearance(
+    arm: PlanarArm,
+    ends: tuple[np.ndarray, ...],
+    theta2: np.ndarray,
+    pick: np.ndarray | slice,
+) -> np.ndarray:
+    """Forearm clearance [m] of (row, obstacle) pairs at angles theta2 [rad].
+
+    Args:
+        ends: (eax, eay, ebx, eby, r), each (P,): obstacle end points relative to the elbow in
+            the upper-arm frame [m] and radii (margin included) [m].
+        theta2: Angles [rad], broadcastable against the picked pairs: (1, J) with
+            ``pick = slice(None)`` gives (P, J); (K,) with a (K,) index array gives (K,).
+        pick: Which pairs each angle belongs to.
+    """
+    eax, eay, ebx, eby, r = (e[pick] for e in ends)
+    if isinstance(pick, slice):
+        eax, eay, ebx, eby, r = (e[:, None] for e in (eax, eay, ebx, eby, r))
+    c2, s2 = np.cos(theta2), np.sin(theta2)
+    fax, fay = eax * c2 + eay * s2, eay * c2 - eax * s2
+    fbx, fby = ebx * c2 + eby * s2, eby * c2 - ebx * s2
+    disk = point_segment_distance(0.0, 0.0, eax, eay, ebx, eby) - arm.h2
+    box = segment_box_distance(fax, fay, fbx, fby, arm.l2, arm.h2)
+    return np.minimum(box, disk) - r
+
+
+def build_grid_exhaustive(
+    arm: PlanarArm, obstacles: Sequence[Obstacle], resolution: float, clearance: float = 0.0
+) -> BaselineGrid:
+    """The same grid as :func:`build_grid` from the full clearance of every cell centre (slow:
+    the reference the fast map is tested against)."""
     bound = displacement_bound(arm, resolution / 2.0, resolution / 2.0)
     occupied = centre_clearance(arm, obstacles, resolution, clearance) <= bound
     lo = np.array([arm.limits[0][0], arm.limits[1][0]])

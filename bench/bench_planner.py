@@ -27,6 +27,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -35,6 +36,10 @@ from pathlib import Path
 _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:  # runnable as a plain script from anywhere
     sys.path.insert(0, str(_ROOT))
+# A memory child measuring another tree's planner (today's main) imports it from there.
+_PLANNER_ROOT = os.environ.get("BENCH_PLANNER_ROOT")
+if _PLANNER_ROOT:
+    sys.path.insert(0, _PLANNER_ROOT)
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
@@ -74,9 +79,11 @@ DEFAULT = RunConfig(
     resolutions_deg=(1.0, 0.5, 0.25),
     repeats={1.0: 5, 0.5: 3, 0.25: 2},
     reference_deg=0.25,
-    free_space_deg=(1.0, 0.5, 0.25),
-    # most obstacles; widest detour; the widest no-path flood of the baseline
-    memory_scenes=("random_segments", "side_arms_reach_in", "no_path_shoulder_bar"),
+    # The exact centre check behind this table is the slow exhaustive map (0.2-1 s a scene at
+    # 1 deg, 16x that at 0.25 deg), so it runs at 1 deg only.
+    free_space_deg=(1.0,),
+    # 12 obstacles; widest detour; a three-arm layout; the widest no-path flood of the baseline
+    memory_scenes=("segments_07", "side_arms_reach_in", "three_arm_06", "no_path_shoulder_bar"),
     trace_baseline=True,
 )
 #: --quick: 1 and 0.5 deg only, fewer repeats, coarser reference (~1-1.5 minutes).
@@ -85,18 +92,17 @@ QUICK = RunConfig(
     repeats={1.0: 2, 0.5: 1},
     reference_deg=0.5,
     free_space_deg=(1.0,),
-    memory_scenes=("random_segments",),
+    memory_scenes=("segments_07",),
     trace_baseline=False,
 )
 
-# The issue's targets.
-TARGET_MAP_MS = 1.0  # analytic map, median, at 1 deg, up to 8 obstacles
-TARGET_MAP_SPEEDUP = {1.0: 5.0, 0.25: 15.0}
-TARGET_PLAN_SPEEDUP = {1.0: 2.0, 0.25: 2.0}  # median and worst case
-TARGET_MEMORY_MB = 200.0
-TARGET_NO_PATH_MS = 5.0
-TARGET_EXCESS_MEDIAN = 2.0  # % over the shortest path
-TARGET_EXCESS_MAX = 10.0
+# The targets of issue 15.
+TARGET_MAP_MS = 1.0  # analytic map, median over the scenes, at 1 deg
+TARGET_PLAN_SPEEDUP = 2.0  # whole plan vs the baseline, median and worst case, every resolution
+TARGET_NO_PATH_MS = 5.0  # every no-path scene, its median
+TARGET_EXCESS_MEDIAN = 1.0  # % over the best known length, median over the scenes
+#: Peak memory at 0.25 deg is compared with this git revision's planner, in the same run.
+COMPARE_REF = "main"
 
 
 # --------------------------------------------------------------------------- records
@@ -138,6 +144,7 @@ class Report:
     weights: list[dict] = field(default_factory=list)
     free_space: list[dict] = field(default_factory=list)
     memory: list[dict] = field(default_factory=list)
+    speed: dict = field(default_factory=dict)
     targets: list[dict] = field(default_factory=list)
 
 
@@ -229,7 +236,10 @@ def run_once(scene: Scene, res_deg: float) -> Sample:
     warm_ms = median([timed(lambda: build_grid(scene.arm, obstacles, res))[1] for _ in range(3)])
     opts = PlannerOptions(resolution=res)
     p, _ = timed(lambda: plan(scene.arm, obstacles, scene.start, scene.goal, opts))
-    b, _ = timed(lambda: baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res))
+    # The baseline as issue 15 timed it: its map and heapq A*, no shortcutting.
+    b, _ = timed(
+        lambda: baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res, do_shortcut=False)
+    )
     return Sample(
         scene=scene.name,
         res_deg=res_deg,
@@ -267,18 +277,27 @@ def warmup(scenes: Sequence[Scene]) -> float:
         build_grid(scene.arm, list(scene.obstacles), opts.resolution)
     for ok in (True, False):
         scene = next(s for s in scenes if s.expect_path == ok and len(s.obstacles) > 1)
-        baseline.plan(scene.arm, list(scene.obstacles), scene.start, scene.goal, opts.resolution)
+        baseline.plan(
+            scene.arm, list(scene.obstacles), scene.start, scene.goal, opts.resolution,
+            do_shortcut=False,
+        )
     return time.perf_counter() - t0
 
 
 def reference_lengths(
-    scenes: Sequence[Scene], samples: Sequence[Sample], weight_runs: Sequence[dict], ref_deg: float
+    scenes: Sequence[Scene],
+    samples: Sequence[Sample],
+    weight_runs: Sequence[dict],
+    ref_deg: float,
+    cached: dict[str, dict] | None = None,
 ) -> dict[str, dict]:
     """Best known path length per scene with a path [rad], and where it came from.
 
     Candidates: the planner at ``ref_deg`` with w = 0.5 and scipy's Dijkstra on the planner's
     ``ref_deg`` grid, both tightened by :func:`bench.reference.tighten`, and every planner and
-    baseline path of the run.
+    baseline path of the run. With ``cached`` (a previous run's result, ``--reference``), a
+    scene's cached best replaces the two expensive candidates (it is a collision-free path's
+    length, so still an upper bound on the shortest).
     """
     from bench import reference  # lazy: scipy.sparse stays out of the memory-measuring child
 
@@ -291,15 +310,20 @@ def reference_lengths(
         obstacles = list(scene.obstacles)
         checks = reference.SegmentBatch(scene.arm, obstacles)
         cands: dict[str, float] = {}
-        p = plan(scene.arm, obstacles, scene.start, scene.goal, PlannerOptions(res, weight=0.5))
-        if p.status == "ok":
-            cands[f"planner {ref_deg:g} deg w=0.5"] = p.length
-            tight = reference.tighten(p.path, checks)
-            cands[f"planner {ref_deg:g} deg w=0.5 +tighten"] = path_length(tight)
-        grid = build_grid(scene.arm, obstacles, res)
-        dj = reference.grid_path(scene, grid.occupied, grid.lo, res)
-        if dj is not None:
-            cands[f"dijkstra {ref_deg:g} deg +tighten"] = path_length(reference.tighten(dj, checks))
+        if cached and scene.name in cached:
+            cands[f"cached: {cached[scene.name]['source']}"] = cached[scene.name]["length"]
+        else:
+            p = plan(scene.arm, obstacles, scene.start, scene.goal, PlannerOptions(res, weight=0.5))
+            if p.status == "ok":
+                cands[f"planner {ref_deg:g} deg w=0.5"] = p.length
+                tight = reference.tighten(p.path, checks)
+                cands[f"planner {ref_deg:g} deg w=0.5 +tighten"] = path_length(tight)
+            grid = build_grid(scene.arm, obstacles, res)
+            dj = reference.grid_path(scene, grid.occupied, grid.lo, res)
+            if dj is not None:
+                cands[f"dijkstra {ref_deg:g} deg +tighten"] = path_length(
+                    reference.tighten(dj, checks)
+                )
         for s in samples:
             if s.scene == scene.name and s.planner_status == "ok":
                 cands[f"planner {s.res_deg:g} deg"] = s.planner_length
@@ -405,13 +429,18 @@ def child_memory(kind: str, scene_name: str, res_deg: float, trace: bool) -> Non
     if kind == "planner":
         status = plan(scene.arm, obstacles, scene.start, scene.goal, PlannerOptions(res)).status
     else:
-        status = baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res).status
+        status = baseline.plan(
+            scene.arm, obstacles, scene.start, scene.goal, res, do_shortcut=False
+        ).status
     traced = math.nan
     if trace:
         traced = tracemalloc.get_traced_memory()[1] / 2**20
         tracemalloc.stop()
+    import planner as imported
+
     out = {
         "status": status,
+        "planner": str(Path(imported.__file__).resolve().parent),
         "hwm_imports_mb": hwm0,
         "hwm_peak_mb": _vm_hwm_mb(),
         "ru_maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -420,29 +449,64 @@ def child_memory(kind: str, scene_name: str, res_deg: float, trace: bool) -> Non
     print(json.dumps(out))
 
 
-def measure_memory(scene_names: Sequence[str], res_deg: float, trace_baseline: bool) -> list[dict]:
+def export_planner(ref: str, into: Path) -> Path | None:
+    """Write ``ref``'s ``planner/`` package into the directory ``into`` (``git archive``, read
+    only: no checkout or worktree changes); return ``into``, or None when git cannot."""
+    import io
+    import tarfile
+
+    try:
+        tar = subprocess.run(
+            ["git", "-C", str(_ROOT), "archive", "--format=tar", ref, "planner"],
+            capture_output=True, check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    with tarfile.open(fileobj=io.BytesIO(tar)) as archive:
+        archive.extractall(into, filter="data")
+    return into
+
+
+def measure_memory(
+    scene_names: Sequence[str], res_deg: float, trace_baseline: bool, compare_ref: str
+) -> list[dict]:
     """Peak memory of one plan per (kind, scene), each in a fresh Python process [MB].
 
-    Each (kind, scene) runs untraced for the resident-set peak, then under tracemalloc for the
-    peak of the allocations made during the plan. The baseline is traced only on scenes with a
-    path (and only when ``trace_baseline``): tracing every Python allocation of its heap A*
-    flooding a no-path scene takes minutes.
+    Kinds: this tree's planner, ``compare_ref``'s planner (exported by :func:`export_planner`,
+    imported in the child through ``BENCH_PLANNER_ROOT``) and the baseline. Each runs untraced
+    for the resident-set peak, then under tracemalloc for the peak of the allocations made
+    during the plan. The baseline is traced only on scenes with a path (and only when
+    ``trace_baseline``): tracing every Python allocation of its heap A* flooding a no-path
+    scene takes minutes.
     """
     rows: list[dict] = []
     script = str(Path(__file__).resolve())
-    for name in scene_names:
-        for kind in ("planner", "baseline"):
-            cmd = [sys.executable, script, "--child-memory", kind, name, str(res_deg)]
-            row: dict = {"scene": name, "kind": kind, "traced_peak_mb": math.nan}
-            trace = kind == "planner" or (trace_baseline and SCENES[name].expect_path)
-            for extra in ([], ["--trace"]) if trace else ([],):
-                out = subprocess.run(cmd + extra, capture_output=True, text=True, check=True)
-                data = json.loads(out.stdout.strip().splitlines()[-1])
-                if extra:
-                    row["traced_peak_mb"] = data["traced_peak_mb"]
-                else:
-                    row.update({k: v for k, v in data.items() if k != "traced_peak_mb"})
-            rows.append(row)
+    with tempfile.TemporaryDirectory() as tmp:
+        other = export_planner(compare_ref, Path(tmp))
+        kinds = [("planner", None)]
+        if other is not None:
+            kinds.append((f"planner@{compare_ref}", str(other)))
+        kinds.append(("baseline", None))
+        for name in scene_names:
+            for kind, root in kinds:
+                child = "baseline" if kind == "baseline" else "planner"
+                cmd = [sys.executable, script, "--child-memory", child, name, str(res_deg)]
+                env = dict(os.environ)
+                env.pop("BENCH_PLANNER_ROOT", None)
+                if root:
+                    env["BENCH_PLANNER_ROOT"] = root
+                row: dict = {"scene": name, "kind": kind, "traced_peak_mb": math.nan}
+                trace = child == "planner" or (trace_baseline and SCENES[name].expect_path)
+                for extra in ([], ["--trace"]) if trace else ([],):
+                    out = subprocess.run(
+                        cmd + extra, capture_output=True, text=True, check=True, env=env
+                    )
+                    data = json.loads(out.stdout.strip().splitlines()[-1])
+                    if extra:
+                        row["traced_peak_mb"] = data["traced_peak_mb"]
+                    else:
+                        row.update({k: v for k, v in data.items() if k != "traced_peak_mb"})
+                rows.append(row)
     return rows
 
 
@@ -781,6 +845,68 @@ def print_memory(mem: Sequence[dict]) -> None:
     print("  allocations made during the plan alone, numpy arrays included, in a second child.")
 
 
+def _pooled(report: Report, res_deg: float, field_name: str, with_path: bool) -> list[float]:
+    """One Sample field over every sample at res_deg of the scenes with (or without) a path."""
+    return [
+        getattr(s, field_name)
+        for s in report.samples
+        if s.res_deg == res_deg and SCENES[s.scene].expect_path == with_path
+    ]
+
+
+def print_speed_summary(report: Report, cfg: RunConfig) -> dict[float, dict[str, float]]:
+    """Medians, worst cases and ratios per resolution over the scenes with a path; return them.
+
+    The ratios are baseline / planner: of the pooled medians, of the pooled maxima (the worst
+    case), and the lowest per-scene ratio of medians.
+    """
+    n_path = sum(s.expect_path for s in SCENES.values())
+    print(f"\n== Summary over the {n_path} scenes with a path (ms; ratio = baseline / planner) ==")
+    rows, out = [], {}
+    for res_deg in cfg.resolutions_deg:
+        pt = _pooled(report, res_deg, "planner_total_ms", True)
+        bt = _pooled(report, res_deg, "baseline_total_ms", True)
+        pg = _pooled(report, res_deg, "planner_grid_warm_ms", True)
+        bm = _pooled(report, res_deg, "baseline_map_ms", True)
+        per_scene = []
+        for name, scene in SCENES.items():
+            mine = [s for s in report.samples if s.scene == name and s.res_deg == res_deg]
+            if scene.expect_path and mine:
+                per_scene.append(
+                    median([s.baseline_total_ms for s in mine])
+                    / median([s.planner_total_ms for s in mine])
+                )
+        fig = {
+            "plan_median": median(pt), "plan_worst": max(pt),
+            "base_median": median(bt), "base_worst": max(bt),
+            "ratio_median": median(bt) / median(pt), "ratio_worst": max(bt) / max(pt),
+            "ratio_lowest_scene": min(per_scene),
+            "map_median": median(pg), "map_worst": max(pg),
+            "base_map_median": median(bm), "map_ratio": median(bm) / median(pg),
+        }
+        out[res_deg] = fig
+        rows.append(
+            [
+                f"{res_deg:g} deg",
+                f"{fig['plan_median']:.2f}", f"{fig['plan_worst']:.1f}",
+                f"{fig['base_median']:.1f}", f"{fig['base_worst']:.1f}",
+                f"{fig['ratio_median']:.2f}x", f"{fig['ratio_worst']:.2f}x",
+                f"{fig['ratio_lowest_scene']:.2f}x",
+                f"{fig['map_median']:.2f}", f"{fig['base_map_median']:.1f}",
+                f"{fig['map_ratio']:.1f}x",
+            ]
+        )
+    print_table(
+        ["res", "P plan med", "P plan worst", "B plan med", "B plan worst", "ratio med",
+         "ratio worst", "lowest scene", "P map med", "B map med", "map ratio"],
+        rows,
+    )
+    print("  P plan: planner.plan total; B plan: the baseline's map + heapq A* (no shortcutting,")
+    print("  as issue 15 timed it). med / worst: median / maximum of every sample at that")
+    print("  resolution (scenes x repeats, interleaved per scene). P map: build_grid, warm.")
+    return out
+
+
 def check_targets(
     report: Report,
     cfg: RunConfig,
@@ -788,78 +914,70 @@ def check_targets(
     no_path: dict[str, tuple[float, float]],
     excess: dict[float, list[float]],
     mem: Sequence[dict],
+    speed: dict[float, dict[str, float]],
 ) -> None:
-    """Compare the figures with the issue's targets and print the verdicts."""
-    print("\n== Targets (from the issue) ==")
+    """Compare the figures with issue 15's targets and print the verdicts."""
+    print("\n== Targets (issue 15) ==")
 
     def add(name: str, goal: str, measured: str, ok: bool | None) -> None:
         report.targets.append({"target": name, "goal": goal, "measured": measured, "ok": ok})
 
     s1 = [s for s in report.samples if s.res_deg == 1.0]
-    per_scene = {n: median([s.planner_grid_warm_ms for s in s1 if s.scene == n]) for n in SCENES}
-    cold = {n: median([s.planner_grid_ms for s in s1 if s.scene == n]) for n in SCENES}
-    slow = max(per_scene, key=per_scene.get)
+    warm = [s.planner_grid_warm_ms for s in s1]
+    cold = [s.planner_grid_ms for s in s1]
     add(
-        "analytic map at 1 deg, <= 8 obstacles",
-        f"<= {TARGET_MAP_MS:g} ms median",
-        f"warm: slowest scene median {per_scene[slow]:.2f} ms ({slow}, "
-        f"{len(SCENES[slow].obstacles)} obst.), median of all "
-        f"{median(list(per_scene.values())):.2f}; cold (first call after the baseline): "
-        f"slowest {max(cold.values()):.2f}, median {median(list(cold.values())):.2f}",
-        per_scene[slow] <= TARGET_MAP_MS,
+        "analytic map at 1 deg",
+        f"< {TARGET_MAP_MS:g} ms median",
+        f"warm median {median(warm):.3f} ms (max {max(warm):.2f}); cold median "
+        f"{median(cold):.3f} ms (max {max(cold):.2f})",
+        median(warm) < TARGET_MAP_MS,
     )
-    for res_deg, goal in TARGET_MAP_SPEEDUP.items():
-        ss = [s for s in report.samples if s.res_deg == res_deg]
-        if not ss:
-            add(f"map speedup at {res_deg:g} deg", f">= {goal:g}x", "not measured", None)
+    for res_deg in DEFAULT.resolutions_deg:
+        if res_deg not in speed:
+            add(f"whole plan at {res_deg:g} deg", f">= {TARGET_PLAN_SPEEDUP:g}x", "not measured",
+                None)
             continue
-        ratio = median([s.baseline_map_ms for s in ss]) / median([s.planner_grid_ms for s in ss])
+        f = speed[res_deg]
         add(
-            f"map speedup at {res_deg:g} deg",
-            f">= {goal:g}x (ratio of medians)",
-            f"{ratio:.1f}x",
-            ratio >= goal,
+            f"whole plan at {res_deg:g} deg vs baseline",
+            f">= {TARGET_PLAN_SPEEDUP:g}x median and worst case",
+            f"median {f['ratio_median']:.2f}x ({f['plan_median']:.2f} vs "
+            f"{f['base_median']:.1f} ms), worst {f['ratio_worst']:.2f}x ({f['plan_worst']:.1f} vs "
+            f"{f['base_worst']:.1f} ms)",
+            min(f["ratio_median"], f["ratio_worst"]) >= TARGET_PLAN_SPEEDUP,
         )
-    for res_deg, goal in TARGET_PLAN_SPEEDUP.items():
-        ss = [s for s in report.samples if s.res_deg == res_deg]
-        if not ss:
-            add(f"whole-plan speedup at {res_deg:g} deg", f">= {goal:g}x", "not measured", None)
-            continue
-        pt = [s.planner_total_ms for s in ss]
-        bt = [s.baseline_total_ms for s in ss]
-        r_med, r_max = median(bt) / median(pt), max(bt) / max(pt)
-        add(
-            f"whole-plan speedup at {res_deg:g} deg",
-            f">= {goal:g}x median and worst case",
-            f"median {r_med:.1f}x, worst case {r_max:.1f}x",
-            min(r_med, r_max) >= goal,
-        )
-    p_peak = max(m["hwm_peak_mb"] for m in mem if m["kind"] == "planner")
-    b_peak = max(m["hwm_peak_mb"] for m in mem if m["kind"] == "baseline")
-    add(
-        "peak memory of a plan at 0.25 deg",
-        f"<= {TARGET_MEMORY_MB:g} MB",
-        f"planner {p_peak:.1f} MB VmHWM (baseline {b_peak:.1f} MB)",
-        p_peak <= TARGET_MEMORY_MB,
-    )
     slow = max(no_path, key=lambda n: no_path[n][0])
     add(
         "no-path answer at 1 deg",
-        f"<= {TARGET_NO_PATH_MS:g} ms (per-scene median)",
+        f"< {TARGET_NO_PATH_MS:g} ms (slowest scene's median)",
         f"slowest {no_path[slow][0]:.2f} ms ({slow}); baseline "
         f"{min(b for _, b in no_path.values()):.0f}-{max(b for _, b in no_path.values()):.0f} ms",
-        no_path[slow][0] <= TARGET_NO_PATH_MS,
+        no_path[slow][0] < TARGET_NO_PATH_MS,
     )
-    for res_deg in (1.0, 0.25):
-        if res_deg not in excess:
-            continue
-        ex = excess[res_deg]
+    for res_deg, ex in excess.items():
         add(
-            f"path length at {res_deg:g} deg vs shortest",
-            f"median <= {TARGET_EXCESS_MEDIAN:g}%, worst <= {TARGET_EXCESS_MAX:g}%",
+            f"path length at {res_deg:g} deg vs best known",
+            f"median <= {TARGET_EXCESS_MEDIAN:g}%",
             f"median {median(ex):.2f}%, worst {max(ex):.2f}%",
-            median(ex) <= TARGET_EXCESS_MEDIAN and max(ex) <= TARGET_EXCESS_MAX,
+            median(ex) <= TARGET_EXCESS_MEDIAN,
         )
+    ours = [m for m in mem if m["kind"] == "planner"]
+    theirs = [m for m in mem if m["kind"] == f"planner@{COMPARE_REF}"]
+    if theirs:
+        t_ours = max(m["traced_peak_mb"] for m in ours)
+        t_theirs = max(m["traced_peak_mb"] for m in theirs)
+        h_ours = max(m["hwm_peak_mb"] for m in ours)
+        h_theirs = max(m["hwm_peak_mb"] for m in theirs)
+        add(
+            "peak memory of a plan at 0.25 deg",
+            f"<= {COMPARE_REF}'s (tracemalloc, largest scene)",
+            f"tracemalloc {t_ours:.1f} vs {t_theirs:.1f} MB; VmHWM {h_ours:.1f} vs "
+            f"{h_theirs:.1f} MB",
+            t_ours <= t_theirs,
+        )
+    else:
+        add("peak memory of a plan at 0.25 deg", f"<= {COMPARE_REF}'s",
+            f"{COMPARE_REF} not exported (git archive failed)", None)
     add(
         "planner and baseline agree on path existence",
         "every scene",
@@ -881,6 +999,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 and 0.5 deg only, fewer repeats")
     ap.add_argument("--save", metavar="OUT.json", help="write every measurement as JSON")
+    ap.add_argument(
+        "--reference", metavar="REF.json",
+        help="reference lengths: read from this file if it exists (skips their slow search), "
+        "else computed and written to it",
+    )
     ap.add_argument(
         "--child-memory", nargs=3, metavar=("KIND", "SCENE", "RES_DEG"), help=argparse.SUPPRESS
     )
@@ -921,12 +1044,25 @@ def main(argv: Sequence[str] | None = None) -> int:
                 report.samples.append(run_once(scene, res_deg))
         print_timing(report, res_deg, cfg.repeats[res_deg])
 
+    speed = print_speed_summary(report, cfg)
+    report.speed = {str(k): v for k, v in speed.items()}
     mismatches = print_agreement(report, scenes, cfg)
     no_path = print_no_path(report, scenes)
 
     t0 = time.perf_counter()
     report.weights = weight_sweep(scenes)
-    report.reference = reference_lengths(scenes, report.samples, report.weights, cfg.reference_deg)
+    cached = None
+    if args.reference and Path(args.reference).exists():
+        cached = json.loads(Path(args.reference).read_text())
+        print(f"\nreference lengths of {len(cached)} scenes read from {args.reference}")
+    report.reference = reference_lengths(
+        scenes, report.samples, report.weights, cfg.reference_deg, cached
+    )
+    if args.reference and cached is None:
+        Path(args.reference).write_text(json.dumps(_json_safe(
+            {k: {"length": v["length"], "source": v["source"]} for k, v in report.reference.items()}
+        ), indent=1))
+        print(f"reference lengths written to {args.reference}")
     print(f"\n(weight sweep and reference paths: {time.perf_counter() - t0:.0f} s)")
     print_weights(report.weights, report.reference)
     excess = print_lengths(report, report.reference, cfg)
@@ -934,10 +1070,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     report.free_space = free_space(scenes, cfg.free_space_deg)
     print_free_space(report.free_space, scenes, cfg)
 
-    report.memory = measure_memory(cfg.memory_scenes, 0.25, cfg.trace_baseline)
+    report.memory = measure_memory(cfg.memory_scenes, 0.25, cfg.trace_baseline, COMPARE_REF)
     print_memory(report.memory)
 
-    check_targets(report, cfg, mismatches, no_path, excess, report.memory)
+    check_targets(report, cfg, mismatches, no_path, excess, report.memory, speed)
     total_s = time.perf_counter() - t_start
     report.meta["seconds"] = total_s
     report.meta["load_average_end"] = load_average()

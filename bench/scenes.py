@@ -43,7 +43,7 @@ class Scene:
     Attributes:
         name: Registry key.
         arm: The planar arm.
-        obstacles: 1-8 obstacles in the arm frame [m].
+        obstacles: 1-12 obstacles in the arm frame [m].
         start: (2,) start configuration [rad].
         goal: (2,) goal configuration [rad].
         expect_path: True when start and goal are connected in free C-space.
@@ -318,8 +318,106 @@ def _scenes() -> list[Scene]:
     ]
 
 
-#: All benchmark scenes by name, in a fixed order.
-SCENES: dict[str, Scene] = {scene.name: scene for scene in _scenes()}
+# --------------------------------------------------------------------------- generated scenes
+
+_SPAN = math.radians(165.0)  # starts and goals are drawn inside +-165 deg
+_MIN_END_CLEARANCE = 0.05  # m, as the hand-made scenes
+
+
+def _side_arm(rng: np.random.Generator, side: float, links: int) -> list[tuple[float, float]]:
+    """A side arm's joint positions [m]: its base beside the middle arm, reaching inwards."""
+    x = rng.uniform(-0.15, 0.10)
+    y = side * rng.uniform(0.50, 0.58)
+    pts = [(round(x, 4), round(y, 4))]
+    heading = math.atan2(-side * rng.uniform(0.2, 1.0), 1.0)
+    for _ in range(links):
+        length = rng.uniform(0.14, 0.26)
+        heading += side * rng.uniform(-0.9, 0.2)
+        x, y = x + length * math.cos(heading), y + length * math.sin(heading)
+        pts.append((round(x, 4), round(y, 4)))
+    return pts
+
+
+def _draw_obstacles(rng: np.random.Generator, family: str, count: int) -> list[Obstacle]:
+    """Obstacles of one generated family (``count`` is the number of loose ones)."""
+    if family == "three_arm":
+        obs = _chain(_side_arm(rng, 1.0, int(rng.integers(2, 4))), round(rng.uniform(0.025,
+                     0.035), 4), "left arm")
+        obs += _chain(_side_arm(rng, -1.0, int(rng.integers(2, 4))), round(rng.uniform(0.025,
+                      0.035), 4), "right arm")
+        loose = _random_points(int(rng.integers(1 << 30)), count) if count else []
+        return obs + [PointObstacle(o.p, o.radius, "instrument") for o in loose]
+    if family == "points":
+        return _random_points(int(rng.integers(1 << 30)), count)
+    if family == "segments":
+        return _random_segments(int(rng.integers(1 << 30)), count)
+    half = count // 2
+    return _random_points(int(rng.integers(1 << 30)), count - half) + _random_segments(
+        int(rng.integers(1 << 30)), half
+    )
+
+
+def _connected_at_2_deg(arm: PlanarArm, obstacles: Sequence[Obstacle], start: np.ndarray,
+                        goal: np.ndarray) -> bool:
+    """Whether the baseline's conservative grid at 2 deg joins start and goal: then a path
+    exists at every resolution the benchmark runs (its free cells are free everywhere)."""
+    from scipy import ndimage
+
+    from bench import baseline  # lazy: baseline imports nothing from here
+
+    res = math.radians(2.0)
+    grid = baseline.build_grid(arm, obstacles, res)
+    n1, n2 = grid.occupied.shape
+    arrays = obstacle_arrays(obstacles)
+    cells = []
+    for q in (start, goal):
+        c = tuple(int(v) for v in np.clip(np.floor((q - grid.lo) / res), 0, [n1 - 1, n2 - 1]))
+        centre = grid.lo + (np.array(c) + 0.5) * res
+        if grid.occupied[c] or not baseline.segment_free(arm, arrays, q, centre):
+            return False
+        cells.append(c)
+    labels, _ = ndimage.label(~grid.occupied, structure=np.ones((3, 3), dtype=bool))
+    return bool(labels[cells[0]] == labels[cells[1]])
+
+
+def _generated(family: str, index: int, count: int) -> Scene:
+    """The first draw of a seeded generator that gives a usable scene with a detour.
+
+    Usable: start and goal more than 5 cm clear, the straight segment between them collides,
+    and the baseline's conservative grid at 2 deg connects them. Deterministic: the same
+    scene on every run.
+    """
+    rng = np.random.default_rng([sum(map(ord, family)), index, count])
+    while True:
+        obstacles = tuple(_draw_obstacles(rng, family, count))
+        ends = rng.uniform(-_SPAN, _SPAN, size=(200, 2, 2))  # (draw, start/goal, joint)
+        c = clearance(ARM, *obstacle_arrays(obstacles), ends.reshape(-1, 2)).reshape(200, 2)
+        for k in np.flatnonzero(np.all(c > _MIN_END_CLEARANCE, axis=1)):
+            start, goal = ends[k, 0].copy(), ends[k, 1].copy()
+            start.setflags(write=False)
+            goal.setflags(write=False)
+            scene = Scene(f"{family}_{index:02d}", ARM, obstacles, start, goal, True)
+            chk = check_scene(scene, _MIN_END_CLEARANCE)
+            if chk.problems or chk.straight_clearance > 0:
+                continue
+            if _connected_at_2_deg(ARM, obstacles, start, goal):
+                kind = {"three_arm": f"side arms and {count} instrument(s)",
+                        "points": f"{count} seeded disks", "segments": f"{count} seeded capsules",
+                        "mixed": f"{count} seeded disks and capsules"}[family]
+                return Scene(scene.name, ARM, obstacles, start, goal, True, f"generated: {kind}")
+            break  # connected-ness depends on the obstacles too: draw new ones
+
+
+def _generated_scenes() -> list[Scene]:
+    """38 generated scenes with a path: 14 three-arm layouts (4-6 arm links and 0-6 loose
+    instruments, 4-12 obstacles), 8 each of disks and capsules (1-12) and 8 mixed (2-12)."""
+    out = [_generated("three_arm", k, k % 7) for k in range(14)]
+    counts = (1, 2, 4, 5, 7, 9, 11, 12)
+    for family in ("points", "segments"):
+        out += [_generated(family, k, n) for k, n in enumerate(counts)]
+    out += [_generated("mixed", k, n) for k, n in enumerate((2, 3, 5, 6, 8, 10, 11, 12))]
+    return out
+
 
 
 @dataclass(frozen=True)
@@ -341,7 +439,7 @@ class SceneCheck:
 
 
 def check_scene(scene: Scene, min_clearance: float = 0.01) -> SceneCheck:
-    """Check a scene: 1-8 obstacles, start and goal inside the limits with clearance > min [m]."""
+    """Check a scene: 1-12 obstacles, start and goal inside the limits with clearance > min [m]."""
     a, b, r = obstacle_arrays(scene.obstacles)
     ends = np.stack([scene.start, scene.goal])
     c_start, c_goal = clearance(scene.arm, a, b, r, ends)
@@ -350,11 +448,17 @@ def check_scene(scene: Scene, min_clearance: float = 0.01) -> SceneCheck:
     s = np.linspace(0.0, 1.0, max(2, math.ceil(bound / 2e-3) + 1))[:, None]
     straight = float(np.min(clearance(scene.arm, a, b, r, scene.start + s * d)))
     problems = []
-    if not 1 <= len(scene.obstacles) <= 8:
-        problems.append(f"{len(scene.obstacles)} obstacles, expected 1-8")
+    if not 1 <= len(scene.obstacles) <= 12:
+        problems.append(f"{len(scene.obstacles)} obstacles, expected 1-12")
     for name, q, c in (("start", scene.start, c_start), ("goal", scene.goal, c_goal)):
         if not scene.arm.within_limits(*q):
             problems.append(f"{name} outside the joint limits")
         if c <= min_clearance:
             problems.append(f"{name} clearance {c * 1e3:.1f} mm <= {min_clearance * 1e3:.0f} mm")
     return SceneCheck(float(c_start), float(c_goal), straight, tuple(problems))
+
+
+#: The 17 hand-made scenes by name, in a fixed order.
+NAMED: dict[str, Scene] = {scene.name: scene for scene in _scenes()}
+#: All benchmark scenes by name: the hand-made ones, then the generated ones.
+SCENES: dict[str, Scene] = NAMED | {scene.name: scene for scene in _generated_scenes()}
