@@ -100,12 +100,14 @@ def weighted_astar(
     hypot = math.hypot
     push = heapq.heappush
     pop = heapq.heappop
+    g_get = g.get
+    whr = wh * r  # the heuristic's factor: w times the cell size [rad]
     heap: list[tuple[float, int]] = []
     for (i, j), c in sources.items():
         k = (i + 1) * width + j + 1
-        if open_cell[k] and c < g.get(k, inf):
+        if open_cell[k] and c < g_get(k, inf):
             g[k] = c
-            push(heap, (wg * c + wh * r * hypot(i + 1 - gx, j + 1 - gy), k))
+            push(heap, (wg * c + whr * hypot(i + 1 - gx, j + 1 - gy), k))
     expanded = 0
     reached = -1
     while heap:
@@ -122,11 +124,11 @@ def weighted_astar(
             nb = k + off
             if open_cell[nb]:
                 ng = gk + cost
-                if ng < g.get(nb, inf):
+                if ng < g_get(nb, inf):
                     g[nb] = ng
                     parent[nb] = k
                     ci, cj = divmod(nb, width)
-                    push(heap, (wg * ng + wh * r * hypot(ci - gx, cj - gy), nb))
+                    push(heap, (wg * ng + whr * hypot(ci - gx, cj - gy), nb))
     if reached < 0:
         return SearchResult(np.empty((0, 2), dtype=np.int64), math.inf, expanded)
     chain = []

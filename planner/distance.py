@@ -101,6 +101,77 @@ def segment_box_distance(
     return np.where(meets, 0.0, dist)
 
 
+def _stacked_box_distance(
+    ax: np.ndarray,
+    ay: np.ndarray,
+    bx: np.ndarray,
+    by: np.ndarray,
+    length: np.ndarray,
+    half: np.ndarray,
+) -> np.ndarray:
+    """Distance [m] from segments AB to boxes [0, length] x [-half, half] (0 where they meet).
+
+    The same function as :func:`segment_box_distance`, for several boxes at once along a
+    leading axis (``length`` and ``half`` broadcast against the end points, e.g. (2, 1, 1)
+    for the two links) and with fewer array passes: overlap by the separating-axis test
+    (the boxes' two axes and the segment's normal), else the nearest of the end points to the
+    box and the box corners to the segment.
+    """
+    # Squared distances first, one square root at the end. End points to the box:
+    ex = np.maximum(np.maximum(-ax, ax - length), 0.0)
+    ey = np.maximum(np.abs(ay) - half, 0.0)
+    d2 = ex * ex + ey * ey
+    ex = np.maximum(np.maximum(-bx, bx - length), 0.0)
+    ey = np.maximum(np.abs(by) - half, 0.0)
+    d2 = np.minimum(d2, ex * ex + ey * ey)
+    # The four corners to the segment.
+    ux, uy = bx - ax, by - ay
+    inv = 1.0 / np.maximum(ux * ux + uy * uy, 1e-300)
+    for cx, cy in ((0.0, -half), (0.0, half), (length, -half), (length, half)):
+        px, py = cx - ax, cy - ay
+        t = np.minimum(np.maximum((px * ux + py * uy) * inv, 0.0), 1.0)
+        ex, ey = px - t * ux, py - t * uy
+        d2 = np.minimum(d2, ex * ex + ey * ey)
+    dist = np.sqrt(d2)
+    # Separating axes. x and y: the boxes' own; n = (-uy, ux): the segment's normal, along
+    # which the box spans centre . n +- (|n_x| length / 2 + |n_y| half) and the segment is
+    # the single value A . n. Touching counts as meeting (strict separation only).
+    apart_x = (np.maximum(ax, bx) < 0.0) | (np.minimum(ax, bx) > length)
+    apart_y = (np.maximum(ay, by) < -half) | (np.minimum(ay, by) > half)
+    apart_n = np.abs(uy * (ax - 0.5 * length) - ux * ay) > np.abs(uy) * (0.5 * length) + np.abs(
+        ux
+    ) * half
+    return np.where(apart_x | apart_y | apart_n, dist, 0.0)
+
+
+def _link_distances(
+    arm: PlanarArm, a: np.ndarray, b: np.ndarray, q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`link_distances` for (N, 2) configurations q, both links in one pass."""
+    t1 = q[:, 0][None, :, None]  # (1, N, 1)
+    c1, s1 = np.cos(t1), np.sin(t1)
+    phi = np.concatenate([t1, t1 + q[:, 1][None, :, None]])  # (2, N, 1): link angles
+    cp, sp = np.cos(phi), np.sin(phi)
+    # Link origins: the shoulder and the elbow.
+    ox = np.concatenate([np.zeros_like(t1), arm.l1 * c1])
+    oy = np.concatenate([np.zeros_like(t1), arm.l1 * s1])
+    pax, pay = a[:, 0] - ox, a[:, 1] - oy  # (2, N, M)
+    pbx, pby = b[:, 0] - ox, b[:, 1] - oy
+    fax, fay = pax * cp + pay * sp, pay * cp - pax * sp
+    fbx, fby = pbx * cp + pby * sp, pby * cp - pbx * sp
+    box = _stacked_box_distance(fax, fay, fbx, fby, _LENGTHS(arm), _HALVES(arm))
+    elbow_disk = point_segment_distance(0.0, 0.0, pax[1], pay[1], pbx[1], pby[1]) - arm.h2
+    return box[0] - arm.h1, np.minimum(elbow_disk, box[1])
+
+
+def _LENGTHS(arm: PlanarArm) -> np.ndarray:  # noqa: N802
+    return np.array([arm.l1, arm.l2]).reshape(2, 1, 1)
+
+
+def _HALVES(arm: PlanarArm) -> np.ndarray:  # noqa: N802
+    return np.array([0.0, arm.h2]).reshape(2, 1, 1)
+
+
 def link_distances(
     arm: PlanarArm, a: np.ndarray, b: np.ndarray, q: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -120,22 +191,7 @@ def link_distances(
         forearm: (N, M) distance [m] from the forearm (negative only inside the elbow disk).
     """
     q = np.asarray(q, dtype=float).reshape(-1, 2)
-    t1 = q[:, 0:1]
-    ax, ay, bx, by = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
-    c1, s1 = np.cos(t1), np.sin(t1)
-    # Obstacle end points in the upper-arm frame (origin at the shoulder, x along the link).
-    uax, uay = ax * c1 + ay * s1, ay * c1 - ax * s1
-    ubx, uby = bx * c1 + by * s1, by * c1 - bx * s1
-    upper = segment_box_distance(uax, uay, ubx, uby, arm.l1, 0.0) - arm.h1
-    # Forearm frame: origin at the elbow (l1, 0) of the upper-arm frame, turned by theta2.
-    c2, s2 = np.cos(q[:, 1:2]), np.sin(q[:, 1:2])
-    uax -= arm.l1
-    ubx -= arm.l1
-    fax, fay = uax * c2 + uay * s2, uay * c2 - uax * s2
-    fbx, fby = ubx * c2 + uby * s2, uby * c2 - ubx * s2
-    elbow_disk = point_segment_distance(0.0, 0.0, fax, fay, fbx, fby) - arm.h2
-    box = segment_box_distance(fax, fay, fbx, fby, arm.l2, arm.h2)
-    return upper, np.minimum(elbow_disk, box)
+    return _link_distances(arm, np.asarray(a, dtype=float), np.asarray(b, dtype=float), q)
 
 
 def clearance(
@@ -156,5 +212,5 @@ def clearance(
     q = np.asarray(q, dtype=float).reshape(-1, 2)
     if len(a) == 0:
         return np.full(len(q), np.inf)
-    upper, forearm = link_distances(arm, a, b, q)
-    return np.min(np.minimum(upper, forearm) - r - margin, axis=1)
+    upper, forearm = _link_distances(arm, a, b, q)
+    return np.min(np.minimum(upper, forearm) - (r + margin), axis=1)

@@ -179,11 +179,12 @@ def build_grid(
             row_ids = np.tile(free_rows[k], 2)
             which, first, stop = _span_marks(lo_all, hi_all, lo2, resolution, n2)
             base = row_ids[which] * (n2 + 1)
-            # int64 keeps numpy's fast cumulative-sum loop; every row's marks sum to zero, so
-            # one flat cumulative sum over the padded rows is the same as one per row.
-            mark = np.zeros(n1 * (n2 + 1), dtype=np.int64)
+            # int32 keeps numpy's fast cumulative-sum loop (int8/int16 have none) at half the
+            # memory of int64; every row's marks sum to zero, so one flat cumulative sum over
+            # the padded rows is the same as one per row.
+            mark = np.zeros(n1 * (n2 + 1), dtype=np.int32)
             np.add.at(mark, base + first, 1)
             np.add.at(mark, base + stop, -1)
             np.cumsum(mark, out=mark)
-            occupied |= mark.reshape(n1, n2 + 1)[:, :n2].astype(bool)
+            np.logical_or(occupied, mark.reshape(n1, n2 + 1)[:, :n2], out=occupied)
     return OccupancyGrid(resolution, lo, occupied, rows)

@@ -13,7 +13,7 @@ from scipy import ndimage
 
 from planner.arm import PlanarArm
 from planner.astar import SearchResult, weighted_astar
-from planner.certify import SegmentChecker, grid_segment_free
+from planner.certify import SegmentChecker, grid_segments_free
 from planner.corridor import coarse_factor, corridor_mask
 from planner.errors import GoalInCollision, InvalidInput, NoPath, PlanningFailed, StartInCollision
 from planner.grid import OccupancyGrid, build_grid
@@ -146,11 +146,15 @@ def _connections(
             continue
         centres = grid.centre(ii, jj)
         dist = np.hypot(*(centres - q).T)
-        for k in np.argsort(dist):
-            if len(found) >= _CONNECT_MAX:
-                break
-            if grid_segment_free(grid, q, centres[k]) or checker.segment_free(q, centres[k]):
-                found[(int(ii[k]), int(jj[k]))] = float(dist[k])
+        order = np.argsort(dist, kind="stable")
+        ii, jj, centres, dist = ii[order], jj[order], centres[order], dist[order]
+        ends = np.repeat(q[None], len(ii), axis=0)
+        ok = grid_segments_free(grid, ends, centres)
+        if np.count_nonzero(ok) < _CONNECT_MAX and not np.all(ok):
+            rest = np.flatnonzero(~ok)
+            ok[rest] = checker.segments_free(ends[rest], centres[rest])
+        for k in np.flatnonzero(ok)[:_CONNECT_MAX]:
+            found[(int(ii[k]), int(jj[k]))] = float(dist[k])
         if found:
             break
     return found
@@ -273,8 +277,8 @@ def plan(
     path = grid_path
     if opts.shortcut:
 
-        def on_grid(a: np.ndarray, b: np.ndarray) -> bool:
-            return grid_segment_free(grid, a, b)
+        def on_grid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            return grid_segments_free(grid, a, b)
 
         path = greedy_shortcut(grid_path, on_grid, checker.segments_free)
         path = relax(path, checker.segments_free)

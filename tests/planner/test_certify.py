@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from oracle import collides, forearm_margin, upper_arm_margin
 
 from planner import PlanarArm, build_grid
-from planner.certify import _MAX_SAMPLES, SegmentChecker, grid_segment_free
+from planner.certify import _MAX_SAMPLES, SegmentChecker, grid_segment_free, grid_segments_free
 from planner.grid import OccupancyGrid
 from planner.obstacles import Obstacle
 from tests.planner.scenes import PAPER_ARM, PAPER_OBSTACLES, arms, obstacle_lists
@@ -160,3 +160,49 @@ def test_the_grid_property_catches_a_lying_checker(answer: bool) -> None:
 
     with pytest.raises(AssertionError):
         prop()
+
+
+# -- batched checks: the same answers as one segment at a time ---------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_batched_grid_segments_are_sound_and_complete(data: st.DataObject) -> None:
+    check_grid_segment(lambda grid, q0, q1: bool(grid_segments_free(grid, q0[None], q1[None])[0]),
+                       data)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31), res_deg=st.sampled_from([1.0, 3.0, 7.0]))
+def test_batched_grid_segments_match_the_scalar_test(seed: int, res_deg: float) -> None:
+    """Random segments, and ones along grid lines, through lattice points, of zero length and
+    leaving the grid: the batch answers exactly as grid_segment_free does for each."""
+    grid = build_grid(PAPER_ARM, PAPER_OBSTACLES, math.radians(res_deg))
+    rng = np.random.default_rng(seed)
+    n = 60
+    q0 = rng.uniform(-3.2, 3.2, (n, 2))
+    q1 = q0 + rng.uniform(-1.0, 1.0, (n, 2))
+    q1[:5] = q0[:5]  # points
+    q1[5:10, 0] = q0[5:10, 0]  # along theta2
+    lattice = grid.lo + rng.integers(0, 20, (20, 2)) * grid.resolution
+    q0[10:20], q1[10:20] = lattice[:10], lattice[10:]  # grid corners to grid corners
+    centres = grid.centre(rng.integers(0, 20, 20), rng.integers(0, 20, 20))
+    q0[20:30], q1[20:30] = centres[:10], centres[10:]
+    want = [grid_segment_free(grid, a, b) for a, b in zip(q0, q1, strict=True)]
+    assert grid_segments_free(grid, q0, q1).tolist() == want
+    assert grid_segments_free(grid, q0[:0], q1[:0]).shape == (0,)
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_a_batch_of_segments_gets_the_answers_each_gets_alone(data: st.DataObject) -> None:
+    """Each segment's sampling depends on its own gaps only, so batching changes nothing."""
+    arm = data.draw(arms())
+    obstacles = data.draw(obstacle_lists(arm))
+    checker = SegmentChecker(arm, obstacles)
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**31)))
+    q0 = rng.uniform(-3.0, 3.0, (12, 2))
+    q1 = q0 + rng.uniform(-1.0, 1.0, (12, 2))
+    q1[0] = q0[0]
+    alone = [checker.segment_free(a, b) for a, b in zip(q0, q1, strict=True)]
+    assert checker.segments_free(q0, q1).tolist() == alone
