@@ -132,6 +132,10 @@ class Sample:
     baseline_length: float
     baseline_raw_length: float
     baseline_expanded: int
+    ref_grid_warm_ms: float = math.nan
+    ref_total_ms: float = math.nan
+    ref_status: str = ""
+    ref_length: float = math.nan
 
 
 @dataclass
@@ -227,8 +231,43 @@ def rad(deg: float) -> float:
 # --------------------------------------------------------------------------- measurements
 
 
+def load_ref_planner(ref: str, into: Path) -> object | None:
+    """``ref``'s planner package (today's main), importable beside ours as ``planner_ref``.
+
+    Exported with ``git archive`` (read only) into ``into``, its absolute ``planner``
+    imports renamed, then imported. None when git cannot export it.
+    """
+    import importlib
+    import re
+
+    if export_planner(ref, into / "export") is None:
+        return None
+    src, dst = into / "export" / "planner", into / "planner_ref"
+    dst.mkdir()
+    for f in src.glob("*.py"):
+        text = re.sub(r"\b(from|import) planner\b", r"\1 planner_ref", f.read_text())
+        (dst / f.name).write_text(text)
+    sys.path.insert(0, str(into))
+    return importlib.import_module("planner_ref")
+
+
+REF_PLANNER: object | None = None  # set by main() when the comparison tree is available
+
+
+def _ref_inputs(scene: Scene) -> tuple[object, list]:
+    """The scene's arm and obstacles as the reference planner's own classes."""
+    mod = REF_PLANNER
+    arm = mod.PlanarArm(scene.arm.l1, scene.arm.w1, scene.arm.l2, scene.arm.w2, scene.arm.limits)
+    obstacles = [
+        mod.PointObstacle(o.p, o.radius) if hasattr(o, "p") else mod.SegmentObstacle(o.a, o.b,
+                                                                                     o.radius)
+        for o in scene.obstacles
+    ]
+    return arm, obstacles
+
+
 def run_once(scene: Scene, res_deg: float) -> Sample:
-    """Time the planner's map, the planner's plan and the baseline's plan once each."""
+    """Time the planner's map and plan, main's plan and the baseline's plan once each."""
     res = rad(res_deg)
     obstacles = list(scene.obstacles)
     _, grid_ms = timed(lambda: build_grid(scene.arm, obstacles, res))
@@ -236,6 +275,15 @@ def run_once(scene: Scene, res_deg: float) -> Sample:
     warm_ms = median([timed(lambda: build_grid(scene.arm, obstacles, res))[1] for _ in range(3)])
     opts = PlannerOptions(resolution=res)
     p, _ = timed(lambda: plan(scene.arm, obstacles, scene.start, scene.goal, opts))
+    ref: dict = {}
+    if REF_PLANNER is not None:
+        mod = REF_PLANNER
+        r_arm, r_obs = _ref_inputs(scene)
+        r_warm = median([timed(lambda: mod.build_grid(r_arm, r_obs, res))[1] for _ in range(3)])
+        r, _ = timed(lambda: mod.plan(r_arm, r_obs, scene.start, scene.goal,
+                                      mod.PlannerOptions(resolution=res)))
+        ref = {"ref_grid_warm_ms": r_warm, "ref_total_ms": r.timing.total_ms,
+               "ref_status": r.status, "ref_length": r.length if r.status == "ok" else math.nan}
     # The baseline as issue 15 timed it: its map and heapq A*, no shortcutting.
     b, _ = timed(
         lambda: baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res, do_shortcut=False)
@@ -261,6 +309,7 @@ def run_once(scene: Scene, res_deg: float) -> Sample:
         baseline_length=b.length,
         baseline_raw_length=b.raw_length,
         baseline_expanded=b.expanded,
+        **ref,
     )
 
 
@@ -275,6 +324,9 @@ def warmup(scenes: Sequence[Scene]) -> float:
     for scene in scenes:
         plan(scene.arm, list(scene.obstacles), scene.start, scene.goal, opts)
         build_grid(scene.arm, list(scene.obstacles), opts.resolution)
+        if REF_PLANNER is not None:
+            r_arm, r_obs = _ref_inputs(scene)
+            REF_PLANNER.plan(r_arm, r_obs, scene.start, scene.goal, REF_PLANNER.PlannerOptions())
     for ok in (True, False):
         scene = next(s for s in scenes if s.expect_path == ok and len(s.obstacles) > 1)
         baseline.plan(
@@ -329,6 +381,8 @@ def reference_lengths(
                 cands[f"planner {s.res_deg:g} deg"] = s.planner_length
             if s.scene == scene.name and s.baseline_status == "ok":
                 cands[f"baseline {s.res_deg:g} deg"] = s.baseline_length
+            if s.scene == scene.name and s.ref_status == "ok":
+                cands[f"{COMPARE_REF} {s.res_deg:g} deg"] = s.ref_length
         for w in weight_runs:
             if w["scene"] == scene.name and w["status"] == "ok":
                 cands[f"planner 1 deg w={w['weight']:g}"] = w["length"]
@@ -773,6 +827,16 @@ def print_lengths(
             f"  planner at {res_deg:g} deg (w = 0.7): excess median {median(ex):.2f}%, "
             f"max {max(ex):.2f}%"
         )
+        main_ex = [
+            100.0 * (s.ref_length / refs[s.scene]["length"] - 1.0)
+            for s in report.samples
+            if s.res_deg == res_deg and s.scene in refs and s.ref_status == "ok"
+        ]
+        if main_ex:
+            print(
+                f"  {COMPARE_REF}'s planner at {res_deg:g} deg: excess median "
+                f"{median(main_ex):.2f}%, max {max(main_ex):.2f}% (every repeat)"
+            )
     print(
         f"  baseline at 1 deg (w = 0.7): excess median {median(excess_base):.2f}%, "
         f"max {max(excess_base):.2f}%"
@@ -868,6 +932,8 @@ def print_speed_summary(report: Report, cfg: RunConfig) -> dict[float, dict[str,
         bt = _pooled(report, res_deg, "baseline_total_ms", True)
         pg = _pooled(report, res_deg, "planner_grid_warm_ms", True)
         bm = _pooled(report, res_deg, "baseline_map_ms", True)
+        mt = _pooled(report, res_deg, "ref_total_ms", True)
+        mg = _pooled(report, res_deg, "ref_grid_warm_ms", True)
         per_scene = []
         for name, scene in SCENES.items():
             mine = [s for s in report.samples if s.scene == name and s.res_deg == res_deg]
@@ -883,6 +949,9 @@ def print_speed_summary(report: Report, cfg: RunConfig) -> dict[float, dict[str,
             "ratio_lowest_scene": min(per_scene),
             "map_median": median(pg), "map_worst": max(pg),
             "base_map_median": median(bm), "map_ratio": median(bm) / median(pg),
+            "main_median": median(mt), "main_worst": max(mt),
+            "main_ratio_median": median(bt) / median(mt), "main_ratio_worst": max(bt) / max(mt),
+            "main_map_median": median(mg),
         }
         out[res_deg] = fig
         rows.append(
@@ -894,13 +963,20 @@ def print_speed_summary(report: Report, cfg: RunConfig) -> dict[float, dict[str,
                 f"{fig['ratio_lowest_scene']:.2f}x",
                 f"{fig['map_median']:.2f}", f"{fig['base_map_median']:.1f}",
                 f"{fig['map_ratio']:.1f}x",
+                f"{fmt(fig['main_median'], 2)}", f"{fmt(fig['main_worst'])}",
+                f"{fig['main_ratio_median']:.2f}x/{fig['main_ratio_worst']:.2f}x",
+                f"{fmt(fig['main_map_median'], 2)}",
             ]
         )
     print_table(
         ["res", "P plan med", "P plan worst", "B plan med", "B plan worst", "ratio med",
-         "ratio worst", "lowest scene", "P map med", "B map med", "map ratio"],
+         "ratio worst", "lowest scene", "P map med", "B map med", "map ratio",
+         f"{COMPARE_REF} med", f"{COMPARE_REF} worst", f"B/{COMPARE_REF} med/worst",
+         f"{COMPARE_REF} map"],
         rows,
     )
+    print(f"  {COMPARE_REF}: the planner of git revision {COMPARE_REF} (today's), timed in the")
+    print("  same repeats, right after this tree's plan (the figures before this branch).")
     print("  P plan: planner.plan total; B plan: the baseline's map + heapq A* (no shortcutting,")
     print("  as issue 15 timed it). med / worst: median / maximum of every sample at that")
     print("  resolution (scenes x repeats, interleaved per scene). P map: build_grid, warm.")
@@ -999,6 +1075,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 and 0.5 deg only, fewer repeats")
     ap.add_argument("--save", metavar="OUT.json", help="write every measurement as JSON")
+    ap.add_argument("--repeats", metavar="N1,N2,N3",
+                    help="timed repeats per scene at each resolution (default 5,3,2)")
+    ap.add_argument("--reference-deg", type=float, metavar="DEG",
+                    help="resolution of the reference search (default 0.25)")
     ap.add_argument(
         "--reference", metavar="REF.json",
         help="reference lengths: read from this file if it exists (skips their slow search), "
@@ -1016,6 +1096,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     t_start = time.perf_counter()
     cfg = QUICK if args.quick else DEFAULT
+    if args.repeats:
+        counts = [int(x) for x in args.repeats.split(",")]
+        cfg = RunConfig(**{**asdict(cfg), "repeats": dict(zip(cfg.resolutions_deg, counts,
+                                                              strict=True))})
+    if args.reference_deg:
+        cfg = RunConfig(**{**asdict(cfg), "reference_deg": args.reference_deg})
+    global REF_PLANNER
+    ref_dir = tempfile.TemporaryDirectory()
+    REF_PLANNER = load_ref_planner(COMPARE_REF, Path(ref_dir.name))
     scenes = list(SCENES.values())
     report = Report()
     report.meta = {
