@@ -39,7 +39,7 @@ from app.service import errors as err  # noqa: E402
 from app.service.models import JointGoal  # noqa: E402
 from app.service.options import ServiceOptions  # noqa: E402
 from app.service.planning import PlanComputer, PlanInputs  # noqa: E402
-from bench.scenes import SCENES  # noqa: E402
+from bench.scenes import NAMED as SCENES  # noqa: E402  (the 17 hand-made scenes)
 from robot_description.parameters import ARM_NAMES, load_parameters  # noqa: E402
 from robot_description.presets import preset_state  # noqa: E402
 
