@@ -64,6 +64,7 @@ class RunConfig:
         free_space_deg: Resolutions of the free-space-cost table [deg].
         memory_scenes: Scenes whose peak memory is measured at 0.25 deg.
         trace_baseline: Also run the baseline under tracemalloc (scenes with a path only).
+        weights: Run the A* weight sweep.
     """
 
     resolutions_deg: tuple[float, ...]
@@ -72,6 +73,7 @@ class RunConfig:
     free_space_deg: tuple[float, ...]
     memory_scenes: tuple[str, ...]
     trace_baseline: bool
+    weights: bool = True
 
 
 #: Default run: every figure at 1, 0.5 and 0.25 deg (~5-7 minutes on 2 cores).
@@ -85,6 +87,16 @@ DEFAULT = RunConfig(
     # 12 obstacles; widest detour; a three-arm layout; the widest no-path flood of the baseline
     memory_scenes=("segments_07", "side_arms_reach_in", "three_arm_06", "no_path_shoulder_bar"),
     trace_baseline=True,
+)
+#: --light: every resolution, fewer repeats, no weight sweep (a loaded machine).
+LIGHT = RunConfig(
+    resolutions_deg=(1.0, 0.5, 0.25),
+    repeats={1.0: 2, 0.5: 1, 0.25: 1},
+    reference_deg=0.5,
+    free_space_deg=(1.0,),
+    memory_scenes=("segments_07", "three_arm_06"),
+    trace_baseline=True,
+    weights=False,
 )
 #: --quick: 1 and 0.5 deg only, fewer repeats, coarser reference (~1-1.5 minutes).
 QUICK = RunConfig(
@@ -1075,6 +1087,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 and 0.5 deg only, fewer repeats")
     ap.add_argument("--save", metavar="OUT.json", help="write every measurement as JSON")
+    ap.add_argument(
+        "--light", action="store_true",
+        help="every resolution, but 2/1/1 repeats, reference at 0.5 deg, no weight sweep, two "
+        "memory scenes (for a loaded machine)",
+    )
     ap.add_argument("--repeats", metavar="N1,N2,N3",
                     help="timed repeats per scene at each resolution (default 5,3,2)")
     ap.add_argument("--reference-deg", type=float, metavar="DEG",
@@ -1095,7 +1112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     t_start = time.perf_counter()
-    cfg = QUICK if args.quick else DEFAULT
+    cfg = QUICK if args.quick else LIGHT if args.light else DEFAULT
     if args.repeats:
         counts = [int(x) for x in args.repeats.split(",")]
         cfg = RunConfig(**{**asdict(cfg), "repeats": dict(zip(cfg.resolutions_deg, counts,
@@ -1139,7 +1156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     no_path = print_no_path(report, scenes)
 
     t0 = time.perf_counter()
-    report.weights = weight_sweep(scenes)
+    report.weights = weight_sweep(scenes) if cfg.weights else []
     cached = None
     if args.reference and Path(args.reference).exists():
         cached = json.loads(Path(args.reference).read_text())
@@ -1153,7 +1170,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         ), indent=1))
         print(f"reference lengths written to {args.reference}")
     print(f"\n(weight sweep and reference paths: {time.perf_counter() - t0:.0f} s)")
-    print_weights(report.weights, report.reference)
+    if report.weights:
+        print_weights(report.weights, report.reference)
+    else:
+        print("\n(A* weight sweep skipped: --light)")
     excess = print_lengths(report, report.reference, cfg)
 
     report.free_space = free_space(scenes, cfg.free_space_deg)
