@@ -46,3 +46,25 @@ def test_segment_crossing_the_upper_arm_has_zero_distance() -> None:
     oa, ob, _ = obstacle_arrays([crossing])
     upper, _ = link_distances(arm, oa, ob, np.array([[0.0, 1.0]]))
     assert upper[0, 0] <= 0.0
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_clearance_of_many_configurations_is_the_oracle_gap(data: st.DataObject) -> None:
+    """clearance (both links in one pass, every obstacle, radii and margin) is the oracle's
+    smallest distance minus radius minus margin, for a batch of configurations at once."""
+    from planner.distance import clearance
+    from tests.planner.scenes import obstacle_lists
+
+    arm = data.draw(arms())
+    obstacles = data.draw(obstacle_lists(arm, max_size=4))
+    margin = data.draw(st.sampled_from([0.0, 0.01]))
+    angle = st.floats(-math.pi, math.pi)
+    qs = [(data.draw(angle), data.draw(angle)) for _ in range(5)]
+    got = clearance(arm, *obstacle_arrays(obstacles), np.array(qs), margin)
+    for k, q in enumerate(qs):
+        want = min(min(arm_obstacle_distance(arm, ob, *q)) - ob.radius for ob in obstacles) - margin
+        if want > 1e-9:
+            assert abs(got[k] - want) < 1e-9
+        else:
+            assert got[k] <= 1e-9
