@@ -65,6 +65,9 @@ class RunConfig:
         memory_scenes: Scenes whose peak memory is measured at 0.25 deg.
         trace_baseline: Also run the baseline under tracemalloc (scenes with a path only).
         weights: Run the A* weight sweep.
+        baseline_no_path_below_deg: Below this resolution [deg] the baseline is not run on the
+            no-path scenes (its A* floods a whole component: minutes at 0.25 deg; the speed
+            targets are judged on the scenes with a path, the no-path answer at 1 deg).
     """
 
     resolutions_deg: tuple[float, ...]
@@ -74,6 +77,7 @@ class RunConfig:
     memory_scenes: tuple[str, ...]
     trace_baseline: bool
     weights: bool = True
+    baseline_no_path_below_deg: float = 0.0
 
 
 #: Default run: every figure at 1, 0.5 and 0.25 deg (~5-7 minutes on 2 cores).
@@ -92,11 +96,12 @@ DEFAULT = RunConfig(
 LIGHT = RunConfig(
     resolutions_deg=(1.0, 0.5, 0.25),
     repeats={1.0: 2, 0.5: 1, 0.25: 1},
-    reference_deg=0.5,
-    free_space_deg=(1.0,),
+    reference_deg=1.0,
+    free_space_deg=(),
     memory_scenes=("segments_07", "three_arm_06"),
     trace_baseline=True,
     weights=False,
+    baseline_no_path_below_deg=0.5,
 )
 #: --quick: 1 and 0.5 deg only, fewer repeats, coarser reference (~1-1.5 minutes).
 QUICK = RunConfig(
@@ -278,7 +283,7 @@ def _ref_inputs(scene: Scene) -> tuple[object, list]:
     return arm, obstacles
 
 
-def run_once(scene: Scene, res_deg: float) -> Sample:
+def run_once(scene: Scene, res_deg: float, run_baseline: bool = True) -> Sample:
     """Time the planner's map and plan, main's plan and the baseline's plan once each."""
     res = rad(res_deg)
     obstacles = list(scene.obstacles)
@@ -297,9 +302,13 @@ def run_once(scene: Scene, res_deg: float) -> Sample:
         ref = {"ref_grid_warm_ms": r_warm, "ref_total_ms": r.timing.total_ms,
                "ref_status": r.status, "ref_length": r.length if r.status == "ok" else math.nan}
     # The baseline as issue 15 timed it: its map and heapq A*, no shortcutting.
-    b, _ = timed(
-        lambda: baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res, do_shortcut=False)
-    )
+    if not run_baseline:
+        nan = math.nan
+        b = baseline.BaselineResult("skipped", "", np.empty((0, 2)), np.empty((0, 2)), nan, nan,
+                                    0, baseline.BaselineTiming(nan, nan, nan, nan), None)
+    else:
+        b, _ = timed(lambda: baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res,
+                                           do_shortcut=False))
     return Sample(
         scene=scene.name,
         res_deg=res_deg,
@@ -706,6 +715,8 @@ def print_agreement(report: Report, scenes: Sequence[Scene], cfg: RunConfig) -> 
                 if s.scene != scene.name or s.res_deg != res_deg:
                     continue
                 p_ok, b_ok = s.planner_status == "ok", s.baseline_status == "ok"
+                if s.baseline_status == "skipped":
+                    b_ok = p_ok
                 if p_ok != b_ok or p_ok != scene.expect_path:
                     mismatches.append(
                         f"{scene.name} at {res_deg:g} deg: expected "
@@ -1147,7 +1158,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for res_deg in cfg.resolutions_deg:
         for _ in range(cfg.repeats[res_deg]):
             for scene in scenes:
-                report.samples.append(run_once(scene, res_deg))
+                skip = not scene.expect_path and res_deg < cfg.baseline_no_path_below_deg
+                report.samples.append(run_once(scene, res_deg, run_baseline=not skip))
         print_timing(report, res_deg, cfg.repeats[res_deg])
 
     speed = print_speed_summary(report, cfg)
@@ -1177,7 +1189,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     excess = print_lengths(report, report.reference, cfg)
 
     report.free_space = free_space(scenes, cfg.free_space_deg)
-    print_free_space(report.free_space, scenes, cfg)
+    if cfg.free_space_deg:
+        print_free_space(report.free_space, scenes, cfg)
+    else:
+        print("\n(free-space table skipped: --light)")
 
     report.memory = measure_memory(cfg.memory_scenes, 0.25, cfg.trace_baseline, COMPARE_REF)
     print_memory(report.memory)
