@@ -185,6 +185,7 @@ def _search(
         )
     goal_labels = {labels[c] for c in targets}
     sources = {c: v for c, v in sources.items() if labels[c] in goal_labels}
+    del labels  # (n1, n2) int32: not kept alive through the searches (the peak at 0.25 deg)
     goal_xy = (float(goal[0]), float(goal[1]))
     lo_xy = (float(grid.lo[0]), float(grid.lo[1]))
     corridor = corridor_mask(free, sources, targets, coarse_factor(grid.resolution))
