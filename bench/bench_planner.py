@@ -27,6 +27,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -35,6 +36,10 @@ from pathlib import Path
 _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:  # runnable as a plain script from anywhere
     sys.path.insert(0, str(_ROOT))
+# A memory child measuring another tree's planner (today's main) imports it from there.
+_PLANNER_ROOT = os.environ.get("BENCH_PLANNER_ROOT")
+if _PLANNER_ROOT:
+    sys.path.insert(0, _PLANNER_ROOT)
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
@@ -59,6 +64,10 @@ class RunConfig:
         free_space_deg: Resolutions of the free-space-cost table [deg].
         memory_scenes: Scenes whose peak memory is measured at 0.25 deg.
         trace_baseline: Also run the baseline under tracemalloc (scenes with a path only).
+        weights: Run the A* weight sweep.
+        baseline_no_path_below_deg: Below this resolution [deg] the baseline is not run on the
+            no-path scenes (its A* floods a whole component: minutes at 0.25 deg; the speed
+            targets are judged on the scenes with a path, the no-path answer at 1 deg).
     """
 
     resolutions_deg: tuple[float, ...]
@@ -67,6 +76,8 @@ class RunConfig:
     free_space_deg: tuple[float, ...]
     memory_scenes: tuple[str, ...]
     trace_baseline: bool
+    weights: bool = True
+    baseline_no_path_below_deg: float = 0.0
 
 
 #: Default run: every figure at 1, 0.5 and 0.25 deg (~5-7 minutes on 2 cores).
@@ -74,10 +85,23 @@ DEFAULT = RunConfig(
     resolutions_deg=(1.0, 0.5, 0.25),
     repeats={1.0: 5, 0.5: 3, 0.25: 2},
     reference_deg=0.25,
-    free_space_deg=(1.0, 0.5, 0.25),
-    # most obstacles; widest detour; the widest no-path flood of the baseline
-    memory_scenes=("random_segments", "side_arms_reach_in", "no_path_shoulder_bar"),
+    # The exact centre check behind this table is the slow exhaustive map (0.2-1 s a scene at
+    # 1 deg, 16x that at 0.25 deg), so it runs at 1 deg only.
+    free_space_deg=(1.0,),
+    # 12 obstacles; widest detour; a three-arm layout; the widest no-path flood of the baseline
+    memory_scenes=("segments_07", "side_arms_reach_in", "three_arm_06", "no_path_shoulder_bar"),
     trace_baseline=True,
+)
+#: --light: every resolution, fewer repeats, no weight sweep (a loaded machine).
+LIGHT = RunConfig(
+    resolutions_deg=(1.0, 0.5, 0.25),
+    repeats={1.0: 2, 0.5: 1, 0.25: 1},
+    reference_deg=1.0,
+    free_space_deg=(),
+    memory_scenes=("segments_07", "three_arm_06"),
+    trace_baseline=True,
+    weights=False,
+    baseline_no_path_below_deg=0.5,
 )
 #: --quick: 1 and 0.5 deg only, fewer repeats, coarser reference (~1-1.5 minutes).
 QUICK = RunConfig(
@@ -85,18 +109,17 @@ QUICK = RunConfig(
     repeats={1.0: 2, 0.5: 1},
     reference_deg=0.5,
     free_space_deg=(1.0,),
-    memory_scenes=("random_segments",),
+    memory_scenes=("segments_07",),
     trace_baseline=False,
 )
 
-# The issue's targets.
-TARGET_MAP_MS = 1.0  # analytic map, median, at 1 deg, up to 8 obstacles
-TARGET_MAP_SPEEDUP = {1.0: 5.0, 0.25: 15.0}
-TARGET_PLAN_SPEEDUP = {1.0: 2.0, 0.25: 2.0}  # median and worst case
-TARGET_MEMORY_MB = 200.0
-TARGET_NO_PATH_MS = 5.0
-TARGET_EXCESS_MEDIAN = 2.0  # % over the shortest path
-TARGET_EXCESS_MAX = 10.0
+# The targets of issue 15.
+TARGET_MAP_MS = 1.0  # analytic map, median over the scenes, at 1 deg
+TARGET_PLAN_SPEEDUP = 2.0  # whole plan vs the baseline, median and worst case, every resolution
+TARGET_NO_PATH_MS = 5.0  # every no-path scene, its median
+TARGET_EXCESS_MEDIAN = 1.0  # % over the best known length, median over the scenes
+#: Peak memory at 0.25 deg is compared with this git revision's planner, in the same run.
+COMPARE_REF = "main"
 
 
 # --------------------------------------------------------------------------- records
@@ -126,6 +149,10 @@ class Sample:
     baseline_length: float
     baseline_raw_length: float
     baseline_expanded: int
+    ref_grid_warm_ms: float = math.nan
+    ref_total_ms: float = math.nan
+    ref_status: str = ""
+    ref_length: float = math.nan
 
 
 @dataclass
@@ -138,6 +165,7 @@ class Report:
     weights: list[dict] = field(default_factory=list)
     free_space: list[dict] = field(default_factory=list)
     memory: list[dict] = field(default_factory=list)
+    speed: dict = field(default_factory=dict)
     targets: list[dict] = field(default_factory=list)
 
 
@@ -220,8 +248,43 @@ def rad(deg: float) -> float:
 # --------------------------------------------------------------------------- measurements
 
 
-def run_once(scene: Scene, res_deg: float) -> Sample:
-    """Time the planner's map, the planner's plan and the baseline's plan once each."""
+def load_ref_planner(ref: str, into: Path) -> object | None:
+    """``ref``'s planner package (today's main), importable beside ours as ``planner_ref``.
+
+    Exported with ``git archive`` (read only) into ``into``, its absolute ``planner``
+    imports renamed, then imported. None when git cannot export it.
+    """
+    import importlib
+    import re
+
+    if export_planner(ref, into / "export") is None:
+        return None
+    src, dst = into / "export" / "planner", into / "planner_ref"
+    dst.mkdir()
+    for f in src.glob("*.py"):
+        text = re.sub(r"\b(from|import) planner\b", r"\1 planner_ref", f.read_text())
+        (dst / f.name).write_text(text)
+    sys.path.insert(0, str(into))
+    return importlib.import_module("planner_ref")
+
+
+REF_PLANNER: object | None = None  # set by main() when the comparison tree is available
+
+
+def _ref_inputs(scene: Scene) -> tuple[object, list]:
+    """The scene's arm and obstacles as the reference planner's own classes."""
+    mod = REF_PLANNER
+    arm = mod.PlanarArm(scene.arm.l1, scene.arm.w1, scene.arm.l2, scene.arm.w2, scene.arm.limits)
+    obstacles = [
+        mod.PointObstacle(o.p, o.radius) if hasattr(o, "p") else mod.SegmentObstacle(o.a, o.b,
+                                                                                     o.radius)
+        for o in scene.obstacles
+    ]
+    return arm, obstacles
+
+
+def run_once(scene: Scene, res_deg: float, run_baseline: bool = True) -> Sample:
+    """Time the planner's map and plan, main's plan and the baseline's plan once each."""
     res = rad(res_deg)
     obstacles = list(scene.obstacles)
     _, grid_ms = timed(lambda: build_grid(scene.arm, obstacles, res))
@@ -229,7 +292,23 @@ def run_once(scene: Scene, res_deg: float) -> Sample:
     warm_ms = median([timed(lambda: build_grid(scene.arm, obstacles, res))[1] for _ in range(3)])
     opts = PlannerOptions(resolution=res)
     p, _ = timed(lambda: plan(scene.arm, obstacles, scene.start, scene.goal, opts))
-    b, _ = timed(lambda: baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res))
+    ref: dict = {}
+    if REF_PLANNER is not None:
+        mod = REF_PLANNER
+        r_arm, r_obs = _ref_inputs(scene)
+        r_warm = median([timed(lambda: mod.build_grid(r_arm, r_obs, res))[1] for _ in range(3)])
+        r, _ = timed(lambda: mod.plan(r_arm, r_obs, scene.start, scene.goal,
+                                      mod.PlannerOptions(resolution=res)))
+        ref = {"ref_grid_warm_ms": r_warm, "ref_total_ms": r.timing.total_ms,
+               "ref_status": r.status, "ref_length": r.length if r.status == "ok" else math.nan}
+    # The baseline as issue 15 timed it: its map and heapq A*, no shortcutting.
+    if not run_baseline:
+        nan = math.nan
+        b = baseline.BaselineResult("skipped", "", np.empty((0, 2)), np.empty((0, 2)), nan, nan,
+                                    0, baseline.BaselineTiming(nan, nan, nan, nan), None)
+    else:
+        b, _ = timed(lambda: baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res,
+                                           do_shortcut=False))
     return Sample(
         scene=scene.name,
         res_deg=res_deg,
@@ -251,6 +330,7 @@ def run_once(scene: Scene, res_deg: float) -> Sample:
         baseline_length=b.length,
         baseline_raw_length=b.raw_length,
         baseline_expanded=b.expanded,
+        **ref,
     )
 
 
@@ -265,20 +345,32 @@ def warmup(scenes: Sequence[Scene]) -> float:
     for scene in scenes:
         plan(scene.arm, list(scene.obstacles), scene.start, scene.goal, opts)
         build_grid(scene.arm, list(scene.obstacles), opts.resolution)
+        if REF_PLANNER is not None:
+            r_arm, r_obs = _ref_inputs(scene)
+            REF_PLANNER.plan(r_arm, r_obs, scene.start, scene.goal, REF_PLANNER.PlannerOptions())
     for ok in (True, False):
         scene = next(s for s in scenes if s.expect_path == ok and len(s.obstacles) > 1)
-        baseline.plan(scene.arm, list(scene.obstacles), scene.start, scene.goal, opts.resolution)
+        baseline.plan(
+            scene.arm, list(scene.obstacles), scene.start, scene.goal, opts.resolution,
+            do_shortcut=False,
+        )
     return time.perf_counter() - t0
 
 
 def reference_lengths(
-    scenes: Sequence[Scene], samples: Sequence[Sample], weight_runs: Sequence[dict], ref_deg: float
+    scenes: Sequence[Scene],
+    samples: Sequence[Sample],
+    weight_runs: Sequence[dict],
+    ref_deg: float,
+    cached: dict[str, dict] | None = None,
 ) -> dict[str, dict]:
     """Best known path length per scene with a path [rad], and where it came from.
 
     Candidates: the planner at ``ref_deg`` with w = 0.5 and scipy's Dijkstra on the planner's
     ``ref_deg`` grid, both tightened by :func:`bench.reference.tighten`, and every planner and
-    baseline path of the run.
+    baseline path of the run. With ``cached`` (a previous run's result, ``--reference``), a
+    scene's cached best replaces the two expensive candidates (it is a collision-free path's
+    length, so still an upper bound on the shortest).
     """
     from bench import reference  # lazy: scipy.sparse stays out of the memory-measuring child
 
@@ -291,20 +383,27 @@ def reference_lengths(
         obstacles = list(scene.obstacles)
         checks = reference.SegmentBatch(scene.arm, obstacles)
         cands: dict[str, float] = {}
-        p = plan(scene.arm, obstacles, scene.start, scene.goal, PlannerOptions(res, weight=0.5))
-        if p.status == "ok":
-            cands[f"planner {ref_deg:g} deg w=0.5"] = p.length
-            tight = reference.tighten(p.path, checks)
-            cands[f"planner {ref_deg:g} deg w=0.5 +tighten"] = path_length(tight)
-        grid = build_grid(scene.arm, obstacles, res)
-        dj = reference.grid_path(scene, grid.occupied, grid.lo, res)
-        if dj is not None:
-            cands[f"dijkstra {ref_deg:g} deg +tighten"] = path_length(reference.tighten(dj, checks))
+        if cached and scene.name in cached:
+            cands[f"cached: {cached[scene.name]['source']}"] = cached[scene.name]["length"]
+        else:
+            p = plan(scene.arm, obstacles, scene.start, scene.goal, PlannerOptions(res, weight=0.5))
+            if p.status == "ok":
+                cands[f"planner {ref_deg:g} deg w=0.5"] = p.length
+                tight = reference.tighten(p.path, checks)
+                cands[f"planner {ref_deg:g} deg w=0.5 +tighten"] = path_length(tight)
+            grid = build_grid(scene.arm, obstacles, res)
+            dj = reference.grid_path(scene, grid.occupied, grid.lo, res)
+            if dj is not None:
+                cands[f"dijkstra {ref_deg:g} deg +tighten"] = path_length(
+                    reference.tighten(dj, checks)
+                )
         for s in samples:
             if s.scene == scene.name and s.planner_status == "ok":
                 cands[f"planner {s.res_deg:g} deg"] = s.planner_length
             if s.scene == scene.name and s.baseline_status == "ok":
                 cands[f"baseline {s.res_deg:g} deg"] = s.baseline_length
+            if s.scene == scene.name and s.ref_status == "ok":
+                cands[f"{COMPARE_REF} {s.res_deg:g} deg"] = s.ref_length
         for w in weight_runs:
             if w["scene"] == scene.name and w["status"] == "ok":
                 cands[f"planner 1 deg w={w['weight']:g}"] = w["length"]
@@ -405,13 +504,18 @@ def child_memory(kind: str, scene_name: str, res_deg: float, trace: bool) -> Non
     if kind == "planner":
         status = plan(scene.arm, obstacles, scene.start, scene.goal, PlannerOptions(res)).status
     else:
-        status = baseline.plan(scene.arm, obstacles, scene.start, scene.goal, res).status
+        status = baseline.plan(
+            scene.arm, obstacles, scene.start, scene.goal, res, do_shortcut=False
+        ).status
     traced = math.nan
     if trace:
         traced = tracemalloc.get_traced_memory()[1] / 2**20
         tracemalloc.stop()
+    import planner as imported
+
     out = {
         "status": status,
+        "planner": str(Path(imported.__file__).resolve().parent),
         "hwm_imports_mb": hwm0,
         "hwm_peak_mb": _vm_hwm_mb(),
         "ru_maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -420,29 +524,64 @@ def child_memory(kind: str, scene_name: str, res_deg: float, trace: bool) -> Non
     print(json.dumps(out))
 
 
-def measure_memory(scene_names: Sequence[str], res_deg: float, trace_baseline: bool) -> list[dict]:
+def export_planner(ref: str, into: Path) -> Path | None:
+    """Write ``ref``'s ``planner/`` package into the directory ``into`` (``git archive``, read
+    only: no checkout or worktree changes); return ``into``, or None when git cannot."""
+    import io
+    import tarfile
+
+    try:
+        tar = subprocess.run(
+            ["git", "-C", str(_ROOT), "archive", "--format=tar", ref, "planner"],
+            capture_output=True, check=True,
+        ).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    with tarfile.open(fileobj=io.BytesIO(tar)) as archive:
+        archive.extractall(into, filter="data")
+    return into
+
+
+def measure_memory(
+    scene_names: Sequence[str], res_deg: float, trace_baseline: bool, compare_ref: str
+) -> list[dict]:
     """Peak memory of one plan per (kind, scene), each in a fresh Python process [MB].
 
-    Each (kind, scene) runs untraced for the resident-set peak, then under tracemalloc for the
-    peak of the allocations made during the plan. The baseline is traced only on scenes with a
-    path (and only when ``trace_baseline``): tracing every Python allocation of its heap A*
-    flooding a no-path scene takes minutes.
+    Kinds: this tree's planner, ``compare_ref``'s planner (exported by :func:`export_planner`,
+    imported in the child through ``BENCH_PLANNER_ROOT``) and the baseline. Each runs untraced
+    for the resident-set peak, then under tracemalloc for the peak of the allocations made
+    during the plan. The baseline is traced only on scenes with a path (and only when
+    ``trace_baseline``): tracing every Python allocation of its heap A* flooding a no-path
+    scene takes minutes.
     """
     rows: list[dict] = []
     script = str(Path(__file__).resolve())
-    for name in scene_names:
-        for kind in ("planner", "baseline"):
-            cmd = [sys.executable, script, "--child-memory", kind, name, str(res_deg)]
-            row: dict = {"scene": name, "kind": kind, "traced_peak_mb": math.nan}
-            trace = kind == "planner" or (trace_baseline and SCENES[name].expect_path)
-            for extra in ([], ["--trace"]) if trace else ([],):
-                out = subprocess.run(cmd + extra, capture_output=True, text=True, check=True)
-                data = json.loads(out.stdout.strip().splitlines()[-1])
-                if extra:
-                    row["traced_peak_mb"] = data["traced_peak_mb"]
-                else:
-                    row.update({k: v for k, v in data.items() if k != "traced_peak_mb"})
-            rows.append(row)
+    with tempfile.TemporaryDirectory() as tmp:
+        other = export_planner(compare_ref, Path(tmp))
+        kinds = [("planner", None)]
+        if other is not None:
+            kinds.append((f"planner@{compare_ref}", str(other)))
+        kinds.append(("baseline", None))
+        for name in scene_names:
+            for kind, root in kinds:
+                child = "baseline" if kind == "baseline" else "planner"
+                cmd = [sys.executable, script, "--child-memory", child, name, str(res_deg)]
+                env = dict(os.environ)
+                env.pop("BENCH_PLANNER_ROOT", None)
+                if root:
+                    env["BENCH_PLANNER_ROOT"] = root
+                row: dict = {"scene": name, "kind": kind, "traced_peak_mb": math.nan}
+                trace = child == "planner" or (trace_baseline and SCENES[name].expect_path)
+                for extra in ([], ["--trace"]) if trace else ([],):
+                    out = subprocess.run(
+                        cmd + extra, capture_output=True, text=True, check=True, env=env
+                    )
+                    data = json.loads(out.stdout.strip().splitlines()[-1])
+                    if extra:
+                        row["traced_peak_mb"] = data["traced_peak_mb"]
+                    else:
+                        row.update({k: v for k, v in data.items() if k != "traced_peak_mb"})
+                rows.append(row)
     return rows
 
 
@@ -576,6 +715,8 @@ def print_agreement(report: Report, scenes: Sequence[Scene], cfg: RunConfig) -> 
                 if s.scene != scene.name or s.res_deg != res_deg:
                     continue
                 p_ok, b_ok = s.planner_status == "ok", s.baseline_status == "ok"
+                if s.baseline_status == "skipped":
+                    b_ok = p_ok
                 if p_ok != b_ok or p_ok != scene.expect_path:
                     mismatches.append(
                         f"{scene.name} at {res_deg:g} deg: expected "
@@ -709,6 +850,16 @@ def print_lengths(
             f"  planner at {res_deg:g} deg (w = 0.7): excess median {median(ex):.2f}%, "
             f"max {max(ex):.2f}%"
         )
+        main_ex = [
+            100.0 * (s.ref_length / refs[s.scene]["length"] - 1.0)
+            for s in report.samples
+            if s.res_deg == res_deg and s.scene in refs and s.ref_status == "ok"
+        ]
+        if main_ex:
+            print(
+                f"  {COMPARE_REF}'s planner at {res_deg:g} deg: excess median "
+                f"{median(main_ex):.2f}%, max {max(main_ex):.2f}% (every repeat)"
+            )
     print(
         f"  baseline at 1 deg (w = 0.7): excess median {median(excess_base):.2f}%, "
         f"max {max(excess_base):.2f}%"
@@ -781,6 +932,80 @@ def print_memory(mem: Sequence[dict]) -> None:
     print("  allocations made during the plan alone, numpy arrays included, in a second child.")
 
 
+def _pooled(report: Report, res_deg: float, field_name: str, with_path: bool) -> list[float]:
+    """One Sample field over every sample at res_deg of the scenes with (or without) a path."""
+    return [
+        getattr(s, field_name)
+        for s in report.samples
+        if s.res_deg == res_deg and SCENES[s.scene].expect_path == with_path
+    ]
+
+
+def print_speed_summary(report: Report, cfg: RunConfig) -> dict[float, dict[str, float]]:
+    """Medians, worst cases and ratios per resolution over the scenes with a path; return them.
+
+    The ratios are baseline / planner: of the pooled medians, of the pooled maxima (the worst
+    case), and the lowest per-scene ratio of medians.
+    """
+    n_path = sum(s.expect_path for s in SCENES.values())
+    print(f"\n== Summary over the {n_path} scenes with a path (ms; ratio = baseline / planner) ==")
+    rows, out = [], {}
+    for res_deg in cfg.resolutions_deg:
+        pt = _pooled(report, res_deg, "planner_total_ms", True)
+        bt = _pooled(report, res_deg, "baseline_total_ms", True)
+        pg = _pooled(report, res_deg, "planner_grid_warm_ms", True)
+        bm = _pooled(report, res_deg, "baseline_map_ms", True)
+        mt = _pooled(report, res_deg, "ref_total_ms", True)
+        mg = _pooled(report, res_deg, "ref_grid_warm_ms", True)
+        per_scene = []
+        for name, scene in SCENES.items():
+            mine = [s for s in report.samples if s.scene == name and s.res_deg == res_deg]
+            if scene.expect_path and mine:
+                per_scene.append(
+                    median([s.baseline_total_ms for s in mine])
+                    / median([s.planner_total_ms for s in mine])
+                )
+        fig = {
+            "plan_median": median(pt), "plan_worst": max(pt),
+            "base_median": median(bt), "base_worst": max(bt),
+            "ratio_median": median(bt) / median(pt), "ratio_worst": max(bt) / max(pt),
+            "ratio_lowest_scene": min(per_scene),
+            "map_median": median(pg), "map_worst": max(pg),
+            "base_map_median": median(bm), "map_ratio": median(bm) / median(pg),
+            "main_median": median(mt), "main_worst": max(mt),
+            "main_ratio_median": median(bt) / median(mt), "main_ratio_worst": max(bt) / max(mt),
+            "main_map_median": median(mg),
+        }
+        out[res_deg] = fig
+        rows.append(
+            [
+                f"{res_deg:g} deg",
+                f"{fig['plan_median']:.2f}", f"{fig['plan_worst']:.1f}",
+                f"{fig['base_median']:.1f}", f"{fig['base_worst']:.1f}",
+                f"{fig['ratio_median']:.2f}x", f"{fig['ratio_worst']:.2f}x",
+                f"{fig['ratio_lowest_scene']:.2f}x",
+                f"{fig['map_median']:.2f}", f"{fig['base_map_median']:.1f}",
+                f"{fig['map_ratio']:.1f}x",
+                f"{fmt(fig['main_median'], 2)}", f"{fmt(fig['main_worst'])}",
+                f"{fig['main_ratio_median']:.2f}x/{fig['main_ratio_worst']:.2f}x",
+                f"{fmt(fig['main_map_median'], 2)}",
+            ]
+        )
+    print_table(
+        ["res", "P plan med", "P plan worst", "B plan med", "B plan worst", "ratio med",
+         "ratio worst", "lowest scene", "P map med", "B map med", "map ratio",
+         f"{COMPARE_REF} med", f"{COMPARE_REF} worst", f"B/{COMPARE_REF} med/worst",
+         f"{COMPARE_REF} map"],
+        rows,
+    )
+    print(f"  {COMPARE_REF}: the planner of git revision {COMPARE_REF} (today's), timed in the")
+    print("  same repeats, right after this tree's plan (the figures before this branch).")
+    print("  P plan: planner.plan total; B plan: the baseline's map + heapq A* (no shortcutting,")
+    print("  as issue 15 timed it). med / worst: median / maximum of every sample at that")
+    print("  resolution (scenes x repeats, interleaved per scene). P map: build_grid, warm.")
+    return out
+
+
 def check_targets(
     report: Report,
     cfg: RunConfig,
@@ -788,78 +1013,70 @@ def check_targets(
     no_path: dict[str, tuple[float, float]],
     excess: dict[float, list[float]],
     mem: Sequence[dict],
+    speed: dict[float, dict[str, float]],
 ) -> None:
-    """Compare the figures with the issue's targets and print the verdicts."""
-    print("\n== Targets (from the issue) ==")
+    """Compare the figures with issue 15's targets and print the verdicts."""
+    print("\n== Targets (issue 15) ==")
 
     def add(name: str, goal: str, measured: str, ok: bool | None) -> None:
         report.targets.append({"target": name, "goal": goal, "measured": measured, "ok": ok})
 
     s1 = [s for s in report.samples if s.res_deg == 1.0]
-    per_scene = {n: median([s.planner_grid_warm_ms for s in s1 if s.scene == n]) for n in SCENES}
-    cold = {n: median([s.planner_grid_ms for s in s1 if s.scene == n]) for n in SCENES}
-    slow = max(per_scene, key=per_scene.get)
+    warm = [s.planner_grid_warm_ms for s in s1]
+    cold = [s.planner_grid_ms for s in s1]
     add(
-        "analytic map at 1 deg, <= 8 obstacles",
-        f"<= {TARGET_MAP_MS:g} ms median",
-        f"warm: slowest scene median {per_scene[slow]:.2f} ms ({slow}, "
-        f"{len(SCENES[slow].obstacles)} obst.), median of all "
-        f"{median(list(per_scene.values())):.2f}; cold (first call after the baseline): "
-        f"slowest {max(cold.values()):.2f}, median {median(list(cold.values())):.2f}",
-        per_scene[slow] <= TARGET_MAP_MS,
+        "analytic map at 1 deg",
+        f"< {TARGET_MAP_MS:g} ms median",
+        f"warm median {median(warm):.3f} ms (max {max(warm):.2f}); cold median "
+        f"{median(cold):.3f} ms (max {max(cold):.2f})",
+        median(warm) < TARGET_MAP_MS,
     )
-    for res_deg, goal in TARGET_MAP_SPEEDUP.items():
-        ss = [s for s in report.samples if s.res_deg == res_deg]
-        if not ss:
-            add(f"map speedup at {res_deg:g} deg", f">= {goal:g}x", "not measured", None)
+    for res_deg in DEFAULT.resolutions_deg:
+        if res_deg not in speed:
+            add(f"whole plan at {res_deg:g} deg", f">= {TARGET_PLAN_SPEEDUP:g}x", "not measured",
+                None)
             continue
-        ratio = median([s.baseline_map_ms for s in ss]) / median([s.planner_grid_ms for s in ss])
+        f = speed[res_deg]
         add(
-            f"map speedup at {res_deg:g} deg",
-            f">= {goal:g}x (ratio of medians)",
-            f"{ratio:.1f}x",
-            ratio >= goal,
+            f"whole plan at {res_deg:g} deg vs baseline",
+            f">= {TARGET_PLAN_SPEEDUP:g}x median and worst case",
+            f"median {f['ratio_median']:.2f}x ({f['plan_median']:.2f} vs "
+            f"{f['base_median']:.1f} ms), worst {f['ratio_worst']:.2f}x ({f['plan_worst']:.1f} vs "
+            f"{f['base_worst']:.1f} ms)",
+            min(f["ratio_median"], f["ratio_worst"]) >= TARGET_PLAN_SPEEDUP,
         )
-    for res_deg, goal in TARGET_PLAN_SPEEDUP.items():
-        ss = [s for s in report.samples if s.res_deg == res_deg]
-        if not ss:
-            add(f"whole-plan speedup at {res_deg:g} deg", f">= {goal:g}x", "not measured", None)
-            continue
-        pt = [s.planner_total_ms for s in ss]
-        bt = [s.baseline_total_ms for s in ss]
-        r_med, r_max = median(bt) / median(pt), max(bt) / max(pt)
-        add(
-            f"whole-plan speedup at {res_deg:g} deg",
-            f">= {goal:g}x median and worst case",
-            f"median {r_med:.1f}x, worst case {r_max:.1f}x",
-            min(r_med, r_max) >= goal,
-        )
-    p_peak = max(m["hwm_peak_mb"] for m in mem if m["kind"] == "planner")
-    b_peak = max(m["hwm_peak_mb"] for m in mem if m["kind"] == "baseline")
-    add(
-        "peak memory of a plan at 0.25 deg",
-        f"<= {TARGET_MEMORY_MB:g} MB",
-        f"planner {p_peak:.1f} MB VmHWM (baseline {b_peak:.1f} MB)",
-        p_peak <= TARGET_MEMORY_MB,
-    )
     slow = max(no_path, key=lambda n: no_path[n][0])
     add(
         "no-path answer at 1 deg",
-        f"<= {TARGET_NO_PATH_MS:g} ms (per-scene median)",
+        f"< {TARGET_NO_PATH_MS:g} ms (slowest scene's median)",
         f"slowest {no_path[slow][0]:.2f} ms ({slow}); baseline "
         f"{min(b for _, b in no_path.values()):.0f}-{max(b for _, b in no_path.values()):.0f} ms",
-        no_path[slow][0] <= TARGET_NO_PATH_MS,
+        no_path[slow][0] < TARGET_NO_PATH_MS,
     )
-    for res_deg in (1.0, 0.25):
-        if res_deg not in excess:
-            continue
-        ex = excess[res_deg]
+    for res_deg, ex in excess.items():
         add(
-            f"path length at {res_deg:g} deg vs shortest",
-            f"median <= {TARGET_EXCESS_MEDIAN:g}%, worst <= {TARGET_EXCESS_MAX:g}%",
+            f"path length at {res_deg:g} deg vs best known",
+            f"median <= {TARGET_EXCESS_MEDIAN:g}%",
             f"median {median(ex):.2f}%, worst {max(ex):.2f}%",
-            median(ex) <= TARGET_EXCESS_MEDIAN and max(ex) <= TARGET_EXCESS_MAX,
+            median(ex) <= TARGET_EXCESS_MEDIAN,
         )
+    ours = [m for m in mem if m["kind"] == "planner"]
+    theirs = [m for m in mem if m["kind"] == f"planner@{COMPARE_REF}"]
+    if theirs:
+        t_ours = max(m["traced_peak_mb"] for m in ours)
+        t_theirs = max(m["traced_peak_mb"] for m in theirs)
+        h_ours = max(m["hwm_peak_mb"] for m in ours)
+        h_theirs = max(m["hwm_peak_mb"] for m in theirs)
+        add(
+            "peak memory of a plan at 0.25 deg",
+            f"<= {COMPARE_REF}'s (tracemalloc, largest scene)",
+            f"tracemalloc {t_ours:.1f} vs {t_theirs:.1f} MB; VmHWM {h_ours:.1f} vs "
+            f"{h_theirs:.1f} MB",
+            t_ours <= t_theirs,
+        )
+    else:
+        add("peak memory of a plan at 0.25 deg", f"<= {COMPARE_REF}'s",
+            f"{COMPARE_REF} not exported (git archive failed)", None)
     add(
         "planner and baseline agree on path existence",
         "every scene",
@@ -882,6 +1099,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="1 and 0.5 deg only, fewer repeats")
     ap.add_argument("--save", metavar="OUT.json", help="write every measurement as JSON")
     ap.add_argument(
+        "--light", action="store_true",
+        help="every resolution, but 2/1/1 repeats, reference at 0.5 deg, no weight sweep, two "
+        "memory scenes (for a loaded machine)",
+    )
+    ap.add_argument("--repeats", metavar="N1,N2,N3",
+                    help="timed repeats per scene at each resolution (default 5,3,2)")
+    ap.add_argument("--reference-deg", type=float, metavar="DEG",
+                    help="resolution of the reference search (default 0.25)")
+    ap.add_argument(
+        "--reference", metavar="REF.json",
+        help="reference lengths: read from this file if it exists (skips their slow search), "
+        "else computed and written to it",
+    )
+    ap.add_argument(
         "--child-memory", nargs=3, metavar=("KIND", "SCENE", "RES_DEG"), help=argparse.SUPPRESS
     )
     ap.add_argument("--trace", action="store_true", help=argparse.SUPPRESS)
@@ -892,7 +1123,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     t_start = time.perf_counter()
-    cfg = QUICK if args.quick else DEFAULT
+    cfg = QUICK if args.quick else LIGHT if args.light else DEFAULT
+    if args.repeats:
+        counts = [int(x) for x in args.repeats.split(",")]
+        cfg = RunConfig(**{**asdict(cfg), "repeats": dict(zip(cfg.resolutions_deg, counts,
+                                                              strict=True))})
+    if args.reference_deg:
+        cfg = RunConfig(**{**asdict(cfg), "reference_deg": args.reference_deg})
+    global REF_PLANNER
+    ref_dir = tempfile.TemporaryDirectory()
+    REF_PLANNER = load_ref_planner(COMPARE_REF, Path(ref_dir.name))
     scenes = list(SCENES.values())
     report = Report()
     report.meta = {
@@ -918,26 +1158,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     for res_deg in cfg.resolutions_deg:
         for _ in range(cfg.repeats[res_deg]):
             for scene in scenes:
-                report.samples.append(run_once(scene, res_deg))
+                skip = not scene.expect_path and res_deg < cfg.baseline_no_path_below_deg
+                report.samples.append(run_once(scene, res_deg, run_baseline=not skip))
         print_timing(report, res_deg, cfg.repeats[res_deg])
 
+    speed = print_speed_summary(report, cfg)
+    report.speed = {str(k): v for k, v in speed.items()}
     mismatches = print_agreement(report, scenes, cfg)
     no_path = print_no_path(report, scenes)
 
     t0 = time.perf_counter()
-    report.weights = weight_sweep(scenes)
-    report.reference = reference_lengths(scenes, report.samples, report.weights, cfg.reference_deg)
+    report.weights = weight_sweep(scenes) if cfg.weights else []
+    cached = None
+    if args.reference and Path(args.reference).exists():
+        cached = json.loads(Path(args.reference).read_text())
+        print(f"\nreference lengths of {len(cached)} scenes read from {args.reference}")
+    report.reference = reference_lengths(
+        scenes, report.samples, report.weights, cfg.reference_deg, cached
+    )
+    if args.reference and cached is None:
+        Path(args.reference).write_text(json.dumps(_json_safe(
+            {k: {"length": v["length"], "source": v["source"]} for k, v in report.reference.items()}
+        ), indent=1))
+        print(f"reference lengths written to {args.reference}")
     print(f"\n(weight sweep and reference paths: {time.perf_counter() - t0:.0f} s)")
-    print_weights(report.weights, report.reference)
+    if report.weights:
+        print_weights(report.weights, report.reference)
+    else:
+        print("\n(A* weight sweep skipped: --light)")
     excess = print_lengths(report, report.reference, cfg)
 
     report.free_space = free_space(scenes, cfg.free_space_deg)
-    print_free_space(report.free_space, scenes, cfg)
+    if cfg.free_space_deg:
+        print_free_space(report.free_space, scenes, cfg)
+    else:
+        print("\n(free-space table skipped: --light)")
 
-    report.memory = measure_memory(cfg.memory_scenes, 0.25, cfg.trace_baseline)
+    report.memory = measure_memory(cfg.memory_scenes, 0.25, cfg.trace_baseline, COMPARE_REF)
     print_memory(report.memory)
 
-    check_targets(report, cfg, mismatches, no_path, excess, report.memory)
+    check_targets(report, cfg, mismatches, no_path, excess, report.memory, speed)
     total_s = time.perf_counter() - t_start
     report.meta["seconds"] = total_s
     report.meta["load_average_end"] = load_average()
