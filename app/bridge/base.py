@@ -13,7 +13,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Self
+from typing import Any, Self
 
 import numpy as np
 
@@ -173,6 +173,7 @@ class EventKind(StrEnum):
     FAULT_RESET = "fault_reset"
     ESTOP = "estop"
     ESTOP_RESET = "estop_reset"
+    COMMISSIONED = "commissioned"  # a hardware bridge's start-up report (``detail``)
 
 
 @dataclass(frozen=True)
@@ -186,6 +187,7 @@ class BridgeEvent:
         reason: Human-readable detail.
         fault: The fault, for FAULT events (and EXECUTION_ENDED after a fault).
         result: The result, for EXECUTION_ENDED.
+        detail: Plain data (JSON types) of a COMMISSIONED event: the start-up report.
     """
 
     kind: EventKind
@@ -194,6 +196,7 @@ class BridgeEvent:
     reason: str = ""
     fault: Fault | None = None
     result: ExecutionResult | None = None
+    detail: Mapping[str, Any] | None = None
 
 
 Listener = Callable[[BridgeEvent], None]

@@ -129,6 +129,7 @@ class ControlClient(RobotBridge):
         self._running: int | None = None
         self._last_result: ExecutionResult | None = None
         self._control_listeners: list[Callable[[str, dict[str, Any]], None]] = []
+        self._commissioning: dict[str, Any] | None = None
 
     # -- life cycle ------------------------------------------------------------------------------
     def connect(self) -> None:
@@ -331,6 +332,9 @@ class ControlClient(RobotBridge):
         kind = message[0]
         if kind == "bridge":
             event: BridgeEvent = message[1]
+            if event.kind is EventKind.COMMISSIONED:
+                self._commissioning = dict(event.detail or {})  # GET /api/bridge shows it
+                return
             if event.kind is EventKind.EXECUTION_ENDED and event.result is not None:
                 with self._cond:
                     if self._running == event.result.execution_id:
@@ -420,6 +424,11 @@ class ControlClient(RobotBridge):
             return None
         return ExecutionProgress(snap.exec_id, snap.prog_t, snap.prog_duration,
                                  snap.prog_stopping)
+
+    def commissioning_report(self) -> dict[str, Any] | None:
+        """The hardware bridge's start-up report (plain data), sent by the control process
+        right after its bridge connected; None for the simulator, or before it arrived."""
+        return self._commissioning
 
     def loop_stats(self) -> Any:
         """The control loop's timing (app.bridge.streaming.LoopStats)."""

@@ -47,6 +47,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from typing import Any
 
 import canopen
@@ -308,7 +309,9 @@ class CanopenBridge(StreamingBridge):
         # wait for control cycles.
         self._events: queue.SimpleQueue[_Item] = queue.SimpleQueue()
         self._dispatcher: threading.Thread | None = None
-        self._master_heartbeat: canopen.network.PeriodicMessageTask | None = None
+        self._hb_sent = -math.inf  # [s] when the loop last sent the bridge's heartbeat
+        self._report: commissioning.CommissioningReport | None = None
+        self._seen: list[bool] = [False] * n  # answered SDO in this start-up
 
     # -- helpers -------------------------------------------------------------------------------
     def _who(self, i: int) -> str:
@@ -328,8 +331,35 @@ class CanopenBridge(StreamingBridge):
         try:
             self._start_up()
         except BaseException:
-            self._shut_down()
+            try:
+                self._power_down()
+            finally:
+                self._shut_down()
             raise
+
+    def _power_down(self) -> None:
+        """After a refused start-up: no drive stays powered. With the loop running, every
+        drive is told to disable voltage and given a few periods to report it; without it
+        (refused during commissioning), each drive that answered gets "disable voltage" by
+        SDO. Then the drives stop watching our heartbeat and RPDOs (they are off)."""
+        if self._thread is not None and self._thread.is_alive():
+            with self._lock:
+                self._goal = [Goal.DISABLED] * self._n
+                self._armed[:] = False
+            powered = {State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.SWITCHED_ON,
+                       State.READY_TO_SWITCH_ON}
+            self._wait_cycles(3)
+            self._wait_quietly(lambda: not any(s in powered for s in self._states), 0.5)
+        else:
+            for i, node in enumerate(self._nodes):
+                if not self._seen[i]:
+                    continue
+                try:
+                    node.sdo[cia402.CONTROLWORD].raw = int(Controlword.DISABLE_VOLTAGE)
+                except Exception as exc:  # best effort: it was not enabled by us
+                    log.warning("drive %s: disable voltage by SDO failed: %s",
+                                self._who(i), exc)
+        self._stop_consumers()
 
     def _start_up(self) -> None:
         bus = self.config.bus
@@ -344,6 +374,7 @@ class CanopenBridge(StreamingBridge):
             self._ferr_count[:] = 0
             self._last_seq[:] = -1
             self._v[:] = 0.0
+            self._hb_sent = -math.inf
         self._events = queue.SimpleQueue()
         self._dispatcher = threading.Thread(target=self._dispatch, args=(self._events,),
                                             name="canopen-bridge-events", daemon=True)
@@ -365,15 +396,24 @@ class CanopenBridge(StreamingBridge):
         network.connect(interface=self.interface, channel=self.channel, **self._bus_kwargs)
         # NMT: every node to Pre-Operational (SDO only, no PDOs) while we configure it.
         network.nmt.state = "PRE-OPERATIONAL"
-        # Our own heartbeat (state Operational), which every drive is set up to consume.
-        self._master_heartbeat = network.send_periodic(
-            0x700 + bus.master_node_id, bytes([_NMT_OPERATIONAL]), bus.heartbeat_period)
+        # Our own heartbeat (state Operational), which every drive is set up to consume, is
+        # sent by the control loop itself once it runs (no cycle, no heartbeat); a drive's
+        # consumer starts watching at the first one.
+        started_at = datetime.now(UTC).isoformat(timespec="seconds")
+        self._seen = [False] * self._n
+        report: list[commissioning.DriveCommissioning] = []
         for i, (node, d) in enumerate(zip(self._nodes, self._drives, strict=True)):
-            self._identity[i] = commissioning.read_identity(node, d)
-            commissioning.configure(node, d, bus)
-            log.info("drive %s: vendor 0x%08X product 0x%08X rev 0x%08X serial %d",
-                     self._who(i), *(getattr(self._identity[i], k) for k in
-                                     ("vendor_id", "product_code", "revision", "serial")))
+            ident = self._identity[i] = commissioning.read_identity(node, d)
+            self._seen[i] = True
+            checks = (commissioning.identity_checks(ident, d)
+                      + commissioning.check_units(node, d)
+                      + commissioning.configure(node, d, bus))
+            report.append(commissioning.DriveCommissioning(d.node_id, d.joint, ident, checks))
+        self._report = commissioning.CommissioningReport(
+            started_at, self.interface, self.channel, bus.rate_hz, bus.heartbeat_period,
+            tuple(report))
+        for line in self._report.log_lines():
+            log.info("CANopen %s", line)
         positions = [commissioning.read_position(node, d)
                      for node, d in zip(self._nodes, self._drives, strict=True)]
         self._wait(lambda: bool(np.all(np.isfinite(self._rx.t_hb))), bus.heartbeat_timeout,
@@ -404,6 +444,15 @@ class CanopenBridge(StreamingBridge):
             self._running = True
         log.info("CANopen bridge up: %d drives enabled on %s/%s at %.0f Hz", self._n,
                  self.interface, self.channel, bus.rate_hz)
+        # The report goes to the listeners there are now (the control process forwards it to
+        # the service, GET /api/bridge), before connect() returns.
+        self._post([BridgeEvent(EventKind.COMMISSIONED, self.now(), None,
+                                "commissioning report", detail=self._report.as_dict())])
+        self.flush_events()
+
+    def commissioning_report(self) -> commissioning.CommissioningReport | None:
+        """What the last start-up wrote to and read back from every drive (None before)."""
+        return self._report
 
     def _missing(self, what: str, mask: np.ndarray) -> str:
         return f"{what} " + ", ".join(self._who(i) for i in np.flatnonzero(mask))
@@ -474,8 +523,9 @@ class CanopenBridge(StreamingBridge):
         self._shut_down()
 
     def _stop_consumers(self) -> None:
-        """An orderly close: the drives stop consuming our heartbeat before it ends (else
-        each would fault with EMCY 0x8130 a moment later)."""
+        """An orderly close: the drives, disabled, stop consuming our heartbeat and watching
+        our RPDO deadline before the loop ends (else each would fault with EMCY 0x8130 or
+        0x8250 a moment later)."""
         with self._rx.lock:
             alive = self.now() - self._rx.t_pdo < self.config.bus.pdo_timeout
         for i, node in enumerate(self._nodes):
@@ -483,6 +533,7 @@ class CanopenBridge(StreamingBridge):
                 continue  # a drive that is gone would only cost SDO timeouts
             try:
                 node.sdo[cia402.HEARTBEAT_CONSUMER][1].raw = 0
+                node.sdo[cia402.RPDO1_COMM][5].raw = 0
             except Exception as exc:  # closing goes on; the drive will fault, which is safe
                 log.warning("drive %s: disabling its heartbeat consumer failed: %s",
                             self._who(i), exc)
@@ -507,14 +558,6 @@ class CanopenBridge(StreamingBridge):
         with self._lock:
             self._running = False
             self._connected = False
-        beat, self._master_heartbeat = self._master_heartbeat, None
-        if beat is not None:
-            beat.stop()
-            # python-can's cyclic sender notices the stop after its sleep: wait for it, or it
-            # may send once more on the closed bus.
-            sender = getattr(getattr(beat, "_task", None), "thread", None)
-            if isinstance(sender, threading.Thread):
-                sender.join(timeout=2.0)
         network, self._network = self._network, None
         if network is not None:
             try:
@@ -882,6 +925,12 @@ class CanopenBridge(StreamingBridge):
             pdo.transmit()
         assert self._network is not None
         self._network.sync.transmit()
+        bus = self.config.bus
+        if now - self._hb_sent >= bus.heartbeat_period - 0.5 * self._period:
+            # The bridge's heartbeat comes from this loop: a stalled or dead loop stops it,
+            # and every drive's consumer (0x1016) then faults it within heartbeat_timeout.
+            self._network.send_message(0x700 + bus.master_node_id, bytes([_NMT_OPERATIONAL]))
+            self._hb_sent = now
         with self._lock:
             self._busy.append(self.now() - now)
             self._observe_tick()

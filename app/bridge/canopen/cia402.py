@@ -15,6 +15,17 @@ ERROR_REGISTER = 0x1001
 HEARTBEAT_CONSUMER = 0x1016
 HEARTBEAT_PRODUCER = 0x1017
 IDENTITY = 0x1018
+ERROR_HISTORY = 0x1003  # pre-defined error field: sub 0 count, sub 1 the newest
+COMM_CYCLE_PERIOD = 0x1006  # [us] SYNC interval
+RPDO1_COMM = 0x1400  # sub 5: event timer = RPDO deadline [ms]
+ABORT_CONNECTION_OPTION = 0x6007
+FAULT_REACTION_OPTION = 0x605E
+SOFTWARE_POSITION_LIMIT = 0x607D  # sub 1 min, sub 2 max [counts]
+POLARITY = 0x607E
+ENCODER_RESOLUTION = 0x608F  # sub 1 encoder increments, sub 2 motor revolutions
+GEAR_RATIO = 0x6091  # sub 1 motor revolutions, sub 2 shaft revolutions
+FEED_CONSTANT = 0x6092  # sub 1 feed [position units], sub 2 shaft revolutions
+INTERPOLATION_PERIOD = 0x60C2  # sub 1 value, sub 2 index: value * 10**index [s]
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -33,6 +44,26 @@ MODE_CSP = 8  # cyclic synchronous position mode (0x6060 / 0x6061)
 SUPPORTED_CSP_BIT = 1 << 7  # 0x6502 bit for CSP
 QUICK_STOP_OPTION_HOLD = 6  # 0x605A: ramp down on the quick-stop deceleration, stay in QSA
 EMCY_HEARTBEAT_ERROR = 0x8130  # "life guard error or heartbeat error" (CiA 301)
+EMCY_RPDO_TIMEOUT = 0x8250  # "RPDO time-out": the RPDO deadline (0x1400:5) passed (CiA 301)
+EMCY_FOLLOWING_ERROR = 0x8611  # CiA 402: following error (0x6065 for longer than 0x6066)
+
+
+class AbortConnection(IntEnum):
+    """0x6007 abort connection option code: a drive's reaction to losing its master (heartbeat
+    or RPDO deadline, bus-off). 0 (no action) is not allowed by the bridge."""
+
+    NO_ACTION = 0
+    FAULT = 1  # fault signal: then the fault reaction of 0x605E, FAULT state
+    DISABLE_VOLTAGE = 2
+    QUICK_STOP = 3
+
+
+class FaultReaction(IntEnum):
+    """0x605E fault reaction option code: what the drive does in Fault Reaction Active."""
+
+    DISABLE_DRIVE = 0  # power stage off at once (brake)
+    SLOW_DOWN_RAMP = 1
+    QUICK_STOP_RAMP = 2  # decelerate on 0x6085, then FAULT
 
 
 class Controlword(IntEnum):
@@ -51,6 +82,7 @@ SW_VOLTAGE_ENABLED = 1 << 4
 SW_WARNING = 1 << 7
 SW_REMOTE = 1 << 9
 SW_TARGET_REACHED = 1 << 10  # in quick stop active: the quick-stop ramp has ended (at rest)
+SW_INTERNAL_LIMIT = 1 << 11  # a software position limit (0x607D) clips the target
 SW_FOLLOWS_COMMAND = 1 << 12  # CSP: the drive follows the target position
 
 
@@ -165,6 +197,7 @@ ERROR_CODES: dict[int, str] = {
     0x7305: "incremental sensor 1 fault (encoder)",
     0x7500: "communication error",
     0x8130: "life guard or heartbeat error",
+    0x8250: "RPDO time-out (the master's cycle stopped)",
     0x8611: "following error",
     0x8612: "reference limit",
 }

@@ -8,11 +8,19 @@ are sent on every SYNC):
 * TPDO1 (0x180 + node id, 8 bytes): statusword 0x6041 (u16), position actual 0x6064 (i32),
   error code 0x603F (u16).
 
+Drive-side protection (from drives.toml, every value read back): following-error window and
+time-out (0x6065/0x6066), software position limits (0x607D), abort connection option (0x6007),
+fault reaction (0x605E), interpolation time period (0x60C2), communication cycle period (0x1006)
+and the RPDO deadline (0x1400:5, event timer). Identity (0x1000, 0x1018), polarity (0x607E) and
+the factor group (0x608F, 0x6091, 0x6092) are checked against drives.toml.
+
 Every other PDO the object dictionary has is disabled, so nothing else loads the bus.
 """
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass
 
 import canopen
@@ -49,11 +57,52 @@ def _who(drive: JointDrive) -> str:
     return f"node {drive.node_id} ({drive.joint})"
 
 
+@dataclass(frozen=True)
+class ObjectCheck:
+    """One object of a drive's commissioning: written (or only checked) and read back.
+
+    Attributes:
+        index, subindex: The object.
+        name: What it is, e.g. ``"following error window [counts]"``.
+        value: The value the bridge wrote, or the one it expects (checked only).
+        read_back: What the drive reported afterwards.
+        written: True when the bridge wrote it, False when it only checked it.
+    """
+
+    index: int
+    subindex: int
+    name: str
+    value: int
+    read_back: int
+    written: bool
+
+
+@dataclass(frozen=True)
+class DriveCommissioning:
+    """What start-up established for one drive: its identity and every object written or
+    checked, with the value read back."""
+
+    node_id: int
+    joint: str
+    identity: DriveIdentity
+    objects: tuple[ObjectCheck, ...]
+
+
+def _who(drive: JointDrive) -> str:
+    return f"node {drive.node_id} ({drive.joint})"
+
+
+def _where(drive: JointDrive) -> str:
+    return f"drives.toml [joints.{drive.joint}]"
+
+
 def read_identity(node: canopen.RemoteNode, drive: JointDrive) -> DriveIdentity:
-    """Read 0x1000 and 0x1018 and check that the node is a CiA 402 drive with CSP mode.
+    """Read 0x1000 and 0x1018 and check that the node is the CiA 402 drive with CSP mode that
+    drives.toml pins for this joint (vendor id, product code and, where given, serial).
 
     Raises:
-        CanopenStartupError: no SDO answer, another device profile, or no CSP mode.
+        CanopenStartupError: no SDO answer, another device profile, no CSP mode, or another
+            identity; the message names the node, the joint and the object.
     """
     try:
         device_type = int(node.sdo[cia402.DEVICE_TYPE].raw)
@@ -68,50 +117,182 @@ def read_identity(node: canopen.RemoteNode, drive: JointDrive) -> DriveIdentity:
                                   f"({exc})") from exc
     if device_type & 0xFFFF != cia402.PROFILE_402:
         raise CanopenStartupError(
-            f"{_who(drive)}: device type 0x{device_type:08X} is not a CiA 402 drive")
+            f"{_who(drive)}: device type 0x1000 is 0x{device_type:08X}, profile "
+            f"{device_type & 0xFFFF}: not a CiA 402 drive")
+    vendor, product, _revision, serial = values
+    for sub, name, got, want in ((1, "vendor id", vendor, drive.vendor_id),
+                                 (2, "product code", product, drive.product_code),
+                                 (4, "serial number", serial, drive.serial)):
+        if want is not None and got != want:
+            raise CanopenStartupError(
+                f"{_who(drive)}: identity 0x1018:{sub} {name} is 0x{got:08X} ({got}), "
+                f"{_where(drive)} expects 0x{want:08X} ({want}); another drive on this node "
+                "id?")
     if not modes & cia402.SUPPORTED_CSP_BIT:
         raise CanopenStartupError(f"{_who(drive)}: supported drive modes 0x{modes:08X} lack "
                                   "cyclic synchronous position mode")
     return DriveIdentity(drive.node_id, drive.joint, device_type, *values)
 
 
-def configure(node: canopen.RemoteNode, drive: JointDrive, bus: BusSettings) -> None:
-    """Write the heartbeat producer time and the consumer of the bridge's heartbeat, the
-    following-error window and time-out (read back), CSP mode, quick-stop behaviour and the
-    PDO layout.
+def identity_checks(identity: DriveIdentity, drive: JointDrive) -> tuple[ObjectCheck, ...]:
+    """The identity objects read_identity() checked, for the commissioning report."""
+    out = [ObjectCheck(cia402.DEVICE_TYPE, 0, "device profile (low 16 bits)",
+                       cia402.PROFILE_402, identity.device_type & 0xFFFF, False),
+           ObjectCheck(cia402.IDENTITY, 1, "vendor id", drive.vendor_id, identity.vendor_id,
+                       False),
+           ObjectCheck(cia402.IDENTITY, 2, "product code", drive.product_code,
+                       identity.product_code, False)]
+    if drive.serial is not None:
+        out.append(ObjectCheck(cia402.IDENTITY, 4, "serial number", drive.serial,
+                               identity.serial, False))
+    return tuple(out)
+
+
+def _read(node: canopen.RemoteNode, index: int, subindex: int) -> int:
+    entry = node.sdo[index]
+    return int((entry[subindex] if subindex else entry).raw)
+
+
+def _write(node: canopen.RemoteNode, index: int, subindex: int, value: int) -> None:
+    entry = node.sdo[index]
+    (entry[subindex] if subindex else entry).raw = value
+
+
+def check_units(node: canopen.RemoteNode, drive: JointDrive) -> tuple[ObjectCheck, ...]:
+    """Check polarity (0x607E) and the factor group: the drive's position unit must be one
+    encoder increment (the bridge's counts), its gear ratio (0x6091) drives.toml's, and for a
+    revolute joint its encoder resolution (0x608F) ``counts_per_unit * 2 pi`` increments per
+    motor revolution.
+
+    Raises:
+        CanopenStartupError: an SDO failed or a value differs; the message names the object.
+    """
+    try:
+        polarity = _read(node, cia402.POLARITY, 0)
+        inc, mrev = (_read(node, cia402.ENCODER_RESOLUTION, k) for k in (1, 2))
+        gm, gs = (_read(node, cia402.GEAR_RATIO, k) for k in (1, 2))
+        feed, srev = (_read(node, cia402.FEED_CONSTANT, k) for k in (1, 2))
+    except (SdoCommunicationError, SdoAbortedError) as exc:
+        raise CanopenStartupError(f"{_who(drive)}: reading polarity and units (0x607E, "
+                                  f"0x608F, 0x6091, 0x6092) failed ({exc})") from exc
+    if polarity != drive.polarity:
+        raise CanopenStartupError(
+            f"{_who(drive)}: polarity 0x607E is 0x{polarity:02X}, {_where(drive)} expects "
+            f"0x{drive.polarity:02X} (the bridge applies sign = {drive.sign} itself)")
+    if 0 in (mrev, gs, feed):
+        raise CanopenStartupError(f"{_who(drive)}: 0x608F/0x6091/0x6092 hold a zero "
+                                  f"({inc}/{mrev}, {gm}/{gs}, {feed}/{srev})")
+    if inc * gm * srev != mrev * gs * feed:
+        raise CanopenStartupError(
+            f"{_who(drive)}: position factor (0x608F {inc}/{mrev} x 0x6091 {gm}/{gs} / 0x6092 "
+            f"{feed}/{srev}) is not 1: the drive's position unit is not one encoder "
+            "increment, as the bridge's counts are")
+    if not math.isclose(gm / gs, drive.gear_ratio, rel_tol=1e-6):
+        raise CanopenStartupError(
+            f"{_who(drive)}: gear ratio 0x6091 is {gm}/{gs} = {gm / gs:.6g}, {_where(drive)} "
+            f"gear_ratio is {drive.gear_ratio:.6g}")
+    out = [ObjectCheck(cia402.POLARITY, 0, "polarity", drive.polarity, polarity, False),
+           ObjectCheck(cia402.GEAR_RATIO, 1, "gear: motor revolutions", gm, gm, False),
+           ObjectCheck(cia402.GEAR_RATIO, 2, "gear: shaft revolutions", gs, gs, False)]
+    if drive.kind == "revolute":
+        per_rev = drive.counts_per_unit * 2.0 * math.pi
+        if not math.isclose(inc / mrev, per_rev, rel_tol=1e-6):
+            raise CanopenStartupError(
+                f"{_who(drive)}: encoder resolution 0x608F is {inc}/{mrev} increments per "
+                f"motor revolution, {_where(drive)} counts_per_unit gives {per_rev:.6g}")
+        out.append(ObjectCheck(cia402.ENCODER_RESOLUTION, 1, "encoder increments per "
+                               f"{mrev} motor revolution(s)", round(per_rev * mrev), inc, False))
+    return tuple(out)
+
+
+def software_limits_counts(drive: JointDrive) -> tuple[int, int]:
+    """0x607D: (min, max) [counts] of the joint's limits; for sign -1 the joint's upper limit
+    is the drive's minimum."""
+    a, b = drive.to_counts(drive.lower), drive.to_counts(drive.upper)
+    return min(a, b), max(a, b)
+
+
+def interpolation_period(bus: BusSettings) -> tuple[int, int]:
+    """0x60C2: (value, index) with value * 10**index = the control period [s]."""
+    for index in (-3, -4, -5, -6):
+        value = bus.period * 10.0 ** -index
+        if abs(value - round(value)) < 1e-6 and round(value) <= 255:
+            return round(value), index
+    raise CanopenStartupError(f"control period {bus.period} s cannot be written to 0x60C2")
+
+
+def protection_objects(drive: JointDrive, bus: BusSettings
+                       ) -> tuple[tuple[int, int, str, int], ...]:
+    """(index, subindex, name, value) of every object configure() writes before the PDOs."""
+    lo, hi = software_limits_counts(drive)
+    ip_value, ip_index = interpolation_period(bus)
+    return (
+        (cia402.HEARTBEAT_PRODUCER, 0, "heartbeat producer time [ms]",
+         round(bus.heartbeat_period * 1000)),
+        (cia402.HEARTBEAT_CONSUMER, 1, "consumer of the bridge's heartbeat (id << 16 | ms)",
+         consumer_entry(bus)),
+        (cia402.QUICK_STOP_OPTION, 0, "quick stop option code", cia402.QUICK_STOP_OPTION_HOLD),
+        (cia402.QUICK_STOP_DECELERATION, 0, "quick stop deceleration [counts/s^2]",
+         round(drive.acceleration * abs(drive.scale))),
+        (cia402.FOLLOWING_ERROR_WINDOW, 0, "following error window [counts]",
+         following_error_counts(drive)),
+        (cia402.FOLLOWING_ERROR_TIMEOUT, 0, "following error time-out [ms]",
+         following_error_timeout_ms(bus)),
+        (cia402.SOFTWARE_POSITION_LIMIT, 1, "software position limit min [counts]", lo),
+        (cia402.SOFTWARE_POSITION_LIMIT, 2, "software position limit max [counts]", hi),
+        (cia402.ABORT_CONNECTION_OPTION, 0, "abort connection option code",
+         bus.abort_connection_option),
+        (cia402.FAULT_REACTION_OPTION, 0, "fault reaction option code",
+         bus.fault_reaction_option),
+        (cia402.INTERPOLATION_PERIOD, 1, "interpolation time period value", ip_value),
+        (cia402.INTERPOLATION_PERIOD, 2, "interpolation time index", ip_index),
+        (cia402.COMM_CYCLE_PERIOD, 0, "communication cycle period [us]",
+         round(bus.period * 1e6)),
+    )
+
+
+def configure(node: canopen.RemoteNode, drive: JointDrive, bus: BusSettings
+              ) -> tuple[ObjectCheck, ...]:
+    """Write the drive-side protection and timing (heartbeat producer and consumer, quick stop,
+    following-error window and time-out, software limits, abort connection and fault reaction,
+    interpolation and cycle period), CSP mode and the PDO layout with the RPDO deadline, and
+    read every one back.
 
     The quick-stop deceleration (0x6085) is the joint's acceleration limit in counts/s^2, so
     a quick stop (stop or e-stop) stays within the robot's limits.
 
+    Returns:
+        Every object written, with the value read back.
+
     Raises:
-        CanopenStartupError: an SDO failed or the drive did not take CSP mode.
+        CanopenStartupError: an SDO failed, a value read back differs (naming the object), or
+            the drive did not take CSP mode.
     """
+    out: list[ObjectCheck] = []
     try:
-        node.sdo[cia402.HEARTBEAT_PRODUCER].raw = round(bus.heartbeat_period * 1000)
-        node.sdo[cia402.HEARTBEAT_CONSUMER][1].raw = consumer_entry(bus)
-        node.sdo[cia402.QUICK_STOP_OPTION].raw = cia402.QUICK_STOP_OPTION_HOLD
-        node.sdo[cia402.QUICK_STOP_DECELERATION].raw = round(
-            drive.acceleration * abs(drive.scale))
-        # The drive's own following-error supervision uses the same window and the bridge's
-        # trip delay, read back: the tracking envelope of every plan is computed from them.
-        window = following_error_counts(drive)
-        timeout_ms = following_error_timeout_ms(bus)
-        node.sdo[cia402.FOLLOWING_ERROR_WINDOW].raw = window
-        node.sdo[cia402.FOLLOWING_ERROR_TIMEOUT].raw = timeout_ms
-        got = (int(node.sdo[cia402.FOLLOWING_ERROR_WINDOW].raw),
-               int(node.sdo[cia402.FOLLOWING_ERROR_TIMEOUT].raw))
+        for index, sub, name, value in protection_objects(drive, bus):
+            _write(node, index, sub, value)
+            out.append(ObjectCheck(index, sub, name, value, _read(node, index, sub), True))
         node.sdo[cia402.MODES_OF_OPERATION].raw = cia402.MODE_CSP
-        mode = int(node.sdo[cia402.MODES_DISPLAY].raw)
-        _configure_pdos(node)
+        mode = _read(node, cia402.MODES_DISPLAY, 0)
+        deadline = time.monotonic() + 0.2  # the display may follow a moment later
+        while mode != cia402.MODE_CSP and time.monotonic() < deadline:
+            time.sleep(0.01)
+            mode = _read(node, cia402.MODES_DISPLAY, 0)
+        out.append(ObjectCheck(cia402.MODES_OF_OPERATION, 0, "mode of operation (display)",
+                               cia402.MODE_CSP, mode, True))
+        deadline_ms = round(bus.rpdo_timeout * 1000)
+        _configure_pdos(node, deadline_ms)
+        out.append(ObjectCheck(cia402.RPDO1_COMM, 5, "RPDO1 deadline (event timer) [ms]",
+                               deadline_ms, _read(node, cia402.RPDO1_COMM, 5), True))
     except (SdoCommunicationError, SdoAbortedError) as exc:
         raise CanopenStartupError(f"{_who(drive)}: configuration failed ({exc})") from exc
-    if got != (window, timeout_ms):
-        raise CanopenStartupError(
-            f"{_who(drive)}: following-error window/time-out read back as {got}, written "
-            f"({window} counts, {timeout_ms} ms)")
-    if mode != cia402.MODE_CSP:
-        raise CanopenStartupError(f"{_who(drive)}: mode of operation display is {mode}, "
-                                  f"expected {cia402.MODE_CSP} (cyclic synchronous position)")
+    for c in out:
+        if c.read_back != c.value:
+            raise CanopenStartupError(
+                f"{_who(drive)}: 0x{c.index:04X}:{c.subindex} ({c.name}) read back as "
+                f"{c.read_back}, written {c.value}")
+    return tuple(out)
 
 
 def following_error_counts(drive: JointDrive) -> int:
@@ -129,7 +310,7 @@ def consumer_entry(bus: BusSettings) -> int:
     return bus.master_node_id << 16 | round(bus.heartbeat_timeout * 1000)
 
 
-def _configure_pdos(node: canopen.RemoteNode) -> None:
+def _configure_pdos(node: canopen.RemoteNode, deadline_ms: int) -> None:
     for maps, cob_base, objects in (
             (node.rpdo.map, 0x200, (cia402.CONTROLWORD, cia402.TARGET_POSITION)),
             (node.tpdo.map, 0x180, (cia402.STATUSWORD, cia402.POSITION_ACTUAL,
@@ -142,6 +323,8 @@ def _configure_pdos(node: canopen.RemoteNode) -> None:
                 for index in objects:
                     pdo.add_variable(index)
                 pdo.trans_type = SYNCHRONOUS
+                if maps is node.rpdo.map:
+                    pdo.event_timer = deadline_ms  # RPDO deadline monitoring (CiA 301)
             pdo.save()
 
 
@@ -156,3 +339,54 @@ def read_position(node: canopen.RemoteNode, drive: JointDrive) -> tuple[int, int
     except (SdoCommunicationError, SdoAbortedError) as exc:
         raise CanopenStartupError(f"{_who(drive)}: reading status and position failed "
                                   f"({exc})") from exc
+
+
+@dataclass(frozen=True)
+class CommissioningReport:
+    """What start-up established on every drive (the log and ``GET /api/bridge`` show it).
+
+    Attributes:
+        started_at: Wall-clock time of the start-up, ISO 8601 UTC.
+        interface, channel: The CAN bus.
+        rate_hz: Control rate [Hz] (RPDOs, SYNC; the heartbeat every ``heartbeat_period_s``).
+        heartbeat_period_s: The bridge's heartbeat, sent by its control loop [s].
+        drives: One entry per drive, in the bridge's joint order.
+    """
+
+    started_at: str
+    interface: str
+    channel: str
+    rate_hz: float
+    heartbeat_period_s: float
+    drives: tuple[DriveCommissioning, ...]
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain data (JSON types only)."""
+        return {
+            "started_at": self.started_at, "interface": self.interface,
+            "channel": self.channel, "rate_hz": self.rate_hz,
+            "heartbeat_period_s": self.heartbeat_period_s,
+            "drives": [{
+                "node_id": d.node_id, "joint": d.joint,
+                "identity": {"device_type": d.identity.device_type,
+                             "vendor_id": d.identity.vendor_id,
+                             "product_code": d.identity.product_code,
+                             "revision": d.identity.revision, "serial": d.identity.serial},
+                "objects": [{"index": f"0x{c.index:04X}", "subindex": c.subindex,
+                             "name": c.name, "value": c.value, "read_back": c.read_back,
+                             "written": c.written} for c in d.objects]}
+                for d in self.drives]}
+
+    def log_lines(self) -> list[str]:
+        """One line per drive: identity, then every object as index:sub=value (read back)."""
+        out = [f"commissioning on {self.interface}/{self.channel} at {self.rate_hz:g} Hz, "
+               f"{len(self.drives)} drives"]
+        for d in self.drives:
+            i = d.identity
+            objs = ", ".join(
+                f"0x{c.index:04X}:{c.subindex} {c.name} {'written' if c.written else 'expected'}"
+                f" {c.value} read {c.read_back}" for c in d.objects)
+            out.append(f"node {d.node_id} ({d.joint}): device type 0x{i.device_type:08X} "
+                       f"vendor 0x{i.vendor_id:08X} product 0x{i.product_code:08X} revision "
+                       f"0x{i.revision:08X} serial {i.serial}; {objs}")
+        return out

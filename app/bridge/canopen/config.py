@@ -12,6 +12,10 @@ timing of the bus and one ``[joints.<full joint name>]`` table per active joint:
     upper_deg = 165.0                   #   must lie inside robot.toml's limits
     following_error_deg = 1.0           # |commanded - actual| window ([m] for the lift)
     in_position_deg = 0.01              # "at the goal" window ([m] for the lift)
+    vendor_id = 0x00000E11              # expected 0x1018:1 (identity pinning)
+    product_code = 0x00000402           # expected 0x1018:2
+    serial = 1001                       # expected 0x1018:4 (optional)
+    polarity = 0                        # expected 0x607E (optional, default 0)
 
 Counts: ``counts = round(sign * q * counts_per_unit * gear_ratio)`` with q in [m] or [rad].
 Every problem is a :class:`CanopenConfigError` naming the file and the entry.
@@ -35,8 +39,13 @@ _LIMIT_TOL = 1e-9  # [m or rad] round-off slack when comparing with the robot mo
 
 _BUS_KEYS = {"rate_hz", "heartbeat_period_ms", "heartbeat_timeout_factor", "pdo_timeout_ms",
              "sdo_timeout_s", "enable_timeout_s", "following_error_cycles",
-             "fault_reset_at_startup", "eds", "master_node_id"}
-_COMMON_KEYS = {"node_id", "counts_per_unit", "gear_ratio", "sign"}
+             "fault_reset_at_startup", "eds", "master_node_id", "rpdo_timeout_ms",
+             "abort_connection_option", "fault_reaction_option"}
+_COMMON_KEYS = {"node_id", "counts_per_unit", "gear_ratio", "sign", "vendor_id",
+                "product_code"}
+_OPTIONAL_KEYS = {"serial", "polarity"}
+_ABORT_OPTIONS = (1, 2, 3)  # 0x6007: fault, disable voltage, quick stop (0 = ignore: refused)
+_FAULT_REACTIONS = (0, 1, 2, 3, 4)  # 0x605E (CiA 402)
 _PRISMATIC_KEYS = {"lower", "upper", "following_error", "in_position"}
 _REVOLUTE_KEYS = {"lower_deg", "upper_deg", "following_error_deg", "in_position_deg"}
 
@@ -66,6 +75,9 @@ class JointDrive:
         velocity, acceleration: The robot model's limits [m/s, m/s^2 or rad/s, rad/s^2].
         following_error: Largest allowed |commanded - actual| [m or rad].
         in_position: Largest |goal - actual| at which a trajectory counts as done [m or rad].
+        vendor_id, product_code: The identity the node must report (0x1018:1, 0x1018:2).
+        serial: The serial number it must report (0x1018:4), or None: not pinned.
+        polarity: The expected 0x607E (0: the drive does not invert; ``sign`` does it).
     """
 
     joint: str
@@ -80,6 +92,10 @@ class JointDrive:
     acceleration: float
     following_error: float
     in_position: float
+    vendor_id: int = 0
+    product_code: int = 0
+    serial: int | None = None
+    polarity: int = 0
 
     @property
     def scale(self) -> float:
@@ -110,9 +126,14 @@ class BusSettings:
             trips (filters a single late TPDO on a loaded host).
         fault_reset_at_startup: Try a fault reset on drives found in FAULT at start-up.
         eds: The drives' object dictionary (EDS file).
-        master_node_id: Node id of the bridge's own heartbeat (every ``heartbeat_period``);
-            each drive consumes it (0x1016, timeout ``heartbeat_timeout``) and faults when
-            the host goes silent.
+        master_node_id: Node id of the bridge's own heartbeat, sent by the control loop
+            every ``heartbeat_period``; each drive consumes it (0x1016, timeout
+            ``heartbeat_timeout``) and faults when the host goes silent.
+        rpdo_timeout: RPDO deadline written to every drive (0x1400:5, event timer) [s]: a
+            drive that gets no RPDO for this long reacts (EMCY 0x8250) as ``abort_connection``.
+        abort_connection_option: 0x6007: 1 fault, 2 disable voltage, 3 quick stop.
+        fault_reaction_option: 0x605E: 0 disable drive, 1 slow-down ramp, 2 quick-stop ramp,
+            3 current limit, 4 voltage limit.
     """
 
     rate_hz: float
@@ -125,6 +146,9 @@ class BusSettings:
     fault_reset_at_startup: bool
     eds: Path
     master_node_id: int
+    rpdo_timeout: float = 0.05
+    abort_connection_option: int = 1
+    fault_reaction_option: int = 2
 
     @property
     def period(self) -> float:
@@ -210,13 +234,31 @@ def _bus(raw: Any, source: Path) -> BusSettings:
     eds = Path(eds_name) if Path(eds_name).is_absolute() else source.parent / eds_name
     if not eds.is_file():
         raise CanopenConfigError(f"{where}: EDS file {eds} does not exist")
+    rpdo = _integer(raw, "rpdo_timeout_ms", where, 1, 65_535) / 1000.0
+    if rpdo < 2.0 / rate:
+        raise CanopenConfigError(
+            f"{where}: rpdo_timeout_ms must cover at least 2 control periods "
+            f"({2000.0 / rate:.0f} ms), got {rpdo * 1000:.0f} ms")
+    abort = raw.get("abort_connection_option")
+    if isinstance(abort, bool) or abort not in _ABORT_OPTIONS:
+        raise CanopenConfigError(
+            f"{where}: abort_connection_option (0x6007) must be 1 (fault), 2 (disable "
+            f"voltage) or 3 (quick stop), got {abort!r}; 0 would let a drive keep moving "
+            "after it lost the host")
+    reaction = raw.get("fault_reaction_option")
+    if isinstance(reaction, bool) or reaction not in _FAULT_REACTIONS:
+        raise CanopenConfigError(
+            f"{where}: fault_reaction_option (0x605E) must be one of {_FAULT_REACTIONS}, "
+            f"got {reaction!r}")
     return BusSettings(
         rate_hz=rate, heartbeat_period=hb, heartbeat_timeout=hb * factor, pdo_timeout=pdo,
         sdo_timeout=_number(raw, "sdo_timeout_s", where),
         enable_timeout=_number(raw, "enable_timeout_s", where),
         following_error_cycles=_integer(raw, "following_error_cycles", where, 1, 1000),
         fault_reset_at_startup=fault_reset, eds=eds,
-        master_node_id=_integer(raw, "master_node_id", where, 1, 127))
+        master_node_id=_integer(raw, "master_node_id", where, 1, 127),
+        rpdo_timeout=rpdo, abort_connection_option=int(abort),
+        fault_reaction_option=int(reaction))
 
 
 def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive:
@@ -227,10 +269,10 @@ def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive
     lim = params.arm(arm).joint(name)
     extra = _PRISMATIC_KEYS if lim.kind == "prismatic" else _REVOLUTE_KEYS
     keys = set(raw)
-    if keys - _COMMON_KEYS - extra:
+    if keys - _COMMON_KEYS - _OPTIONAL_KEYS - extra:
         raise CanopenConfigError(
-            f"{where}: unknown keys {sorted(keys - _COMMON_KEYS - extra)} for a {lim.kind} "
-            f"joint; valid: {sorted(_COMMON_KEYS | extra)}")
+            f"{where}: unknown keys {sorted(keys - _COMMON_KEYS - _OPTIONAL_KEYS - extra)} "
+            f"for a {lim.kind} joint; valid: {sorted(_COMMON_KEYS | _OPTIONAL_KEYS | extra)}")
     missing = (_COMMON_KEYS | extra) - keys
     if missing:
         raise CanopenConfigError(f"{where}: missing keys {sorted(missing)}")
@@ -255,8 +297,14 @@ def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive
             f"model's limits [{lim.lower / k:.6g}, {lim.upper / k:.6g}] {unit}")
     if not inpos < ferr:
         raise CanopenConfigError(f"{where}: in_position{sfx} must be < following_error{sfx}")
+    u32 = 2**32 - 1
+    serial = (_integer(raw, "serial", where, 0, u32) if "serial" in raw else None)
+    polarity = _integer(raw, "polarity", where, 0, 255) if "polarity" in raw else 0
     drive = JointDrive(name, lim.kind, node_id, cpu, gear, int(sign), lower, upper,
-                       lim.velocity, lim.acceleration, ferr, inpos)
+                       lim.velocity, lim.acceleration, ferr, inpos,
+                       vendor_id=_integer(raw, "vendor_id", where, 0, u32),
+                       product_code=_integer(raw, "product_code", where, 0, u32),
+                       serial=serial, polarity=polarity)
     if max(abs(lower), abs(upper)) * abs(drive.scale) > INT32_MAX:
         raise CanopenConfigError(
             f"{where}: the limits are out of the int32 position range at "

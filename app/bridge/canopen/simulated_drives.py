@@ -12,12 +12,23 @@ reads its own communication objects back when it is started, as a real drive doe
 ``virtual`` interface by default, also ``socketcan`` on a vcan device) in its own
 ``canopen.Network``, so the bridge's network talks to them only through CAN frames.
 
-Each drive also consumes the master's heartbeat when 0x1016:1 is set (EMCY 0x8130 and FAULT
-when it is overdue), checked at 50 Hz by the bus.
+Each drive enforces what a real drive would, on its own timers (50 Hz, also without SYNC):
+
+* the master's heartbeat (0x1016:1) and the RPDO deadline (0x1400:5, event timer; armed by
+  the first RPDO in OPERATIONAL): when either is overdue, EMCY 0x8130 / 0x8250 and the abort
+  connection option 0x6007 (1 fault, 2 disable voltage, 3 quick stop on 0x6085; 0 nothing);
+* the following-error window 0x6065 for longer than 0x6066 (motor time): EMCY 0x8611, fault;
+* the software position limits 0x607D: a target outside them is clipped to the limit and
+  statusword bit 11 (internal limit active) is set;
+* the fault reaction 0x605E: 0 power off at once, 1-4 a ramp on 0x6085, then FAULT.
+
+Every EMCY error code is also entered into the error history 0x1003 (newest in sub-index 1).
 
 Fault injection: :meth:`SimulatedDrive.drop_out` (stops heartbeat, PDOs and SDO answers),
 :meth:`SimulatedDrive.silence_heartbeat`, :meth:`SimulatedDrive.raise_fault` (EMCY + FAULT
-state + 0x603F), :meth:`SimulatedDrive.stop_following` (the motor stops moving).
+state + 0x603F), :meth:`SimulatedDrive.stop_following` (the motor stops moving),
+:meth:`SimulatedDrive.refuse_enable` (never reaches Operation Enabled),
+:meth:`SimulatedDrive.set_identity` (another device type, vendor, product or serial).
 """
 
 from __future__ import annotations
@@ -29,6 +40,7 @@ import time
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
@@ -38,12 +50,14 @@ from canopen.sdo import SdoAbortedError
 
 from app.bridge.canopen import cia402
 from app.bridge.canopen.cia402 import Controlword, State
-from app.bridge.canopen.config import CanopenConfig
+from app.bridge.canopen.config import CanopenConfig, JointDrive
 
 _SDO_VALUE_RANGE = 0x06090030  # SDO abort: "value range of parameter exceeded"
 _MAX_DT = 0.1  # [s] longest SYNC interval integrated at once (after a pause, do not jump)
-_VOLATILE = (0x1016, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x605A, 0x6060, 0x6065,
-             0x6066, 0x6085)
+_VOLATILE = (0x1006, 0x1016, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x6007, 0x605A,
+             0x605E, 0x6060, 0x6065, 0x6066, 0x607D, 0x6085, 0x60C2)
+_WINDOW_OFF = 0xFFFFFFFF  # 0x6065: following-error supervision off
+_HISTORY_DEPTH = 4  # sub-indices of 0x1003 in drive.eds
 _POWERED = {State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED,
             State.QUICK_STOP_ACTIVE}
 
@@ -82,16 +96,31 @@ class SimulatedDrive:
         initial_counts: Start position [counts] (an absolute encoder keeps it over reboots).
         time_constant: First-order position response time constant [s], > 0.
         serial: Serial number reported in 0x1018:4.
+        encoder: 0x608F (encoder increments, motor revolutions).
+        gear: 0x6091 (motor revolutions, shaft revolutions); 0x6092 is set so that the
+            position unit is one encoder increment.
     """
 
     def __init__(self, node_id: int, eds: Path, initial_counts: int = 0,
-                 time_constant: float = 0.004, serial: int = 0) -> None:
+                 time_constant: float = 0.004, serial: int = 0,
+                 encoder: tuple[int, int] = (131072, 1),
+                 gear: tuple[int, int] = (1, 1)) -> None:
         if not time_constant > 0:
             raise ValueError(f"time_constant must be > 0, got {time_constant}")
         self.node = canopen.LocalNode(node_id, str(eds))
         self.node_id = node_id
         self._tau = time_constant
         self._serial = serial
+        self._units = {cia402.ENCODER_RESOLUTION: encoder, cia402.GEAR_RATIO: gear,
+                       cia402.FEED_CONSTANT: (encoder[0] * gear[0], encoder[1] * gear[1])}
+        self._refuse_enable = False
+        self._ferr_since: float | None = None  # motor time the following error began
+        self._limit_active = False
+        self._lost: set[int] = set()  # EMCY codes of the master-loss reactions in force
+        self._own_clock = False  # a reaction ramps on the drive's timer (SYNCs may be gone)
+        self._last_tick: float | None = None
+        self._last_rpdo: float | None = None  # perf_counter of the last RPDO (None: unarmed)
+        self._history: list[int] = []  # 0x1003, newest first
         self._lock = threading.Lock()
         self._state = State.NOT_READY_TO_SWITCH_ON
         self._mode = 0
@@ -117,6 +146,12 @@ class SimulatedDrive:
         self._master_seen: float | None = None
         self._qs_decel = 0.0  # 0x6085 [counts/s^2], cached on write (read under our lock)
         self._qs_option = 2  # 0x605A
+        self._window = _WINDOW_OFF  # 0x6065 [counts]
+        self._window_time = 0.0  # 0x6066 [s]
+        self._limits = (-(2**31), 2**31 - 1)  # 0x607D [counts]
+        self._abort_option = 1  # 0x6007
+        self._fault_reaction = 0  # 0x605E
+        self._rpdo_deadline = 0.0  # 0x1400:5 [s] (0: off)
         self._load_defaults()
         # PDO variables as mapped by the master: (controlword, target), (statusword, position,
         # error code or None); None until the drive is started with a valid PDO layout.
@@ -124,6 +159,7 @@ class SimulatedDrive:
         self._tx: tuple[Any, Any, Any] | None = None
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
+        self.node.rpdo[1].add_callback(self._on_rpdo)
 
     # -- network -------------------------------------------------------------------------------
     def attach(self, network: canopen.Network) -> None:
@@ -136,6 +172,9 @@ class SimulatedDrive:
         """Power on: boot-up message, Pre-Operational, heartbeat at 0x1017, CiA 402 state
         Switch On Disabled."""
         self.node.set_data(0x1018, 4, struct.pack("<I", self._serial))
+        for index, (a, b) in self._units.items():  # non-volatile drive parameters
+            self.node.set_data(index, 1, struct.pack("<I", a))
+            self.node.set_data(index, 2, struct.pack("<I", b))
         with self._lock:
             self._state = State.SWITCH_ON_DISABLED
             self._last_sync = None
@@ -146,6 +185,8 @@ class SimulatedDrive:
         cmd, node_id = struct.unpack_from("BB", data)
         if node_id not in (0, self.node_id) or self._dropped:
             return
+        with self._lock:
+            self._last_rpdo = None  # the RPDO deadline is armed again by the next RPDO
         if cmd == canopen.nmt.NMT_COMMANDS["OPERATIONAL"]:
             # Apply the PDO configuration the master wrote by SDO (read back from our own OD).
             self.node.rpdo.read()
@@ -176,6 +217,10 @@ class SimulatedDrive:
                     return self._mode
                 case cia402.TARGET_POSITION:
                     return self._target
+                case cia402.ERROR_HISTORY:
+                    if subindex == 0:
+                        return len(self._history)
+                    return self._history[subindex - 1] if subindex <= len(self._history) else 0
         return None
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
@@ -190,7 +235,7 @@ class SimulatedDrive:
                 self._apply_controlword(od.decode_raw(data))
         elif index == cia402.TARGET_POSITION:
             with self._lock:
-                self._target = od.decode_raw(data)
+                self._target = self._clip(od.decode_raw(data))
         elif index == cia402.HEARTBEAT_CONSUMER and subindex == 1:
             value = int(od.decode_raw(data))
             with self._lock:
@@ -205,33 +250,138 @@ class SimulatedDrive:
         elif index == cia402.QUICK_STOP_OPTION:
             with self._lock:
                 self._qs_option = int(od.decode_raw(data))
+        elif index == cia402.ERROR_HISTORY and subindex == 0:
+            if od.decode_raw(data) != 0:
+                raise SdoAbortedError(0x06090030)  # only 0 (clear) may be written
+            with self._lock:
+                self._history.clear()
+        else:
+            with self._lock:
+                self._cache(index, subindex, int(od.decode_raw(data)))
+
+    def _cache(self, index: int, subindex: int, value: int) -> None:
+        """Keep a protection setting the drive acts on (lock held)."""
+        if index == cia402.FOLLOWING_ERROR_WINDOW:
+            self._window = value
+        elif index == cia402.FOLLOWING_ERROR_TIMEOUT:
+            self._window_time = value / 1000.0
+        elif index == cia402.SOFTWARE_POSITION_LIMIT and subindex in (1, 2):
+            lo, hi = self._limits
+            self._limits = (value, hi) if subindex == 1 else (lo, value)
+        elif index == cia402.ABORT_CONNECTION_OPTION:
+            self._abort_option = value
+        elif index == cia402.FAULT_REACTION_OPTION:
+            self._fault_reaction = value
+        elif index == cia402.RPDO1_COMM and subindex == 5:
+            self._rpdo_deadline = value / 1000.0
+            self._last_rpdo = None  # armed by the next RPDO
+
+    def _clip(self, target: int) -> int:
+        """A target inside the software position limits 0x607D (lock held); sets bit 11."""
+        lo, hi = self._limits
+        self._limit_active = not lo <= target <= hi
+        return min(max(target, lo), hi)
+
+    def _on_rpdo(self, pdo: Any) -> None:
+        with self._lock:
+            self._last_rpdo = time.perf_counter()
+            self._lost.discard(cia402.EMCY_RPDO_TIMEOUT)  # the master's cycle is back
+            if self._fault_cause == cia402.EMCY_RPDO_TIMEOUT:
+                self._fault_cause = None  # a fault reset will work
 
     def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
             if can_id != 0x700 + self._consumer_id:
                 return
             self._master_seen = time.perf_counter()
+            self._lost.discard(cia402.EMCY_HEARTBEAT_ERROR)
             if self._fault_cause == cia402.EMCY_HEARTBEAT_ERROR:
                 self._fault_cause = None  # the master is back: a fault reset will work
 
     def tick(self, now: float) -> None:
         """The drive's own timers (called at 50 Hz by the bus, also without SYNC): the fault
-        reaction ends (brake on), and the heartbeat consumer faults with EMCY 0x8130 when the
-        master's heartbeat is overdue."""
+        reaction (0x605E) and a quick stop after losing the master ramp down, and the
+        heartbeat consumer (0x1016) and the RPDO deadline (0x1400:5) react as 0x6007 says
+        when the master's heartbeat or its RPDOs are overdue."""
+        emcy: list[tuple[int, int]] = []
         with self._lock:
+            dt = 0.0 if self._last_tick is None else min(now - self._last_tick, _MAX_DT)
+            self._last_tick = now
             if self._state is State.FAULT_REACTION_ACTIVE:
-                self._state = State.FAULT  # transition 14
-                self._vel = 0.0
-            overdue = (self._consumer_timeout > 0 and self._master_seen is not None
-                       and not self._dropped and now - self._master_seen > self._consumer_timeout
-                       and self._fault_cause is None)
-        if overdue:
-            self.raise_fault(cia402.EMCY_HEARTBEAT_ERROR, register=0x11)  # generic + comm.
+                self._ramp(dt)
+                if self._fault_reaction == 0 or self._vel == 0.0:
+                    self._state = State.FAULT  # transition 14: the reaction has ended
+                    self._vel = 0.0
+            elif self._own_clock and self._state is State.QUICK_STOP_ACTIVE:
+                self._ramp(dt)
+                self._halted = self._vel == 0.0
+            if not self._dropped:
+                operational = self.node.nmt.state == "OPERATIONAL"
+                if (self._consumer_timeout > 0 and self._master_seen is not None
+                        and now - self._master_seen > self._consumer_timeout
+                        and cia402.EMCY_HEARTBEAT_ERROR not in self._lost):
+                    emcy += self._lose_master(cia402.EMCY_HEARTBEAT_ERROR)
+                if (operational and self._rpdo_deadline > 0 and self._last_rpdo is not None
+                        and now - self._last_rpdo > self._rpdo_deadline
+                        and cia402.EMCY_RPDO_TIMEOUT not in self._lost):
+                    emcy += self._lose_master(cia402.EMCY_RPDO_TIMEOUT)
+        self._send_emcy(emcy)
+
+    def _ramp(self, dt: float) -> None:
+        """Decelerate on 0x6085 for ``dt`` [s] on the drive's own timer (lock held)."""
+        v0, decel = self._vel, self._qs_decel
+        v1 = math.copysign(max(abs(v0) - decel * dt, 0.0), v0) if decel > 0 else 0.0
+        self._pos += 0.5 * (v0 + v1) * dt
+        self._vel = v1
+
+    def _lose_master(self, code: int) -> list[tuple[int, int]]:
+        """The abort connection reaction (0x6007) to losing the master (lock held); returns
+        the EMCY to send."""
+        self._lost.add(code)
+        option = self._abort_option
+        if option == 1 and self._fault_cause is None:
+            self._trip(code, 0x11, lasting=True)  # generic + communication error register
+        elif option == 2 and self._state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            self._state = State.SWITCH_ON_DISABLED
+            self._vel = 0.0
+        elif option == 3 and self._state is State.OPERATION_ENABLED:
+            self._state = State.QUICK_STOP_ACTIVE
+            self._halted = False
+            self._own_clock = True
+        self._push_history(code)
+        return [(code, 0x11)]
+
+    def _trip(self, code: int, register: int, lasting: bool) -> None:
+        """Enter Fault Reaction Active with ``code`` (lock held; the EMCY is the caller's).
+        ``lasting``: the cause stays until it is gone (a fault reset is refused till then)."""
+        self._fault_cause = code if lasting else None
+        self._error_code = code
+        self._error_register = register
+        if self._fault_reaction == 0 or self._state not in _POWERED:
+            self._vel = 0.0
+        self._state = State.FAULT_REACTION_ACTIVE
+        self._ferr_since = None
+
+    def _push_history(self, code: int) -> None:
+        self._history.insert(0, code)
+        del self._history[_HISTORY_DEPTH:]
+
+    def _send_emcy(self, emcy: list[tuple[int, int]]) -> None:
+        for code, register in emcy:
+            self.node.emcy.send(code, register)
 
     def _load_defaults(self) -> None:
         od = self.node.object_dictionary
         self._qs_decel = float(od[cia402.QUICK_STOP_DECELERATION].default or 0)
         self._qs_option = int(od[cia402.QUICK_STOP_OPTION].default or 0)
+        self._window = int(od[cia402.FOLLOWING_ERROR_WINDOW].default)
+        self._window_time = int(od[cia402.FOLLOWING_ERROR_TIMEOUT].default) / 1000.0
+        limits = od[cia402.SOFTWARE_POSITION_LIMIT]
+        self._limits = (int(limits[1].default), int(limits[2].default))
+        self._abort_option = int(od[cia402.ABORT_CONNECTION_OPTION].default)
+        self._fault_reaction = int(od[cia402.FAULT_REACTION_OPTION].default)
+        self._rpdo_deadline = int(od[cia402.RPDO1_COMM][5].default) / 1000.0
+        self._last_rpdo = None
 
     # -- CiA 402 -------------------------------------------------------------------------------
     def _statusword(self) -> int:
@@ -240,6 +390,8 @@ class SimulatedDrive:
             sw |= cia402.SW_VOLTAGE_ENABLED
         if self._state is State.QUICK_STOP_ACTIVE and self._halted:
             sw |= cia402.SW_TARGET_REACHED
+        if self._limit_active and self._state is State.OPERATION_ENABLED:
+            sw |= cia402.SW_INTERNAL_LIMIT
         if self._state is State.OPERATION_ENABLED and self._mode == cia402.MODE_CSP:
             sw |= cia402.SW_FOLLOWS_COMMAND
             if abs(self._target - self._pos) < 1.0:
@@ -269,7 +421,8 @@ class SimulatedDrive:
             self._state = State.READY_TO_SWITCH_ON  # 2
         elif s is State.READY_TO_SWITCH_ON and cmd is Controlword.SWITCH_ON:
             self._state = State.SWITCHED_ON  # 3
-        elif s is State.SWITCHED_ON and cmd is Controlword.ENABLE_OPERATION:
+        elif (s is State.SWITCHED_ON and cmd is Controlword.ENABLE_OPERATION
+              and not self._refuse_enable):
             self._state = State.OPERATION_ENABLED  # 4
             self._target = round(self._pos)  # no jump until the next RPDO
         elif s is State.SWITCHED_ON and cmd is Controlword.SHUTDOWN:
@@ -283,28 +436,39 @@ class SimulatedDrive:
             self._halted = False
         elif s is State.QUICK_STOP_ACTIVE and cmd is Controlword.ENABLE_OPERATION:
             self._state = State.OPERATION_ENABLED  # 16 (quick stop option code 5-8)
+            self._own_clock = False
         if self._state not in _POWERED:
             self._vel = 0.0  # power stage off: the holding brake keeps the axis still
 
-    def _step(self, dt: float) -> None:
-        """Advance the motor by ``dt`` [s] (lock held)."""
+    def _step(self, dt: float) -> list[tuple[int, int]]:
+        """Advance the motor by ``dt`` [s] (lock held); returns the EMCY to send."""
         s = self._state
-        if s is State.FAULT_REACTION_ACTIVE:
-            self._state = State.FAULT  # transition 14: the reaction (brake on) has ended
-            self._vel = 0.0
-            return
-        if dt <= 0:
-            return
+        if s is State.FAULT_REACTION_ACTIVE or dt <= 0:
+            return []  # the fault reaction runs on the drive's own timer (tick)
+        if s is State.QUICK_STOP_ACTIVE and self._own_clock:
+            return []  # so does a quick stop after losing the master
         self._sim_time += dt
         now = self._sim_time  # motor time: consistent with the integrated motion
-        if s is State.OPERATION_ENABLED and self._mode == cia402.MODE_CSP and not self._stuck:
-            # First-order response to the latched target (the drive's own position loop).
-            self._pos += (self._target - self._pos) * (1.0 - math.exp(-dt / self._tau))
+        if s is State.OPERATION_ENABLED and self._mode == cia402.MODE_CSP:
+            if not self._stuck:
+                # First-order response to the latched target (the drive's own position loop).
+                self._pos += (self._target - self._pos) * (1.0 - math.exp(-dt / self._tau))
             # Velocity over the last few SYNCs: a single interval can be very short when
             # SYNCs arrive bunched on a loaded host, and the quick stop ramps from this value.
             self._trail.append((now, self._pos))
             t0, p0 = self._trail[0]
             self._vel = (self._pos - p0) / (now - t0) if now > t0 else 0.0
+            # Following error (0x6065 for longer than 0x6066), on the motor's clock.
+            if self._window != _WINDOW_OFF and abs(self._target - self._pos) > self._window:
+                if self._ferr_since is None:
+                    self._ferr_since = now
+                if now - self._ferr_since >= self._window_time - 1e-9:
+                    # error register: generic + device profile specific; a reset clears it
+                    self._trip(cia402.EMCY_FOLLOWING_ERROR, 0x21, lasting=False)
+                    self._push_history(cia402.EMCY_FOLLOWING_ERROR)
+                    return [(cia402.EMCY_FOLLOWING_ERROR, 0x21)]
+            else:
+                self._ferr_since = None
         elif s is State.QUICK_STOP_ACTIVE:
             decel = self._qs_decel
             v0 = self._vel
@@ -320,6 +484,8 @@ class SimulatedDrive:
         if s is not State.OPERATION_ENABLED:
             self._trail.clear()
             self._trail.append((now, self._pos))
+            self._ferr_since = None
+        return []
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self._dropped or self.node.nmt.state != "OPERATIONAL":
@@ -331,13 +497,14 @@ class SimulatedDrive:
                 # Synchronous RPDO: the values received before this SYNC take effect now.
                 self._apply_controlword(int(rx[0].raw))
                 if self._state is State.OPERATION_ENABLED:
-                    self._target = int(rx[1].raw)
+                    self._target = self._clip(int(rx[1].raw))
             dt = 0.0 if self._last_sync is None else min(now - self._last_sync, _MAX_DT)
             self._last_sync = now
             self._syncs += 1
-            self._step(dt)
+            emcy = self._step(dt)
             sw, pos, err = self._statusword(), round(self._pos), self._error_code
             emcy_reset, self._pending_emcy_reset = self._pending_emcy_reset, False
+        self._send_emcy(emcy)
         if emcy_reset:
             self.node.emcy.reset()  # EMCY "error reset / no error" after a fault reset
         if tx is not None:
@@ -353,11 +520,8 @@ class SimulatedDrive:
         0x603F = error_code, Fault Reaction Active then FAULT. It stays until
         :meth:`clear_fault` and a fault reset (controlword bit 7) from the master."""
         with self._lock:
-            self._fault_cause = error_code
-            self._error_code = error_code
-            self._error_register = register
-            self._state = State.FAULT_REACTION_ACTIVE
-            self._vel = 0.0
+            self._trip(error_code, register, lasting=True)
+            self._push_history(error_code)
         self.node.emcy.send(error_code, register)
 
     def clear_fault(self) -> None:
@@ -374,6 +538,32 @@ class SimulatedDrive:
     def silence_heartbeat(self) -> None:
         """Stop only the heartbeat (PDOs keep flowing)."""
         self.node.nmt.stop_heartbeat()
+
+    def refuse_enable(self, refuse: bool = True) -> None:
+        """Stay in Switched On on "enable operation" (e.g. a safe-torque-off input open)."""
+        with self._lock:
+            self._refuse_enable = refuse
+
+    def set_identity(self, *, device_type: int | None = None, vendor_id: int | None = None,
+                     product_code: int | None = None, serial: int | None = None) -> None:
+        """Report another device type (0x1000) or identity (0x1018:1, 2, 4)."""
+        if serial is not None:
+            self._serial = serial
+        for index, sub, value in ((0x1000, 0, device_type), (0x1018, 1, vendor_id),
+                                  (0x1018, 2, product_code), (0x1018, 4, serial)):
+            if value is not None:
+                self.node.set_data(index, sub, struct.pack("<I", value))
+
+    def set_units(self, index: int, values: tuple[int, int]) -> None:
+        """Set 0x608F, 0x6091 or 0x6092 (sub-indices 1, 2) and keep it over reboots."""
+        self._units[index] = values
+        self.node.set_data(index, 1, struct.pack("<I", values[0]))
+        self.node.set_data(index, 2, struct.pack("<I", values[1]))
+
+    def error_history(self) -> tuple[int, ...]:
+        """0x1003: the error codes entered, newest first."""
+        with self._lock:
+            return tuple(self._history)
 
     def stop_following(self, stuck: bool = True) -> None:
         """Make the motor ignore its target (mechanically blocked), or follow again."""
@@ -396,6 +586,8 @@ class SimulatedDrive:
             self._vel = 0.0
             self._target = round(self._pos)
             self._stuck = False
+            self._own_clock = False
+            self._lost.clear()
             self._rx = self._tx = None
         if self._dropped:
             self._dropped = False
@@ -412,6 +604,19 @@ class SimulatedDrive:
         with self._lock:
             return DriveSnapshot(self.node_id, self.node.nmt.state, self._state, self._pos,
                                  self._vel, self._target, self._error_code, self._syncs)
+
+
+def _encoder_of(d: JointDrive) -> tuple[int, int]:
+    """0x608F of a simulated drive: increments per motor revolution (revolute), or per metre
+    for the lift's linear encoder."""
+    per = d.counts_per_unit * (2.0 * math.pi if d.kind == "revolute" else 1.0)
+    return round(per), 1
+
+
+def _gear_of(d: JointDrive) -> tuple[int, int]:
+    """0x6091 of a simulated drive: the configured gear ratio as motor : shaft revolutions."""
+    ratio = Fraction(d.gear_ratio).limit_denominator(1000)
+    return ratio.numerator, ratio.denominator
 
 
 def _mapped(pdo: canopen.pdo.PdoMap, index: int) -> Any:
@@ -443,10 +648,11 @@ class SimulatedDriveBus:
         self.network = canopen.Network()
         self.drives: dict[str, SimulatedDrive] = {}
         start = dict(initial_positions or {})
-        for k, d in enumerate(config.drives):
+        for d in config.drives:
             q = start.get(d.joint, min(max(0.0, d.lower), d.upper))
-            self.drives[d.joint] = SimulatedDrive(d.node_id, config.bus.eds, d.to_counts(q),
-                                                  time_constant, serial=1000 + k)
+            self.drives[d.joint] = SimulatedDrive(
+                d.node_id, config.bus.eds, d.to_counts(q), time_constant,
+                serial=1000 + d.node_id, encoder=_encoder_of(d), gear=_gear_of(d))
         self._started = False
         self._quit = threading.Event()
         self._watch: threading.Thread | None = None

@@ -57,13 +57,15 @@ class Rig:
 TEST_BUS = {"heartbeat_timeout_factor = 3.0": "heartbeat_timeout_factor = 8.0",
             "pdo_timeout_ms = 200": "pdo_timeout_ms = 600",
             "enable_timeout_s = 3.0": "enable_timeout_s = 2.0",
-            "following_error_cycles = 3": "following_error_cycles = 5"}
+            "following_error_cycles = 3": "following_error_cycles = 5",
+            "rpdo_timeout_ms = 50 ": "rpdo_timeout_ms = 600 "}
 
 
-def write_test_config(directory: Path) -> Path:
-    """The shipped drives.toml with TEST_BUS applied, next to a copy of its EDS."""
+def write_test_config(directory: Path, extra: dict[str, str] | None = None) -> Path:
+    """The shipped drives.toml with TEST_BUS (and ``extra``: old text -> new text) applied,
+    next to a copy of its EDS."""
     text = default_config_path().read_text(encoding="utf-8")
-    for old, new in TEST_BUS.items():
+    for old, new in {**TEST_BUS, **(extra or {})}.items():
         assert old in text, old
         text = text.replace(old, new)
     path = directory / "drives.toml"

@@ -542,10 +542,15 @@ def test_following_error_trips_when_a_joint_stops_following(rig: Rig) -> None:
     _start_move(rig, J2, 0.3)
     result = rig.bridge.wait(5.0)
     assert result is not None and result.outcome is Outcome.FAULT
-    assert result.fault is not None and result.fault.kind == "following_error"
-    assert result.fault.joint == J2 and "node 22" in result.fault.reason
-    window = rig.config.drive(J2).following_error
-    assert f"window {window:.4g}" in result.fault.reason
+    assert result.fault is not None and result.fault.joint == J2
+    assert "node 22" in result.fault.reason
+    # The bridge's supervision and the drive's own (0x6065 for 0x6066 ms, EMCY 0x8611) trip
+    # after the same time; whichever is seen first ends the motion.
+    if result.fault.kind == "following_error":
+        window = rig.config.drive(J2).following_error
+        assert f"window {window:.4g}" in result.fault.reason
+    else:
+        assert result.fault.kind == "drive_fault" and "0x8611" in result.fault.reason
 
 
 def test_following_error_window_and_timeout_are_written_to_every_drive(rig: Rig) -> None:

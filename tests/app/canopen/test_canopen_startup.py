@@ -1,0 +1,126 @@
+"""Start-up refusals of the CANopen bridge: identity pinning (0x1000, 0x1018), polarity and the
+factor group (0x607E, 0x608F, 0x6091, 0x6092), and a refused start-up leaving no drive
+powered."""
+
+from __future__ import annotations
+
+import struct
+import time
+from collections.abc import Callable
+
+import pytest
+from conftest import fresh_channel
+
+from app.bridge.base import NotConnected
+from app.bridge.canopen import (
+    CanopenBridge,
+    CanopenConfig,
+    CanopenStartupError,
+    SimulatedDrive,
+    SimulatedDriveBus,
+)
+from app.bridge.canopen.cia402 import State
+
+J2 = "middle_j2_shoulder"
+J3 = "middle_j3_elbow"
+
+
+def _refused(config: CanopenConfig, joint: str, change: Callable[[SimulatedDrive], None],
+             pattern: str) -> SimulatedDriveBus:
+    """Start the drives, ``change`` one, and check that connect() refuses with ``pattern``;
+    returns the drives (stopped by the caller)."""
+    channel = fresh_channel("refuse")
+    drives = SimulatedDriveBus(config, channel).start()
+    change(drives.drive(joint))
+    bridge = CanopenBridge(config, "virtual", channel)
+    try:
+        with pytest.raises(CanopenStartupError, match=pattern):
+            bridge.connect()
+        with pytest.raises(NotConnected):
+            bridge.read_state()
+        assert all(d.snapshot().state is not State.OPERATION_ENABLED
+                   for d in drives.drives.values())
+    except BaseException:
+        drives.stop()
+        raise
+    return drives
+
+
+@pytest.mark.parametrize(("change", "pattern"), [
+    ({"vendor_id": 0xDEADBEEF},
+     r"node 23 \(middle_j3_elbow\): identity 0x1018:1 vendor id is 0xDEADBEEF .*expects "
+     r"0x00000E11"),
+    ({"product_code": 0x403},
+     r"node 23 \(middle_j3_elbow\): identity 0x1018:2 product code is 0x00000403"),
+    # J2's drive on J3's node id (same gear: only the serial tells them apart)
+    ({"serial": 1022},
+     r"node 23 \(middle_j3_elbow\): identity 0x1018:4 serial number is 0x000003FE \(1022\), "
+     r"drives.toml \[joints.middle_j3_elbow\] expects 0x000003FF \(1023\)"),
+    ({"device_type": 0x00020191},
+     r"node 23 \(middle_j3_elbow\): device type 0x1000 is 0x00020191, profile 401: not a "
+     r"CiA 402 drive"),
+])
+def test_a_node_with_another_identity_is_refused(config: CanopenConfig, change: dict[str, int],
+                                                 pattern: str) -> None:
+    _refused(config, J3, lambda d: d.set_identity(**change), pattern).stop()
+
+
+def _set(index: int, values: tuple[int, int]) -> Callable[[SimulatedDrive], None]:
+    return lambda d: d.set_units(index, values)
+
+
+@pytest.mark.parametrize(("change", "pattern"), [
+    (lambda d: d.node.set_data(0x607E, 0, struct.pack("<B", 0x80)),
+     r"node 22 \(middle_j2_shoulder\): polarity 0x607E is 0x80, drives.toml "
+     r"\[joints.middle_j2_shoulder\] expects 0x00"),
+    # gear 50 instead of 100, position unit still one increment: the gear check
+    (lambda d: (d.set_units(0x6091, (50, 1)), d.set_units(0x6092, (131072 * 50, 1))),
+     r"node 22 \(middle_j2_shoulder\): gear ratio 0x6091 is 50/1 = 50, drives.toml "
+     r"\[joints.middle_j2_shoulder\] gear_ratio is 100"),
+    # position unit not one increment
+    (_set(0x6092, (1000, 1)), r"node 22 \(middle_j2_shoulder\): position factor"),
+    # a 16-bit encoder where drives.toml has a 17-bit one
+    (lambda d: (d.set_units(0x608F, (65536, 1)), d.set_units(0x6092, (65536 * 100, 1))),
+     r"node 22 \(middle_j2_shoulder\): encoder resolution 0x608F is 65536/1"),
+])
+def test_wrong_polarity_or_units_are_refused(config: CanopenConfig,
+                                             change: Callable[[SimulatedDrive], None],
+                                             pattern: str) -> None:
+    _refused(config, J2, change, pattern).stop()
+
+
+def test_the_shipped_units_pass(config: CanopenConfig) -> None:
+    channel = fresh_channel("units")
+    drives = SimulatedDriveBus(config, channel)
+    with CanopenBridge(config, "virtual", channel, simulated_drives=drives) as bridge:
+        report = bridge.commissioning_report()
+        assert report is not None
+        j2 = next(d for d in report.drives if d.joint == J2)
+        checked = {(c.index, c.subindex): c for c in j2.objects if not c.written}
+        assert checked[(0x6091, 1)].read_back == 100 and checked[(0x6091, 2)].read_back == 1
+        assert checked[(0x608F, 1)].read_back == 131072
+        assert checked[(0x1018, 4)].read_back == 1022
+
+
+def test_a_refused_start_up_leaves_no_drive_powered(config: CanopenConfig) -> None:
+    # One drive never enables (its safe-torque-off input open, say): connect() is refused
+    # after the enable time-out, and the 17 others, which were Operation Enabled, are
+    # disabled before it returns.
+    channel = fresh_channel("noenable")
+    drives = SimulatedDriveBus(config, channel).start()
+    drives.drive(J3).refuse_enable()
+    bridge = CanopenBridge(config, "virtual", channel)
+    try:
+        with pytest.raises(CanopenStartupError,
+                           match=r"node 23 \(middle_j3_elbow\) is switched_on") as info:
+            bridge.connect()
+        assert "did not reach Operation Enabled" in str(info.value)
+        states = {n: d.snapshot().state for n, d in drives.drives.items()}
+        assert set(states.values()) == {State.SWITCH_ON_DISABLED}, states
+        # Orderly: the drives were told to stop watching the bridge's heartbeat and RPDOs,
+        # so none faults once their time-outs (800 / 600 ms) have passed.
+        time.sleep(1.2)
+        assert {d.snapshot().state for d in drives.drives.values()} == {
+            State.SWITCH_ON_DISABLED}
+    finally:
+        drives.stop()
