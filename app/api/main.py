@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import control, lease, log, plans, safety, state, telemetry, zones
+from app.api.routes import bridge, control, lease, log, plans, safety, state, telemetry, zones
 
 api_router = APIRouter()
 api_router.include_router(state.router)
@@ -16,3 +16,4 @@ api_router.include_router(log.router)
 api_router.include_router(telemetry.router)
 api_router.include_router(zones.router)
 api_router.include_router(control.router)
+api_router.include_router(bridge.router)

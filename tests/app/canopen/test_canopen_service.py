@@ -147,3 +147,33 @@ def test_drive_dropping_out_mid_motion_is_a_fault_naming_node_and_joint(
     r = c.post("/api/plans", json={"arm": "middle", "goal": SMALL}, headers=AUTH)
     assert r.status_code == 409 and "fault" in r.json()["detail"]
     assert _wait_state(c, {"never"}, timeout=0.3)["moving"] is False  # the others at rest
+
+
+def test_get_bridge_shows_the_commissioning_report(srv: CanopenServer) -> None:
+    c = srv.client
+
+    def report() -> dict | None:
+        r = c.get("/api/bridge")  # open, like the other reads: no token
+        assert r.status_code == 200, r.text
+        assert r.json()["kind"] == "canopen"
+        return r.json()["commissioning"]
+
+    deadline = time.monotonic() + 5.0
+    while (rep := report()) is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # sent by the control process right after its bridge connected
+    assert rep is not None
+    assert rep["interface"] == "virtual" and rep["rate_hz"] == 100.0
+    assert len(rep["drives"]) == 18
+    cfg = srv.bridge.config
+    for d in rep["drives"]:
+        drive = cfg.drive(d["joint"])
+        assert d["node_id"] == drive.node_id
+        assert d["identity"]["vendor_id"] == drive.vendor_id == 0xE11
+        assert d["identity"]["serial"] == drive.serial
+        objects = {(o["index"], o["subindex"]): o for o in d["objects"]}
+        for key in (("0x6065", 0), ("0x6066", 0), ("0x607D", 1), ("0x607D", 2), ("0x6007", 0),
+                    ("0x605E", 0), ("0x60C2", 1), ("0x1006", 0), ("0x1400", 5)):
+            assert objects[key]["written"] and objects[key]["read_back"] == objects[key][
+                "value"], (d["joint"], key)
+        assert not objects[("0x1018", 1)]["written"]  # checked, not written
+    assert c.post("/api/bridge", headers=AUTH).status_code == 405  # read-only

@@ -4,6 +4,7 @@ powered."""
 
 from __future__ import annotations
 
+import logging
 import struct
 import time
 from collections.abc import Callable
@@ -124,3 +125,18 @@ def test_a_refused_start_up_leaves_no_drive_powered(config: CanopenConfig) -> No
             State.SWITCH_ON_DISABLED}
     finally:
         drives.stop()
+
+
+def test_the_commissioning_report_goes_to_the_log(config: CanopenConfig,
+                                                  caplog: pytest.LogCaptureFixture) -> None:
+    channel = fresh_channel("report")
+    drives = SimulatedDriveBus(config, channel)
+    with caplog.at_level(logging.INFO, logger="app.bridge.canopen.bridge"), \
+            CanopenBridge(config, "virtual", channel, simulated_drives=drives):
+        pass
+    lines = [r.getMessage() for r in caplog.records if "CANopen node " in r.getMessage()]
+    assert len(lines) == 18
+    j3 = next(m for m in lines if "node 23 (middle_j3_elbow)" in m)
+    assert "vendor 0x00000E11" in j3 and "serial 1023" in j3
+    assert "0x6065:0 following error window [counts] written" in j3
+    assert "0x607D:2 software position limit max [counts] written" in j3

@@ -1,0 +1,83 @@
+"""GET /bridge: which robot bridge runs, and the hardware bridge's commissioning report (open,
+read-only, like GET /control).
+
+For the CANopen bridge the report lists every node with the identity it reported (0x1000,
+0x1018) and every object start-up wrote (heartbeat, quick stop, following-error window and
+time-out, software limits, abort connection and fault reaction, interpolation and cycle period,
+RPDO deadline, mode) or only checked (identity, polarity, factor group), each with the value
+read back. It is sent by the control process right after its bridge connected; ``null`` for
+the simulator (and in the moment before it arrives).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request
+from pydantic import BaseModel, ConfigDict
+
+router = APIRouter(tags=["bridge"])
+
+_CONFIG = ConfigDict(frozen=True, extra="forbid")
+
+
+class ObjectEntry(BaseModel):
+    """One object of a drive: written (or only checked) and read back."""
+
+    model_config = _CONFIG
+    index: str  # e.g. "0x6065"
+    subindex: int
+    name: str
+    value: int  # written, or expected when only checked
+    read_back: int
+    written: bool
+
+
+class IdentityEntry(BaseModel):
+    """0x1000 and 0x1018 as the drive reported them."""
+
+    model_config = _CONFIG
+    device_type: int
+    vendor_id: int
+    product_code: int
+    revision: int
+    serial: int
+
+
+class DriveEntry(BaseModel):
+    """One drive's commissioning."""
+
+    model_config = _CONFIG
+    node_id: int
+    joint: str
+    identity: IdentityEntry
+    objects: list[ObjectEntry]
+
+
+class Commissioning(BaseModel):
+    """The start-up report of the CANopen bridge."""
+
+    model_config = _CONFIG
+    started_at: str
+    interface: str
+    channel: str
+    rate_hz: float
+    heartbeat_period_s: float
+    drives: list[DriveEntry]
+
+
+class BridgeStatus(BaseModel):
+    """The bridge kind and, for hardware, its commissioning report."""
+
+    model_config = _CONFIG
+    kind: str
+    commissioning: Commissioning | None
+
+
+@router.get("/bridge", response_model=BridgeStatus)
+def bridge_status(request: Request) -> BridgeStatus:
+    """The bridge kind (``sim`` or ``canopen``) and the commissioning report."""
+    control = request.app.state.control
+    report: dict[str, Any] | None = control.commissioning_report()
+    return BridgeStatus(kind=control.spec.kind,
+                        commissioning=Commissioning.model_validate(report) if report else None)
