@@ -52,6 +52,17 @@ class DriveEntry(BaseModel):
     joint: str
     identity: IdentityEntry
     objects: list[ObjectEntry]
+    error_history: list[int]  # 0x1003, newest first
+
+
+class StartupError(BaseModel):
+    """A fault or an EMCY a drive reported during start-up."""
+
+    model_config = _CONFIG
+    node_id: int
+    error_code: int
+    description: str
+    error_register: int | None = None
 
 
 class Commissioning(BaseModel):
@@ -64,6 +75,8 @@ class Commissioning(BaseModel):
     rate_hz: float
     heartbeat_period_s: float
     drives: list[DriveEntry]
+    startup_faults: list[StartupError]
+    startup_emcy: list[StartupError]
 
 
 class BridgeStatus(BaseModel):

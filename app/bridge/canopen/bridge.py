@@ -312,6 +312,8 @@ class CanopenBridge(StreamingBridge):
         self._hb_sent = -math.inf  # [s] when the loop last sent the bridge's heartbeat
         self._report: commissioning.CommissioningReport | None = None
         self._seen: list[bool] = [False] * n  # answered SDO in this start-up
+        self._startup_emcy: list[tuple[int, int, int]] = []  # (node, code, register)
+        self._startup_resets: set[int] = set()  # drives given a fault reset at start-up
 
     # -- helpers -------------------------------------------------------------------------------
     def _who(self, i: int) -> str:
@@ -401,21 +403,26 @@ class CanopenBridge(StreamingBridge):
         # consumer starts watching at the first one.
         started_at = datetime.now(UTC).isoformat(timespec="seconds")
         self._seen = [False] * self._n
-        report: list[commissioning.DriveCommissioning] = []
+        self._startup_emcy = []
+        self._startup_resets = set()
+        entries: list[commissioning.DriveCommissioning] = []
         for i, (node, d) in enumerate(zip(self._nodes, self._drives, strict=True)):
             ident = self._identity[i] = commissioning.read_identity(node, d)
             self._seen[i] = True
             checks = (commissioning.identity_checks(ident, d)
                       + commissioning.check_units(node, d)
                       + commissioning.configure(node, d, bus))
-            report.append(commissioning.DriveCommissioning(d.node_id, d.joint, ident, checks))
-        self._report = commissioning.CommissioningReport(
-            started_at, self.interface, self.channel, bus.rate_hz, bus.heartbeat_period,
-            tuple(report))
-        for line in self._report.log_lines():
-            log.info("CANopen %s", line)
+            history = commissioning.read_error_history(node, d)
+            entry = commissioning.DriveCommissioning(d.node_id, d.joint, ident, checks, history)
+            entries.append(entry)
+            log.info("CANopen %s", entry.log_line())
+            if history:
+                log.warning("drive %s: error history 0x1003 (newest first): %s", self._who(i),
+                            ", ".join(f"0x{c:04X} ({cia402.describe_error(c)})"
+                                      for c in history))
         positions = [commissioning.read_position(node, d)
                      for node, d in zip(self._nodes, self._drives, strict=True)]
+        startup_faults = self._faults_found(positions)
         self._wait(lambda: bool(np.all(np.isfinite(self._rx.t_hb))), bus.heartbeat_timeout,
                    lambda: self._missing("no heartbeat within "
                                          f"{bus.heartbeat_timeout * 1000:.0f} ms from",
@@ -428,6 +435,8 @@ class CanopenBridge(StreamingBridge):
             with self._rx.lock:
                 self._rx.counts[:] = [c for _, c in positions]
                 self._rx.statusword[:] = [sw for sw, _ in positions]
+                codes = dict(startup_faults)
+                self._rx.error_code[:] = [codes.get(d.node_id, 0) for d in self._drives]
             self._cmd[:] = self._q
             self._goal = [Goal.DISABLED if self._estop else Goal.ENABLED] * self._n
             self._quit.clear()
@@ -442,6 +451,11 @@ class CanopenBridge(StreamingBridge):
         with self._lock:
             self._connected = True
             self._running = True
+            startup_emcy = tuple(self._startup_emcy)
+        self._report = commissioning.CommissioningReport(
+            started_at, self.interface, self.channel, bus.rate_hz, bus.heartbeat_period,
+            tuple(entries), startup_faults, startup_emcy)
+        log.info("CANopen %s", self._report.summary())
         log.info("CANopen bridge up: %d drives enabled on %s/%s at %.0f Hz", self._n,
                  self.interface, self.channel, bus.rate_hz)
         # The report goes to the listeners there are now (the control process forwards it to
@@ -449,6 +463,25 @@ class CanopenBridge(StreamingBridge):
         self._post([BridgeEvent(EventKind.COMMISSIONED, self.now(), None,
                                 "commissioning report", detail=self._report.as_dict())])
         self.flush_events()
+
+    def _faults_found(self, positions: list[tuple[int, int]]) -> tuple[tuple[int, int], ...]:
+        """Every drive whose statusword says FAULT at start-up, logged with its error code
+        (0x603F) before anything resets it; (node id, code)."""
+        found: list[tuple[int, int]] = []
+        for i, (sw, _) in enumerate(positions):
+            if cia402.decode_state(sw) not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                continue
+            try:
+                code = int(self._nodes[i].sdo[cia402.ERROR_CODE].raw)
+            except Exception:  # the fault itself is what matters; the code is a detail
+                code = 0
+            found.append((self._drives[i].node_id, code))
+            log.warning("drive %s found in FAULT at start-up: error code 0x%04X (%s); %s",
+                        self._who(i), code, cia402.describe_error(code),
+                        "one fault reset every 100 ms is tried (fault_reset_at_startup)"
+                        if self.config.bus.fault_reset_at_startup else
+                        "not reset (fault_reset_at_startup = false): start-up will refuse")
+        return tuple(found)
 
     def commissioning_report(self) -> commissioning.CommissioningReport | None:
         """What the last start-up wrote to and read back from every drive (None before)."""
@@ -910,6 +943,8 @@ class CanopenBridge(StreamingBridge):
             events: list[BridgeEvent] = []
             if self._running:
                 events += self._supervise(now, seq, t_pdo, t_hb, hb_state, emcy)
+            else:
+                self._note_startup_emcy(emcy)
             events += self._advance(now, dt)
             cw = self._controlwords()
             self._seq += 1
@@ -935,6 +970,18 @@ class CanopenBridge(StreamingBridge):
             self._busy.append(self.now() - now)
             self._observe_tick()
         return events
+
+    def _note_startup_emcy(self, emcy: list[tuple[int, EmcyError]]) -> None:
+        """EMCYs before the bridge supervises (start-up): logged and kept for the report,
+        not dropped (lock held)."""
+        for i, error in emcy:
+            if error.code & 0xFF00 == 0:
+                log.info("drive %s: EMCY error reset during start-up", self._who(i))
+                continue
+            log.warning("drive %s: EMCY error code 0x%04X (%s), error register 0x%02X during "
+                        "start-up", self._who(i), error.code,
+                        cia402.describe_error(error.code), error.register)
+            self._startup_emcy.append((self._drives[i].node_id, error.code, error.register))
 
     def _halted(self, i: int) -> bool:
         """Drive i is at rest after a quick stop, or not powered (lock held)."""
@@ -962,6 +1009,10 @@ class CanopenBridge(StreamingBridge):
             if (not self._running and s is State.FAULT and self._cycle_no % 10 == 0
                     and self.config.bus.fault_reset_at_startup):
                 self._reset_pulse[i] = True  # start-up: "fault reset where allowed", 10 Hz
+                if i not in self._startup_resets:
+                    self._startup_resets.add(i)
+                    log.warning("drive %s: fault reset at start-up (error code 0x%04X)",
+                                self._who(i), int(self._rx.error_code[i]))
             if self._reset_pulse[i]:
                 self._reset_pulse[i] = False
                 out.append(int(Controlword.FAULT_RESET))  # rising edge of bit 7

@@ -22,9 +22,10 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import canopen
-from canopen.sdo import SdoAbortedError, SdoCommunicationError
+from canopen.sdo import SdoAbortedError, SdoCommunicationError, SdoVariable
 
 from app.bridge.canopen import cia402
 from app.bridge.canopen.config import BusSettings, JointDrive
@@ -79,13 +80,43 @@ class ObjectCheck:
 
 @dataclass(frozen=True)
 class DriveCommissioning:
-    """What start-up established for one drive: its identity and every object written or
-    checked, with the value read back."""
+    """What start-up established for one drive: its identity, every object written or
+    checked with the value read back, and its error history (0x1003, newest first)."""
 
     node_id: int
     joint: str
     identity: DriveIdentity
     objects: tuple[ObjectCheck, ...]
+    error_history: tuple[int, ...] = ()
+
+    def log_line(self) -> str:
+        """Identity, then every object as index:sub, value and read-back, then the history."""
+        i = self.identity
+        objs = ", ".join(
+            f"0x{c.index:04X}:{c.subindex} {c.name} {'written' if c.written else 'expected'}"
+            f" {c.value} read {c.read_back}" for c in self.objects)
+        history = ", ".join(f"0x{c:04X}" for c in self.error_history) or "empty"
+        return (f"node {self.node_id} ({self.joint}): device type 0x{i.device_type:08X} "
+                f"vendor 0x{i.vendor_id:08X} product 0x{i.product_code:08X} revision "
+                f"0x{i.revision:08X} serial {i.serial}; {objs}; error history {history}")
+
+
+def read_error_history(node: canopen.RemoteNode, drive: JointDrive) -> tuple[int, ...]:
+    """0x1003, the pre-defined error field: the error codes the drive recorded, newest first
+    (the low 16 bits of each entry); empty when it has none or no 0x1003 (optional object).
+
+    Raises:
+        CanopenStartupError: the drive stopped answering.
+    """
+    try:
+        count = _read(node, cia402.ERROR_HISTORY, 0)
+        return tuple(_read(node, cia402.ERROR_HISTORY, k) & 0xFFFF
+                     for k in range(1, min(count, 254) + 1))
+    except (SdoAbortedError, KeyError):
+        return ()
+    except SdoCommunicationError as exc:
+        raise CanopenStartupError(f"{_who(drive)}: reading the error history 0x1003 failed "
+                                  f"({exc})") from exc
 
 
 def _who(drive: JointDrive) -> str:
@@ -148,14 +179,17 @@ def identity_checks(identity: DriveIdentity, drive: JointDrive) -> tuple[ObjectC
     return tuple(out)
 
 
-def _read(node: canopen.RemoteNode, index: int, subindex: int) -> int:
+def _variable(node: canopen.RemoteNode, index: int, subindex: int) -> Any:
     entry = node.sdo[index]
-    return int((entry[subindex] if subindex else entry).raw)
+    return entry if isinstance(entry, SdoVariable) else entry[subindex]
+
+
+def _read(node: canopen.RemoteNode, index: int, subindex: int) -> int:
+    return int(_variable(node, index, subindex).raw)
 
 
 def _write(node: canopen.RemoteNode, index: int, subindex: int, value: int) -> None:
-    entry = node.sdo[index]
-    (entry[subindex] if subindex else entry).raw = value
+    _variable(node, index, subindex).raw = value
 
 
 def check_units(node: canopen.RemoteNode, drive: JointDrive) -> tuple[ObjectCheck, ...]:
@@ -351,6 +385,9 @@ class CommissioningReport:
         rate_hz: Control rate [Hz] (RPDOs, SYNC; the heartbeat every ``heartbeat_period_s``).
         heartbeat_period_s: The bridge's heartbeat, sent by its control loop [s].
         drives: One entry per drive, in the bridge's joint order.
+        startup_faults: (node id, 0x603F error code) of every drive found in FAULT.
+        startup_emcy: (node id, error code, error register) of every EMCY received before
+            the bridge supervised (during start-up).
     """
 
     started_at: str
@@ -359,6 +396,8 @@ class CommissioningReport:
     rate_hz: float
     heartbeat_period_s: float
     drives: tuple[DriveCommissioning, ...]
+    startup_faults: tuple[tuple[int, int], ...] = ()
+    startup_emcy: tuple[tuple[int, int, int], ...] = ()
 
     def as_dict(self) -> dict[str, object]:
         """Plain data (JSON types only)."""
@@ -374,19 +413,20 @@ class CommissioningReport:
                              "revision": d.identity.revision, "serial": d.identity.serial},
                 "objects": [{"index": f"0x{c.index:04X}", "subindex": c.subindex,
                              "name": c.name, "value": c.value, "read_back": c.read_back,
-                             "written": c.written} for c in d.objects]}
-                for d in self.drives]}
+                             "written": c.written} for c in d.objects],
+                "error_history": list(d.error_history)}
+                for d in self.drives],
+            "startup_faults": [{"node_id": n, "error_code": code,
+                                "description": cia402.describe_error(code)}
+                               for n, code in self.startup_faults],
+            "startup_emcy": [{"node_id": n, "error_code": code, "error_register": reg,
+                              "description": cia402.describe_error(code)}
+                             for n, code, reg in self.startup_emcy]}
 
-    def log_lines(self) -> list[str]:
-        """One line per drive: identity, then every object as index:sub=value (read back)."""
-        out = [f"commissioning on {self.interface}/{self.channel} at {self.rate_hz:g} Hz, "
-               f"{len(self.drives)} drives"]
-        for d in self.drives:
-            i = d.identity
-            objs = ", ".join(
-                f"0x{c.index:04X}:{c.subindex} {c.name} {'written' if c.written else 'expected'}"
-                f" {c.value} read {c.read_back}" for c in d.objects)
-            out.append(f"node {d.node_id} ({d.joint}): device type 0x{i.device_type:08X} "
-                       f"vendor 0x{i.vendor_id:08X} product 0x{i.product_code:08X} revision "
-                       f"0x{i.revision:08X} serial {i.serial}; {objs}")
-        return out
+    def summary(self) -> str:
+        """One line: the bus, the drives, the faults and EMCYs seen during start-up."""
+        faults = "; ".join(f"node {n} 0x{c:04X}" for n, c in self.startup_faults) or "none"
+        emcy = "; ".join(f"node {n} 0x{c:04X}" for n, c, _ in self.startup_emcy) or "none"
+        return (f"commissioning on {self.interface}/{self.channel} at {self.rate_hz:g} Hz: "
+                f"{len(self.drives)} drives; found in FAULT: {faults}; EMCY during "
+                f"start-up: {emcy}")

@@ -146,7 +146,7 @@ class BusSettings:
     fault_reset_at_startup: bool
     eds: Path
     master_node_id: int
-    rpdo_timeout: float = 0.05
+    rpdo_timeout: float = 0.1
     abort_connection_option: int = 1
     fault_reaction_option: int = 2
 

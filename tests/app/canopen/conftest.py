@@ -58,7 +58,7 @@ TEST_BUS = {"heartbeat_timeout_factor = 3.0": "heartbeat_timeout_factor = 8.0",
             "pdo_timeout_ms = 200": "pdo_timeout_ms = 600",
             "enable_timeout_s = 3.0": "enable_timeout_s = 2.0",
             "following_error_cycles = 3": "following_error_cycles = 5",
-            "rpdo_timeout_ms = 50 ": "rpdo_timeout_ms = 600 "}
+            "rpdo_timeout_ms = 100 ": "rpdo_timeout_ms = 600 "}
 
 
 def write_test_config(directory: Path, extra: dict[str, str] | None = None) -> Path:

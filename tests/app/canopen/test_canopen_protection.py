@@ -80,7 +80,7 @@ def test_a_value_the_drive_does_not_keep_refuses_start_up(config: CanopenConfig)
      "abort_connection_option .0x6007. must be 1 .fault., 2"),
     ("fault_reaction_option = 2", "fault_reaction_option = 7",
      r"fault_reaction_option \(0x605E\) must be one of"),
-    ("rpdo_timeout_ms = 50 ", "rpdo_timeout_ms = 15 ",
+    ("rpdo_timeout_ms = 100 ", "rpdo_timeout_ms = 15 ",
      "rpdo_timeout_ms must cover at least 2 control periods"),
 ])
 def test_unsafe_protection_settings_are_refused(tmp_path: Path, old: str, new: str,
@@ -247,7 +247,7 @@ def test_a_stalled_loop_stops_the_bridges_heartbeat(tmp_path: Path) -> None:
     # The RPDO deadline is set beyond the stall (60 s): only the heartbeat the control loop
     # sends can stop the drives (consumer time-out 800 ms). With a heartbeat from a timer
     # thread, all 18 stayed Operation Enabled through the stall.
-    rig = _stalled_rig(tmp_path, {"rpdo_timeout_ms = 50 ": "rpdo_timeout_ms = 60000 "})
+    rig = _stalled_rig(tmp_path, {"rpdo_timeout_ms = 100 ": "rpdo_timeout_ms = 60000 "})
     try:
         states = _stall_mid_motion(rig, 1.5)
         assert states <= {State.FAULT, State.FAULT_REACTION_ACTIVE}, states

@@ -140,3 +140,50 @@ def test_the_commissioning_report_goes_to_the_log(config: CanopenConfig,
     assert "vendor 0x00000E11" in j3 and "serial 1023" in j3
     assert "0x6065:0 following error window [counts] written" in j3
     assert "0x607D:2 software position limit max [counts] written" in j3
+
+
+# -- faults at start-up are reset only loudly ----------------------------------------------------
+def test_a_fault_found_at_start_up_is_logged_with_its_code_and_history(
+        config: CanopenConfig, caplog: pytest.LogCaptureFixture) -> None:
+    channel = fresh_channel("faultlog")
+    drives = SimulatedDriveBus(config, channel).start()
+    drives.drive(J3).raise_fault(0x2310)
+    drives.drive(J3).clear_fault()  # cause gone, fault latched: start-up resets it
+    with caplog.at_level(logging.INFO, logger="app.bridge.canopen.bridge"), \
+            CanopenBridge(config, "virtual", channel, simulated_drives=drives) as bridge:
+        report = bridge.commissioning_report()
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert any("node 23 (middle_j3_elbow) found in FAULT at start-up: error code 0x2310 "
+               "(continuous over-current)" in m for m in warnings), warnings
+    assert any("node 23 (middle_j3_elbow): error history 0x1003 (newest first): 0x2310"
+               in m for m in warnings), warnings
+    assert any("node 23 (middle_j3_elbow): fault reset at start-up (error code 0x2310)" in m
+               for m in warnings), warnings
+    assert report is not None and report.startup_faults == ((23, 0x2310),)
+    j3 = next(d for d in report.drives if d.joint == J3)
+    assert j3.error_history == (0x2310,)
+    assert all(d.error_history == () for d in report.drives if d.joint != J3)
+    assert report.as_dict()["startup_faults"] == [
+        {"node_id": 23, "error_code": 0x2310, "description": "continuous over-current"}]
+
+
+def test_an_emcy_during_start_up_is_logged_not_dropped(
+        config: CanopenConfig, caplog: pytest.LogCaptureFixture) -> None:
+    channel = fresh_channel("emcylog")
+    drives = SimulatedDriveBus(config, channel).start()
+    j3 = drives.drive(J3)
+
+    def on_nmt(can_id: int, data: bytearray, timestamp: float) -> None:
+        if data[0] == 0x01 and data[1] in (0, 23):  # start remote node: a transient fault
+            j3.raise_fault(0x7305, register=0x81)
+            j3.clear_fault()
+
+    drives.network.subscribe(0, on_nmt)
+    with caplog.at_level(logging.INFO, logger="app.bridge.canopen.bridge"), \
+            CanopenBridge(config, "virtual", channel, simulated_drives=drives) as bridge:
+        report = bridge.commissioning_report()
+        assert bridge.faults() == ()  # reset at start-up (fault_reset_at_startup), not hidden
+    assert any("node 23 (middle_j3_elbow): EMCY error code 0x7305 (incremental sensor 1 "
+               "fault (encoder)), error register 0x81 during start-up" in r.getMessage()
+               for r in caplog.records if r.levelno >= logging.WARNING)
+    assert report is not None and (23, 0x7305, 0x81) in report.startup_emcy
