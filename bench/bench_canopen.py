@@ -109,6 +109,9 @@ def run_sim(rate: float, seconds: float) -> Result:
 def run_canopen(rate: float, seconds: float, workdir: Path) -> Result:
     text = default_config_path().read_text(encoding="utf-8")
     text = text.replace("rate_hz = 100.0", f"rate_hz = {rate}")
+    # The virtual bus has no bit rate: let the loop run at rates a real 1 Mbit/s bus with 18
+    # drives could not carry (start-up refuses those with the shipped bus_load_budget).
+    text = text.replace("bus_load_budget = 0.6 ", "bus_load_budget = 1.0 ")
     path = workdir / f"drives_{rate:.0f}.toml"
     path.write_text(text, encoding="utf-8")
     config = load_config(path)

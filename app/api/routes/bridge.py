@@ -74,6 +74,9 @@ class Commissioning(BaseModel):
     channel: str
     rate_hz: float
     heartbeat_period_s: float
+    bitrate: int  # [bit/s]
+    bus_load_nominal: float  # fraction of the bit rate
+    bus_load_worst: float  # with worst-case bit stuffing
     drives: list[DriveEntry]
     startup_faults: list[StartupError]
     startup_emcy: list[StartupError]

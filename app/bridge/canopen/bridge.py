@@ -454,7 +454,8 @@ class CanopenBridge(StreamingBridge):
             startup_emcy = tuple(self._startup_emcy)
         self._report = commissioning.CommissioningReport(
             started_at, self.interface, self.channel, bus.rate_hz, bus.heartbeat_period,
-            tuple(entries), startup_faults, startup_emcy)
+            tuple(entries), startup_faults, startup_emcy, bus.bitrate,
+            self.config.bus_load.nominal, self.config.bus_load.worst)
         log.info("CANopen %s", self._report.summary())
         log.info("CANopen bridge up: %d drives enabled on %s/%s at %.0f Hz", self._n,
                  self.interface, self.channel, bus.rate_hz)

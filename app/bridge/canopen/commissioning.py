@@ -388,6 +388,9 @@ class CommissioningReport:
         startup_faults: (node id, 0x603F error code) of every drive found in FAULT.
         startup_emcy: (node id, error code, error register) of every EMCY received before
             the bridge supervised (during start-up).
+        bitrate: The configured bit rate [bit/s].
+        bus_load_nominal, bus_load_worst: The PDO layout's load of the bus (fraction of the
+            bit rate), without and with worst-case bit stuffing.
     """
 
     started_at: str
@@ -398,13 +401,17 @@ class CommissioningReport:
     drives: tuple[DriveCommissioning, ...]
     startup_faults: tuple[tuple[int, int], ...] = ()
     startup_emcy: tuple[tuple[int, int, int], ...] = ()
+    bitrate: int = 0
+    bus_load_nominal: float = 0.0
+    bus_load_worst: float = 0.0
 
     def as_dict(self) -> dict[str, object]:
         """Plain data (JSON types only)."""
         return {
             "started_at": self.started_at, "interface": self.interface,
             "channel": self.channel, "rate_hz": self.rate_hz,
-            "heartbeat_period_s": self.heartbeat_period_s,
+            "heartbeat_period_s": self.heartbeat_period_s, "bitrate": self.bitrate,
+            "bus_load_nominal": self.bus_load_nominal, "bus_load_worst": self.bus_load_worst,
             "drives": [{
                 "node_id": d.node_id, "joint": d.joint,
                 "identity": {"device_type": d.identity.device_type,
@@ -428,5 +435,6 @@ class CommissioningReport:
         faults = "; ".join(f"node {n} 0x{c:04X}" for n, c in self.startup_faults) or "none"
         emcy = "; ".join(f"node {n} 0x{c:04X}" for n, c, _ in self.startup_emcy) or "none"
         return (f"commissioning on {self.interface}/{self.channel} at {self.rate_hz:g} Hz: "
-                f"{len(self.drives)} drives; found in FAULT: {faults}; EMCY during "
-                f"start-up: {emcy}")
+                f"{len(self.drives)} drives, bus load {self.bus_load_nominal:.1%} nominal, "
+                f"{self.bus_load_worst:.1%} worst case of {self.bitrate} bit/s; found in "
+                f"FAULT: {faults}; EMCY during start-up: {emcy}")

@@ -31,6 +31,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
+from app.bridge.canopen.busload import BusLoad, bus_load
 from app.bridge.canopen.errors import CanopenConfigError
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 
@@ -40,7 +41,9 @@ _LIMIT_TOL = 1e-9  # [m or rad] round-off slack when comparing with the robot mo
 _BUS_KEYS = {"rate_hz", "heartbeat_period_ms", "heartbeat_timeout_factor", "pdo_timeout_ms",
              "sdo_timeout_s", "enable_timeout_s", "following_error_cycles",
              "fault_reset_at_startup", "eds", "master_node_id", "rpdo_timeout_ms",
-             "abort_connection_option", "fault_reaction_option"}
+             "abort_connection_option", "fault_reaction_option", "bitrate",
+             "bus_load_budget"}
+_BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)  # CiA 301
 _COMMON_KEYS = {"node_id", "counts_per_unit", "gear_ratio", "sign", "vendor_id",
                 "product_code"}
 _OPTIONAL_KEYS = {"serial", "polarity"}
@@ -134,6 +137,9 @@ class BusSettings:
         abort_connection_option: 0x6007: 1 fault, 2 disable voltage, 3 quick stop.
         fault_reaction_option: 0x605E: 0 disable drive, 1 slow-down ramp, 2 quick-stop ramp,
             3 current limit, 4 voltage limit.
+        bitrate: The bus's bit rate [bit/s] (set on the interface, e.g. ``ip link``).
+        bus_load_budget: Largest worst-case bus load (fraction of the bit rate) the PDO layout
+            may need; above it start-up is refused.
     """
 
     rate_hz: float
@@ -149,6 +155,8 @@ class BusSettings:
     rpdo_timeout: float = 0.1
     abort_connection_option: int = 1
     fault_reaction_option: int = 2
+    bitrate: int = 1_000_000
+    bus_load_budget: float = 0.6
 
     @property
     def period(self) -> float:
@@ -169,6 +177,12 @@ class CanopenConfig:
     bus: BusSettings
     drives: tuple[JointDrive, ...]
     source: Path
+
+    @property
+    def bus_load(self) -> BusLoad:
+        """The PDO layout's load of the bus at the configured rate and bit rate."""
+        return bus_load(len(self.drives), self.bus.rate_hz, self.bus.heartbeat_period,
+                        self.bus.bitrate)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -250,6 +264,13 @@ def _bus(raw: Any, source: Path) -> BusSettings:
         raise CanopenConfigError(
             f"{where}: fault_reaction_option (0x605E) must be one of {_FAULT_REACTIONS}, "
             f"got {reaction!r}")
+    bitrate = raw.get("bitrate")
+    if isinstance(bitrate, bool) or bitrate not in _BITRATES:
+        raise CanopenConfigError(f"{where}: bitrate must be one of {_BITRATES} bit/s, got "
+                                 f"{bitrate!r}")
+    budget = _number(raw, "bus_load_budget", where)
+    if budget > 1.0:
+        raise CanopenConfigError(f"{where}: bus_load_budget must lie in (0, 1], got {budget}")
     return BusSettings(
         rate_hz=rate, heartbeat_period=hb, heartbeat_timeout=hb * factor, pdo_timeout=pdo,
         sdo_timeout=_number(raw, "sdo_timeout_s", where),
@@ -258,7 +279,7 @@ def _bus(raw: Any, source: Path) -> BusSettings:
         fault_reset_at_startup=fault_reset, eds=eds,
         master_node_id=_integer(raw, "master_node_id", where, 1, 127),
         rpdo_timeout=rpdo, abort_connection_option=int(abort),
-        fault_reaction_option=int(reaction))
+        fault_reaction_option=int(reaction), bitrate=int(bitrate), bus_load_budget=budget)
 
 
 def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive:
@@ -355,7 +376,15 @@ def parse_config(data: Mapping[str, Any], source: Path,
         raise CanopenConfigError(
             f"{source} [bus]: master_node_id {bus.master_node_id} is the node id of "
             f"{owners[bus.master_node_id]}")
-    return CanopenConfig(bus, drives, source)
+    config = CanopenConfig(bus, drives, source)
+    load = config.bus_load
+    if load.worst > bus.bus_load_budget:
+        raise CanopenConfigError(
+            f"{source} [bus]: {len(drives)} drives at {bus.rate_hz:g} Hz need "
+            f"{load.worst:.1%} of {bus.bitrate} bit/s with worst-case bit stuffing (nominal "
+            f"{load.nominal:.1%}), over bus_load_budget {bus.bus_load_budget:.0%}: lower "
+            "rate_hz, raise the bit rate or split the drives over more buses")
+    return config
 
 
 def load_config(path: str | Path | None = None,

@@ -15,6 +15,7 @@ from app.bridge.canopen import (
     load_config,
     parse_config,
 )
+from app.bridge.canopen.busload import frame_bits
 from app.bridge.sim import SimulatedBridge
 from app.control import BridgeSpec, ControlClient, ControlError
 from app.control.bridge_factory import make_bridge
@@ -104,6 +105,22 @@ BAD = [
     pytest.param(["bus", "heartbeat_timeout_factor"], 1.0, ">= 1.5", id="hb-factor"),
     pytest.param(["bus", "eds"], "nowhere.eds", "does not exist", id="eds-missing"),
     pytest.param(["bus"], KeyError, "missing [bus] table", id="no-bus"),
+    pytest.param(["joints", "middle_j2_shoulder", "vendor_id"], KeyError,
+                 "[joints.middle_j2_shoulder]: missing keys ['vendor_id']", id="no-vendor"),
+    pytest.param(["joints", "middle_j2_shoulder", "serial"], -1, "serial must be an integer",
+                 id="bad-serial"),
+    pytest.param(["joints", "middle_j2_shoulder", "polarity"], 256, "polarity must be an "
+                 "integer in [0, 255]", id="bad-polarity"),
+    pytest.param(["bus", "abort_connection_option"], 0, "0 would let a drive keep moving",
+                 id="abort-ignore"),
+    pytest.param(["bus", "bitrate"], 999_999, "bitrate must be one of", id="bitrate"),
+    pytest.param(["bus", "bus_load_budget"], 1.5, "bus_load_budget must lie in (0, 1]",
+                 id="budget"),
+    # 18 drives at 100 Hz on 500 kbit/s: 94 % worst case; at 200 Hz on 1 Mbit/s: 92 %
+    pytest.param(["bus", "bitrate"], 500_000, "need 93.6% of 500000 bit/s with worst-case bit "
+                 "stuffing (nominal 77.2%), over bus_load_budget 60%", id="bus-load-bitrate"),
+    pytest.param(["bus", "rate_hz"], 200.0, "18 drives at 200 Hz need 92.3% of 1000000 bit/s",
+                 id="bus-load-rate"),
 ]
 
 
@@ -140,3 +157,18 @@ def test_the_service_refuses_to_build_a_bridge_from_a_bad_config(tmp_path: Path)
         client.connect()
     with pytest.raises(CanopenConfigError, match="node_id 25 is already used by"):
         make_bridge(spec)
+
+
+def test_bus_load_of_the_pdo_layout() -> None:
+    # Frame bits by hand: 47 + 8 n, plus at most (34 + 8 n - 1) // 4 stuff bits.
+    assert (frame_bits(0, False), frame_bits(0, True)) == (47, 55)  # SYNC
+    assert (frame_bits(6, False), frame_bits(6, True)) == (95, 115)  # RPDO
+    assert (frame_bits(8, False), frame_bits(8, True)) == (111, 135)  # TPDO
+    load = load_config().bus_load  # 18 drives, 100 Hz, 1 Mbit/s, heartbeats every 100 ms
+    per_period = (47 + 18 * (95 + 111), 55 + 18 * (115 + 135))
+    beats = (19 * 55 * 10, 19 * 65 * 10)
+    assert load.bits_per_second_nominal == per_period[0] * 100 + beats[0]
+    assert load.bits_per_second_worst == per_period[1] * 100 + beats[1]
+    assert load.nominal == pytest.approx(0.386, abs=5e-4)  # the "about 39 %"
+    assert load.worst == pytest.approx(0.468, abs=5e-4)  # ... "and 47 % worst case"
+    assert load.worst <= load_config().bus.bus_load_budget

@@ -26,6 +26,7 @@ from app.bridge.canopen import (
     commissioning,
     load_config,
 )
+from app.bridge.canopen.busload import RPDO_BYTES, TPDO_BYTES
 from app.bridge.canopen.cia402 import Controlword, State
 
 J2 = "middle_j2_shoulder"
@@ -50,11 +51,16 @@ def test_protection_objects_are_written_to_every_drive_and_read_back(rig: Rig) -
         assert node.sdo[0x1006].raw == 10_000  # [us]
         assert node.sdo[0x1400][5].raw == round(bus.rpdo_timeout * 1000) == 600
         assert node.sdo[0x6085].raw == round(d.acceleration * abs(d.scale))
+        # the layout the bus-load arithmetic counts (busload.py)
+        assert sum(v.length for v in node.rpdo[1].map) == 8 * RPDO_BYTES
+        assert sum(v.length for v in node.tpdo[1].map) == 8 * TPDO_BYTES
     yaw = rig.config.drive(YAW)
     assert yaw.sign == -1
     assert rig.drives.drive(YAW).node.sdo[0x607D][1].raw == yaw.to_counts(yaw.upper) < 0
     report = rig.bridge.commissioning_report()
     assert report is not None and len(report.drives) == 18
+    assert report.bitrate == 1_000_000
+    assert report.bus_load_worst == pytest.approx(rig.config.bus_load.worst)
     for entry in report.drives:
         written = {(c.index, c.subindex) for c in entry.objects if c.written}
         assert {(0x6065, 0), (0x6066, 0), (0x607D, 1), (0x607D, 2), (0x6007, 0), (0x605E, 0),

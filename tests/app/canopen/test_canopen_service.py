@@ -163,6 +163,7 @@ def test_get_bridge_shows_the_commissioning_report(srv: CanopenServer) -> None:
         time.sleep(0.05)  # sent by the control process right after its bridge connected
     assert rep is not None
     assert rep["interface"] == "virtual" and rep["rate_hz"] == 100.0
+    assert rep["bitrate"] == 1_000_000 and 0.46 < rep["bus_load_worst"] < 0.48
     assert len(rep["drives"]) == 18
     cfg = srv.bridge.config
     for d in rep["drives"]:
