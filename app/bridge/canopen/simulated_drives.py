@@ -28,6 +28,8 @@ Fault injection: :meth:`SimulatedDrive.drop_out` (stops heartbeat, PDOs and SDO 
 :meth:`SimulatedDrive.silence_heartbeat`, :meth:`SimulatedDrive.raise_fault` (EMCY + FAULT
 state + 0x603F), :meth:`SimulatedDrive.stop_following` (the motor stops moving),
 :meth:`SimulatedDrive.refuse_enable` (never reaches Operation Enabled),
+:meth:`SimulatedDrive.settle_short` (stops short of its target), :meth:`SimulatedDrive.switch_off`
+(disables itself without a fault), :meth:`SimulatedDrive.refuse_quick_stop`,
 :meth:`SimulatedDrive.set_identity` (another device type, vendor, product or serial).
 """
 
@@ -114,6 +116,8 @@ class SimulatedDrive:
         self._units = {cia402.ENCODER_RESOLUTION: encoder, cia402.GEAR_RATIO: gear,
                        cia402.FEED_CONSTANT: (encoder[0] * gear[0], encoder[1] * gear[1])}
         self._refuse_enable = False
+        self._refuse_quick_stop = False
+        self._short = 0.0  # [counts] the motor settles this far short of its target
         self._ferr_since: float | None = None  # motor time the following error began
         self._limit_active = False
         self._lost: set[int] = set()  # EMCY codes of the master-loss reactions in force
@@ -431,7 +435,8 @@ class SimulatedDrive:
             self._state = State.SWITCHED_ON  # 5
         elif s is State.OPERATION_ENABLED and cmd is Controlword.SHUTDOWN:
             self._state = State.READY_TO_SWITCH_ON  # 8
-        elif s is State.OPERATION_ENABLED and cmd is Controlword.QUICK_STOP:
+        elif (s is State.OPERATION_ENABLED and cmd is Controlword.QUICK_STOP
+              and not self._refuse_quick_stop):
             self._state = State.QUICK_STOP_ACTIVE  # 11
             self._halted = False
         elif s is State.QUICK_STOP_ACTIVE and cmd is Controlword.ENABLE_OPERATION:
@@ -452,7 +457,8 @@ class SimulatedDrive:
         if s is State.OPERATION_ENABLED and self._mode == cia402.MODE_CSP:
             if not self._stuck:
                 # First-order response to the latched target (the drive's own position loop).
-                self._pos += (self._target - self._pos) * (1.0 - math.exp(-dt / self._tau))
+                goal = self._target - self._short
+                self._pos += (goal - self._pos) * (1.0 - math.exp(-dt / self._tau))
             # Velocity over the last few SYNCs: a single interval can be very short when
             # SYNCs arrive bunched on a loaded host, and the quick stop ramps from this value.
             self._trail.append((now, self._pos))
@@ -539,6 +545,24 @@ class SimulatedDrive:
         """Stop only the heartbeat (PDOs keep flowing)."""
         self.node.nmt.stop_heartbeat()
 
+    def settle_short(self, counts: float) -> None:
+        """Settle ``counts`` short of every target (friction, a slipping coupling): within
+        the following-error window, outside the in-position window."""
+        with self._lock:
+            self._short = float(counts)
+
+    def switch_off(self) -> None:
+        """Leave Operation Enabled by itself without a fault (a local enable input opened):
+        Switch On Disabled."""
+        with self._lock:
+            self._state = State.SWITCH_ON_DISABLED
+            self._vel = 0.0
+
+    def refuse_quick_stop(self, refuse: bool = True) -> None:
+        """Ignore the quick stop command and stay in Operation Enabled (a firmware fault)."""
+        with self._lock:
+            self._refuse_quick_stop = refuse
+
     def refuse_enable(self, refuse: bool = True) -> None:
         """Stay in Switched On on "enable operation" (e.g. a safe-torque-off input open)."""
         with self._lock:
@@ -586,6 +610,7 @@ class SimulatedDrive:
             self._vel = 0.0
             self._target = round(self._pos)
             self._stuck = False
+            self._short = 0.0
             self._own_clock = False
             self._lost.clear()
             self._rx = self._tx = None

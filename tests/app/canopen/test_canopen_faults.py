@@ -1,0 +1,145 @@
+"""The CANopen bridge's fault paths that had no test (issue 14, defect 11): an EMCY on its own,
+a bus error on send, a cable cut, and the stop-timeout, not-in-position, joint-limit and
+drive-disabled faults. Every one on the virtual bus against the simulated drives; the
+assertions are on states and fault kinds, with generous time bounds."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+from conftest import Rig, smooth_move, wait_for
+
+from app.bridge import Outcome
+from app.bridge.canopen.cia402 import State
+
+J2 = "middle_j2_shoulder"
+J3 = "middle_j3_elbow"
+SLOW = math.radians(10.0)  # [rad/s]: well inside the following-error window on a loaded host
+
+
+def _states(rig: Rig, joints: list[str] | None = None) -> set[State]:
+    names = joints if joints is not None else list(rig.drives.drives)
+    return {rig.drives.drive(n).snapshot().state for n in names}
+
+
+def _move(rig: Rig, joint: str, delta: float, v: float = SLOW) -> tuple[np.ndarray, np.ndarray]:
+    q0 = rig.bridge.read_state().positions[joint]
+    t, q = smooth_move(q0, q0 + delta, v=v)
+    rig.bridge.execute(t, q[:, None], [joint])
+    return t, q
+
+
+def test_an_emcy_on_its_own_is_a_fault(rig: Rig) -> None:
+    # The drive reports an error by EMCY but stays Operation Enabled (a warning-level
+    # over-temperature, say): the bridge still trips and stops every drive.
+    rig.drives.drive(J3).node.emcy.send(0x4310, 0x09)
+    assert wait_for(lambda: bool(rig.bridge.faults()), 3.0)
+    fault = rig.bridge.faults()[0]
+    assert fault.kind == "drive_fault" and fault.joint == J3
+    assert "node 23 (middle_j3_elbow): EMCY error code 0x4310 (excess temperature drive), " \
+           "error register 0x09" in fault.reason
+    assert wait_for(lambda: _states(rig) == {State.QUICK_STOP_ACTIVE}, 3.0), _states(rig)
+    rig.bridge.reset_fault()  # no cause left in the drive
+    assert rig.bridge.faults() == () and _states(rig) == {State.OPERATION_ENABLED}
+
+
+def test_a_bus_error_on_send_is_a_fault(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    bus = rig.bridge._network.bus  # the bridge's own CAN interface
+    assert bus is not None
+    _move(rig, J2, 0.2)
+    time.sleep(0.2)
+
+    def failing(msg: can.Message, timeout: float | None = None) -> None:
+        raise can.CanOperationError("Transmit buffer full")
+
+    monkeypatch.setattr(bus, "send", failing)
+    result = rig.bridge.wait(5.0)
+    monkeypatch.undo()
+    assert result is not None and result.outcome is Outcome.FAULT, result
+    assert result.fault is not None and result.fault.kind == "bus_error"
+    assert "CAN bus error" in result.fault.reason and "Transmit buffer full" in result.fault.reason
+    # The interface works again: the drives get their quick stop and hold.
+    assert wait_for(lambda: _states(rig) == {State.QUICK_STOP_ACTIVE}, 3.0), _states(rig)
+
+
+def test_a_cable_cut_faults_both_sides(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Between the bridge and every drive: its frames are lost, nothing reaches it. The
+    # drives stop by themselves (heartbeat and RPDO deadline), the bridge names every node.
+    bus = rig.bridge._network.bus
+    assert bus is not None
+    _move(rig, J2, 0.2)
+    time.sleep(0.2)
+
+    def lost(msg: can.Message, timeout: float | None = None) -> None:
+        return None
+
+    def nothing(timeout: float | None = None) -> Any:
+        time.sleep(min(timeout or 0.05, 0.05))
+        return None
+
+    monkeypatch.setattr(bus, "send", lost)
+    monkeypatch.setattr(bus, "recv", nothing)
+    try:
+        result = rig.bridge.wait(5.0)
+        assert result is not None and result.outcome is Outcome.FAULT, result
+        assert wait_for(lambda: _states(rig) <= {State.FAULT, State.FAULT_REACTION_ACTIVE},
+                        5.0), _states(rig)
+        assert wait_for(lambda: {f.joint for f in rig.bridge.faults()
+                                 if f.kind in ("pdo_timeout", "heartbeat_lost")}
+                        == set(rig.bridge.joint_names), 5.0), rig.bridge.faults()
+    finally:
+        monkeypatch.undo()
+
+
+def test_a_stop_that_does_not_come_to_rest_times_out(rig: Rig) -> None:
+    rig.drives.drive(J2).refuse_quick_stop()
+    _move(rig, J2, 0.2)
+    assert wait_for(lambda: (p := rig.bridge.progress()) is not None and p.t > 0.3, 10.0)
+    rig.bridge.stop()
+    result = rig.bridge.wait(10.0)
+    assert result is not None and result.outcome is Outcome.FAULT, result
+    assert result.fault is not None and result.fault.kind == "stop_timeout"
+    assert "did not come to rest" in result.fault.reason
+
+
+def test_a_joint_that_stops_short_of_its_goal_is_not_in_position(rig: Rig) -> None:
+    # 1000 counts short: inside the following-error window (3641), outside the in-position
+    # window (364) of J2.
+    rig.drives.drive(J2).settle_short(1000)
+    _move(rig, J2, 0.1)
+    result = rig.bridge.wait(10.0)
+    assert result is not None and result.outcome is Outcome.FAULT, result
+    assert result.fault is not None and result.fault.kind == "not_in_position"
+    assert result.fault.joint == J2
+    assert "node 22 (middle_j2_shoulder) did not reach its goal" in result.fault.reason
+
+
+def test_a_command_beyond_the_joint_limit_is_a_fault(rig: Rig) -> None:
+    # A trajectory is checked against the limits before it starts; the loop checks every
+    # command again. Tightening the limit while the motion runs exercises that second check.
+    i = rig.bridge.joint_names.index(J2)
+    q0 = rig.bridge.read_state().positions[J2]
+    _move(rig, J2, 0.2)
+    with rig.bridge._lock:
+        rig.bridge._upper[i] = q0 + 0.05
+    result = rig.bridge.wait(10.0)
+    assert result is not None and result.outcome is Outcome.FAULT, result
+    assert result.fault is not None and result.fault.kind == "joint_limit"
+    assert result.fault.joint == J2 and "outside its limits" in result.fault.reason
+    # halted near the limit: at most the quick-stop travel v**2 / (2 a) = 0.015 rad past it
+    assert rig.bridge.read_state().positions[J2] < q0 + 0.05 + 0.02
+
+
+def test_a_drive_that_disables_itself_is_a_fault(rig: Rig) -> None:
+    rig.drives.drive(J3).switch_off()
+    assert wait_for(lambda: bool(rig.bridge.faults()), 3.0)
+    fault = rig.bridge.faults()[0]
+    assert fault.kind == "drive_disabled" and fault.joint == J3
+    assert "node 23 (middle_j3_elbow) left Operation Enabled by itself (now " \
+           "switch_on_disabled" in fault.reason
+    assert wait_for(lambda: _states(rig, [J2]) == {State.QUICK_STOP_ACTIVE}, 3.0)
