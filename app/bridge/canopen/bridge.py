@@ -335,6 +335,9 @@ class CanopenBridge(StreamingBridge):
         except BaseException:
             try:
                 self._power_down()
+            except Exception:  # the refusal's own message is the one to raise
+                log.exception("CANopen bridge: powering the drives down after a refused "
+                              "start-up failed")
             finally:
                 self._shut_down()
             raise
@@ -875,8 +878,12 @@ class CanopenBridge(StreamingBridge):
         node, d = self._nodes[i], self._drives[i]
         try:
             node.nmt.state = "PRE-OPERATIONAL"
-            commissioning.read_identity(node, d)
-            commissioning.configure(node, d, self.config.bus)
+            ident = commissioning.read_identity(node, d)
+            checks = (commissioning.identity_checks(ident, d)
+                      + commissioning.check_units(node, d)
+                      + commissioning.configure(node, d, self.config.bus))
+            entry = commissioning.DriveCommissioning(
+                d.node_id, d.joint, ident, checks, commissioning.read_error_history(node, d))
             sw, counts = commissioning.read_position(node, d)
         except CanopenStartupError as exc:
             raise FaultLatched(f"cannot reset: {exc}") from None
@@ -887,7 +894,8 @@ class CanopenBridge(StreamingBridge):
                 self._rx.counts[i] = counts
                 self._rx.statusword[i] = sw
         node.nmt.state = "OPERATIONAL"
-        log.info("drive %s set up again after a reboot", self._who(i))
+        log.info("drive %s set up again after a reboot: CANopen %s", self._who(i),
+                 entry.log_line())
 
     def tracking_limits(self) -> TrackingLimits:
         """The configured windows (written to every drive's 0x6065 at start-up); a following

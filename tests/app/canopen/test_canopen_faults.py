@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import Rig, smooth_move, wait_for
 
-from app.bridge import Outcome
+from app.bridge import FaultLatched, Outcome
 from app.bridge.canopen.cia402 import State
 
 J2 = "middle_j2_shoulder"
@@ -143,3 +143,19 @@ def test_a_drive_that_disables_itself_is_a_fault(rig: Rig) -> None:
     assert "node 23 (middle_j3_elbow) left Operation Enabled by itself (now " \
            "switch_on_disabled" in fault.reason
     assert wait_for(lambda: _states(rig, [J2]) == {State.QUICK_STOP_ACTIVE}, 3.0)
+
+
+def test_a_replacement_drive_of_another_identity_is_refused_at_reset(rig: Rig) -> None:
+    # J3's drive drops out and comes back as another unit (J2's serial): the reset, which
+    # commissions it again, refuses it by its identity, as start-up would.
+    rig.drives.drive(J3).drop_out()
+    assert wait_for(lambda: any(f.joint == J3 for f in rig.bridge.faults()), 3.0)
+    rig.drives.drive(J3).set_identity(serial=1022)
+    rig.drives.drive(J3).power_cycle()
+    assert wait_for(lambda: rig.drives.drive(J3).snapshot().nmt_state == "PRE-OPERATIONAL",
+                    2.0)
+    time.sleep(0.15)  # a heartbeat arrives
+    with pytest.raises(FaultLatched, match=r"cannot reset: node 23 \(middle_j3_elbow\): "
+                       r"identity 0x1018:4 serial number is 0x000003FE \(1022\)"):
+        rig.bridge.reset_fault()
+    assert rig.bridge.faults()

@@ -14,7 +14,7 @@ import httpx
 import pytest
 import uvicorn
 from conftest import fresh_channel
-from live_server import free_port
+from live_server import Server, free_port
 
 from app.bridge.canopen import CanopenBridge
 from app.core.config import Settings
@@ -178,3 +178,13 @@ def test_get_bridge_shows_the_commissioning_report(srv: CanopenServer) -> None:
                 "value"], (d["joint"], key)
         assert not objects[("0x1018", 1)]["written"]  # checked, not written
     assert c.post("/api/bridge", headers=AUTH).status_code == 405  # read-only
+
+
+def test_get_bridge_with_the_simulator_has_no_report(tmp_path: Path) -> None:
+    server = Server(tmp_path, TOKEN, control_mode="thread")  # the default bridge: "sim"
+    try:
+        r = server.client.get("/api/bridge")
+        assert r.status_code == 200, r.text
+        assert r.json() == {"kind": "sim", "commissioning": None}
+    finally:
+        server.stop()
