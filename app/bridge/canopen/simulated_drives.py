@@ -319,6 +319,8 @@ class SimulatedDrive:
             elif self._own_clock and self._state is State.QUICK_STOP_ACTIVE:
                 self._ramp(dt)
                 self._halted = self._vel == 0.0
+                if self._halted and self._qs_option in (1, 2, 3, 4):
+                    self._state = State.SWITCH_ON_DISABLED  # option codes 1-4: then disable
             if not self._dropped:
                 operational = self.node.nmt.state == "OPERATIONAL"
                 if (self._consumer_timeout > 0 and self._master_seen is not None
@@ -444,6 +446,8 @@ class SimulatedDrive:
             self._own_clock = False
         if self._state not in _POWERED:
             self._vel = 0.0  # power stage off: the holding brake keeps the axis still
+        if self._state is not State.QUICK_STOP_ACTIVE:
+            self._own_clock = False
 
     def _step(self, dt: float) -> list[tuple[int, int]]:
         """Advance the motor by ``dt`` [s] (lock held); returns the EMCY to send."""

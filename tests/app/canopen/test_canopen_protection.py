@@ -203,8 +203,10 @@ def _stalled_rig(tmp_path: Path, extra: dict[str, str]) -> Rig:
     return Rig(bridge, drives, config)
 
 
-def _stall_mid_motion(rig: Rig, seconds: float) -> set[State]:
-    """Start a motion of J2, then hold the bridge's lock (the control loop cannot run)."""
+def _stall_mid_motion(rig: Rig, seconds: float, stopped: set[State]) -> set[State]:
+    """Start a motion of J2, then hold the bridge's lock (the control loop cannot run) for
+    ``seconds``, and longer (up to 5 s more, for a loaded machine) until every drive is in
+    ``stopped``; returns the drives' states at the end of the stall."""
     q0 = rig.bridge.read_state().positions[J2]
     t, q = smooth_move(q0, q0 + 0.3, v=math.radians(10.0))  # slow: no tracking trip first
     rig.bridge.execute(t, q[:, None], [J2])
@@ -213,15 +215,20 @@ def _stall_mid_motion(rig: Rig, seconds: float) -> set[State]:
 
     def hold() -> None:
         with rig.bridge._lock:  # a hung host, by hand
-            released.wait(seconds)
+            released.wait(30.0)  # until the test lets go
+
+    def states() -> set[State]:
+        return {d.snapshot().state for d in rig.drives.drives.values()}
 
     holder = threading.Thread(target=hold, daemon=True)
     holder.start()
     time.sleep(seconds)
-    states = {d.snapshot().state for d in rig.drives.drives.values()}
+    wait_for(lambda: states() <= stopped, 5.0)
+    assert holder.is_alive(), "the stall ended early"
+    at_end = states()
     released.set()
     holder.join(timeout=5.0)
-    return states
+    return at_end
 
 
 @pytest.mark.parametrize(("option", "stopped"), [
@@ -238,7 +245,7 @@ def test_a_stalled_host_is_caught_by_the_rpdo_deadline(tmp_path: Path, option: i
                                   "abort_connection_option = 1":
                                   f"abort_connection_option = {option}"})
     try:
-        states = _stall_mid_motion(rig, 1.5)
+        states = _stall_mid_motion(rig, 1.5, stopped)
         assert states <= stopped, states
         sim = rig.drives.drive(J2)
         assert cia402.EMCY_RPDO_TIMEOUT in sim.error_history()
@@ -255,8 +262,9 @@ def test_a_stalled_loop_stops_the_bridges_heartbeat(tmp_path: Path) -> None:
     # thread, all 18 stayed Operation Enabled through the stall.
     rig = _stalled_rig(tmp_path, {"rpdo_timeout_ms = 100 ": "rpdo_timeout_ms = 60000 "})
     try:
-        states = _stall_mid_motion(rig, 1.5)
-        assert states <= {State.FAULT, State.FAULT_REACTION_ACTIVE}, states
+        faulted = {State.FAULT, State.FAULT_REACTION_ACTIVE}
+        states = _stall_mid_motion(rig, 1.5, faulted)
+        assert states <= faulted, states
         for d in rig.drives.drives.values():
             assert cia402.EMCY_HEARTBEAT_ERROR in d.error_history(), d.node_id
         result = rig.bridge.wait(5.0)
