@@ -14,12 +14,14 @@ fault reaction (0x605E), interpolation time period (0x60C2), communication cycle
 and the RPDO deadline (0x1400:5, event timer). Identity (0x1000, 0x1018), polarity (0x607E) and
 the factor group (0x608F, 0x6091, 0x6092) are checked against drives.toml.
 
-Every other PDO the object dictionary has is disabled, so nothing else loads the bus.
+Every other PDO the object dictionary has is disabled, and so is every RPDO/TPDO 1-4 the drive
+has beyond the EDS, so nothing else loads the bus.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -32,6 +34,8 @@ from app.bridge.canopen.config import BusSettings, JointDrive
 from app.bridge.canopen.errors import CanopenStartupError
 
 SYNCHRONOUS = 1  # PDO transmission type: acyclic synchronous / every SYNC
+_PREDEFINED_PDOS = 4  # RPDO/TPDO 1-4: the CiA 301/402 predefined connection set
+_PDO_INVALID = 1 << 31  # COB-ID bit 31: PDO not valid
 
 
 @dataclass(frozen=True)
@@ -319,6 +323,7 @@ def configure(node: canopen.RemoteNode, drive: JointDrive, bus: BusSettings
         _configure_pdos(node, deadline_ms)
         out.append(ObjectCheck(cia402.RPDO1_COMM, 5, "RPDO1 deadline (event timer) [ms]",
                                deadline_ms, _read(node, cia402.RPDO1_COMM, 5), True))
+        out += _disable_unlisted_pdos(node)
     except (SdoCommunicationError, SdoAbortedError) as exc:
         raise CanopenStartupError(f"{_who(drive)}: configuration failed ({exc})") from exc
     for c in out:
@@ -360,6 +365,29 @@ def _configure_pdos(node: canopen.RemoteNode, deadline_ms: int) -> None:
                 if maps is node.rpdo.map:
                     pdo.event_timer = deadline_ms  # RPDO deadline monitoring (CiA 301)
             pdo.save()
+
+
+def _disable_unlisted_pdos(node: canopen.RemoteNode) -> list[ObjectCheck]:
+    """Disable RPDO/TPDO 1-4 that the drive has but the EDS does not list (a real drive's
+    TPDO2-4 are often valid by default and would load the bus): COB-ID bit 31 set, read back.
+    The EDS's own PDOs are set up by _configure_pdos."""
+    out: list[ObjectCheck] = []
+    for base, kind in ((0x1400, "RPDO"), (0x1800, "TPDO")):
+        for k in range(_PREDEFINED_PDOS):
+            index = base + k
+            if index in node.object_dictionary:
+                continue
+            try:
+                cob = struct.unpack("<I", node.sdo.upload(index, 1)[:4].ljust(4, b"\0"))[0]
+            except SdoAbortedError:
+                continue  # the drive has no such PDO
+            disabled = cob | _PDO_INVALID
+            if cob != disabled:
+                node.sdo.download(index, 1, struct.pack("<I", disabled))
+            back = struct.unpack("<I", node.sdo.upload(index, 1)[:4].ljust(4, b"\0"))[0]
+            out.append(ObjectCheck(index, 1, f"{kind}{k + 1} COB-ID, disabled (bit 31)",
+                                   disabled, back, True))
+    return out
 
 
 def read_position(node: canopen.RemoteNode, drive: JointDrive) -> tuple[int, int]:

@@ -8,6 +8,7 @@ import logging
 import struct
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 from conftest import fresh_channel
@@ -187,3 +188,81 @@ def test_an_emcy_during_start_up_is_logged_not_dropped(
                "fault (encoder)), error register 0x81 during start-up" in r.getMessage()
                for r in caplog.records if r.levelno >= logging.WARNING)
     assert report is not None and (23, 0x7305, 0x81) in report.startup_emcy
+
+
+_TPDO2 = """
+[1801]
+ParameterName=TPDO2 communication parameter
+ObjectType=0x9
+SubNumber=3
+
+[1801sub0]
+ParameterName=Highest sub-index supported
+ObjectType=0x7
+DataType=0x0005
+AccessType=ro
+DefaultValue=2
+PDOMapping=0
+
+[1801sub1]
+ParameterName=COB-ID used by TPDO
+ObjectType=0x7
+DataType=0x0007
+AccessType=rw
+DefaultValue=$NODEID+0x280
+PDOMapping=0
+
+[1801sub2]
+ParameterName=Transmission type
+ObjectType=0x7
+DataType=0x0005
+AccessType=rw
+DefaultValue=1
+PDOMapping=0
+
+[1A01]
+ParameterName=TPDO2 mapping parameter
+ObjectType=0x9
+SubNumber=2
+
+[1A01sub0]
+ParameterName=Number of mapped objects
+ObjectType=0x7
+DataType=0x0005
+AccessType=rw
+DefaultValue=1
+PDOMapping=0
+
+[1A01sub1]
+ParameterName=Mapping entry 1
+ObjectType=0x7
+DataType=0x0007
+AccessType=rw
+DefaultValue=0x60640020
+PDOMapping=0
+"""
+
+
+def test_a_pdo_the_eds_does_not_list_is_disabled(config: CanopenConfig, tmp_path: Path) -> None:
+    # The drive on J2 has a TPDO2, valid by default (as many real drives do); the bridge's EDS
+    # does not list it. Start-up disables it (COB-ID bit 31) and reads that back.
+    eds = tmp_path / "drive_tpdo2.eds"
+    eds.write_text(config.bus.eds.read_text(encoding="utf-8") + _TPDO2, encoding="utf-8")
+    channel = fresh_channel("tpdo2")
+    drives = SimulatedDriveBus(config, channel)
+    d = config.drive(J2)
+    old = drives.drives[J2]
+    drives.drives[J2] = SimulatedDrive(d.node_id, eds, d.to_counts(0.0), serial=1022,
+                                       encoder=(131072, 1), gear=(100, 1))
+    del old
+    sim = drives.drives[J2]
+    assert sim.node.sdo[0x1801][1].raw == 0x280 + 22  # valid before start-up
+    with CanopenBridge(config, "virtual", channel, simulated_drives=drives) as bridge:
+        assert sim.node.sdo[0x1801][1].raw == (1 << 31) | (0x280 + 22)
+        report = bridge.commissioning_report()
+        assert report is not None
+        entry = next(e for e in report.drives if e.joint == J2)
+        check = next(c for c in entry.objects if c.index == 0x1801)
+        assert check.written and check.read_back == check.value == (1 << 31) | (0x280 + 22)
+        assert all(c.index != 0x1801 for e in report.drives if e.joint != J2
+                   for c in e.objects)
