@@ -117,6 +117,8 @@ class SimulatedDrive:
                        cia402.FEED_CONSTANT: (encoder[0] * gear[0], encoder[1] * gear[1])}
         self._refuse_enable = False
         self._refuse_quick_stop = False
+        self._mode_delay = 0.0  # [s] 0x6061 shows a new 0x6060 only this long after
+        self._mode_shown: tuple[float, int] = (0.0, 0)  # (perf_counter from when, mode before)
         self._short = 0.0  # [counts] the motor settles this far short of its target
         self._ferr_since: float | None = None  # motor time the following error began
         self._limit_active = False
@@ -218,7 +220,8 @@ class SimulatedDrive:
                 case cia402.ERROR_REGISTER:
                     return self._error_register
                 case cia402.MODES_DISPLAY:
-                    return self._mode
+                    since, before = self._mode_shown
+                    return self._mode if time.perf_counter() >= since else before
                 case cia402.TARGET_POSITION:
                     return self._target
                 case cia402.ERROR_HISTORY:
@@ -233,6 +236,7 @@ class SimulatedDrive:
             if mode != cia402.MODE_CSP:
                 raise SdoAbortedError(_SDO_VALUE_RANGE)  # only CSP is implemented
             with self._lock:
+                self._mode_shown = (time.perf_counter() + self._mode_delay, self._mode)
                 self._mode = mode
         elif index == cia402.CONTROLWORD:
             with self._lock:
@@ -561,6 +565,12 @@ class SimulatedDrive:
         with self._lock:
             self._state = State.SWITCH_ON_DISABLED
             self._vel = 0.0
+
+    def delay_mode_display(self, seconds: float) -> None:
+        """Show a newly written mode of operation in 0x6061 only ``seconds`` later (as drives
+        that switch modes on their own cycle do)."""
+        with self._lock:
+            self._mode_delay = seconds
 
     def refuse_quick_stop(self, refuse: bool = True) -> None:
         """Ignore the quick stop command and stay in Operation Enabled (a firmware fault)."""

@@ -266,3 +266,15 @@ def test_a_pdo_the_eds_does_not_list_is_disabled(config: CanopenConfig, tmp_path
         assert check.written and check.read_back == check.value == (1 << 31) | (0x280 + 22)
         assert all(c.index != 0x1801 for e in report.drives if e.joint != J2
                    for c in e.objects)
+
+
+def test_a_mode_display_that_follows_a_moment_later_is_waited_for(
+        config: CanopenConfig) -> None:
+    # 0x6061 shows CSP 50 ms after 0x6060 was written: start-up polls it instead of
+    # refusing on the first read.
+    channel = fresh_channel("modedelay")
+    drives = SimulatedDriveBus(config, channel)
+    drives.drive(J2).delay_mode_display(0.05)
+    with CanopenBridge(config, "virtual", channel, simulated_drives=drives) as bridge:
+        assert bridge.faults() == ()
+        assert drives.drive(J2).node.sdo[0x6061].raw == 8
