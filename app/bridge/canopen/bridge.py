@@ -496,14 +496,27 @@ class CanopenBridge(StreamingBridge):
 
     def _not_enabled(self, what: str) -> str:
         with self._lock:
-            bad = [f"{self._who(i)} is {s.value if s else 'unknown'}"
-                   + (f" (error code 0x{int(self._rx.error_code[i]):04X})"
-                      if s is State.FAULT else "")
-                   for i, s in enumerate(self._states) if s is not State.OPERATION_ENABLED]
+            bad = []
+            for i, s in enumerate(self._states):
+                sw = int(self._status[i])
+                if s is not State.OPERATION_ENABLED:
+                    bad.append(f"{self._who(i)} is {s.value if s else 'unknown'}"
+                               + (f" (error code 0x{int(self._rx.error_code[i]):04X})"
+                                  if s is State.FAULT else ""))
+                elif not sw & cia402.SW_REMOTE:
+                    bad.append(f"{self._who(i)} is operation_enabled but not remote-controlled"
+                               f" (statusword 0x{sw:04X}, bit 9 clear: local control)")
+                elif not sw & cia402.SW_FOLLOWS_COMMAND:
+                    bad.append(f"{self._who(i)} is operation_enabled but does not follow the "
+                               f"command value (statusword 0x{sw:04X}, bit 12 clear in CSP)")
         return f"drives {what}: " + "; ".join(bad)
 
     def _all_enabled(self) -> bool:
-        return all(s is State.OPERATION_ENABLED for s in self._states)
+        """Every drive Operation Enabled, remote-controlled (statusword bit 9) and, in CSP,
+        following the command value (bit 12) (lock held)."""
+        need = cia402.SW_REMOTE | cia402.SW_FOLLOWS_COMMAND
+        return all(s is State.OPERATION_ENABLED and int(sw) & need == need
+                   for s, sw in zip(self._states, self._status, strict=True))
 
     def _all_disabled(self) -> bool:
         return all(s is State.SWITCH_ON_DISABLED for s in self._states)
@@ -1068,6 +1081,18 @@ class CanopenBridge(StreamingBridge):
                 events += self._fault("drive_disabled", i, f"{self._who(i)} left Operation "
                                       f"Enabled by itself (now {s.value if s else 'unknown'}, "
                                       f"statusword 0x{int(self._status[i]):04X})", now)
+            elif self._armed[i]:
+                sw = int(self._status[i])
+                if sw & cia402.SW_INTERNAL_LIMIT:
+                    events += self._fault(
+                        "internal_limit", i, f"{self._who(i)}: internal limit active "
+                        f"(statusword 0x{sw:04X}, bit 11): the drive limits the command, e.g. "
+                        "at its software position limit 0x607D", now)
+                if sw & cia402.SW_FOLLOWING_ERROR:
+                    events += self._fault(
+                        "following_error", i, f"{self._who(i)}: the drive reports a following "
+                        f"error (statusword 0x{sw:04X}, bit 13: over its window "
+                        f"{self._ferr[i]:.4g} for longer than 0x6066)", now)
         # Following error: the actual position reported after SYNC k against the target that
         # SYNC k latched (not the newest command: that would count the bus delay as error).
         ok = (seq >= 0) & (self._seq - seq < _HISTORY)

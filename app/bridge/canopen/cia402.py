@@ -84,6 +84,7 @@ SW_REMOTE = 1 << 9
 SW_TARGET_REACHED = 1 << 10  # in quick stop active: the quick-stop ramp has ended (at rest)
 SW_INTERNAL_LIMIT = 1 << 11  # a software position limit (0x607D) clips the target
 SW_FOLLOWS_COMMAND = 1 << 12  # CSP: the drive follows the target position
+SW_FOLLOWING_ERROR = 1 << 13  # CSP: over the following-error window for longer than 0x6066
 
 
 class State(Enum):

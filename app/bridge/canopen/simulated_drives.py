@@ -28,8 +28,10 @@ Fault injection: :meth:`SimulatedDrive.drop_out` (stops heartbeat, PDOs and SDO 
 :meth:`SimulatedDrive.silence_heartbeat`, :meth:`SimulatedDrive.raise_fault` (EMCY + FAULT
 state + 0x603F), :meth:`SimulatedDrive.stop_following` (the motor stops moving),
 :meth:`SimulatedDrive.refuse_enable` (never reaches Operation Enabled),
-:meth:`SimulatedDrive.settle_short` (stops short of its target), :meth:`SimulatedDrive.switch_off`
-(disables itself without a fault), :meth:`SimulatedDrive.refuse_quick_stop`,
+:meth:`SimulatedDrive.settle_short` (stops short of its target),
+:meth:`SimulatedDrive.override_status` (statusword bits 9-13 as a real drive may report
+them), :meth:`SimulatedDrive.switch_off` (disables itself without a fault),
+:meth:`SimulatedDrive.refuse_quick_stop`,
 :meth:`SimulatedDrive.set_identity` (another device type, vendor, product or serial).
 """
 
@@ -117,6 +119,7 @@ class SimulatedDrive:
                        cia402.FEED_CONSTANT: (encoder[0] * gear[0], encoder[1] * gear[1])}
         self._refuse_enable = False
         self._refuse_quick_stop = False
+        self._override = (0, 0)  # statusword bits forced set, forced clear (fault injection)
         self._mode_delay = 0.0  # [s] 0x6061 shows a new 0x6060 only this long after
         self._mode_shown: tuple[float, int] = (0.0, 0)  # (perf_counter from when, mode before)
         self._short = 0.0  # [counts] the motor settles this far short of its target
@@ -406,7 +409,8 @@ class SimulatedDrive:
             sw |= cia402.SW_FOLLOWS_COMMAND
             if abs(self._target - self._pos) < 1.0:
                 sw |= cia402.SW_TARGET_REACHED
-        return sw
+        set_bits, clear_bits = self._override
+        return (sw | set_bits) & ~clear_bits & 0xFFFF
 
     def _apply_controlword(self, cw: int) -> None:
         """Device control (lock held): CiA 402 transitions 2-12, 15, 16."""
@@ -571,6 +575,13 @@ class SimulatedDrive:
         that switch modes on their own cycle do)."""
         with self._lock:
             self._mode_delay = seconds
+
+    def override_status(self, set_bits: int = 0, clear_bits: int = 0) -> None:
+        """Report these statusword bits set / clear whatever the drive does (e.g. bit 9 clear:
+        under local control; bit 13 set: a following error reported as a warning only). Do not
+        touch the state bits (0-3, 5, 6)."""
+        with self._lock:
+            self._override = (set_bits, clear_bits)
 
     def refuse_quick_stop(self, refuse: bool = True) -> None:
         """Ignore the quick stop command and stay in Operation Enabled (a firmware fault)."""

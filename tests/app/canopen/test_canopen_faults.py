@@ -12,10 +12,11 @@ from typing import Any
 import can
 import numpy as np
 import pytest
-from conftest import Rig, smooth_move, wait_for
+from conftest import Rig, fresh_channel, smooth_move, wait_for
 
 from app.bridge import FaultLatched, Outcome
-from app.bridge.canopen.cia402 import State
+from app.bridge.canopen import CanopenBridge, CanopenConfig, CanopenStartupError, SimulatedDriveBus
+from app.bridge.canopen.cia402 import SW_FOLLOWING_ERROR, SW_FOLLOWS_COMMAND, SW_REMOTE, State
 
 J2 = "middle_j2_shoulder"
 J3 = "middle_j3_elbow"
@@ -159,3 +160,48 @@ def test_a_replacement_drive_of_another_identity_is_refused_at_reset(rig: Rig) -
                        r"identity 0x1018:4 serial number is 0x000003FE \(1022\)"):
         rig.bridge.reset_fault()
     assert rig.bridge.faults()
+
+
+# -- statusword bits 9, 11, 12, 13 (defect 7) ---------------------------------------------------
+@pytest.mark.parametrize(("clear", "pattern"), [
+    (SW_REMOTE, r"node 23 \(middle_j3_elbow\) is operation_enabled but not remote-controlled "
+                r"\(statusword 0x[0-9A-F]{4}, bit 9 clear: local control\)"),
+    (SW_FOLLOWS_COMMAND, r"node 23 \(middle_j3_elbow\) is operation_enabled but does not "
+                         r"follow the command value \(statusword 0x[0-9A-F]{4}, bit 12 clear"),
+])
+def test_ready_needs_remote_and_follows_command(config: CanopenConfig, clear: int,
+                                                pattern: str) -> None:
+    channel = fresh_channel("swbits")
+    drives = SimulatedDriveBus(config, channel).start()
+    drives.drive(J3).override_status(clear_bits=clear)
+    bridge = CanopenBridge(config, "virtual", channel)
+    try:
+        with pytest.raises(CanopenStartupError, match=pattern):
+            bridge.connect()
+        assert State.OPERATION_ENABLED not in {d.snapshot().state
+                                               for d in drives.drives.values()}
+    finally:
+        drives.stop()
+
+
+def test_internal_limit_active_is_a_fault(rig: Rig) -> None:
+    # The drive's own software limit (0x607D) is lowered under the running motion (set on the
+    # drive's panel, say): it clips the target and reports bit 11; the bridge trips at once.
+    sim = rig.drives.drive(J2)
+    d = rig.config.drive(J2)
+    q0 = rig.bridge.read_state().positions[J2]
+    _move(rig, J2, 0.2)
+    sim.node.sdo[0x607D][2].raw = d.to_counts(q0 + 0.02)
+    result = rig.bridge.wait(10.0)
+    assert result is not None and result.outcome is Outcome.FAULT, result
+    assert result.fault is not None and result.fault.kind == "internal_limit", result.fault
+    assert result.fault.joint == J2 and "bit 11" in result.fault.reason
+
+
+def test_a_following_error_the_drive_reports_is_a_fault(rig: Rig) -> None:
+    rig.drives.drive(J3).override_status(set_bits=SW_FOLLOWING_ERROR)
+    assert wait_for(lambda: bool(rig.bridge.faults()), 3.0)
+    fault = rig.bridge.faults()[0]
+    assert fault.kind == "following_error" and fault.joint == J3
+    assert "node 23 (middle_j3_elbow): the drive reports a following error" in fault.reason
+    assert "bit 13" in fault.reason
