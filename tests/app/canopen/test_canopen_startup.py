@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import logging
 import struct
+import subprocess
+import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +23,7 @@ from app.bridge.canopen import (
     CanopenStartupError,
     SimulatedDrive,
     SimulatedDriveBus,
+    run_drives,
 )
 from app.bridge.canopen.cia402 import State
 
@@ -278,3 +282,30 @@ def test_a_mode_display_that_follows_a_moment_later_is_waited_for(
     with CanopenBridge(config, "virtual", channel, simulated_drives=drives) as bridge:
         assert bridge.faults() == ()
         assert drives.drive(J2).node.sdo[0x6061].raw == 8
+
+
+def test_the_simulated_drives_run_on_their_own(config_path: Path,
+                                               config: CanopenConfig) -> None:
+    # run_drives.main() is the separate process's entry point (on SocketCAN with vcan); here
+    # in a thread on the virtual bus: the bridge finds all 18 drives through CAN frames only.
+    channel = fresh_channel("rundrives")
+    stop = threading.Event()
+    runner = threading.Thread(target=run_drives.main, daemon=True, kwargs={
+        "argv": ["--interface", "virtual", "--channel", channel, "--config", str(config_path)],
+        "stop": stop})
+    runner.start()
+    try:
+        time.sleep(0.3)  # the drives boot
+        bridge = CanopenBridge(config, "virtual", channel)
+        bridge.connect()
+        try:
+            assert {s.state for s in bridge.drive_status()} == {"operation_enabled"}
+        finally:
+            bridge.close()
+    finally:
+        stop.set()
+        runner.join(timeout=5.0)
+    assert not runner.is_alive()
+    out = subprocess.run([sys.executable, "-m", "app.bridge.canopen.run_drives", "--help"],
+                         capture_output=True, text=True, timeout=60, check=False)
+    assert out.returncode == 0 and "--channel" in out.stdout
