@@ -1,18 +1,25 @@
 """CanopenBridge: the RobotBridge on CiA 402 servo drives over CANopen (python-can + canopen).
 
-Start-up (:meth:`CanopenBridge.connect`): NMT Pre-Operational, identity and device type of
-every drive over SDO, heartbeat time, CSP mode, quick-stop deceleration and the PDO layout
-(see :mod:`app.bridge.canopen.commissioning`), one heartbeat from every drive, NMT Operational,
-then the CiA 402 enable sequence (shutdown, switch on, enable operation; a fault reset first
-where allowed) through the cyclic controlword. connect() returns only when all drives are in
-Operation Enabled, and raises CanopenStartupError naming the drives that are not.
+Start-up (:meth:`CanopenBridge.connect`): NMT Pre-Operational; for every drive over SDO its
+device type and identity pinned by drives.toml, polarity and units, the drive-side protection
+(heartbeat, quick stop, following-error window, software limits, abort connection and fault
+reaction, interpolation and cycle period, RPDO deadline) written and read back, CSP mode and
+the PDO layout, the error history (see :mod:`app.bridge.canopen.commissioning`); one heartbeat
+from every drive, NMT Operational, then the CiA 402 enable sequence (shutdown, switch on,
+enable operation; a logged fault reset first where allowed) through the cyclic controlword.
+connect() returns only when all drives are in Operation Enabled (remote, following the
+command), and raises CanopenStartupError naming the drives that are not, after disabling
+every drive it had enabled. The commissioning report goes to the log and, as a COMMISSIONED
+event, to the listeners.
 
 Control loop (one thread, ``rate_hz`` of the configuration, 100 Hz by default): each period it
 takes the latest TPDOs (statusword, actual position, error code), supervises (heartbeat age,
 TPDO age, EMCY, drive fault state, a drive leaving Operation Enabled, following error against
-the command that SYNC latched), advances the running trajectory, then sends one RPDO per drive
-(controlword, target position) and one SYNC. The drives latch the RPDO at the SYNC and answer
-with their TPDO, which the loop reads in the next period.
+the command that SYNC latched, statusword bits 11 and 13), advances the running trajectory,
+then sends one RPDO per drive (controlword, target position), one SYNC and, every heartbeat
+period, the bridge's heartbeat: a loop that stalls stops all three, and the drives fault by
+themselves (RPDO deadline, heartbeat consumer). The drives latch the RPDO at the SYNC and
+answer with their TPDO, which the loop reads in the next period.
 
 Stop (controlled, path-preserving): the planned path was collision-checked, a per-joint stop
 trajectory was not, so the command stream keeps following the path and only the trajectory
@@ -585,8 +592,8 @@ class CanopenBridge(StreamingBridge):
                 node.sdo[cia402.HEARTBEAT_CONSUMER][1].raw = 0
                 node.sdo[cia402.RPDO1_COMM][5].raw = 0
             except Exception as exc:  # closing goes on; the drive will fault, which is safe
-                log.warning("drive %s: disabling its heartbeat consumer failed: %s",
-                            self._who(i), exc)
+                log.warning("drive %s: disabling its heartbeat consumer and RPDO deadline "
+                            "failed: %s", self._who(i), exc)
 
     def _wait_quietly(self, predicate: Callable[[], bool], timeout: float) -> None:
         try:
