@@ -68,6 +68,7 @@ from app.bridge.base import (
     MotionBusy,
     Outcome,
     TrackingLimits,
+    TrajectoryRejected,
 )
 from app.bridge.canopen import cia402, commissioning
 from app.bridge.canopen.cia402 import Controlword, Goal, State
@@ -75,7 +76,13 @@ from app.bridge.canopen.commissioning import DriveIdentity
 from app.bridge.canopen.config import CanopenConfig
 from app.bridge.canopen.errors import CanopenStartupError
 from app.bridge.canopen.simulated_drives import SimulatedDriveBus
-from app.bridge.streaming import TICK_HISTORY, StreamingBridge, TrajectoryCursor, paced_ticks
+from app.bridge.streaming import (
+    TICK_HISTORY,
+    StreamingBridge,
+    TrajectoryCursor,
+    ValidatedTrajectory,
+    paced_ticks,
+)
 from robot_description.parameters import ARM_NAMES
 
 log = logging.getLogger(__name__)
@@ -94,6 +101,8 @@ class CanopenOptions:
         start_tolerance: Largest gap between a trajectory's first sample and the current
             joint positions [m or rad].
         velocity_tolerance: Relative slack on the velocity limits when a trajectory is checked.
+        acceleration_tolerance: Relative slack on the acceleration limits (execute() checks
+            the commands the loop will send, from rest and back to rest).
         settle_timeout: Time after the trajectory's end for every joint to get within its
             in-position window before it is a fault [s].
         stop_margin: Extra time over the computed stopping time before a stop that has not
@@ -105,12 +114,14 @@ class CanopenOptions:
 
     start_tolerance: float = 1e-3
     velocity_tolerance: float = 1e-6
+    acceleration_tolerance: float = 1e-3
     settle_timeout: float = 1.0
     stop_margin: float = 1.0
     stop_accel_fraction: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("start_tolerance", "velocity_tolerance", "settle_timeout", "stop_margin"):
+        for name in ("start_tolerance", "velocity_tolerance", "acceleration_tolerance",
+                     "settle_timeout", "stop_margin"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
@@ -728,6 +739,7 @@ class CanopenBridge(StreamingBridge):
     ) -> int:
         tr = self._validate(trajectory_times, positions, joint_names,
                             self.options.velocity_tolerance, limits_name="drive limits")
+        self._check_acceleration(tr)
         arms = {self._arm_of[n] for n in tr.names}
         arm_idx = np.array([i for i, n in enumerate(self._names) if self._arm_of[n] in arms])
         with self._lock:
@@ -743,6 +755,31 @@ class CanopenBridge(StreamingBridge):
             event = self._begin(ex)
         self._post([event])
         return ex.id
+
+    def _check_acceleration(self, tr: ValidatedTrajectory) -> None:
+        """Refuse a trajectory whose commands, as the loop will send them (the samples
+        interpolated at every period, from rest and back to rest), need more than a joint's
+        acceleration limit: ``|c[k+1] - 2 c[k] + c[k-1]| / T**2`` [m/s^2 or rad/s^2].
+
+        Raises:
+            TrajectoryRejected: naming the joint, the acceleration and the limit.
+        """
+        period = self._period
+        t0, t1 = float(tr.times[0]), float(tr.times[-1])
+        steps = math.ceil((t1 - t0) / period - 1e-9)
+        ts = np.minimum(t0 + period * np.arange(steps + 1), t1)
+        c = np.column_stack([np.interp(ts, tr.times, tr.positions[:, j])
+                             for j in range(tr.positions.shape[1])])
+        c = np.vstack([c[:1], c[:1], c, c[-1:], c[-1:]])  # at rest before and after
+        acc = np.max(np.abs(np.diff(c, 2, axis=0)), axis=0) / period**2
+        limit = self._amax[tr.idx] * (1.0 + self.options.acceleration_tolerance)
+        over = acc > limit
+        if over.any():
+            j = int(np.argmax(acc / limit))
+            raise TrajectoryRejected(
+                f"trajectory needs {acc[j]:.4g} of acceleration on {tr.names[j]} (sampled at "
+                f"the {period * 1000:g} ms control period, from and to rest), over its "
+                f"acceleration limit {self._amax[tr.idx][j]:.4g}")
 
     def stop(self) -> None:
         events: list[BridgeEvent] = []
@@ -1159,10 +1196,13 @@ class CanopenBridge(StreamingBridge):
                 return self._fault("stop_timeout", None, "controlled stop did not come to rest "
                                    "in time", now)
             return []
-        # After a stall of the host the trajectory clock slows down instead of jumping: the
-        # drives never get a step of more than two periods' worth of path at once.
+        # One period of trajectory time per SYNC, whatever the wall clock did: a CSP drive
+        # runs each target one interpolation period (0x60C2) after the last, so a late cycle
+        # must not catch up (two periods' worth of path in one SYNC doubles the commanded
+        # speed for a period: an acceleration step the check in execute() never saw). After
+        # a stall the motion simply ends later.
         tau0 = ex.tau
-        ex.tau = min(ex.tau + min(dt, 2.0 * self._period), ex.end)
+        ex.tau = min(ex.tau + self._period, ex.end)
         cmd = ex.command()
         outside = self._command_outside_limits(ex, cmd)
         if outside is not None:

@@ -1,0 +1,65 @@
+"""What the CANopen bridge puts on the wire for a trajectory (issue 14, defect 6): no command
+needs more than a joint's acceleration limit, and a late cycle does not catch up."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+from conftest import VMAX, BusMonitor, Rig, smooth_move, wait_for
+
+from app.bridge import Outcome
+from app.bridge.base import TrajectoryRejected
+
+J2 = "middle_j2_shoulder"
+
+
+def test_a_trajectory_that_jumps_from_rest_is_refused(rig: Rig) -> None:
+    # Two samples at 29 deg/s (under the 30 deg/s velocity limit): from rest, the first
+    # period would command 0.5 rad/s in 10 ms, 48 times the 1.05 rad/s^2 limit.
+    q0 = rig.bridge.read_state().positions[J2]
+    t = np.array([0.0, 1.0])
+    with pytest.raises(TrajectoryRejected, match=r"acceleration on middle_j2_shoulder .*over "
+                       r"its acceleration limit 1.047"):
+        rig.bridge.execute(t, np.array([[q0], [q0 + math.radians(29.0)]]), [J2])
+    assert rig.bridge.progress() is None
+    # The same move with a profile within the limits is accepted and done.
+    t, q = smooth_move(q0, q0 + math.radians(29.0))
+    rig.bridge.execute(t, q[:, None], [J2])
+    result = rig.bridge.wait(10.0)
+    assert result is not None and result.outcome is Outcome.DONE, result
+
+
+def test_a_late_cycle_does_not_catch_up(rig: Rig) -> None:
+    # The loop stalls for 60 ms at full speed: afterwards the commanded step per SYNC stays
+    # at most the velocity limit times the period (it used to be up to twice that).
+    bridge = rig.bridge
+    drive = rig.config.drive(J2)
+    q0 = bridge.read_state().positions[J2]
+    t, q = smooth_move(q0, q0 + 0.6)
+    monitor = BusMonitor(bridge.channel)
+    try:
+        bridge.execute(t, q[:, None], [J2])
+        assert wait_for(lambda: (p := bridge.progress()) is not None and p.t >= t[-1] / 2, 10.0)
+        done = threading.Event()
+
+        def stall() -> None:
+            with bridge._lock:  # a late cycle, by hand
+                time.sleep(0.06)
+            done.set()
+
+        threading.Thread(target=stall, daemon=True).start()
+        assert done.wait(5.0)
+        result = bridge.wait(15.0)
+        assert result is not None and result.outcome is Outcome.DONE, result
+    finally:
+        monitor.stop()
+    targets = np.array([c.rpdo[drive.node_id][1] for c in monitor.cycles()
+                        if drive.node_id in c.rpdo], dtype=float)
+    steps = np.abs(np.diff(targets)) / abs(drive.scale)  # [rad] per SYNC
+    bound = VMAX * bridge.control_period * (1 + 1e-6) + 1.0 / abs(drive.scale)
+    assert steps.max() > 0.9 * VMAX * bridge.control_period  # it did reach full speed
+    assert steps.max() <= bound, (steps.max(), bound)
