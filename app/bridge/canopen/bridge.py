@@ -32,8 +32,8 @@ Every target lies on the path, and the commanded velocity reaches zero in about
 ``v / (stop_accel_fraction * acceleration limit)``, within the bound of SimulatedBridge's stop
 (1 / rho from the remaining samples' peak speeds). Once the commanded motion is at rest, every
 drive of the arm(s) of the running trajectory gets a CiA 402 quick stop and holds in Quick Stop
-Active; once each reports rest it is re-enabled (transition 16); then the execution ends
-STOPPED and the next execute() can start.
+Active; once each is at rest (its positions still) it is re-enabled (transition 16); then the
+execution ends STOPPED and the next execute() can start.
 E-stop: quick stop on all drives at once (a halt, not a path-following stop), then disable
 voltage once each is at rest; latched.
 Faults: the faulted drive is left in its fault state, every other drive gets a quick stop,
@@ -88,6 +88,7 @@ from robot_description.parameters import ARM_NAMES
 log = logging.getLogger(__name__)
 
 _HISTORY = 32  # commands remembered per SYNC, to match a late TPDO with what it answered
+_REST_PERIODS = 3  # TPDOs without motion before a quick-stopped drive counts as at rest
 _NMT_OPERATIONAL = 5
 
 _Item = list[BridgeEvent] | threading.Event | None  # dispatcher queue: events, marker, end
@@ -316,6 +317,7 @@ class CanopenBridge(StreamingBridge):
         self._reset_pulse = np.zeros(n, dtype=bool)  # send a fault-reset edge next cycle
         self._ferr_count = np.zeros(n, dtype=np.int64)
         self._last_seq = np.full(n, -1, dtype=np.int64)
+        self._still = np.zeros(n, dtype=np.int64)  # consecutive TPDOs at rest (see _halted)
         self._hist = np.zeros((_HISTORY, n))
         self._seq = 0
 
@@ -396,6 +398,7 @@ class CanopenBridge(StreamingBridge):
             self._reset_pulse[:] = False
             self._ferr_count[:] = 0
             self._last_seq[:] = -1
+            self._still[:] = 0
             self._v[:] = 0.0
             self._hb_sent = -math.inf
         self._events = queue.SimpleQueue()
@@ -999,6 +1002,8 @@ class CanopenBridge(StreamingBridge):
             fresh = seq > self._last_seq
             if fresh.any():
                 steps = np.maximum(seq - self._last_seq, 1)
+                slow = (self._last_seq >= 0) & (np.abs(q - self._q) <= 0.1 * self._inpos * steps)
+                self._still = np.where(fresh, np.where(slow, self._still + 1, 0), self._still)
                 v = np.where(fresh & (self._last_seq >= 0),
                              (q - self._q) / (steps * self._period), self._v)
                 self._v = np.where(fresh, v, self._v)
@@ -1050,10 +1055,15 @@ class CanopenBridge(StreamingBridge):
             self._startup_emcy.append((self._drives[i].node_id, error.code, error.register))
 
     def _halted(self, i: int) -> bool:
-        """Drive i is at rest after a quick stop, or not powered (lock held)."""
+        """Drive i is at rest after a quick stop, or not powered (lock held).
+
+        In Quick Stop Active "at rest" is read from the actual positions: the last
+        ``_REST_PERIODS`` TPDOs each moved at most a tenth of the in-position window.
+        Statusword bit 10 is not used: what it means in Quick Stop Active is vendor-specific
+        in CSP."""
         s = self._states[i]
         if s is State.QUICK_STOP_ACTIVE:
-            return bool(self._status[i] & cia402.SW_TARGET_REACHED)
+            return bool(self._still[i] >= _REST_PERIODS)
         return s is not State.OPERATION_ENABLED
 
     def _all_halted(self) -> bool:

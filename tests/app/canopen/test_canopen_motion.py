@@ -13,6 +13,7 @@ from conftest import VMAX, BusMonitor, Rig, smooth_move, wait_for
 
 from app.bridge import Outcome
 from app.bridge.base import TrajectoryRejected
+from app.bridge.canopen.cia402 import SW_TARGET_REACHED, State
 
 J2 = "middle_j2_shoulder"
 
@@ -63,3 +64,38 @@ def test_a_late_cycle_does_not_catch_up(rig: Rig) -> None:
     bound = VMAX * bridge.control_period * (1 + 1e-6) + 1.0 / abs(drive.scale)
     assert steps.max() > 0.9 * VMAX * bridge.control_period  # it did reach full speed
     assert steps.max() <= bound, (steps.max(), bound)
+
+
+# -- rest after a quick stop, without statusword bit 10 (defect 10) -----------------------------
+def test_a_stop_ends_on_a_drive_that_never_sets_bit_10(rig: Rig) -> None:
+    # What bit 10 means in Quick Stop Active is vendor-specific in CSP: this drive never sets
+    # it. The controlled stop still ends (rest read from the positions), not in a time-out.
+    rig.drives.drive(J2).override_status(clear_bits=SW_TARGET_REACHED)
+    q0 = rig.bridge.read_state().positions[J2]
+    t, q = smooth_move(q0, q0 + 0.3)
+    rig.bridge.execute(t, q[:, None], [J2])
+    assert wait_for(lambda: (p := rig.bridge.progress()) is not None and p.t > 0.4, 10.0)
+    rig.bridge.stop()
+    result = rig.bridge.wait(10.0)
+    assert result is not None and result.outcome is Outcome.STOPPED, result
+
+
+def test_an_estop_disables_a_drive_only_once_it_is_at_rest(rig: Rig) -> None:
+    # This drive sets bit 10 as soon as it enters Quick Stop Active, still moving. Voltage
+    # must not be disabled at speed (onto the brake): the bridge waits for its positions to
+    # stop, so it brakes over its whole quick-stop ramp, v**2 / (2 a).
+    sim = rig.drives.drive(J2)
+    sim.override_status(set_bits=SW_TARGET_REACHED)
+    q0 = rig.bridge.read_state().positions[J2]
+    t, q = smooth_move(q0, q0 + 0.6)
+    rig.bridge.execute(t, q[:, None], [J2])
+    assert wait_for(lambda: (p := rig.bridge.progress()) is not None and p.t >= t[-1] / 2, 10.0)
+    before = sim.snapshot()
+    rig.bridge.estop()
+    assert wait_for(lambda: sim.snapshot().state is State.SWITCH_ON_DISABLED, 5.0)
+    after = sim.snapshot()
+    decel = rig.config.drive(J2).acceleration * abs(rig.config.drive(J2).scale)
+    ramp = before.velocity**2 / (2 * decel)  # [counts]
+    assert before.velocity > 0.5 * VMAX * abs(rig.config.drive(J2).scale)
+    assert after.position - before.position > 0.8 * ramp, (after.position - before.position,
+                                                           ramp)
