@@ -89,6 +89,7 @@ log = logging.getLogger(__name__)
 
 _HISTORY = 32  # commands remembered per SYNC, to match a late TPDO with what it answered
 _REST_PERIODS = 3  # TPDOs without motion before a quick-stopped drive counts as at rest
+_TIMESTAMP_SANITY = 1.0  # [s] CAN timestamps further from time.time() are on another clock
 _NMT_OPERATIONAL = 5
 
 _Item = list[BridgeEvent] | threading.Event | None  # dispatcher queue: events, marker, end
@@ -244,6 +245,20 @@ class _Rx:
     t_hb: np.ndarray = field(init=False)  # perf_counter [s] of the last heartbeat
     hb_state: np.ndarray = field(init=False)  # NMT state in the last heartbeat
     emcy: list[tuple[int, EmcyError]] = field(default_factory=list)
+    # (SYNC counter, time.time() [s] just before it was sent), newest last: a TPDO answers
+    # the last SYNC sent before the TPDO's own CAN timestamp.
+    syncs: deque[tuple[int, float]] = field(default_factory=lambda: deque(maxlen=_HISTORY))
+
+    def answered(self, timestamp: float | None, fallback: int) -> int:
+        """The SYNC counter a TPDO with CAN ``timestamp`` (time.time() base) answers (lock
+        held); ``fallback`` (the newest SYNC, by arrival) when the interface's timestamps are
+        not on that clock or none is older."""
+        if timestamp is None or abs(time.time() - timestamp) > _TIMESTAMP_SANITY:
+            return fallback
+        for seq, sent in reversed(self.syncs):
+            if sent <= timestamp:
+                return seq
+        return fallback
 
     def __post_init__(self) -> None:
         self.statusword = np.zeros(self.n, dtype=np.int64)
@@ -678,7 +693,9 @@ class CanopenBridge(StreamingBridge):
                 rx.counts[i] = counts
                 rx.error_code[i] = err
                 rx.t_pdo[i] = time.perf_counter()
-                rx.seq[i] = self._seq
+                # Matched by the frame's own timestamp, not by when this thread got to it:
+                # a TPDO handled after the next cycle began still answers its own SYNC.
+                rx.seq[i] = rx.answered(pdo.timestamp, self._seq)
 
         return on_tpdo
 
@@ -1019,6 +1036,7 @@ class CanopenBridge(StreamingBridge):
             events += self._advance(now, dt)
             cw = self._controlwords()
             self._seq += 1
+            seq_now = self._seq
             self._hist[self._seq % _HISTORY] = self._cmd
             targets = np.round(self._cmd * self._scale).astype(np.int64).tolist()
             self._cycle_no += 1
@@ -1030,6 +1048,8 @@ class CanopenBridge(StreamingBridge):
             pdo[1].raw = t
             pdo.transmit()
         assert self._network is not None
+        with self._rx.lock:
+            self._rx.syncs.append((seq_now, time.time()))
         self._network.sync.transmit()
         bus = self.config.bus
         if now - self._hb_sent >= bus.heartbeat_period - 0.5 * self._period:

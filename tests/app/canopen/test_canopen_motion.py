@@ -6,7 +6,10 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
+from typing import Any
 
+import can
 import numpy as np
 import pytest
 from conftest import VMAX, BusMonitor, Rig, smooth_move, wait_for
@@ -99,3 +102,45 @@ def test_an_estop_disables_a_drive_only_once_it_is_at_rest(rig: Rig) -> None:
     assert before.velocity > 0.5 * VMAX * abs(rig.config.drive(J2).scale)
     assert after.position - before.position > 0.8 * ramp, (after.position - before.position,
                                                            ramp)
+
+
+# -- replies matched to their SYNC by their own timestamp (defect 10) ---------------------------
+class DelayLine:
+    """The bridge's receive path with a constant latency: every frame is handed to canopen
+    ``delay`` [s] after it was sent (a busy host's receive thread, say). Throughput is kept;
+    the frames' own timestamps are not changed."""
+
+    def __init__(self, bus: Any, delay: float) -> None:
+        self._recv = bus.recv
+        self._delay = delay
+        self._queue: deque[can.Message] = deque()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        deadline = time.time() + (timeout if timeout is not None else 0.1)
+        while True:
+            now = time.time()
+            if self._queue and self._queue[0].timestamp + self._delay <= now:
+                return self._queue.popleft()
+            due = self._queue[0].timestamp + self._delay if self._queue else deadline
+            if now >= deadline and not self._queue:
+                return None
+            msg = self._recv(timeout=max(0.0, min(due, deadline) - now))
+            if msg is not None:
+                self._queue.append(msg)
+
+
+def test_late_handled_replies_still_answer_their_own_sync(rig: Rig,
+                                                          monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    # Every TPDO reaches the bridge's callbacks 12 ms after it was sent, after the next SYNC.
+    # Matched by arrival, each answered "the next SYNC" and a motion at full speed tripped a
+    # following error of one period's step; matched by its timestamp it is followed to the end.
+    bus = rig.bridge._network.bus
+    assert bus is not None
+    monkeypatch.setattr(bus, "recv", DelayLine(bus, 0.012).recv)
+    time.sleep(0.2)
+    q0 = rig.bridge.read_state().positions[J2]
+    t, q = smooth_move(q0, q0 + 0.5)
+    rig.bridge.execute(t, q[:, None], [J2])
+    result = rig.bridge.wait(15.0)
+    assert result is not None and result.outcome is Outcome.DONE, result
