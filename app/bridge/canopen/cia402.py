@@ -21,6 +21,7 @@ RPDO1_COMM = 0x1400  # sub 5: event timer = RPDO deadline [ms]
 ABORT_CONNECTION_OPTION = 0x6007
 FAULT_REACTION_OPTION = 0x605E
 SOFTWARE_POSITION_LIMIT = 0x607D  # sub 1 min, sub 2 max [counts]
+HOME_OFFSET = 0x607C  # [counts]
 POLARITY = 0x607E
 ENCODER_RESOLUTION = 0x608F  # sub 1 encoder increments, sub 2 motor revolutions
 GEAR_RATIO = 0x6091  # sub 1 motor revolutions, sub 2 shaft revolutions

@@ -213,6 +213,16 @@ def check_units(node: canopen.RemoteNode, drive: JointDrive) -> tuple[ObjectChec
     except (SdoCommunicationError, SdoAbortedError) as exc:
         raise CanopenStartupError(f"{_who(drive)}: reading polarity and units (0x607E, "
                                   f"0x608F, 0x6091, 0x6092) failed ({exc})") from exc
+    try:
+        home = _read(node, cia402.HOME_OFFSET, 0)
+    except (SdoCommunicationError, SdoAbortedError) as exc:
+        raise CanopenStartupError(f"{_who(drive)}: reading the home offset 0x607C failed "
+                                  f"({exc})") from exc
+    if home != drive.home_offset:
+        raise CanopenStartupError(
+            f"{_who(drive)}: home offset 0x607C is {home} counts, {_where(drive)} expects "
+            f"{drive.home_offset} (home_offset_counts): its actual position 0x6064 would not "
+            "be the joint position; was it homed again?")
     if polarity != drive.polarity:
         raise CanopenStartupError(
             f"{_who(drive)}: polarity 0x607E is 0x{polarity:02X}, {_where(drive)} expects "
@@ -230,6 +240,8 @@ def check_units(node: canopen.RemoteNode, drive: JointDrive) -> tuple[ObjectChec
             f"{_who(drive)}: gear ratio 0x6091 is {gm}/{gs} = {gm / gs:.6g}, {_where(drive)} "
             f"gear_ratio is {drive.gear_ratio:.6g}")
     out = [ObjectCheck(cia402.POLARITY, 0, "polarity", drive.polarity, polarity, False),
+           ObjectCheck(cia402.HOME_OFFSET, 0, "home offset [counts]", drive.home_offset, home,
+                       False),
            ObjectCheck(cia402.GEAR_RATIO, 1, "gear: motor revolutions", gm, gm, False),
            ObjectCheck(cia402.GEAR_RATIO, 2, "gear: shaft revolutions", gs, gs, False)]
     if drive.kind == "revolute":
@@ -391,16 +403,29 @@ def _disable_unlisted_pdos(node: canopen.RemoteNode) -> list[ObjectCheck]:
 
 
 def read_position(node: canopen.RemoteNode, drive: JointDrive) -> tuple[int, int]:
-    """The drive's statusword and actual position [counts], by SDO.
+    """The drive's statusword and actual position [counts], by SDO, checked for plausibility:
+    inside the joint's limits, give or take its following-error window.
 
     Raises:
-        CanopenStartupError: the SDO failed.
+        CanopenStartupError: the SDO failed, or the position lies outside the limits (an
+            encoder or home offset lost, or the joint moved while off): the message names the
+            node, 0x6064 and the figures.
     """
     try:
-        return int(node.sdo[cia402.STATUSWORD].raw), int(node.sdo[cia402.POSITION_ACTUAL].raw)
+        sw, counts = (int(node.sdo[cia402.STATUSWORD].raw),
+                      int(node.sdo[cia402.POSITION_ACTUAL].raw))
     except (SdoCommunicationError, SdoAbortedError) as exc:
         raise CanopenStartupError(f"{_who(drive)}: reading status and position failed "
                                   f"({exc})") from exc
+    q = drive.to_si(counts)
+    slack = drive.following_error
+    if not drive.lower - slack <= q <= drive.upper + slack:
+        k, unit = (1.0, "m") if drive.kind == "prismatic" else (180.0 / math.pi, "deg")
+        raise CanopenStartupError(
+            f"{_who(drive)}: actual position 0x6064 = {counts} counts = {q * k:.6g} {unit} lies "
+            f"outside the joint's limits [{drive.lower * k:.6g}, {drive.upper * k:.6g}] {unit}: "
+            "encoder or home offset lost, or the joint moved while off; not enabled")
+    return sw, counts
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ timing of the bus and one ``[joints.<full joint name>]`` table per active joint:
     product_code = 0x00000402           # expected 0x1018:2
     serial = 1001                       # expected 0x1018:4 (optional)
     polarity = 0                        # expected 0x607E (optional, default 0)
+    home_offset_counts = 0              # expected 0x607C (optional, default 0)
 
 Counts: ``counts = round(sign * q * counts_per_unit * gear_ratio)`` with q in [m] or [rad].
 Every problem is a :class:`CanopenConfigError` naming the file and the entry.
@@ -46,7 +47,7 @@ _BUS_KEYS = {"rate_hz", "heartbeat_period_ms", "heartbeat_timeout_factor", "pdo_
 _BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)  # CiA 301
 _COMMON_KEYS = {"node_id", "counts_per_unit", "gear_ratio", "sign", "vendor_id",
                 "product_code"}
-_OPTIONAL_KEYS = {"serial", "polarity"}
+_OPTIONAL_KEYS = {"serial", "polarity", "home_offset_counts"}
 _ABORT_OPTIONS = (1, 2, 3)  # 0x6007: fault, disable voltage, quick stop (0 = ignore: refused)
 _FAULT_REACTIONS = (0, 1, 2, 3, 4)  # 0x605E (CiA 402)
 _PRISMATIC_KEYS = {"lower", "upper", "following_error", "in_position"}
@@ -81,6 +82,8 @@ class JointDrive:
         vendor_id, product_code: The identity the node must report (0x1018:1, 0x1018:2).
         serial: The serial number it must report (0x1018:4), or None: not pinned.
         polarity: The expected 0x607E (0: the drive does not invert; ``sign`` does it).
+        home_offset: The expected home offset 0x607C [counts] (checked, not written): the
+            offset that makes 0x6064 the joint position ``to_si`` converts.
     """
 
     joint: str
@@ -99,6 +102,7 @@ class JointDrive:
     product_code: int = 0
     serial: int | None = None
     polarity: int = 0
+    home_offset: int = 0
 
     @property
     def scale(self) -> float:
@@ -321,11 +325,13 @@ def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive
     u32 = 2**32 - 1
     serial = (_integer(raw, "serial", where, 0, u32) if "serial" in raw else None)
     polarity = _integer(raw, "polarity", where, 0, 255) if "polarity" in raw else 0
+    home = (_integer(raw, "home_offset_counts", where, -(2**31), INT32_MAX)
+            if "home_offset_counts" in raw else 0)
     drive = JointDrive(name, lim.kind, node_id, cpu, gear, int(sign), lower, upper,
                        lim.velocity, lim.acceleration, ferr, inpos,
                        vendor_id=_integer(raw, "vendor_id", where, 0, u32),
                        product_code=_integer(raw, "product_code", where, 0, u32),
-                       serial=serial, polarity=polarity)
+                       serial=serial, polarity=polarity, home_offset=home)
     if max(abs(lower), abs(upper)) * abs(drive.scale) > INT32_MAX:
         raise CanopenConfigError(
             f"{where}: the limits are out of the int32 position range at "

@@ -5,6 +5,7 @@ powered."""
 from __future__ import annotations
 
 import logging
+import math
 import struct
 import subprocess
 import sys
@@ -83,6 +84,10 @@ def _set(index: int, values: tuple[int, int]) -> Callable[[SimulatedDrive], None
     (lambda d: (d.set_units(0x6091, (50, 1)), d.set_units(0x6092, (131072 * 50, 1))),
      r"node 22 \(middle_j2_shoulder\): gear ratio 0x6091 is 50/1 = 50, drives.toml "
      r"\[joints.middle_j2_shoulder\] gear_ratio is 100"),
+    # the drive was homed again: its position actual no longer the joint's
+    (lambda d: d.node.set_data(0x607C, 0, struct.pack("<i", 5000)),
+     r"node 22 \(middle_j2_shoulder\): home offset 0x607C is 5000 counts, drives.toml "
+     r"\[joints.middle_j2_shoulder\] expects 0 \(home_offset_counts\)"),
     # position unit not one increment
     (_set(0x6092, (1000, 1)), r"node 22 \(middle_j2_shoulder\): position factor"),
     # a 16-bit encoder where drives.toml has a 17-bit one
@@ -309,3 +314,21 @@ def test_the_simulated_drives_run_on_their_own(config_path: Path,
     out = subprocess.run([sys.executable, "-m", "app.bridge.canopen.run_drives", "--help"],
                          capture_output=True, text=True, timeout=60, check=False)
     assert out.returncode == 0 and "--channel" in out.stdout
+
+
+def test_a_start_up_position_outside_the_limits_is_refused(config: CanopenConfig) -> None:
+    # 0x6064 is the absolute joint position only while encoder and home offset are intact: a
+    # drive that reports 175 deg on a joint limited to 170 deg is not enabled.
+    channel = fresh_channel("implausible")
+    drives = SimulatedDriveBus(config, channel, initial_positions={J2: math.radians(175.0)})
+    drives.start()
+    bridge = CanopenBridge(config, "virtual", channel)
+    try:
+        with pytest.raises(CanopenStartupError, match=r"node 22 \(middle_j2_shoulder\): actual "
+                           r"position 0x6064 = \d+ counts = 175 deg lies outside the joint's "
+                           r"limits \[-170, 170\] deg"):
+            bridge.connect()
+        assert {d.snapshot().state for d in drives.drives.values()} == {
+            State.SWITCH_ON_DISABLED}
+    finally:
+        drives.stop()
