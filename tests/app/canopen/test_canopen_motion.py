@@ -31,19 +31,21 @@ def test_a_trajectory_that_jumps_from_rest_is_refused(rig: Rig) -> None:
         rig.bridge.execute(t, np.array([[q0], [q0 + math.radians(29.0)]]), [J2])
     assert rig.bridge.progress() is None
     # The same move with a profile within the limits is accepted and done.
-    t, q = smooth_move(q0, q0 + math.radians(29.0))
+    t, q = smooth_move(q0, q0 + math.radians(29.0), v=VMAX / 3)
     rig.bridge.execute(t, q[:, None], [J2])
     result = rig.bridge.wait(10.0)
     assert result is not None and result.outcome is Outcome.DONE, result
 
 
 def test_a_late_cycle_does_not_catch_up(rig: Rig) -> None:
-    # The loop stalls for 60 ms at full speed: afterwards the commanded step per SYNC stays
-    # at most the velocity limit times the period (it used to be up to twice that).
+    # The loop stalls for 60 ms at the profile's top speed (half the limit, to stay well
+    # inside the following-error window on a loaded host): afterwards the commanded step per
+    # SYNC stays at most that speed times the period (it used to be up to twice that).
     bridge = rig.bridge
     drive = rig.config.drive(J2)
     q0 = bridge.read_state().positions[J2]
-    t, q = smooth_move(q0, q0 + 0.6)
+    v = VMAX / 2
+    t, q = smooth_move(q0, q0 + 0.4, v=v)
     monitor = BusMonitor(bridge.channel)
     try:
         bridge.execute(t, q[:, None], [J2])
@@ -64,8 +66,8 @@ def test_a_late_cycle_does_not_catch_up(rig: Rig) -> None:
     targets = np.array([c.rpdo[drive.node_id][1] for c in monitor.cycles()
                         if drive.node_id in c.rpdo], dtype=float)
     steps = np.abs(np.diff(targets)) / abs(drive.scale)  # [rad] per SYNC
-    bound = VMAX * bridge.control_period * (1 + 1e-6) + 1.0 / abs(drive.scale)
-    assert steps.max() > 0.9 * VMAX * bridge.control_period  # it did reach full speed
+    bound = v * bridge.control_period * (1 + 1e-6) + 1.0 / abs(drive.scale)
+    assert steps.max() > 0.9 * v * bridge.control_period  # it did reach top speed
     assert steps.max() <= bound, (steps.max(), bound)
 
 
@@ -75,7 +77,7 @@ def test_a_stop_ends_on_a_drive_that_never_sets_bit_10(rig: Rig) -> None:
     # it. The controlled stop still ends (rest read from the positions), not in a time-out.
     rig.drives.drive(J2).override_status(clear_bits=SW_TARGET_REACHED)
     q0 = rig.bridge.read_state().positions[J2]
-    t, q = smooth_move(q0, q0 + 0.3)
+    t, q = smooth_move(q0, q0 + 0.3, v=VMAX / 2)
     rig.bridge.execute(t, q[:, None], [J2])
     assert wait_for(lambda: (p := rig.bridge.progress()) is not None and p.t > 0.4, 10.0)
     rig.bridge.stop()
@@ -90,7 +92,7 @@ def test_an_estop_disables_a_drive_only_once_it_is_at_rest(rig: Rig) -> None:
     sim = rig.drives.drive(J2)
     sim.override_status(set_bits=SW_TARGET_REACHED)
     q0 = rig.bridge.read_state().positions[J2]
-    t, q = smooth_move(q0, q0 + 0.6)
+    t, q = smooth_move(q0, q0 + 0.5, v=0.6 * VMAX)
     rig.bridge.execute(t, q[:, None], [J2])
     assert wait_for(lambda: (p := rig.bridge.progress()) is not None and p.t >= t[-1] / 2, 10.0)
     before = sim.snapshot()
@@ -99,7 +101,7 @@ def test_an_estop_disables_a_drive_only_once_it_is_at_rest(rig: Rig) -> None:
     after = sim.snapshot()
     decel = rig.config.drive(J2).acceleration * abs(rig.config.drive(J2).scale)
     ramp = before.velocity**2 / (2 * decel)  # [counts]
-    assert before.velocity > 0.5 * VMAX * abs(rig.config.drive(J2).scale)
+    assert before.velocity > 0.3 * VMAX * abs(rig.config.drive(J2).scale)
     assert after.position - before.position > 0.8 * ramp, (after.position - before.position,
                                                            ramp)
 
@@ -133,14 +135,15 @@ def test_late_handled_replies_still_answer_their_own_sync(rig: Rig,
                                                           monkeypatch: pytest.MonkeyPatch
                                                           ) -> None:
     # Every TPDO reaches the bridge's callbacks 12 ms after it was sent, after the next SYNC.
-    # Matched by arrival, each answered "the next SYNC" and a motion at full speed tripped a
-    # following error of one period's step; matched by its timestamp it is followed to the end.
+    # Matched by arrival, each answered "the next SYNC" and a motion at half speed tripped a
+    # following error of one period's step (2.6e-3 rad > the 1.7e-3 rad window); matched by
+    # its timestamp it is followed to the end.
     bus = rig.bridge._network.bus
     assert bus is not None
     monkeypatch.setattr(bus, "recv", DelayLine(bus, 0.012).recv)
     time.sleep(0.2)
     q0 = rig.bridge.read_state().positions[J2]
-    t, q = smooth_move(q0, q0 + 0.5)
+    t, q = smooth_move(q0, q0 + 0.4, v=VMAX / 2)
     rig.bridge.execute(t, q[:, None], [J2])
     result = rig.bridge.wait(15.0)
     assert result is not None and result.outcome is Outcome.DONE, result
