@@ -128,7 +128,9 @@ class SimulatedDrive:
         self._lost: set[int] = set()  # EMCY codes of the master-loss reactions in force
         self._own_clock = False  # a reaction ramps on the drive's timer (SYNCs may be gone)
         self._last_tick: float | None = None
-        self._last_rpdo: float | None = None  # perf_counter of the last RPDO (None: unarmed)
+        # RPDO deadline: time.time() from which RPDOs count (the CAN timestamps' clock); the
+        # deadline is armed by the first RPDO after it, as CiA 301 says.
+        self._armed_at = time.time()
         self._history: list[int] = []  # 0x1003, newest first
         self._lock = threading.Lock()
         self._state = State.NOT_READY_TO_SWITCH_ON
@@ -168,7 +170,6 @@ class SimulatedDrive:
         self._tx: tuple[Any, Any, Any] | None = None
         self.node.add_read_callback(self._on_read)
         self.node.add_write_callback(self._on_write)
-        self.node.rpdo[1].add_callback(self._on_rpdo)
 
     # -- network -------------------------------------------------------------------------------
     def attach(self, network: canopen.Network) -> None:
@@ -195,7 +196,7 @@ class SimulatedDrive:
         if node_id not in (0, self.node_id) or self._dropped:
             return
         with self._lock:
-            self._last_rpdo = None  # the RPDO deadline is armed again by the next RPDO
+            self._armed_at = time.time()  # the RPDO deadline is armed again by the next RPDO
         if cmd == canopen.nmt.NMT_COMMANDS["OPERATIONAL"]:
             # Apply the PDO configuration the master wrote by SDO (read back from our own OD).
             self.node.rpdo.read()
@@ -285,7 +286,7 @@ class SimulatedDrive:
             self._fault_reaction = value
         elif index == cia402.RPDO1_COMM and subindex == 5:
             self._rpdo_deadline = value / 1000.0
-            self._last_rpdo = None  # armed by the next RPDO
+            self._armed_at = time.time()  # armed by the next RPDO
 
     def _clip(self, target: int) -> int:
         """A target inside the software position limits 0x607D (lock held); sets bit 11."""
@@ -293,12 +294,26 @@ class SimulatedDrive:
         self._limit_active = not lo <= target <= hi
         return min(max(target, lo), hi)
 
-    def _on_rpdo(self, pdo: Any) -> None:
-        with self._lock:
-            self._last_rpdo = time.perf_counter()
+    def _rpdo_age(self) -> float | None:
+        """Time since the last RPDO [s] (its CAN timestamp), None while the deadline is not
+        armed (no RPDO since it was configured or the NMT state changed) (lock held)."""
+        stamp = self.node.rpdo[1].timestamp
+        if self._rpdo_deadline <= 0 or stamp is None or stamp < self._armed_at:
+            return None
+        return time.time() - stamp
+
+    def _rpdo_check(self) -> bool:
+        """The RPDO deadline passed (lock held); RPDOs flowing again clear that loss and its
+        fault cause (a fault reset then works)."""
+        age = self._rpdo_age()
+        if age is None:
+            return False
+        if age <= self._rpdo_deadline:
             self._lost.discard(cia402.EMCY_RPDO_TIMEOUT)  # the master's cycle is back
             if self._fault_cause == cia402.EMCY_RPDO_TIMEOUT:
-                self._fault_cause = None  # a fault reset will work
+                self._fault_cause = None
+            return False
+        return True
 
     def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
@@ -334,8 +349,7 @@ class SimulatedDrive:
                         and now - self._master_seen > self._consumer_timeout
                         and cia402.EMCY_HEARTBEAT_ERROR not in self._lost):
                     emcy += self._lose_master(cia402.EMCY_HEARTBEAT_ERROR)
-                if (operational and self._rpdo_deadline > 0 and self._last_rpdo is not None
-                        and now - self._last_rpdo > self._rpdo_deadline
+                if (operational and self._rpdo_check()
                         and cia402.EMCY_RPDO_TIMEOUT not in self._lost):
                     emcy += self._lose_master(cia402.EMCY_RPDO_TIMEOUT)
         self._send_emcy(emcy)
@@ -394,7 +408,7 @@ class SimulatedDrive:
         self._abort_option = int(od[cia402.ABORT_CONNECTION_OPTION].default)
         self._fault_reaction = int(od[cia402.FAULT_REACTION_OPTION].default)
         self._rpdo_deadline = int(od[cia402.RPDO1_COMM][5].default) / 1000.0
-        self._last_rpdo = None
+        self._armed_at = time.time()
 
     # -- CiA 402 -------------------------------------------------------------------------------
     def _statusword(self) -> int:
@@ -417,6 +431,8 @@ class SimulatedDrive:
         reset_edge = bool(cw & 0x80) and not self._reset_bit
         self._reset_bit = bool(cw & 0x80)
         if self._state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+            if reset_edge and self._fault_cause == cia402.EMCY_RPDO_TIMEOUT:
+                self._rpdo_check()  # this very RPDO may be the master's first one back
             if reset_edge and self._state is State.FAULT and self._fault_cause is None:
                 self._state = State.SWITCH_ON_DISABLED  # transition 15
                 self._error_code = 0
