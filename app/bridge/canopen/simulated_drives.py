@@ -120,6 +120,7 @@ class SimulatedDrive:
         self._refuse_enable = False
         self._refuse_quick_stop = False
         self._override = (0, 0)  # statusword bits forced set, forced clear (fault injection)
+        self._off_speeds: list[float] = []  # [counts/s] speed at each power-stage switch-off
         self._mode_delay = 0.0  # [s] 0x6061 shows a new 0x6060 only this long after
         self._mode_shown: tuple[float, int] = (0.0, 0)  # (perf_counter from when, mode before)
         self._short = 0.0  # [counts] the motor settles this far short of its target
@@ -469,6 +470,8 @@ class SimulatedDrive:
             self._state = State.OPERATION_ENABLED  # 16 (quick stop option code 5-8)
             self._own_clock = False
         if self._state not in _POWERED:
+            if s in _POWERED:
+                self._off_speeds.append(abs(self._vel))  # 0 unless switched off at speed
             self._vel = 0.0  # power stage off: the holding brake keeps the axis still
         if self._state is not State.QUICK_STOP_ACTIVE:
             self._own_clock = False
@@ -624,6 +627,12 @@ class SimulatedDrive:
         self._units[index] = values
         self.node.set_data(index, 1, struct.pack("<I", values[0]))
         self.node.set_data(index, 2, struct.pack("<I", values[1]))
+
+    def switch_off_speeds(self) -> tuple[float, ...]:
+        """The speed [counts/s] at each switch-off of the power stage by a controlword (0.0
+        when the axis was at rest; more means it was dropped onto its brake moving)."""
+        with self._lock:
+            return tuple(self._off_speeds)
 
     def error_history(self) -> tuple[int, ...]:
         """0x1003: the error codes entered, newest first."""

@@ -7,45 +7,88 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
 import pytest
-from conftest import VMAX, BusMonitor, Rig, smooth_move, wait_for
+from conftest import (
+    VMAX,
+    BusMonitor,
+    Rig,
+    fresh_channel,
+    smooth_move,
+    wait_for,
+    write_test_config,
+)
 
 from app.bridge import Outcome
 from app.bridge.base import TrajectoryRejected
+from app.bridge.canopen import CanopenBridge, SimulatedDriveBus, load_config
 from app.bridge.canopen.cia402 import SW_TARGET_REACHED, State
 
 J2 = "middle_j2_shoulder"
 
 
-def test_a_trajectory_that_jumps_from_rest_is_refused(rig: Rig) -> None:
+def _rig_with_window(directory: Path, window_deg: float) -> Iterator[Rig]:
+    text = {"following_error_deg = 0.1": f"following_error_deg = {window_deg}",
+            "following_error = 0.0002": f"following_error = {window_deg / 1000:.6g}"}
+    config = load_config(write_test_config(directory, text))
+    channel = fresh_channel("window")
+    drives = SimulatedDriveBus(config, channel)
+    bridge = CanopenBridge(config, "virtual", channel, simulated_drives=drives)
+    bridge.connect()
+    try:
+        yield Rig(bridge, drives, config)
+    finally:
+        bridge.close()
+
+
+@pytest.fixture
+def loose(tmp_path: Path) -> Iterator[Rig]:
+    """A rig whose following-error windows are 2 deg (2 mm) instead of 0.1 deg: for the tests
+    whose subject is not tracking, so that a starved loop on a loaded machine does not end
+    their motion in a following error first."""
+    yield from _rig_with_window(tmp_path, 2.0)
+
+
+@pytest.fixture
+def half_deg(tmp_path: Path) -> Iterator[Rig]:
+    """A rig with 0.5 deg windows (0.5 mm for the lifts)."""
+    yield from _rig_with_window(tmp_path, 0.5)
+
+
+def _states(rig: Rig) -> set[State]:
+    return {d.snapshot().state for d in rig.drives.drives.values()}
+
+
+def test_a_trajectory_that_jumps_from_rest_is_refused(loose: Rig) -> None:
     # Two samples at 29 deg/s (under the 30 deg/s velocity limit): from rest, the first
     # period would command 0.5 rad/s in 10 ms, 48 times the 1.05 rad/s^2 limit.
-    q0 = rig.bridge.read_state().positions[J2]
+    q0 = loose.bridge.read_state().positions[J2]
     t = np.array([0.0, 1.0])
     with pytest.raises(TrajectoryRejected, match=r"acceleration on middle_j2_shoulder .*over "
                        r"its acceleration limit 1.047"):
-        rig.bridge.execute(t, np.array([[q0], [q0 + math.radians(29.0)]]), [J2])
-    assert rig.bridge.progress() is None
+        loose.bridge.execute(t, np.array([[q0], [q0 + math.radians(29.0)]]), [J2])
+    assert loose.bridge.progress() is None
     # The same move with a profile within the limits is accepted and done.
     t, q = smooth_move(q0, q0 + math.radians(29.0), v=VMAX / 3)
-    rig.bridge.execute(t, q[:, None], [J2])
-    result = rig.bridge.wait(10.0)
+    loose.bridge.execute(t, q[:, None], [J2])
+    result = loose.bridge.wait(10.0)
     assert result is not None and result.outcome is Outcome.DONE, result
 
 
-def test_a_late_cycle_does_not_catch_up(rig: Rig) -> None:
-    # The loop stalls for 60 ms at the profile's top speed (half the limit, to stay well
+def test_a_late_cycle_does_not_catch_up(loose: Rig) -> None:
+    # The loop stalls for 60 ms at the profile's top speed (a third of the limit, to stay well
     # inside the following-error window on a loaded host): afterwards the commanded step per
     # SYNC stays at most that speed times the period (it used to be up to twice that).
-    bridge = rig.bridge
-    drive = rig.config.drive(J2)
+    bridge = loose.bridge
+    drive = loose.config.drive(J2)
     q0 = bridge.read_state().positions[J2]
-    v = VMAX / 2
-    t, q = smooth_move(q0, q0 + 0.4, v=v)
+    v = VMAX / 3
+    t, q = smooth_move(q0, q0 + 0.3, v=v)
     monitor = BusMonitor(bridge.channel)
     try:
         bridge.execute(t, q[:, None], [J2])
@@ -72,38 +115,35 @@ def test_a_late_cycle_does_not_catch_up(rig: Rig) -> None:
 
 
 # -- rest after a quick stop, without statusword bit 10 (defect 10) -----------------------------
-def test_a_stop_ends_on_a_drive_that_never_sets_bit_10(rig: Rig) -> None:
+def test_a_stop_ends_on_a_drive_that_never_sets_bit_10(loose: Rig) -> None:
     # What bit 10 means in Quick Stop Active is vendor-specific in CSP: this drive never sets
     # it. The controlled stop still ends (rest read from the positions), not in a time-out.
-    rig.drives.drive(J2).override_status(clear_bits=SW_TARGET_REACHED)
-    q0 = rig.bridge.read_state().positions[J2]
+    loose.drives.drive(J2).override_status(clear_bits=SW_TARGET_REACHED)
+    q0 = loose.bridge.read_state().positions[J2]
     t, q = smooth_move(q0, q0 + 0.3, v=VMAX / 2)
-    rig.bridge.execute(t, q[:, None], [J2])
-    assert wait_for(lambda: (p := rig.bridge.progress()) is not None and p.t > 0.4, 10.0)
-    rig.bridge.stop()
-    result = rig.bridge.wait(10.0)
+    loose.bridge.execute(t, q[:, None], [J2])
+    assert wait_for(lambda: (p := loose.bridge.progress()) is not None and p.t > 0.4, 10.0)
+    loose.bridge.stop()
+    result = loose.bridge.wait(10.0)
     assert result is not None and result.outcome is Outcome.STOPPED, result
 
 
-def test_an_estop_disables_a_drive_only_once_it_is_at_rest(rig: Rig) -> None:
+def test_an_estop_disables_a_drive_only_once_it_is_at_rest(loose: Rig) -> None:
     # This drive sets bit 10 as soon as it enters Quick Stop Active, still moving. Voltage
     # must not be disabled at speed (onto the brake): the bridge waits for its positions to
     # stop, so it brakes over its whole quick-stop ramp, v**2 / (2 a).
-    sim = rig.drives.drive(J2)
+    sim = loose.drives.drive(J2)
     sim.override_status(set_bits=SW_TARGET_REACHED)
-    q0 = rig.bridge.read_state().positions[J2]
-    t, q = smooth_move(q0, q0 + 0.5, v=0.6 * VMAX)
-    rig.bridge.execute(t, q[:, None], [J2])
-    assert wait_for(lambda: (p := rig.bridge.progress()) is not None and p.t >= t[-1] / 2, 10.0)
-    before = sim.snapshot()
-    rig.bridge.estop()
-    assert wait_for(lambda: sim.snapshot().state is State.SWITCH_ON_DISABLED, 5.0)
-    after = sim.snapshot()
-    decel = rig.config.drive(J2).acceleration * abs(rig.config.drive(J2).scale)
-    ramp = before.velocity**2 / (2 * decel)  # [counts]
-    assert before.velocity > 0.3 * VMAX * abs(rig.config.drive(J2).scale)
-    assert after.position - before.position > 0.8 * ramp, (after.position - before.position,
-                                                           ramp)
+    q0 = loose.bridge.read_state().positions[J2]
+    t, q = smooth_move(q0, q0 + 0.4, v=VMAX / 2)
+    loose.bridge.execute(t, q[:, None], [J2])
+    assert wait_for(lambda: (p := loose.bridge.progress()) is not None and p.t >= t[-1] / 2, 10.0)
+    assert sim.snapshot().velocity > 0.2 * VMAX * abs(loose.config.drive(J2).scale)  # moving
+    loose.bridge.estop()
+    assert wait_for(lambda: _states(loose) == {State.SWITCH_ON_DISABLED}, 5.0), _states(loose)
+    # Every power stage was switched off at rest (J2's used to be, at its speed then).
+    assert sim.switch_off_speeds() and set(sim.switch_off_speeds()) == {0.0}
+    assert all(set(d.switch_off_speeds()) == {0.0} for d in loose.drives.drives.values())
 
 
 # -- replies matched to their SYNC by their own timestamp (defect 10) ---------------------------
@@ -131,19 +171,21 @@ class DelayLine:
                 self._queue.append(msg)
 
 
-def test_late_handled_replies_still_answer_their_own_sync(rig: Rig,
+def test_late_handled_replies_still_answer_their_own_sync(half_deg: Rig,
                                                           monkeypatch: pytest.MonkeyPatch
                                                           ) -> None:
-    # Every TPDO reaches the bridge's callbacks 12 ms after it was sent, after the next SYNC.
-    # Matched by arrival, each answered "the next SYNC" and a motion at half speed tripped a
-    # following error of one period's step (2.6e-3 rad > the 1.7e-3 rad window); matched by
-    # its timestamp it is followed to the end.
+    # Every TPDO reaches the bridge's callbacks 35 ms after it was sent, after the third next
+    # SYNC. Matched by arrival, each answered a SYNC three or four periods later, and a motion
+    # at 25 deg/s tripped a following error of those periods' steps (about 0.015 rad, over the
+    # 0.5 deg = 0.0087 rad window of this rig); matched by its timestamp it is followed to the
+    # end (the window leaves a loaded machine two periods of lag).
+    rig = half_deg
     bus = rig.bridge._network.bus
     assert bus is not None
-    monkeypatch.setattr(bus, "recv", DelayLine(bus, 0.012).recv)
+    monkeypatch.setattr(bus, "recv", DelayLine(bus, 0.035).recv)
     time.sleep(0.2)
     q0 = rig.bridge.read_state().positions[J2]
-    t, q = smooth_move(q0, q0 + 0.4, v=VMAX / 2)
+    t, q = smooth_move(q0, q0 + 0.5, v=math.radians(25.0))
     rig.bridge.execute(t, q[:, None], [J2])
     result = rig.bridge.wait(15.0)
     assert result is not None and result.outcome is Outcome.DONE, result

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import canopen
@@ -123,13 +123,24 @@ class Master:
         self.network.sync.transmit()
         time.sleep(period)
 
+    def cycle_until(self, controlword: int, target: int, done: Callable[[], bool],
+                    timeout: float = 5.0) -> bool:
+        """Cycles until ``done()`` holds (the drive may run behind on a loaded machine);
+        False after ``timeout`` [s]."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.cycle(controlword, target)
+            if done():
+                return True
+        return done()
+
     def enable(self) -> int:
         """Shutdown, switch on, enable operation; returns the position held [counts]."""
         here = round(self.sim.snapshot().position)
-        for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION,
-                   Controlword.ENABLE_OPERATION):
+        for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON):
             self.cycle(int(cw), here)
-        assert self.sim.snapshot().state is State.OPERATION_ENABLED
+        assert self.cycle_until(int(Controlword.ENABLE_OPERATION), here,
+                                lambda: self.sim.snapshot().state is State.OPERATION_ENABLED)
         return here
 
     def close(self) -> None:
@@ -149,10 +160,9 @@ def test_the_drive_faults_by_itself_on_a_following_error(master: Master) -> None
     master.sim.stop_following()
     window = commissioning.following_error_counts(master.cfg)
     target = here + 3 * window  # held, never reached: the error stays over the window
-    for _ in range(30):  # 300 ms of cycles, far over 0x6066 (50 ms)
-        master.cycle(int(Controlword.ENABLE_OPERATION), target)
-        if master.sim.snapshot().state is State.FAULT:
-            break
+    # 0x6066 is 50 ms: cycles until the drive has faulted (5 s at most)
+    master.cycle_until(int(Controlword.ENABLE_OPERATION), target,
+                       lambda: master.sim.snapshot().state is State.FAULT)
     snap = master.sim.snapshot()
     assert snap.state is State.FAULT and snap.error_code == cia402.EMCY_FOLLOWING_ERROR
     assert master.sim.error_history()[0] == 0x8611
@@ -172,8 +182,8 @@ def test_the_drive_clips_a_target_beyond_its_software_limit(master: Master) -> N
     _lo, hi = commissioning.software_limits_counts(master.cfg)
     assert master.node.sdo[0x607D][2].raw == hi
     master.sim.stop_following(False)
-    for _ in range(10):
-        master.cycle(int(Controlword.ENABLE_OPERATION), hi + 50_000)
+    master.cycle_until(int(Controlword.ENABLE_OPERATION), hi + 50_000,
+                       lambda: abs(master.sim.snapshot().position - hi) < 1.0)
     snap = master.sim.snapshot()
     assert snap.target == hi and snap.position <= hi + 0.5
     assert master.node.sdo[0x6041].raw & cia402.SW_INTERNAL_LIMIT
@@ -188,9 +198,13 @@ def test_the_drive_reacts_when_its_rpdos_stop(master: Master) -> None:
     assert master.sim.snapshot().error_code == cia402.EMCY_RPDO_TIMEOUT
     # The host comes back: its RPDOs clear the cause, and a fault reset works.
     here = round(master.sim.snapshot().position)
-    master.cycle(0, here)
-    master.cycle(int(Controlword.FAULT_RESET), here)
-    assert master.sim.snapshot().state is State.SWITCH_ON_DISABLED
+
+    def reset() -> bool:  # a rising edge of bit 7 per try
+        master.cycle(0, here)
+        master.cycle(int(Controlword.FAULT_RESET), here)
+        return master.sim.snapshot().state is State.SWITCH_ON_DISABLED
+
+    assert wait_for(reset, 5.0, poll=0.0)
 
 
 # -- a stalled host: the drives stop by themselves ---------------------------------------------
