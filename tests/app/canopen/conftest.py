@@ -96,6 +96,36 @@ def rig(config: CanopenConfig) -> Iterator[Rig]:
         bridge.close()
 
 
+def _rig_with_window(directory: Path, window_deg: float) -> Iterator[Rig]:
+    text = {"following_error_deg = 0.1": f"following_error_deg = {window_deg}",
+            "following_error = 0.0002": f"following_error = {window_deg / 1000:.6g}"}
+    config = load_config(write_test_config(directory, text))
+    channel = fresh_channel("window")
+    drives = SimulatedDriveBus(config, channel)
+    bridge = CanopenBridge(config, "virtual", channel, simulated_drives=drives)
+    bridge.connect()
+    try:
+        yield Rig(bridge, drives, config)
+    finally:
+        bridge.close()
+
+
+@pytest.fixture
+def loose(tmp_path: Path) -> Iterator[Rig]:
+    """A rig whose following-error windows are 2 deg (2 mm) instead of 0.1 deg: for the tests
+    whose subject is not tracking, so that a starved loop on a loaded machine does not end
+    their motion in a following error first."""
+    yield from _rig_with_window(tmp_path, 2.0)
+
+
+@pytest.fixture
+def half_deg(tmp_path: Path) -> Iterator[Rig]:
+    """A rig with 0.5 deg windows (0.5 mm for the lifts)."""
+    yield from _rig_with_window(tmp_path, 0.5)
+
+
+
+
 def smooth_move(q0: float, q1: float, v: float = VMAX,
                 a: float = AMAX, dt: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     """Rest-to-rest cosine profile from q0 to q1 within the speed and acceleration limits:

@@ -97,7 +97,8 @@ def test_a_cable_cut_faults_both_sides(rig: Rig, monkeypatch: pytest.MonkeyPatch
         monkeypatch.undo()
 
 
-def test_a_stop_that_does_not_come_to_rest_times_out(rig: Rig) -> None:
+def test_a_stop_that_does_not_come_to_rest_times_out(loose: Rig) -> None:
+    rig = loose  # 2 deg windows: the stop, not the tracking, is under test
     rig.drives.drive(J2).refuse_quick_stop()
     _move(rig, J2, 0.2)
     assert wait_for(lambda: (p := rig.bridge.progress()) is not None and p.t > 0.3, 10.0)
@@ -108,7 +109,8 @@ def test_a_stop_that_does_not_come_to_rest_times_out(rig: Rig) -> None:
     assert "did not come to rest" in result.fault.reason
 
 
-def test_a_joint_that_stops_short_of_its_goal_is_not_in_position(rig: Rig) -> None:
+def test_a_joint_that_stops_short_of_its_goal_is_not_in_position(loose: Rig) -> None:
+    rig = loose  # 2 deg windows: 1000 counts short is inside them, outside in-position
     # 1000 counts short: inside the following-error window (3641), outside the in-position
     # window (364) of J2.
     rig.drives.drive(J2).settle_short(1000)

@@ -7,8 +7,6 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import can
@@ -18,46 +16,15 @@ from conftest import (
     VMAX,
     BusMonitor,
     Rig,
-    fresh_channel,
     smooth_move,
     wait_for,
-    write_test_config,
 )
 
 from app.bridge import Outcome
 from app.bridge.base import TrajectoryRejected
-from app.bridge.canopen import CanopenBridge, SimulatedDriveBus, load_config
 from app.bridge.canopen.cia402 import SW_TARGET_REACHED, State
 
 J2 = "middle_j2_shoulder"
-
-
-def _rig_with_window(directory: Path, window_deg: float) -> Iterator[Rig]:
-    text = {"following_error_deg = 0.1": f"following_error_deg = {window_deg}",
-            "following_error = 0.0002": f"following_error = {window_deg / 1000:.6g}"}
-    config = load_config(write_test_config(directory, text))
-    channel = fresh_channel("window")
-    drives = SimulatedDriveBus(config, channel)
-    bridge = CanopenBridge(config, "virtual", channel, simulated_drives=drives)
-    bridge.connect()
-    try:
-        yield Rig(bridge, drives, config)
-    finally:
-        bridge.close()
-
-
-@pytest.fixture
-def loose(tmp_path: Path) -> Iterator[Rig]:
-    """A rig whose following-error windows are 2 deg (2 mm) instead of 0.1 deg: for the tests
-    whose subject is not tracking, so that a starved loop on a loaded machine does not end
-    their motion in a following error first."""
-    yield from _rig_with_window(tmp_path, 2.0)
-
-
-@pytest.fixture
-def half_deg(tmp_path: Path) -> Iterator[Rig]:
-    """A rig with 0.5 deg windows (0.5 mm for the lifts)."""
-    yield from _rig_with_window(tmp_path, 0.5)
 
 
 def _states(rig: Rig) -> set[State]:
