@@ -5,6 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from app.api.routes import (
+    bridge,
     control,
     lease,
     log,
@@ -27,3 +28,4 @@ api_router.include_router(telemetry.router)
 api_router.include_router(zones.router)
 api_router.include_router(control.router)
 api_router.include_router(targets.router)
+api_router.include_router(bridge.router)

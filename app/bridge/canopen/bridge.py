@@ -1,18 +1,25 @@
 """CanopenBridge: the RobotBridge on CiA 402 servo drives over CANopen (python-can + canopen).
 
-Start-up (:meth:`CanopenBridge.connect`): NMT Pre-Operational, identity and device type of
-every drive over SDO, heartbeat time, CSP mode, quick-stop deceleration and the PDO layout
-(see :mod:`app.bridge.canopen.commissioning`), one heartbeat from every drive, NMT Operational,
-then the CiA 402 enable sequence (shutdown, switch on, enable operation; a fault reset first
-where allowed) through the cyclic controlword. connect() returns only when all drives are in
-Operation Enabled, and raises CanopenStartupError naming the drives that are not.
+Start-up (:meth:`CanopenBridge.connect`): NMT Pre-Operational; for every drive over SDO its
+device type and identity pinned by drives.toml, polarity and units, the drive-side protection
+(heartbeat, quick stop, following-error window, software limits, abort connection and fault
+reaction, interpolation and cycle period, RPDO deadline) written and read back, CSP mode and
+the PDO layout, the error history (see :mod:`app.bridge.canopen.commissioning`); one heartbeat
+from every drive, NMT Operational, then the CiA 402 enable sequence (shutdown, switch on,
+enable operation; a logged fault reset first where allowed) through the cyclic controlword.
+connect() returns only when all drives are in Operation Enabled (remote, following the
+command), and raises CanopenStartupError naming the drives that are not, after disabling
+every drive it had enabled. The commissioning report goes to the log and, as a COMMISSIONED
+event, to the listeners.
 
 Control loop (one thread, ``rate_hz`` of the configuration, 100 Hz by default): each period it
 takes the latest TPDOs (statusword, actual position, error code), supervises (heartbeat age,
 TPDO age, EMCY, drive fault state, a drive leaving Operation Enabled, following error against
-the command that SYNC latched), advances the running trajectory, then sends one RPDO per drive
-(controlword, target position) and one SYNC. The drives latch the RPDO at the SYNC and answer
-with their TPDO, which the loop reads in the next period.
+the command that SYNC latched, statusword bits 11 and 13), advances the running trajectory,
+then sends one RPDO per drive (controlword, target position), one SYNC and, every heartbeat
+period, the bridge's heartbeat: a loop that stalls stops all three, and the drives fault by
+themselves (RPDO deadline, heartbeat consumer). The drives latch the RPDO at the SYNC and
+answer with their TPDO, which the loop reads in the next period.
 
 Stop (controlled, path-preserving): the planned path was collision-checked, a per-joint stop
 trajectory was not, so the command stream keeps following the path and only the trajectory
@@ -25,8 +32,8 @@ Every target lies on the path, and the commanded velocity reaches zero in about
 ``v / (stop_accel_fraction * acceleration limit)``, within the bound of SimulatedBridge's stop
 (1 / rho from the remaining samples' peak speeds). Once the commanded motion is at rest, every
 drive of the arm(s) of the running trajectory gets a CiA 402 quick stop and holds in Quick Stop
-Active; once each reports rest it is re-enabled (transition 16); then the execution ends
-STOPPED and the next execute() can start.
+Active; once each is at rest (its positions still) it is re-enabled (transition 16); then the
+execution ends STOPPED and the next execute() can start.
 E-stop: quick stop on all drives at once (a halt, not a path-following stop), then disable
 voltage once each is at rest; latched.
 Faults: the faulted drive is left in its fault state, every other drive gets a quick stop,
@@ -47,6 +54,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from typing import Any
 
 import canopen
@@ -60,6 +68,7 @@ from app.bridge.base import (
     MotionBusy,
     Outcome,
     TrackingLimits,
+    TrajectoryRejected,
 )
 from app.bridge.canopen import cia402, commissioning
 from app.bridge.canopen.cia402 import Controlword, Goal, State
@@ -67,12 +76,20 @@ from app.bridge.canopen.commissioning import DriveIdentity
 from app.bridge.canopen.config import CanopenConfig
 from app.bridge.canopen.errors import CanopenStartupError
 from app.bridge.canopen.simulated_drives import SimulatedDriveBus
-from app.bridge.streaming import TICK_HISTORY, StreamingBridge, TrajectoryCursor, paced_ticks
+from app.bridge.streaming import (
+    TICK_HISTORY,
+    StreamingBridge,
+    TrajectoryCursor,
+    ValidatedTrajectory,
+    paced_ticks,
+)
 from robot_description.parameters import ARM_NAMES
 
 log = logging.getLogger(__name__)
 
 _HISTORY = 32  # commands remembered per SYNC, to match a late TPDO with what it answered
+_REST_PERIODS = 3  # TPDOs without motion before a quick-stopped drive counts as at rest
+_TIMESTAMP_SANITY = 1.0  # [s] CAN timestamps further from time.time() are on another clock
 _NMT_OPERATIONAL = 5
 
 _Item = list[BridgeEvent] | threading.Event | None  # dispatcher queue: events, marker, end
@@ -86,6 +103,8 @@ class CanopenOptions:
         start_tolerance: Largest gap between a trajectory's first sample and the current
             joint positions [m or rad].
         velocity_tolerance: Relative slack on the velocity limits when a trajectory is checked.
+        acceleration_tolerance: Relative slack on the acceleration limits (execute() checks
+            the commands the loop will send, from rest and back to rest).
         settle_timeout: Time after the trajectory's end for every joint to get within its
             in-position window before it is a fault [s].
         stop_margin: Extra time over the computed stopping time before a stop that has not
@@ -97,12 +116,14 @@ class CanopenOptions:
 
     start_tolerance: float = 1e-3
     velocity_tolerance: float = 1e-6
+    acceleration_tolerance: float = 1e-3
     settle_timeout: float = 1.0
     stop_margin: float = 1.0
     stop_accel_fraction: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("start_tolerance", "velocity_tolerance", "settle_timeout", "stop_margin"):
+        for name in ("start_tolerance", "velocity_tolerance", "acceleration_tolerance",
+                     "settle_timeout", "stop_margin"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
@@ -224,6 +245,20 @@ class _Rx:
     t_hb: np.ndarray = field(init=False)  # perf_counter [s] of the last heartbeat
     hb_state: np.ndarray = field(init=False)  # NMT state in the last heartbeat
     emcy: list[tuple[int, EmcyError]] = field(default_factory=list)
+    # (SYNC counter, time.time() [s] just before it was sent), newest last: a TPDO answers
+    # the last SYNC sent before the TPDO's own CAN timestamp.
+    syncs: deque[tuple[int, float]] = field(default_factory=lambda: deque(maxlen=_HISTORY))
+
+    def answered(self, timestamp: float | None, fallback: int) -> int:
+        """The SYNC counter a TPDO with CAN ``timestamp`` (time.time() base) answers (lock
+        held); ``fallback`` (the newest SYNC, by arrival) when the interface's timestamps are
+        not on that clock or none is older."""
+        if timestamp is None or abs(time.time() - timestamp) > _TIMESTAMP_SANITY:
+            return fallback
+        for seq, sent in reversed(self.syncs):
+            if sent <= timestamp:
+                return seq
+        return fallback
 
     def __post_init__(self) -> None:
         self.statusword = np.zeros(self.n, dtype=np.int64)
@@ -297,6 +332,7 @@ class CanopenBridge(StreamingBridge):
         self._reset_pulse = np.zeros(n, dtype=bool)  # send a fault-reset edge next cycle
         self._ferr_count = np.zeros(n, dtype=np.int64)
         self._last_seq = np.full(n, -1, dtype=np.int64)
+        self._still = np.zeros(n, dtype=np.int64)  # consecutive TPDOs at rest (see _halted)
         self._hist = np.zeros((_HISTORY, n))
         self._seq = 0
 
@@ -308,7 +344,11 @@ class CanopenBridge(StreamingBridge):
         # wait for control cycles.
         self._events: queue.SimpleQueue[_Item] = queue.SimpleQueue()
         self._dispatcher: threading.Thread | None = None
-        self._master_heartbeat: canopen.network.PeriodicMessageTask | None = None
+        self._hb_sent = -math.inf  # [s] when the loop last sent the bridge's heartbeat
+        self._report: commissioning.CommissioningReport | None = None
+        self._seen: list[bool] = [False] * n  # answered SDO in this start-up
+        self._startup_emcy: list[tuple[int, int, int]] = []  # (node, code, register)
+        self._startup_resets: set[int] = set()  # drives given a fault reset at start-up
 
     # -- helpers -------------------------------------------------------------------------------
     def _who(self, i: int) -> str:
@@ -328,8 +368,38 @@ class CanopenBridge(StreamingBridge):
         try:
             self._start_up()
         except BaseException:
-            self._shut_down()
+            try:
+                self._power_down()
+            except Exception:  # the refusal's own message is the one to raise
+                log.exception("CANopen bridge: powering the drives down after a refused "
+                              "start-up failed")
+            finally:
+                self._shut_down()
             raise
+
+    def _power_down(self) -> None:
+        """After a refused start-up: no drive stays powered. With the loop running, every
+        drive is told to disable voltage and given a few periods to report it; without it
+        (refused during commissioning), each drive that answered gets "disable voltage" by
+        SDO. Then the drives stop watching our heartbeat and RPDOs (they are off)."""
+        if self._thread is not None and self._thread.is_alive():
+            with self._lock:
+                self._goal = [Goal.DISABLED] * self._n
+                self._armed[:] = False
+            powered = {State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.SWITCHED_ON,
+                       State.READY_TO_SWITCH_ON}
+            self._wait_cycles(3)
+            self._wait_quietly(lambda: not any(s in powered for s in self._states), 0.5)
+        else:
+            for i, node in enumerate(self._nodes):
+                if not self._seen[i]:
+                    continue
+                try:
+                    node.sdo[cia402.CONTROLWORD].raw = int(Controlword.DISABLE_VOLTAGE)
+                except Exception as exc:  # best effort: it was not enabled by us
+                    log.warning("drive %s: disable voltage by SDO failed: %s",
+                                self._who(i), exc)
+        self._stop_consumers()
 
     def _start_up(self) -> None:
         bus = self.config.bus
@@ -343,7 +413,9 @@ class CanopenBridge(StreamingBridge):
             self._reset_pulse[:] = False
             self._ferr_count[:] = 0
             self._last_seq[:] = -1
+            self._still[:] = 0
             self._v[:] = 0.0
+            self._hb_sent = -math.inf
         self._events = queue.SimpleQueue()
         self._dispatcher = threading.Thread(target=self._dispatch, args=(self._events,),
                                             name="canopen-bridge-events", daemon=True)
@@ -365,17 +437,31 @@ class CanopenBridge(StreamingBridge):
         network.connect(interface=self.interface, channel=self.channel, **self._bus_kwargs)
         # NMT: every node to Pre-Operational (SDO only, no PDOs) while we configure it.
         network.nmt.state = "PRE-OPERATIONAL"
-        # Our own heartbeat (state Operational), which every drive is set up to consume.
-        self._master_heartbeat = network.send_periodic(
-            0x700 + bus.master_node_id, bytes([_NMT_OPERATIONAL]), bus.heartbeat_period)
+        # Our own heartbeat (state Operational), which every drive is set up to consume, is
+        # sent by the control loop itself once it runs (no cycle, no heartbeat); a drive's
+        # consumer starts watching at the first one.
+        started_at = datetime.now(UTC).isoformat(timespec="seconds")
+        self._seen = [False] * self._n
+        self._startup_emcy = []
+        self._startup_resets = set()
+        entries: list[commissioning.DriveCommissioning] = []
         for i, (node, d) in enumerate(zip(self._nodes, self._drives, strict=True)):
-            self._identity[i] = commissioning.read_identity(node, d)
-            commissioning.configure(node, d, bus)
-            log.info("drive %s: vendor 0x%08X product 0x%08X rev 0x%08X serial %d",
-                     self._who(i), *(getattr(self._identity[i], k) for k in
-                                     ("vendor_id", "product_code", "revision", "serial")))
+            ident = self._identity[i] = commissioning.read_identity(node, d)
+            self._seen[i] = True
+            checks = (commissioning.identity_checks(ident, d)
+                      + commissioning.check_units(node, d)
+                      + commissioning.configure(node, d, bus))
+            history = commissioning.read_error_history(node, d)
+            entry = commissioning.DriveCommissioning(d.node_id, d.joint, ident, checks, history)
+            entries.append(entry)
+            log.info("CANopen %s", entry.log_line())
+            if history:
+                log.warning("drive %s: error history 0x1003 (newest first): %s", self._who(i),
+                            ", ".join(f"0x{c:04X} ({cia402.describe_error(c)})"
+                                      for c in history))
         positions = [commissioning.read_position(node, d)
                      for node, d in zip(self._nodes, self._drives, strict=True)]
+        startup_faults = self._faults_found(positions)
         self._wait(lambda: bool(np.all(np.isfinite(self._rx.t_hb))), bus.heartbeat_timeout,
                    lambda: self._missing("no heartbeat within "
                                          f"{bus.heartbeat_timeout * 1000:.0f} ms from",
@@ -388,6 +474,8 @@ class CanopenBridge(StreamingBridge):
             with self._rx.lock:
                 self._rx.counts[:] = [c for _, c in positions]
                 self._rx.statusword[:] = [sw for sw, _ in positions]
+                codes = dict(startup_faults)
+                self._rx.error_code[:] = [codes.get(d.node_id, 0) for d in self._drives]
             self._cmd[:] = self._q
             self._goal = [Goal.DISABLED if self._estop else Goal.ENABLED] * self._n
             self._quit.clear()
@@ -402,22 +490,69 @@ class CanopenBridge(StreamingBridge):
         with self._lock:
             self._connected = True
             self._running = True
+            startup_emcy = tuple(self._startup_emcy)
+        self._report = commissioning.CommissioningReport(
+            started_at, self.interface, self.channel, bus.rate_hz, bus.heartbeat_period,
+            tuple(entries), startup_faults, startup_emcy, bus.bitrate,
+            self.config.bus_load.nominal, self.config.bus_load.worst)
+        log.info("CANopen %s", self._report.summary())
         log.info("CANopen bridge up: %d drives enabled on %s/%s at %.0f Hz", self._n,
                  self.interface, self.channel, bus.rate_hz)
+        # The report goes to the listeners there are now (the control process forwards it to
+        # the service, GET /api/bridge), before connect() returns.
+        self._post([BridgeEvent(EventKind.COMMISSIONED, self.now(), None,
+                                "commissioning report", detail=self._report.as_dict())])
+        self.flush_events()
+
+    def _faults_found(self, positions: list[tuple[int, int]]) -> tuple[tuple[int, int], ...]:
+        """Every drive whose statusword says FAULT at start-up, logged with its error code
+        (0x603F) before anything resets it; (node id, code)."""
+        found: list[tuple[int, int]] = []
+        for i, (sw, _) in enumerate(positions):
+            if cia402.decode_state(sw) not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
+                continue
+            try:
+                code = int(self._nodes[i].sdo[cia402.ERROR_CODE].raw)
+            except Exception:  # the fault itself is what matters; the code is a detail
+                code = 0
+            found.append((self._drives[i].node_id, code))
+            log.warning("drive %s found in FAULT at start-up: error code 0x%04X (%s); %s",
+                        self._who(i), code, cia402.describe_error(code),
+                        "one fault reset every 100 ms is tried (fault_reset_at_startup)"
+                        if self.config.bus.fault_reset_at_startup else
+                        "not reset (fault_reset_at_startup = false): start-up will refuse")
+        return tuple(found)
+
+    def commissioning_report(self) -> commissioning.CommissioningReport | None:
+        """What the last start-up wrote to and read back from every drive (None before)."""
+        return self._report
 
     def _missing(self, what: str, mask: np.ndarray) -> str:
         return f"{what} " + ", ".join(self._who(i) for i in np.flatnonzero(mask))
 
     def _not_enabled(self, what: str) -> str:
         with self._lock:
-            bad = [f"{self._who(i)} is {s.value if s else 'unknown'}"
-                   + (f" (error code 0x{int(self._rx.error_code[i]):04X})"
-                      if s is State.FAULT else "")
-                   for i, s in enumerate(self._states) if s is not State.OPERATION_ENABLED]
+            bad = []
+            for i, s in enumerate(self._states):
+                sw = int(self._status[i])
+                if s is not State.OPERATION_ENABLED:
+                    bad.append(f"{self._who(i)} is {s.value if s else 'unknown'}"
+                               + (f" (error code 0x{int(self._rx.error_code[i]):04X})"
+                                  if s is State.FAULT else ""))
+                elif not sw & cia402.SW_REMOTE:
+                    bad.append(f"{self._who(i)} is operation_enabled but not remote-controlled"
+                               f" (statusword 0x{sw:04X}, bit 9 clear: local control)")
+                elif not sw & cia402.SW_FOLLOWS_COMMAND:
+                    bad.append(f"{self._who(i)} is operation_enabled but does not follow the "
+                               f"command value (statusword 0x{sw:04X}, bit 12 clear in CSP)")
         return f"drives {what}: " + "; ".join(bad)
 
     def _all_enabled(self) -> bool:
-        return all(s is State.OPERATION_ENABLED for s in self._states)
+        """Every drive Operation Enabled, remote-controlled (statusword bit 9) and, in CSP,
+        following the command value (bit 12) (lock held)."""
+        need = cia402.SW_REMOTE | cia402.SW_FOLLOWS_COMMAND
+        return all(s is State.OPERATION_ENABLED and int(sw) & need == need
+                   for s, sw in zip(self._states, self._status, strict=True))
 
     def _all_disabled(self) -> bool:
         return all(s is State.SWITCH_ON_DISABLED for s in self._states)
@@ -474,8 +609,9 @@ class CanopenBridge(StreamingBridge):
         self._shut_down()
 
     def _stop_consumers(self) -> None:
-        """An orderly close: the drives stop consuming our heartbeat before it ends (else
-        each would fault with EMCY 0x8130 a moment later)."""
+        """An orderly close: the drives, disabled, stop consuming our heartbeat and watching
+        our RPDO deadline before the loop ends (else each would fault with EMCY 0x8130 or
+        0x8250 a moment later)."""
         with self._rx.lock:
             alive = self.now() - self._rx.t_pdo < self.config.bus.pdo_timeout
         for i, node in enumerate(self._nodes):
@@ -483,9 +619,10 @@ class CanopenBridge(StreamingBridge):
                 continue  # a drive that is gone would only cost SDO timeouts
             try:
                 node.sdo[cia402.HEARTBEAT_CONSUMER][1].raw = 0
+                node.sdo[cia402.RPDO1_COMM][5].raw = 0
             except Exception as exc:  # closing goes on; the drive will fault, which is safe
-                log.warning("drive %s: disabling its heartbeat consumer failed: %s",
-                            self._who(i), exc)
+                log.warning("drive %s: disabling its heartbeat consumer and RPDO deadline "
+                            "failed: %s", self._who(i), exc)
 
     def _wait_quietly(self, predicate: Callable[[], bool], timeout: float) -> None:
         try:
@@ -507,14 +644,6 @@ class CanopenBridge(StreamingBridge):
         with self._lock:
             self._running = False
             self._connected = False
-        beat, self._master_heartbeat = self._master_heartbeat, None
-        if beat is not None:
-            beat.stop()
-            # python-can's cyclic sender notices the stop after its sleep: wait for it, or it
-            # may send once more on the closed bus.
-            sender = getattr(getattr(beat, "_task", None), "thread", None)
-            if isinstance(sender, threading.Thread):
-                sender.join(timeout=2.0)
         network, self._network = self._network, None
         if network is not None:
             try:
@@ -564,7 +693,9 @@ class CanopenBridge(StreamingBridge):
                 rx.counts[i] = counts
                 rx.error_code[i] = err
                 rx.t_pdo[i] = time.perf_counter()
-                rx.seq[i] = self._seq
+                # Matched by the frame's own timestamp, not by when this thread got to it:
+                # a TPDO handled after the next cycle began still answers its own SYNC.
+                rx.seq[i] = rx.answered(pdo.timestamp, self._seq)
 
         return on_tpdo
 
@@ -628,6 +759,7 @@ class CanopenBridge(StreamingBridge):
     ) -> int:
         tr = self._validate(trajectory_times, positions, joint_names,
                             self.options.velocity_tolerance, limits_name="drive limits")
+        self._check_acceleration(tr)
         arms = {self._arm_of[n] for n in tr.names}
         arm_idx = np.array([i for i, n in enumerate(self._names) if self._arm_of[n] in arms])
         with self._lock:
@@ -643,6 +775,31 @@ class CanopenBridge(StreamingBridge):
             event = self._begin(ex)
         self._post([event])
         return ex.id
+
+    def _check_acceleration(self, tr: ValidatedTrajectory) -> None:
+        """Refuse a trajectory whose commands, as the loop will send them (the samples
+        interpolated at every period, from rest and back to rest), need more than a joint's
+        acceleration limit: ``|c[k+1] - 2 c[k] + c[k-1]| / T**2`` [m/s^2 or rad/s^2].
+
+        Raises:
+            TrajectoryRejected: naming the joint, the acceleration and the limit.
+        """
+        period = self._period
+        t0, t1 = float(tr.times[0]), float(tr.times[-1])
+        steps = math.ceil((t1 - t0) / period - 1e-9)
+        ts = np.minimum(t0 + period * np.arange(steps + 1), t1)
+        c = np.column_stack([np.interp(ts, tr.times, tr.positions[:, j])
+                             for j in range(tr.positions.shape[1])])
+        c = np.vstack([c[:1], c[:1], c, c[-1:], c[-1:]])  # at rest before and after
+        acc = np.max(np.abs(np.diff(c, 2, axis=0)), axis=0) / period**2
+        limit = self._amax[tr.idx] * (1.0 + self.options.acceleration_tolerance)
+        over = acc > limit
+        if over.any():
+            j = int(np.argmax(acc / limit))
+            raise TrajectoryRejected(
+                f"trajectory needs {acc[j]:.4g} of acceleration on {tr.names[j]} (sampled at "
+                f"the {period * 1000:g} ms control period, from and to rest), over its "
+                f"acceleration limit {self._amax[tr.idx][j]:.4g}")
 
     def stop(self) -> None:
         events: list[BridgeEvent] = []
@@ -798,8 +955,12 @@ class CanopenBridge(StreamingBridge):
         node, d = self._nodes[i], self._drives[i]
         try:
             node.nmt.state = "PRE-OPERATIONAL"
-            commissioning.read_identity(node, d)
-            commissioning.configure(node, d, self.config.bus)
+            ident = commissioning.read_identity(node, d)
+            checks = (commissioning.identity_checks(ident, d)
+                      + commissioning.check_units(node, d)
+                      + commissioning.configure(node, d, self.config.bus))
+            entry = commissioning.DriveCommissioning(
+                d.node_id, d.joint, ident, checks, commissioning.read_error_history(node, d))
             sw, counts = commissioning.read_position(node, d)
         except CanopenStartupError as exc:
             raise FaultLatched(f"cannot reset: {exc}") from None
@@ -810,7 +971,8 @@ class CanopenBridge(StreamingBridge):
                 self._rx.counts[i] = counts
                 self._rx.statusword[i] = sw
         node.nmt.state = "OPERATIONAL"
-        log.info("drive %s set up again after a reboot", self._who(i))
+        log.info("drive %s set up again after a reboot: CANopen %s", self._who(i),
+                 entry.log_line())
 
     def tracking_limits(self) -> TrackingLimits:
         """The configured windows (written to every drive's 0x6065 at start-up); a following
@@ -857,6 +1019,8 @@ class CanopenBridge(StreamingBridge):
             fresh = seq > self._last_seq
             if fresh.any():
                 steps = np.maximum(seq - self._last_seq, 1)
+                slow = (self._last_seq >= 0) & (np.abs(q - self._q) <= 0.1 * self._inpos * steps)
+                self._still = np.where(fresh, np.where(slow, self._still + 1, 0), self._still)
                 v = np.where(fresh & (self._last_seq >= 0),
                              (q - self._q) / (steps * self._period), self._v)
                 self._v = np.where(fresh, v, self._v)
@@ -867,9 +1031,12 @@ class CanopenBridge(StreamingBridge):
             events: list[BridgeEvent] = []
             if self._running:
                 events += self._supervise(now, seq, t_pdo, t_hb, hb_state, emcy)
+            else:
+                self._note_startup_emcy(emcy)
             events += self._advance(now, dt)
             cw = self._controlwords()
             self._seq += 1
+            seq_now = self._seq
             self._hist[self._seq % _HISTORY] = self._cmd
             targets = np.round(self._cmd * self._scale).astype(np.int64).tolist()
             self._cycle_no += 1
@@ -881,17 +1048,42 @@ class CanopenBridge(StreamingBridge):
             pdo[1].raw = t
             pdo.transmit()
         assert self._network is not None
+        with self._rx.lock:
+            self._rx.syncs.append((seq_now, time.time()))
         self._network.sync.transmit()
+        bus = self.config.bus
+        if now - self._hb_sent >= bus.heartbeat_period - 0.5 * self._period:
+            # The bridge's heartbeat comes from this loop: a stalled or dead loop stops it,
+            # and every drive's consumer (0x1016) then faults it within heartbeat_timeout.
+            self._network.send_message(0x700 + bus.master_node_id, bytes([_NMT_OPERATIONAL]))
+            self._hb_sent = now
         with self._lock:
             self._busy.append(self.now() - now)
             self._observe_tick()
         return events
 
+    def _note_startup_emcy(self, emcy: list[tuple[int, EmcyError]]) -> None:
+        """EMCYs before the bridge supervises (start-up): logged and kept for the report,
+        not dropped (lock held)."""
+        for i, error in emcy:
+            if error.code & 0xFF00 == 0:
+                log.info("drive %s: EMCY error reset during start-up", self._who(i))
+                continue
+            log.warning("drive %s: EMCY error code 0x%04X (%s), error register 0x%02X during "
+                        "start-up", self._who(i), error.code,
+                        cia402.describe_error(error.code), error.register)
+            self._startup_emcy.append((self._drives[i].node_id, error.code, error.register))
+
     def _halted(self, i: int) -> bool:
-        """Drive i is at rest after a quick stop, or not powered (lock held)."""
+        """Drive i is at rest after a quick stop, or not powered (lock held).
+
+        In Quick Stop Active "at rest" is read from the actual positions: the last
+        ``_REST_PERIODS`` TPDOs each moved at most a tenth of the in-position window.
+        Statusword bit 10 is not used: what it means in Quick Stop Active is vendor-specific
+        in CSP."""
         s = self._states[i]
         if s is State.QUICK_STOP_ACTIVE:
-            return bool(self._status[i] & cia402.SW_TARGET_REACHED)
+            return bool(self._still[i] >= _REST_PERIODS)
         return s is not State.OPERATION_ENABLED
 
     def _all_halted(self) -> bool:
@@ -913,6 +1105,10 @@ class CanopenBridge(StreamingBridge):
             if (not self._running and s is State.FAULT and self._cycle_no % 10 == 0
                     and self.config.bus.fault_reset_at_startup):
                 self._reset_pulse[i] = True  # start-up: "fault reset where allowed", 10 Hz
+                if i not in self._startup_resets:
+                    self._startup_resets.add(i)
+                    log.warning("drive %s: fault reset at start-up (error code 0x%04X)",
+                                self._who(i), int(self._rx.error_code[i]))
             if self._reset_pulse[i]:
                 self._reset_pulse[i] = False
                 out.append(int(Controlword.FAULT_RESET))  # rising edge of bit 7
@@ -959,6 +1155,18 @@ class CanopenBridge(StreamingBridge):
                 events += self._fault("drive_disabled", i, f"{self._who(i)} left Operation "
                                       f"Enabled by itself (now {s.value if s else 'unknown'}, "
                                       f"statusword 0x{int(self._status[i]):04X})", now)
+            elif self._armed[i]:
+                sw = int(self._status[i])
+                if sw & cia402.SW_INTERNAL_LIMIT:
+                    events += self._fault(
+                        "internal_limit", i, f"{self._who(i)}: internal limit active "
+                        f"(statusword 0x{sw:04X}, bit 11): the drive limits the command, e.g. "
+                        "at its software position limit 0x607D", now)
+                if sw & cia402.SW_FOLLOWING_ERROR:
+                    events += self._fault(
+                        "following_error", i, f"{self._who(i)}: the drive reports a following "
+                        f"error (statusword 0x{sw:04X}, bit 13: over its window "
+                        f"{self._ferr[i]:.4g} for longer than 0x6066)", now)
         # Following error: the actual position reported after SYNC k against the target that
         # SYNC k latched (not the newest command: that would count the bus delay as error).
         ok = (seq >= 0) & (self._seq - seq < _HISTORY)
@@ -1018,10 +1226,13 @@ class CanopenBridge(StreamingBridge):
                 return self._fault("stop_timeout", None, "controlled stop did not come to rest "
                                    "in time", now)
             return []
-        # After a stall of the host the trajectory clock slows down instead of jumping: the
-        # drives never get a step of more than two periods' worth of path at once.
+        # One period of trajectory time per SYNC, whatever the wall clock did: a CSP drive
+        # runs each target one interpolation period (0x60C2) after the last, so a late cycle
+        # must not catch up (two periods' worth of path in one SYNC doubles the commanded
+        # speed for a period: an acceleration step the check in execute() never saw). After
+        # a stall the motion simply ends later.
         tau0 = ex.tau
-        ex.tau = min(ex.tau + min(dt, 2.0 * self._period), ex.end)
+        ex.tau = min(ex.tau + self._period, ex.end)
         cmd = ex.command()
         outside = self._command_outside_limits(ex, cmd)
         if outside is not None:

@@ -57,13 +57,15 @@ class Rig:
 TEST_BUS = {"heartbeat_timeout_factor = 3.0": "heartbeat_timeout_factor = 8.0",
             "pdo_timeout_ms = 200": "pdo_timeout_ms = 600",
             "enable_timeout_s = 3.0": "enable_timeout_s = 2.0",
-            "following_error_cycles = 3": "following_error_cycles = 5"}
+            "following_error_cycles = 3": "following_error_cycles = 5",
+            "rpdo_timeout_ms = 100 ": "rpdo_timeout_ms = 600 "}
 
 
-def write_test_config(directory: Path) -> Path:
-    """The shipped drives.toml with TEST_BUS applied, next to a copy of its EDS."""
+def write_test_config(directory: Path, extra: dict[str, str] | None = None) -> Path:
+    """The shipped drives.toml with TEST_BUS (and ``extra``: old text -> new text) applied,
+    next to a copy of its EDS."""
     text = default_config_path().read_text(encoding="utf-8")
-    for old, new in TEST_BUS.items():
+    for old, new in {**TEST_BUS, **(extra or {})}.items():
         assert old in text, old
         text = text.replace(old, new)
     path = directory / "drives.toml"
@@ -92,6 +94,36 @@ def rig(config: CanopenConfig) -> Iterator[Rig]:
         yield Rig(bridge, drives, config)
     finally:
         bridge.close()
+
+
+def _rig_with_window(directory: Path, window_deg: float) -> Iterator[Rig]:
+    text = {"following_error_deg = 0.1": f"following_error_deg = {window_deg}",
+            "following_error = 0.0002": f"following_error = {window_deg / 1000:.6g}"}
+    config = load_config(write_test_config(directory, text))
+    channel = fresh_channel("window")
+    drives = SimulatedDriveBus(config, channel)
+    bridge = CanopenBridge(config, "virtual", channel, simulated_drives=drives)
+    bridge.connect()
+    try:
+        yield Rig(bridge, drives, config)
+    finally:
+        bridge.close()
+
+
+@pytest.fixture
+def loose(tmp_path: Path) -> Iterator[Rig]:
+    """A rig whose following-error windows are 2 deg (2 mm) instead of 0.1 deg: for the tests
+    whose subject is not tracking, so that a starved loop on a loaded machine does not end
+    their motion in a following error first."""
+    yield from _rig_with_window(tmp_path, 2.0)
+
+
+@pytest.fixture
+def half_deg(tmp_path: Path) -> Iterator[Rig]:
+    """A rig with 0.5 deg windows (0.5 mm for the lifts)."""
+    yield from _rig_with_window(tmp_path, 0.5)
+
+
 
 
 def smooth_move(q0: float, q1: float, v: float = VMAX,
