@@ -8,6 +8,8 @@ middle column where the patient's mandible lies (x ~ 0.47-0.52 m, z ~ 0.88-0.90 
 IK solutions inside the joint limits (kinematics.solve_ik_all, passive joints at 0) and, with
 the first solution per arm, the arms not yet used at PARK_DEG and the others holding their last
 target, no collision in the 3D model (tests/robot_description/test_plan_file.py checks both).
+The console's separation-time procedure built from it plans, motion by motion, through the
+service's planner (tests/console/test_surgical_procedure.py).
 A made-up CT frame (the image frame) is related to the robot frame by ``T_ROBOT_FROM_IMAGE``;
 the targets and the fiducials' image coordinates are that frame's view of them, and the
 fiducials' robot coordinates carry 0.2 mm (per axis, Gaussian, fixed seed) of simulated pointer
@@ -46,28 +48,38 @@ FIDUCIALS_ROBOT = {
 }
 POINTER_ERROR_M = 0.2e-3
 
-# Where an arm waits before its first step: (J1 [m], J2 .. J6 [deg]), passive joints at 0.
+# The non-interference positions of the separation-time procedure (app.console.
+# surgical_procedure.CLEAR_DEG: J2, J3), with the lift and the wrist of the simulator's start
+# (preset paper_v_a): (J1 [m], J2 .. J6 [deg]), passive joints at 0.
 PARK_DEG = {
-    "middle": (0.0, 0.0, 150.0, 0.0, 90.0, 0.0),
-    "left": (0.0, 90.0, -120.0, 0.0, 90.0, 0.0),
-    "right": (0.0, -90.0, 120.0, 0.0, 90.0, 0.0),
+    "middle": (0.10, -32.13, 130.18, 0.0, 90.0, 0.0),
+    "left": (0.10, 90.0, -120.0, 0.0, 90.0, 0.0),
+    "right": (0.10, -90.0, 120.0, 0.0, 90.0, 0.0),
 }
 
-# Procedure steps: arm -> tool pose in the robot frame: position [m], URDF rpy [deg].
+# Procedure steps: arm -> tool pose in the robot frame: position [m], URDF rpy [deg]. The step
+# names are the ones the separation-time procedure takes its targets from. The side arms hold
+# their segments 0.12 m either side of the implant, which comes in with its tool 15 deg off the
+# vertical: with the wrist tilted further the middle arm's planar model (its forearm grown to
+# cover the wrist and the implant at every wrist angle of the motion) does not fit between the
+# held segments.
 STEPS = [
     ("grasp_segments", "Left and right arms take hold of the two mandible segments where "
      "they lie after the resection.", {
-         "left": ((0.470, 0.075, 0.895), (5.0, 45.0, -78.0)),
-         "right": ((0.468, -0.072, 0.897), (-4.0, 44.0, 81.0)),
+         "left": ((0.470, 0.145, 0.895), (5.0, 45.0, -78.0)),
+         "right": ((0.468, -0.142, 0.897), (-4.0, 44.0, 81.0)),
      }),
     ("reduce_segments", "Both segments to their planned positions (the reduction).", {
-        "left": ((0.472, 0.052, 0.900), (0.0, 45.0, -80.0)),
-        "right": ((0.471, -0.050, 0.900), (0.0, 45.0, 80.0)),
+        "left": ((0.475, 0.120, 0.900), (0.0, 45.0, -80.0)),
+        "right": ((0.474, -0.118, 0.900), (0.0, 45.0, 80.0)),
     }),
-    ("place_implant", "The middle arm brings the implant to its planned position; the side "
-     "arms keep holding the segments.", {
-         "middle": ((0.520, 0.000, 0.880), (0.0, 40.0, 0.0)),
+    ("place_implant", "The middle arm brings the implant to its planned position; the right "
+     "arm keeps holding its segment.", {
+         "middle": ((0.520, 0.000, 0.880), (0.0, 75.0, 0.0)),
      }),
+    ("fix_left", "The left segment against the implant, where it is nailed to it.", {
+        "left": ((0.477, 0.112, 0.900), (0.0, 45.0, -80.0)),
+    }),
 ]
 
 

@@ -160,9 +160,9 @@ def test_example_plan_loads_and_every_target_has_an_ik_solution() -> None:
     assert plan.registration.fre_rms_mm < 0.5  # 0.2 mm simulated pointer error per axis
     assert len(plan.fiducials) == 6
     assert [s.name for s in plan.steps] == ["grasp_segments", "reduce_segments",
-                                            "place_implant"]
+                                            "place_implant", "fix_left"]
     ik = plan_ik(PARAMS, plan)
-    assert len(ik) == 5
+    assert len(ik) == 6
     for (step, arm), res in ik.items():
         assert res.solutions, (step, arm, [f.message for f in res.failures])
         pose = plan.step(step).target(arm).pose
