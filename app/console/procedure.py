@@ -1,14 +1,15 @@
-"""The paper's separation-time procedure (section V.B, steps 1-5) as a guided sequence.
+"""The separation-time procedure (paper section V.B, steps 1-5) as fixed (J2, J3) joint goals on
+the paper preset: the demonstration the console ran before it took its targets from the
+surgical plan file.
+
+The console's Procedure tab no longer uses it: it runs app.console.surgical_procedure, whose
+targets are the registered poses of a plan file. This list stays because
+bench/bench_envelope.py counts how many of these motions still plan under each tracking
+envelope (a fixed workload, comparable between runs); tests/console/test_procedure.py keeps
+it feasible.
 
 Each step names what the surgical team does and the motions it needs; each motion is one arm
-to a joint goal (J2, J3) [deg], planned with the other two arms as obstacles and taken through
-the same preview -> approve -> execute as any other motion. Steps without a motion (the surgeon
-fixes an end effector to a bone segment, sets the titanium nails) are confirmations.
-
-The goals are for the demonstration set-up of the simulated robot (preset ``paper_v_a``): the
-real ones come from the image-space registration of the bone segments and the implant (the
-paper transmits them from image space to robot space); the console loads whatever procedure it
-is given.
+to a joint goal (J2, J3) [deg], planned with the other two arms as obstacles.
 """
 
 from __future__ import annotations
