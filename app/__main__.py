@@ -73,8 +73,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--control-handover-s", type=float, default=10.0,
                         help="a request for control passes when the holder's browser has "
                         "been gone this long [s] (default 10)")
+    parser.add_argument("--plans-dir", type=Path,
+                        help="directory of surgical plan files the Procedure tab offers besides "
+                        "the examples (default <data dir>/plans)")
+    parser.add_argument("--fre-max-rms-mm", type=float, default=2.0,
+                        help="the Procedure tab refuses a plan whose fiducial registration "
+                        "error is above this RMS [mm] (default 2.0)")
+    parser.add_argument("--fre-max-mm", type=float, default=3.0,
+                        help="... or above this at any one fiducial [mm] (default 3.0)")
     args = parser.parse_args(argv)
-    console_args = ("no_console", "console_host", "console_port", "control_handover_s")
+    console_args = ("no_console", "console_host", "console_port", "control_handover_s",
+                    "plans_dir", "fre_max_rms_mm", "fre_max_mm")
     overrides = {k: v for k, v in vars(args).items() if v is not None and k not in console_args}
     try:
         settings = Settings(**overrides)
@@ -85,13 +94,21 @@ def main(argv: list[str] | None = None) -> None:
         parser.exit(2, f"python -m app: --console-port {args.console_port} is not a port\n")
     if not 0.5 <= args.control_handover_s <= 3600.0:
         parser.exit(2, "python -m app: --control-handover-s must be between 0.5 and 3600\n")
+    for flag, v in (("--fre-max-rms-mm", args.fre_max_rms_mm),
+                    ("--fre-max-mm", args.fre_max_mm)):
+        if not 0.0 < v <= 20.0:  # also refuses NaN
+            parser.exit(2, f"python -m app: {flag} must be above 0 and at most 20 mm\n")
     # Imported after the flags are checked: the launcher pulls in the whole stack.
     from app.console.console import ConsoleOptions
     from app.launcher import StartupFailed, run
+    from robot_description.registration import RegistrationLimits
 
     console = None if args.no_console else ConsoleOptions(
         host=args.console_host, port=args.console_port,
-        handover_after_s=args.control_handover_s)
+        handover_after_s=args.control_handover_s,
+        plans_dir=args.plans_dir or settings.data_dir / "plans",
+        registration=RegistrationLimits(max_rms_mm=args.fre_max_rms_mm,
+                                        max_fiducial_mm=args.fre_max_mm))
     try:
         run(settings, console)
     except StartupFailed as exc:

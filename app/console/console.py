@@ -40,7 +40,8 @@ import secrets
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -49,7 +50,7 @@ import viser
 from app.console.access import AccessConfig, ConsoleAccess, Operator, login_url
 from app.console.control import BrowserPresence, ControlArbiter, NotInControl
 from app.console.heatmap import HeatmapCache, render
-from app.console.procedure import SEPARATION_TIME_PROCEDURE, Step
+from app.console.procedure_panel import EXAMPLE_PLANS, ProcedurePanel
 from app.console.robot_scene import RobotScene
 from app.console.service_client import (
     ConsoleServiceError,
@@ -63,6 +64,7 @@ from app.core.access import bind_name
 from app.service.zones import Zone
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 from robot_description.position_ik import tool_position
+from robot_description.registration import RegistrationLimits
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +102,9 @@ class ConsoleOptions:
         handover_after_s: A request for control passes when the holder has been silent
             (no presence) this long [s].
         heatmap_px: Heatmap image side [px].
+        plans_dir: A directory of surgical plan files offered in the Procedure tab besides
+            the examples (None: the examples only).
+        registration: When the Procedure tab refuses a plan's fiducial registration.
     """
 
     host: str = "127.0.0.1"
@@ -110,6 +115,8 @@ class ConsoleOptions:
     presence_timeout_s: float = 0.5
     handover_after_s: float = 10.0
     heatmap_px: int = 360
+    plans_dir: Path | None = None
+    registration: RegistrationLimits = field(default_factory=RegistrationLimits)
 
 
 @dataclass(frozen=True)
@@ -176,8 +183,6 @@ class OperatorConsole:
         self.executed: list[tuple[float, float, float]] = []
         self._zones: list[dict[str, Any]] = []
         self._passive: dict[str, float] = {}
-        self._step = 0
-        self._motion = 0
         self._client_gui: dict[int, dict[str, Any]] = {}
         self._build_gui()
         self.server.on_client_connect(self._client_connected)
@@ -290,10 +295,9 @@ class OperatorConsole:
             self.zone_del = gui.add_button("Delete selected", color="red")
             self.zone_md = gui.add_markdown("")
         with tabs.add_tab("Procedure", icon=viser.Icon.LIST_NUMBERS):
-            self.proc_md = gui.add_markdown("")
-            self.proc_load = gui.add_button("Load this motion as target")
-            self.proc_next = gui.add_button("Next motion / step")
-            self.proc_prev = gui.add_button("Previous")
+            dirs = [EXAMPLE_PLANS] + ([self.options.plans_dir] if self.options.plans_dir
+                                      else [])
+            self.procedure = ProcedurePanel(self, dirs, self.options.registration)
         # The map and the joint plot get their own docked panel, beside the 3D view, so the
         # operator sees them while using the controls.
         self.map_panel = gui.add_panel()
@@ -340,11 +344,7 @@ class OperatorConsole:
         self.zone_apply.on_click(lambda ev: self._command(ev, self._do_zone_apply))
         self.zone_del.on_click(lambda ev: self._command(ev, self._do_zone_delete))
         self.zone_dd.on_update(lambda ev: self._on_zone_select())
-        self.proc_load.on_click(lambda ev: self._command(ev, self._do_proc_load))
-        self.proc_next.on_click(lambda ev: self._command(ev, lambda c: self._proc_move(c, 1)))
-        self.proc_prev.on_click(lambda ev: self._command(ev, lambda c: self._proc_move(c, -1)))
         self.plan_on_release.on_update(lambda ev: self._guard_input(ev, lambda: None))
-        self._show_procedure()
         # the accepted values of the shared inputs, to put back an observer's edits
         self._accepted: dict[int, Any] = {
             id(h): h.value for h in (self.arm_dd, self.x_in, self.y_in, self.speed,
@@ -1016,47 +1016,6 @@ class OperatorConsole:
             raise ServiceRefused(0, "no_zone", "no zone selected")
         self._svc(cid).delete_zone(sel)
         self._zones_changed()
-
-    # =========================================================================================
-    # procedure
-    # =========================================================================================
-    def _show_procedure(self) -> None:
-        lines = []
-        for k, step in enumerate(SEPARATION_TIME_PROCEDURE):
-            mark = "**->**" if k == self._step else "&nbsp;&nbsp;&nbsp;"
-            lines.append(f"{mark} **{step.title}**" if k == self._step else f"{mark} {step.title}")
-        step: Step = SEPARATION_TIME_PROCEDURE[self._step]
-        lines.append("")
-        lines.append(step.instruction)
-        if step.motions:
-            m = step.motions[self._motion]
-            lines.append(f"\nMotion {self._motion + 1}/{len(step.motions)}: **{m.arm} arm** to "
-                         f"J2 {m.j2_deg:.1f} deg, J3 {m.j3_deg:.1f} deg - {m.why}")
-        self.proc_md.content = "  \n".join(lines)
-
-    def _proc_move(self, cid: int, delta: int) -> None:
-        step = SEPARATION_TIME_PROCEDURE[self._step]
-        k = self._motion + delta
-        if 0 <= k < max(1, len(step.motions)):
-            self._motion = k
-        else:
-            s = min(max(self._step + delta, 0), len(SEPARATION_TIME_PROCEDURE) - 1)
-            if s != self._step:
-                self._step = s
-                n = len(SEPARATION_TIME_PROCEDURE[s].motions)
-                self._motion = 0 if delta > 0 else max(0, n - 1)
-        self._show_procedure()
-
-    def _do_proc_load(self, cid: int) -> None:
-        step = SEPARATION_TIME_PROCEDURE[self._step]
-        if not step.motions:
-            raise ServiceRefused(0, "no_motion", "this step has no motion")
-        m = step.motions[self._motion]
-        self.select_arm(m.arm)
-        state = self.joint_state()
-        state[f"{m.arm}_j2_shoulder"] = math.radians(m.j2_deg)
-        state[f"{m.arm}_j3_elbow"] = math.radians(m.j3_deg)
-        self._set_target(tool_position(self.params, m.arm, state))
 
     # =========================================================================================
     # background loops

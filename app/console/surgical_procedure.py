@@ -162,6 +162,18 @@ class Confirmation:
 
 Action = Motion | Confirmation
 
+LEFT_FIXED = "Left end effector fixed to the left bone segment"
+RIGHT_FIXED = "Right end effector fixed to the right bone segment"
+LEFT_RELEASED = "Left end effector released from the left bone segment"
+IMPLANT_HELD = "Implant fixed in the middle arm's holder"
+IMPLANT_NAILED = "Implant nailed to the right bone segment"
+MIDDLE_RELEASED = "Middle arm released from the implant (passive joint adjusted)"
+LEFT_FIXED_AGAIN = "Left end effector fixed to the left bone segment again"
+LEFT_NAILED = "Left bone segment nailed to the implant"
+CONFIRMATIONS: tuple[str, ...] = (LEFT_FIXED, RIGHT_FIXED, LEFT_RELEASED, IMPLANT_HELD,
+                                  IMPLANT_NAILED, MIDDLE_RELEASED, LEFT_FIXED_AGAIN, LEFT_NAILED)
+"""What the team confirms during the procedure, in order (each text once)."""
+
 
 @dataclass(frozen=True)
 class ProcedureStep:
@@ -249,10 +261,10 @@ def build_procedure(plan: SurgicalPlan, source: str = "") -> Procedure:
             "Left, then right arm to its free bone segment; the surgeon fixes each end effector "
             "to its segment; each arm then carries its segment to the planned position.",
             (Motion("left", pose("grasp_segments", "left"), "Left arm to the left bone segment"),
-             Confirmation("Left end effector fixed to the left bone segment"),
+             Confirmation(LEFT_FIXED),
              Motion("right", pose("grasp_segments", "right"),
                     "Right arm to the right bone segment"),
-             Confirmation("Right end effector fixed to the right bone segment"),
+             Confirmation(RIGHT_FIXED),
              Motion("left", pose("reduce_segments", "left"),
                     "Left arm carries the left segment to its planned position",
                     "the left bone segment"),
@@ -263,17 +275,17 @@ def build_procedure(plan: SurgicalPlan, source: str = "") -> Procedure:
             "3. Implant in",
             "Loosen the left arm and move it away; the right arm keeps its segment in place; "
             "the middle arm carries the implant to its planned position.",
-            (Confirmation("Left end effector released from the left bone segment"),
+            (Confirmation(LEFT_RELEASED),
              Motion("left", _clear("left"), "Left arm away to its non-interference position"),
-             Confirmation("Implant fixed in the middle arm's holder"),
+             Confirmation(IMPLANT_HELD),
              Motion("middle", pose("place_implant", "middle"),
                     "Middle arm carries the implant to its planned position", "the implant"))),
         ProcedureStep(
             "4. Fix the right side, middle arm out",
             "The middle and right arms hold; the implant is nailed to the right segment; the "
             "passive joint is adjusted and the middle arm let go; it moves clear.",
-            (Confirmation("Implant nailed to the right bone segment"),
-             Confirmation("Middle arm released from the implant (passive joint adjusted)"),
+            (Confirmation(IMPLANT_NAILED),
+             Confirmation(MIDDLE_RELEASED),
              Motion("middle", _clear("middle"), "Middle arm clear, to its non-interference "
                     "position"))),
         ProcedureStep(
@@ -282,10 +294,10 @@ def build_procedure(plan: SurgicalPlan, source: str = "") -> Procedure:
             "position against the implant, where it is nailed to it.",
             (Motion("left", pose("reduce_segments", "left"),
                     "Left arm back to the left bone segment"),
-             Confirmation("Left end effector fixed to the left bone segment again"),
+             Confirmation(LEFT_FIXED_AGAIN),
              Motion("left", pose("fix_left", "left"),
                     "Left arm carries the left segment to the implant", "the left bone segment"),
-             Confirmation("Left bone segment nailed to the implant"))),
+             Confirmation(LEFT_NAILED))),
     )
     return Procedure(plan.name, source, plan.registration, steps)
 

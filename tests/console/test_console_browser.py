@@ -21,7 +21,6 @@ from proxy import FreezableProxy
 from app.console.access import AccessConfig
 from app.console.console import ConsoleOptions, OperatorConsole
 from app.console.launch import start_console
-from app.console.procedure import SEPARATION_TIME_PROCEDURE
 from robot_description.parameters import load_parameters
 from robot_description.position_ik import tool_position
 from robot_description.presets import PAPER_TARGET_DEG, preset_state
@@ -216,28 +215,6 @@ def test_keep_out_zone_added_and_removed_through_the_panel(rig: Rig, operator: P
     audit = rig.http.get("/api/log", params={"limit": 10}).json()["records"]
     assert [r["kind"] for r in audit[:2]] == ["zone", "zone"]
     operator.get_by_role("tab", name="Motion").click()
-
-
-def test_procedure_step_loads_its_arm_and_goal(rig: Rig, operator: Page) -> None:
-    operator.get_by_role("tab", name="Procedure").click()
-    expect(operator.get_by_text("1. Initialise").first).to_be_visible()
-    click(operator, "Load this motion as target")
-    wait_for(lambda: rig.console.arm == "left", 10, "left arm selected")
-    first = SEPARATION_TIME_PROCEDURE[0].motions[0]
-    state = {**rig.state()["positions"], **rig.state()["passive"]}
-    state["left_j2_shoulder"], state["left_j3_elbow"] = map(math.radians,
-                                                            (first.j2_deg, first.j3_deg))
-    want = tool_position(PARAMS, "left", state)
-    wait_for(lambda: rig.console.target is not None
-             and np.allclose(rig.console.target, want, atol=2e-4), 10, "the step's target")
-    a = wait_for(lambda: (x := rig.console.assessment) is not None and x.arm == "left" and x,
-                 10, "the left arm's assessment")
-    assert a.ok, a.reason
-    operator.get_by_role("tab", name="Motion").click()
-    # back to the middle arm for the next test
-    operator.get_by_role("combobox", name="Arm").click()
-    operator.get_by_role("option", name="middle").click()
-    wait_for(lambda: rig.console.arm == "middle", 10, "middle arm selected")
 
 
 def test_a_stale_plan_is_refused_and_the_operator_is_told(rig: Rig, operator: Page) -> None:
