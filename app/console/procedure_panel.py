@@ -72,6 +72,7 @@ class ConsoleHost(Protocol):
 
     server: viser.ViserServer
     params: RobotParams
+    control: Any
     service: ServiceClient
     scene: Any
     feed: Any
@@ -195,6 +196,10 @@ class ProcedurePanel:
             btn.on_click(lambda ev, t=text: host._command(ev, lambda c: self._do_confirm(c, t)))
             self.confirm_btns[text] = btn
         self.progress = gui.add_progress_bar(0.0, animated=False)
+        # Inputs an observer edits are put back (only the controlling browser sets them).
+        self._accepted: dict[int, Any] = {id(h): h.value for h in (self.file_dd, self.speed)}
+        for h in (self.file_dd, self.speed):
+            h.on_update(self._guard_input)
         self.load_btn.on_click(lambda ev: host._command(ev, self._do_load_file))
         self.rescan_btn.on_click(lambda ev: self._rescan())
         self.upload_btn.on_upload(lambda ev: host._command(ev, self._do_load_upload))
@@ -208,6 +213,21 @@ class ProcedurePanel:
             except (RobotDescriptionError, ProcedureError) as exc:
                 self._refused(str(exc))
         self._refresh()
+
+    def _guard_input(self, ev: Any) -> None:
+        handle = ev.target
+        if ev.client_id is None:  # set by the console itself
+            self._accepted[id(handle)] = handle.value
+            return
+        if self.host.control.holder != ev.client_id:
+            self.host._notify(ev.client, "Not in control", "only the controlling browser can "
+                              "change the procedure's settings; your change was undone",
+                              "yellow")
+            old = self._accepted.get(id(handle))
+            if old is not None and handle.value != old:
+                handle.value = old
+            return
+        self._accepted[id(handle)] = handle.value
 
     # -- loading ----------------------------------------------------------------------------
     def _rescan(self) -> None:
@@ -234,6 +254,45 @@ class ProcedurePanel:
         except (RobotDescriptionError, ProcedureError) as exc:
             self._refused(str(exc))
             raise ServiceRefused(0, "plan_refused", str(exc)) from None
+        self._use_or_ask(cid, proc)
+
+    def _use_or_ask(self, cid: int, proc: Procedure) -> None:
+        """Use ``proc``; while a procedure is under way, only after the operator confirms
+        that it is to be discarded (its arms may be fixed to the patient's bones)."""
+        with self._lock:
+            run = self.run
+        cur = run.current() if run is not None else None
+        if run is None or cur is None or cur[0] == 0:
+            self._use(proc)
+            return
+        client = self.host.server.get_clients().get(cid)
+        if client is None:
+            return
+        modal = client.gui.add_modal("Discard the procedure in progress?")
+        with modal:
+            client.gui.add_markdown(
+                f"The procedure of **{_md(run.procedure.plan_name)}** is at action "
+                f"{cur[0] + 1} of {len(run.procedure.actions)} "
+                f"({_md(run.procedure.steps[cur[1]].title)}). Loading "
+                f"**{_md(proc.plan_name)}** starts again from step 1, whatever the arms hold "
+                "now.")
+            yes = client.gui.add_button("Discard and load the new plan", color="red")
+            no = client.gui.add_button("Keep the procedure in progress")
+
+        def discard(ev: viser.GuiEvent) -> None:
+            modal.close()
+            self.host._command(ev, lambda c: self._replace(run, proc))
+
+        yes.on_click(discard)
+        no.on_click(lambda ev: modal.close())
+
+    def _replace(self, run: ProcedureRun, proc: Procedure) -> None:
+        self._check_idle()
+        with self._lock:
+            if self.run is not run:
+                raise ServiceRefused(0, "stale", "the procedure changed meanwhile; load again")
+        log.warning("procedure of %s discarded at action %s for %s",
+                    run.procedure.plan_name, run.position + 1, proc.plan_name)
         self._use(proc)
 
     def _do_load_upload(self, cid: int) -> None:
@@ -254,7 +313,7 @@ class ProcedurePanel:
         except (RobotDescriptionError, ProcedureError) as exc:
             self._refused(str(exc))
             raise ServiceRefused(0, "plan_refused", str(exc)) from None
-        self._use(proc)
+        self._use_or_ask(cid, proc)
 
     def _use(self, proc: Procedure) -> None:
         """Make ``proc`` the procedure in use, from its first action."""
@@ -279,8 +338,9 @@ class ProcedurePanel:
     def _refused(self, why: str) -> None:
         with self._lock:
             run = self.run
-        keep = (f"The procedure in use is still **{_md(run.procedure.plan_name)}**, where it "
-                "was." if run is not None else "No procedure is in use.")
+        keep = (f"The procedure in use is still **{_md(run.procedure.plan_name)}** "
+                f"({_md(run.procedure.registration.summary())}), where it was."
+                if run is not None else "No procedure is in use.")
         self.plan_md.content = (f"<span style='color:#c00'>**Plan refused**</span>: {_md(why)}"
                                 f"  \n{keep}")
         log.warning("surgical plan refused: %s", why)
