@@ -173,7 +173,7 @@ class ProcedurePanel:
         self.load_btn = gui.add_button("Load plan", icon=viser.Icon.FILE_IMPORT)
         self.rescan_btn = gui.add_button("Rescan plan files", color="gray")
         self.upload_btn = gui.add_upload_button("Load plan from this computer...",
-                                                mime_type="application/json",
+                                                mime_type="application/json,.json",
                                                 icon=viser.Icon.UPLOAD)
         self.plan_md = gui.add_markdown("No surgical plan loaded.")
         self.steps_md = gui.add_markdown("")
@@ -237,11 +237,11 @@ class ProcedurePanel:
         if self.file_dd.value not in labels:
             self.file_dd.value = labels[0]
 
-    def _check_idle(self) -> None:
+    def _check_idle(self, what: str = "load a plan") -> None:
         with self._lock:
             if self.executing is not None:
-                raise ServiceRefused(0, "motion_running", "a procedure motion is running; "
-                                     "load a plan when it has ended")
+                raise ServiceRefused(0, "motion_running", f"a procedure motion is running; "
+                                     f"{what} when it has ended")
 
     def _do_load_file(self, cid: int) -> None:
         self._check_idle()
@@ -475,7 +475,7 @@ class ProcedurePanel:
         return cur[0], cur[2]
 
     def _do_plan(self, cid: int) -> None:
-        self._check_idle()
+        self._check_idle("plan the next motion")
         index, m = self._current_motion()
         self._discard()
         self.host._invalidate_plan()  # the Motion tab's plan is superseded by this one
