@@ -242,6 +242,10 @@ class ProcedurePanel:
             if self.executing is not None:
                 raise ServiceRefused(0, "motion_running", f"a procedure motion is running; "
                                      f"{what} when it has ended")
+        with self.host._state_lock:
+            if self.host.lease is not None:
+                raise ServiceRefused(0, "motion_running", f"a motion is running; {what} when "
+                                     "it has ended")
 
     def _do_load_file(self, cid: int) -> None:
         self._check_idle()
