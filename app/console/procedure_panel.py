@@ -373,13 +373,13 @@ class ProcedurePanel:
             n = len(step.actions)
             all_done = run.is_done(k + n - 1)
             here = cur is not None and cur[1] == s
-            mark = "&#10004;" if all_done else ("&#10148;" if here else "&#9675;")
+            mark = "\u2714" if all_done else ("\u27a4" if here else "\u25cb")
             lines.append(f"{mark} **{_md(step.title)}**" if here else f"{mark} {_md(step.title)}")
             if here:
                 lines.append(f"&nbsp;&nbsp;&nbsp;{_md(step.instruction)}")
                 for j, a in enumerate(step.actions):
-                    sub = ("&#10004;" if run.is_done(k + j) else
-                           "&#10148;" if cur is not None and cur[0] == k + j else "&#9675;")
+                    sub = ("\u2714" if run.is_done(k + j) else
+                           "\u27a4" if cur is not None and cur[0] == k + j else "\u25cb")
                     text = a.label if isinstance(a, Motion) else f"confirm: {a.text}"
                     lines.append(f"&nbsp;&nbsp;&nbsp;{sub} {_md(text)}")
             k += n
