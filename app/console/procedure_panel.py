@@ -209,7 +209,7 @@ class ProcedurePanel:
         self.execute_btn.on_click(lambda ev: host._command(ev, self._do_execute))
         if default_plan is not None:
             try:
-                self._use(load_procedure(default_plan, self.limits))
+                self._use(load_procedure(default_plan, self.limits, host.params))
             except (RobotDescriptionError, ProcedureError) as exc:
                 self._refused(str(exc))
         self._refresh()
@@ -237,6 +237,11 @@ class ProcedurePanel:
         if self.file_dd.value not in labels:
             self.file_dd.value = labels[0]
 
+    def _passive(self) -> dict[str, float]:
+        """The passive joints [m or rad] of the robot now (the IK of a pose depends on them)."""
+        st = self.host.joint_state()
+        return {k: v for k, v in st.items() if "passive" in k}
+
     def _check_idle(self, what: str = "load a plan") -> None:
         with self._lock:
             if self.executing is not None:
@@ -254,7 +259,7 @@ class ProcedurePanel:
         if path is None:
             raise ServiceRefused(0, "no_plan_file", "choose a plan file first")
         try:
-            proc = load_procedure(path, self.limits)
+            proc = load_procedure(path, self.limits, self.host.params, self._passive())
         except (RobotDescriptionError, ProcedureError) as exc:
             self._refused(str(exc))
             raise ServiceRefused(0, "plan_refused", str(exc)) from None
@@ -309,7 +314,7 @@ class ProcedurePanel:
             raise ServiceRefused(0, "plan_refused", msg)
         try:
             proc = procedure_from_text(up.content.decode("utf-8"), f"upload: {name}",
-                                       self.limits)
+                                       self.limits, self.host.params, self._passive())
         except UnicodeDecodeError:
             msg = f"{name} is not UTF-8 text"
             self._refused(msg)

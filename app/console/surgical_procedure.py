@@ -45,7 +45,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from robot_description.errors import RobotDescriptionError
-from robot_description.kinematics import forward_kinematics, rpy_matrix, tool_link
+from robot_description.kinematics import (
+    IKFailure,
+    IKSolution,
+    forward_kinematics,
+    rpy_matrix,
+    solve_ik,
+    tool_link,
+)
 from robot_description.parameters import RobotParams
 from robot_description.plan_file import SurgicalPlan, load_plan, parse_plan, read_plan_json
 from robot_description.registration import Registration, RegistrationLimits
@@ -235,14 +242,51 @@ def _clear(arm: str) -> ClearPosition:
     return ClearPosition(math.radians(j2), math.radians(j3))
 
 
-def build_procedure(plan: SurgicalPlan, source: str = "") -> Procedure:
-    """The separation-time procedure with ``plan``'s registered targets.
+def check_reachable(params: RobotParams, plan: SurgicalPlan,
+                    passive: Mapping[str, float] | None = None) -> None:
+    """Refuse a plan with a target no IK branch reaches within the joint limits (the IK the
+    service's pose goals use: kinematics.solve_ik, both elbow branches).
+
+    Args:
+        passive: Passive joint values by full name [m or rad] (missing ones are 0).
 
     Raises:
-        ProcedureError: the plan lacks a target the procedure needs, or has one it would not
-            use (both named).
+        ProcedureError: naming each unreachable target and why.
+    """
+    bad = []
+    for step in plan.steps:
+        for t in step.targets:
+            own = {k: v for k, v in (passive or {}).items() if k.startswith(f"{t.arm}_")}
+            try:
+                ik = solve_ik(params, t.arm, t.pose, passive=own)
+            except RobotDescriptionError as exc:
+                bad.append(f"{step.name} ({t.arm}): {exc}")
+                continue
+            sols = [b for b in (ik.elbow_up, ik.elbow_down) if isinstance(b, IKSolution)]
+            if not sols:
+                why = "; ".join(f"{b.branch}: {b.message}" for b in (ik.elbow_up, ik.elbow_down)
+                                if isinstance(b, IKFailure))
+                bad.append(f"{step.name} ({t.arm}): {why}")
+    if bad:
+        raise ProcedureError(f"plan {plan.name!r} has targets the robot cannot reach: "
+                             + " | ".join(bad))
+
+
+def build_procedure(plan: SurgicalPlan, source: str = "", params: RobotParams | None = None,
+                    passive: Mapping[str, float] | None = None) -> Procedure:
+    """The separation-time procedure with ``plan``'s registered targets.
+
+    Args:
+        params: When given, every target must be reachable (:func:`check_reachable`, with
+            ``passive``).
+
+    Raises:
+        ProcedureError: the plan lacks a target the procedure needs, has one it would not
+            use, or (with ``params``) has an unreachable one (all named).
     """
     _check_plan(plan)
+    if params is not None:
+        check_reachable(params, plan, passive)
 
     def pose(step: str, arm: str) -> ToolPose:
         return ToolPose(plan.step(step).target(arm).pose, step)
@@ -302,21 +346,25 @@ def build_procedure(plan: SurgicalPlan, source: str = "") -> Procedure:
     return Procedure(plan.name, source, plan.registration, steps)
 
 
-def load_procedure(path: str | Path, limits: RegistrationLimits | None = None) -> Procedure:
-    """Read, validate and register the plan file at ``path`` and build its procedure.
+def load_procedure(path: str | Path, limits: RegistrationLimits | None = None,
+                   params: RobotParams | None = None,
+                   passive: Mapping[str, float] | None = None) -> Procedure:
+    """Read, validate and register the plan file at ``path`` and build its procedure
+    (``params``, ``passive``: as :func:`build_procedure`).
 
     Raises:
         robot_description.errors.PlanError: unreadable or invalid plan (fields named).
         robot_description.errors.RegistrationError: the fiducials are refused (FRE named).
         ProcedureError: the plan does not fit the procedure.
     """
-    return build_procedure(load_plan(path, limits), str(path))
+    return build_procedure(load_plan(path, limits), str(path), params, passive)
 
 
-def procedure_from_text(text: str, source: str,
-                        limits: RegistrationLimits | None = None) -> Procedure:
+def procedure_from_text(text: str, source: str, limits: RegistrationLimits | None = None,
+                        params: RobotParams | None = None,
+                        passive: Mapping[str, float] | None = None) -> Procedure:
     """:func:`load_procedure` of a plan document's text (e.g. an upload named ``source``)."""
-    return build_procedure(parse_plan(read_plan_json(text), limits), source)
+    return build_procedure(parse_plan(read_plan_json(text), limits), source, params, passive)
 
 
 def reached(params: RobotParams, motion: Motion, state: Mapping[str, float]) -> tuple[bool, str]:

@@ -230,3 +230,14 @@ def test_a_pose_goal_needs_a_proper_rotation() -> None:
     g = ToolPose(good, "x").goal()
     np.testing.assert_allclose(rpy_matrix(tuple(math.radians(a) for a in g["rpy_deg"])),
                                good[:3, :3], atol=1e-9)
+
+
+def test_a_plan_with_an_unreachable_target_is_refused_when_the_robot_is_given() -> None:
+    doc = _doc()
+    doc["steps"][2]["targets"]["middle"]["position_mm"][0] += 1000.0  # 1 m off in the image
+    text = json.dumps(doc)
+    assert procedure_from_text(text, "x").plan_name  # the plan itself is well formed
+    with pytest.raises(ProcedureError, match=r"cannot reach: place_implant \(middle\): "
+                                             r"elbow_up: .*; elbow_down: "):
+        procedure_from_text(text, "x", params=PARAMS)
+    assert load_procedure(EXAMPLE, params=PARAMS).motions  # the example's targets all reach
