@@ -28,7 +28,7 @@ exception (app.service.refusals): at most one record per client, error and secon
 count, the rest folded into a summary record a second later. Zone changes are logged as
 ``"zone"``.
 
-Keep-out zones (app/service/zones.py) are obstacles for every plan and part of the plan hash:
+Keep-out zones (robot_description/zones.py) are obstacles for every plan and part of the plan hash:
 a plan made before a zone was added or removed is stale at approve and execute.
 
 Units: SI inside (m, rad, s). Every answer is a frozen dataclass in SI (app.service.results:

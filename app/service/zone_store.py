@@ -1,6 +1,6 @@
 """Keep-out zones persisted in the data directory (``zones.json``), and their audit trail.
 
-:class:`ZoneStore` keeps the zones of app/service/zones.py in one JSON file, replaced
+:class:`ZoneStore` keeps the zones of robot_description/zones.py in one JSON file, replaced
 atomically on every change (a temporary file in the same directory, fsync'ed, ``os.replace``'d
 over the old one, then the directory fsync'ed), so after a crash the file holds either the old
 or the new set of zones, never a mix or a truncated file.
