@@ -204,6 +204,10 @@ class IKFailure:
         value, lower, upper: The offending value and its limits [m or rad] (joint_limit only;
             a revolute value is reported as its principal angle in (-pi, pi]).
         wrist: The wrist solution the failure belongs to (``"no_flip"`` or ``"flip"``).
+        distance, bound: For ``out_of_reach`` / ``too_close``: the wrist centre's (or tool
+            point's) distance from the J2 axis and the reach it exceeds or the inner radius it
+            is inside [m]; for ``wrong_height``: the target's height and the tool's fixed
+            height [m]. None otherwise.
     """
 
     arm: str
@@ -215,6 +219,8 @@ class IKFailure:
     lower: float | None = None
     upper: float | None = None
     wrist: WristVariant = "no_flip"
+    distance: float | None = None
+    bound: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -387,7 +393,8 @@ def solve_ik_all(
         for w in wrist.variants:
             if isinstance(planar, ReachFailure):
                 out.append(IKFailure(n, branch, planar.kind, _reach_message(n, planar),
-                                     wrist=w.variant))
+                                     wrist=w.variant, distance=planar.distance,
+                                     bound=planar.bound))
                 continue
             t1, t2 = planar[k].shoulder, planar[k].elbow
             raw = [lift, t1, t2, w.yaw - t1 - t2, w.pitch, w.roll]

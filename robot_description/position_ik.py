@@ -92,23 +92,24 @@ def solve_tool_position(
     x, y = float(pt[0]), float(pt[1])
     wrist, singular = wrist_variant_of(held[f"{n}_j5_wrist_pitch"])
 
-    def fail(kind: str, msg: str) -> IKResult:
-        return IKResult(n, IKFailure(n, "elbow_up", kind, msg, wrist=wrist),  # type: ignore[arg-type]
-                        IKFailure(n, "elbow_down", kind, msg, wrist=wrist))  # type: ignore[arg-type]
+    def fail(kind: str, msg: str, distance: float, bound: float) -> IKResult:
+        return IKResult(n, *(IKFailure(n, b, kind, msg, wrist=wrist,  # type: ignore[arg-type]
+                                       distance=distance, bound=bound) for b in BRANCHES))
 
     dz = float(pt[2] - p0[2])
     if abs(dz) > HEIGHT_TOLERANCE_M:
         return fail("wrong_height",
                     f"{n} tool height is fixed at z = {target[2] - dz:.4f} m by J1 and the wrist "
-                    f"(target z = {target[2]:.4f} m); J2 and J3 only move it horizontally")
+                    f"(target z = {target[2]:.4f} m); J2 and J3 only move it horizontally",
+                    float(target[2]), float(target[2] - dz))
     planar = solve_two_link(l1, a, x, y, phi)
     if isinstance(planar, ReachFailure):
         r = planar.distance
         if planar.kind == "out_of_reach":
             return fail("out_of_reach", f"{n} tool target {r:.4f} m from the J2 axis is beyond "
-                        f"the reach {planar.bound:.4f} m")
+                        f"the reach {planar.bound:.4f} m", r, planar.bound)
         return fail("too_close", f"{n} tool target {r:.4f} m from the J2 axis is inside the "
-                    f"inner radius {planar.bound:.4f} m")
+                    f"inner radius {planar.bound:.4f} m", r, planar.bound)
     j2, j3 = arm.joint("j2_shoulder"), arm.joint("j3_elbow")
     out: list[IKSolution | IKFailure] = []
     for branch, angles in zip(BRANCHES, planar, strict=True):

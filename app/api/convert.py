@@ -86,7 +86,8 @@ def verification(result: VerificationResult) -> Verification:
 def candidate(attempt: PlannerAttempt) -> Candidate:
     """One planner call, in mm and deg."""
     return Candidate(branch=attempt.branch, clearance_mm=chosen_mm(attempt.clearance_m),
-                     status=attempt.status, length_deg=deg(attempt.length_rad))
+                     status=attempt.status, length_deg=deg(attempt.length_rad),
+                     wrist=attempt.wrist)
 
 
 def planner_stats(report: PlannerReport) -> PlannerStats:
@@ -106,6 +107,7 @@ def plan_response(plan: MotionPlan) -> Plan:
         created_at=plan.created_at.isoformat(timespec="milliseconds"),
         goal_deg=(deg(plan.goal_rad[0]), deg(plan.goal_rad[1])),
         branch=plan.branch,
+        wrist=plan.wrist,
         path_deg=tuple((deg(a), deg(b)) for a, b in plan.path_rad),
         goal_joints={n: float(v) for n, v in plan.goal_joints.items()},
         joint_names=plan.joint_names,

@@ -56,6 +56,8 @@ class Candidate(BaseModel):
     clearance_mm: float
     status: str
     length_deg: float
+    wrist: str | None = Field(None, description="wrist solution of the goal: no_flip "
+                              "(cos J5 >= 0) or flip (cos J5 <= 0); None for a joint goal")
 
 
 class PlannerStats(BaseModel):
@@ -83,7 +85,10 @@ class Plan(BaseModel):
     arm: ArmName
     created_at: str
     goal_deg: tuple[float, float] = Field(description="(J2, J3) reached [deg]")
-    branch: str | None = Field(description="IK branch for a pose goal, else None")
+    branch: str | None = Field(description="IK elbow branch for a pose or position goal, "
+                               "else None")
+    wrist: str | None = Field(None, description="wrist solution for a pose or position goal: "
+                              "no_flip (cos J5 >= 0) or flip (cos J5 <= 0), else None")
     path_deg: tuple[tuple[float, float], ...]
     goal_joints: dict[str, float] = Field(
         default_factory=dict, description="all six active joints of the goal by name, SI "

@@ -7,7 +7,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.service.models import ArmName, Goal
+from app.service.models import ArmName, ElbowChoice, Goal
 
 _CONFIG = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
@@ -23,6 +23,10 @@ class PlanRequest(BaseModel):
     clearance_mm: Annotated[float, Field(ge=0.0, le=100.0)] | None = Field(
         None, description="margin to the other arms [mm]; default: the largest of 20, 10, 5, "
         "2, 0 mm at which a path exists")
+    elbow: ElbowChoice = Field(
+        "auto", description="elbow branch of a pose or position goal: auto (both branches are "
+        "tried, the shortest verified plan wins), elbow_up (J3 >= 0) or elbow_down (J3 <= 0); "
+        "a joint goal takes only auto")
 
 
 class ApproveRequest(BaseModel):

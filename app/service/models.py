@@ -18,6 +18,9 @@ _CONFIG = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 ArmName = Literal["middle", "left", "right"]
 Angle = Annotated[float, Field(ge=-360.0, le=360.0, description="deg")]
 Coord = Annotated[float, Field(ge=-5.0, le=5.0, description="m, robot frame")]
+ElbowChoice = Literal["auto", "elbow_up", "elbow_down"]
+"""Which elbow branch a pose or position goal may use: ``"auto"`` tries both (the best plan
+wins), ``"elbow_up"`` (J3 >= 0) or ``"elbow_down"`` (J3 <= 0) only that one."""
 
 
 class JointGoal(BaseModel):
@@ -32,8 +35,10 @@ class JointGoal(BaseModel):
 class PoseGoal(BaseModel):
     """A goal as the tool pose in the robot frame: position [m] and roll/pitch/yaw [deg].
 
-    Both elbow branches are tried; the IK gives all six active joints, so the lift J1 and the
-    wrist J4-J6 move too, together with the planned J2 and J3 (app.service.planning).
+    Every IK solution the joint limits allow is tried (both elbow branches, unless the request
+    names one, times both wrist solutions, robot_description.kinematics.solve_ik_all); the IK
+    gives all six active joints, so the lift J1 and the wrist J4-J6 move too, together with the
+    planned J2 and J3 (app.service.planning).
     """
 
     model_config = _CONFIG

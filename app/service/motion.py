@@ -69,7 +69,7 @@ from app.motion.state_machine import (
 from app.service import errors as err
 from app.service.envelope import Envelope
 from app.service.leases import Lease, LeaseBook
-from app.service.models import Goal
+from app.service.models import ElbowChoice, Goal
 from app.service.options import ServiceOptions
 from app.service.plan_store import Approval, PlanRecord, PlanStore
 from app.service.planning import PlanComputer, PlanInputs, PlannerPool, zones_digest
@@ -314,11 +314,13 @@ class MotionService:
 
     # -- planning ------------------------------------------------------------------------------
     def plan(self, arm: str, goal: Goal, velocity_scale: float = 0.25,
-             clearance_mm: float | None = None, client: str = "anonymous") -> MotionPlan:
+             clearance_mm: float | None = None, client: str = "anonymous",
+             elbow: ElbowChoice = "auto") -> MotionPlan:
         """Plan, time-parameterise and 3D-verify a motion of ``arm`` to ``goal`` (on a worker).
 
-        ``goal`` is the request's goal model (degrees and metres) and ``clearance_mm`` the
-        requested margin [mm] (None: the clearance ladder); the plan comes back in SI.
+        ``goal`` is the request's goal model (degrees and metres), ``clearance_mm`` the
+        requested margin [mm] (None: the clearance ladder) and ``elbow`` the elbow branches a
+        pose or position goal may use; the plan comes back in SI.
 
         Raises:
             ServiceError subclasses (InvalidGoal, GoalUnreachable, StartInCollision,
@@ -326,14 +328,15 @@ class MotionService:
             PlannerBusy, not audit-logged, when every worker is busy).
         """
         with self._command("plan", client, arm):
-            return self._plan(arm, goal, velocity_scale, clearance_mm, client)
+            return self._plan(arm, goal, velocity_scale, clearance_mm, client, elbow)
 
     def check_planner_free(self) -> None:
         """Raise PlannerBusy at once when every planning worker is busy (no lock, no log)."""
         self._pool.check_free()
 
     def _plan(self, arm_name: str, goal: Goal, velocity_scale: float,
-              clearance_mm: float | None, client: str) -> MotionPlan:
+              clearance_mm: float | None, client: str,
+              elbow: ElbowChoice = "auto") -> MotionPlan:
         arm = self._arm(arm_name)
         with self._lock:
             self._require_control()
@@ -346,7 +349,7 @@ class MotionService:
         out = self._pool.compute(PlanInputs(arm.name, goal, velocity_scale, clearance_mm,
                                             active, dict(self._passive), zones,
                                             self.control.tracking_limits(),
-                                            self.options.calibration_margin_m))
+                                            self.options.calibration_margin_m, elbow))
         plan = out.plan
         with self._lock:
             self._require(Event.PLAN)
@@ -362,6 +365,8 @@ class MotionService:
                                   "goal_deg": [deg(q) for q in plan.goal_rad],
                                   "goal_joints": dict(plan.goal_joints),
                                   "branch": out.branch,
+                                  "wrist": plan.wrist,
+                                  "elbow": elbow,
                                   "clearance_mm": chosen_mm(plan.clearance_margin_m),
                                   "velocity_scale": velocity_scale,
                                   "duration_s": plan.trajectory.duration_s,

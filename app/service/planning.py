@@ -46,11 +46,11 @@ import os
 import threading
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -59,7 +59,7 @@ from app.bridge.base import TrackingLimits
 from app.motion.trajectory import JointTrajectory, parameterise
 from app.service import errors as err
 from app.service.envelope import Envelope, envelope
-from app.service.models import Goal, JointGoal, PositionGoal
+from app.service.models import ElbowChoice, Goal, JointGoal, PositionGoal
 from app.service.options import ServiceOptions
 from app.service.results import (
     JointKind,
@@ -79,8 +79,14 @@ from app.service.zones import (
 from robot_description.collision import EnvironmentReport, RobotCollisionChecker
 from robot_description.errors import RobotDescriptionError
 from robot_description.extraction import moving_arm_model, planar_scene
-from robot_description.kinematics import IKSolution, cspace_frame, rpy_matrix, solve_ik
-from robot_description.parameters import ARM_NAMES, ArmParams, RobotParams
+from robot_description.kinematics import (
+    IKFailure,
+    IKSolution,
+    cspace_frame,
+    rpy_matrix,
+    solve_ik_all,
+)
+from robot_description.parameters import ARM_NAMES, ArmParams, JointLimits, RobotParams
 from robot_description.path_check import MotionBound, PathCheckReport, check_path, path_checker
 from robot_description.position_ik import solve_tool_position
 
@@ -94,8 +100,87 @@ def _r(x: float, nd: int = 9) -> float:
     return round(float(x), nd)
 
 
-def _to_display(lim_kind: str, value: float) -> float:
-    return float(value) if lim_kind == "prismatic" else math.degrees(float(value))
+ELBOW_CHOICES: tuple[str, ...] = get_args(ElbowChoice)
+"""The plan request's elbow choices: ``"auto"`` (every branch, the best plan wins),
+``"elbow_up"``, ``"elbow_down"``."""
+
+WristName = Literal["no_flip", "flip"]
+
+
+@dataclass(frozen=True)
+class GoalCandidate:
+    """One goal the planner tries: an IK solution within the joint limits (or a joint goal).
+
+    Attributes:
+        branch: ``"elbow_up"``, ``"elbow_down"`` or ``"joints"``.
+        wrist: ``"no_flip"`` or ``"flip"`` (robot_description.wrist); None for a joint goal.
+        q: (6,) goal of J1..J6 [m, rad].
+    """
+
+    branch: str
+    wrist: WristName | None
+    q: np.ndarray
+
+    @property
+    def label(self) -> str:
+        """The candidate's name in messages and as a key (``"elbow_up, wrist flip"``)."""
+        return candidate_label(self.branch, self.wrist)
+
+
+def candidate_label(branch: str, wrist: str | None) -> str:
+    """``"elbow_up"`` for the default wrist, ``"elbow_up (wrist flipped)"`` for the flip."""
+    return branch if wrist in (None, "no_flip") else f"{branch} (wrist flipped)"
+
+
+def _candidates_text(pairs: Sequence[tuple[str, str | None]]) -> str:
+    """The (branch, wrist) candidates a reason belongs to, e.g. ``"elbow_up and elbow_down
+    (wrist flipped)"``."""
+    norm = [(b, "flip" if w == "flip" else "no_flip") for b, w in pairs]
+    branches = list(dict.fromkeys(b for b, _ in norm))
+    wrists = set(w for _, w in norm)
+    if set(norm) != {(b, w) for b in branches for w in wrists}:
+        return " and ".join(candidate_label(b, w) for b, w in norm)
+    names = " and ".join(branches)
+    if wrists == {"no_flip", "flip"}:
+        return f"{names}, either wrist solution"
+    return candidate_label(names, wrists.pop())
+
+
+def _display(lim: JointLimits, value: float) -> str:
+    """``value`` [m or rad] as the operator reads it: mm for the lift, deg otherwise."""
+    if lim.kind == "prismatic":
+        return f"{value * 1e3:.2f} mm"
+    return f"{math.degrees(value):.2f} deg"
+
+
+def _limit_text(lim: JointLimits, value: float) -> str:
+    """``"<joint> needs <value>, outside its limits [<lower>, <upper>]"`` in mm or deg."""
+    lo, hi = _display(lim, lim.lower), _display(lim, lim.upper)
+    unit = lo.split()[-1]
+    return (f"{lim.name} needs {_display(lim, value)}, outside its limits "
+            f"[{lo.split()[0]}, {hi.split()[0]}] {unit}")
+
+
+def _failure_text(arm: ArmParams, f: IKFailure, subject: str) -> str:
+    """An IK failure for the operator: the joint, its needed value and its limits (mm, deg),
+    or how far ``subject`` (the wrist centre, the tool point) lies from where the arm can
+    reach (mm)."""
+    if f.kind == "joint_limit" and f.joint is not None and f.value is not None:
+        text = _limit_text(arm.joint(f.joint), f.value)
+        if "share one axis" in f.message:  # the singular wrist's own explanation
+            text += "; " + f.message.split("; ", 1)[1]
+        return text
+    if f.distance is not None and f.bound is not None:
+        d, b = f.distance * 1e3, f.bound * 1e3
+        if f.kind == "out_of_reach":
+            return f"{subject} is {d:.1f} mm from the J2 axis, beyond the reach {b:.1f} mm"
+        if f.kind == "too_close":
+            return (f"{subject} is {d:.1f} mm from the J2 axis, inside the inner radius "
+                    f"{b:.1f} mm")
+        if f.kind == "wrong_height":
+            return (f"the tool height is fixed at z = {b:.1f} mm by J1 and the wrist (target "
+                    f"z = {d:.1f} mm); a position goal moves only J2 and J3")
+    return f.message
 
 
 def zones_digest(zones: tuple[Zone, ...]) -> str:
@@ -118,6 +203,7 @@ class PlanInputs:
         zones: The keep-out zones.
         tracking: The bridge's following-error windows, trip delay and halt deceleration.
         calibration_m: The calibration and registration margin [m].
+        elbow: The elbow branches a pose or position goal may use (``ELBOW_CHOICES``).
     """
 
     arm: str
@@ -129,6 +215,7 @@ class PlanInputs:
     zones: tuple[Zone, ...]
     tracking: TrackingLimits
     calibration_m: float
+    elbow: ElbowChoice = "auto"
 
 
 @dataclass(frozen=True)
@@ -139,11 +226,13 @@ class PlanOutcome:
         plan: The plan (SI).
         traj: Its sampled trajectory (what the robot executes).
         branch: The IK branch (or "joints", which the plan itself reports as None).
+        wrist: The wrist solution (``"no_flip"``, ``"flip"``; None for a joint goal).
     """
 
     plan: MotionPlan
     traj: JointTrajectory
     branch: str
+    wrist: str | None = None
 
 
 class PlanComputer:
@@ -190,11 +279,21 @@ class PlanComputer:
         """The arm's six active joints in chain order (J1 .. J6)."""
         return tuple(j.name for j in arm.joints if not j.passive)
 
-    def _goal_candidates(self, arm: ArmParams, goal: Goal,
-                         state: Mapping[str, float]) -> list[tuple[str, np.ndarray]]:
-        """The (branch, (6,) goal of J1..J6 [m, rad]) candidates of ``goal``."""
+    def _goal_candidates(self, arm: ArmParams, goal: Goal, state: Mapping[str, float],
+                         elbow: ElbowChoice = "auto") -> list[GoalCandidate]:
+        """The IK candidates of ``goal`` (each a (6,) goal of J1..J6 [m, rad]).
+
+        ``elbow``: ``"auto"`` keeps every elbow branch, ``"elbow_up"`` / ``"elbow_down"`` only
+        that one (a joint goal fixes its branch by J3 and takes ``"auto"`` only).
+        """
         j2, j3 = arm.joint("j2_shoulder"), arm.joint("j3_elbow")
+        if elbow not in ELBOW_CHOICES:
+            raise err.InvalidGoal(f"elbow must be one of {', '.join(ELBOW_CHOICES)}; "
+                                  f"got {elbow!r}")
         if isinstance(goal, JointGoal):
+            if elbow != "auto":
+                raise err.InvalidGoal(f"elbow {elbow!r} applies to pose and position goals; a "
+                                      "joint goal fixes the elbow branch by the sign of J3")
             q = np.radians([goal.j2_deg, goal.j3_deg])
             for lim, v in ((j2, q[0]), (j3, q[1])):
                 if not lim.contains(float(v)):
@@ -203,57 +302,77 @@ class PlanComputer:
                         f"[{math.degrees(lim.lower):.4f}, {math.degrees(lim.upper):.4f}] deg")
             full = np.array([float(state[n]) for n in self._active_names(arm)])
             full[1:3] = q
-            return [("joints", full)]
+            return [GoalCandidate("joints", None, full)]
         if isinstance(goal, PositionGoal):
             try:
                 ik = solve_tool_position(self.params, arm.name, np.array(goal.position_m),
                                          self._full_state(state))
             except RobotDescriptionError as exc:
                 raise err.InvalidGoal(str(exc)) from None
-            return self._ik_candidates(ik.elbow_up, ik.elbow_down, arm, state)
-        T = np.eye(4)
-        T[:3, :3] = rpy_matrix(tuple(math.radians(a) for a in goal.rpy_deg))
-        T[:3, 3] = goal.position_m
-        passive = {n: v for n, v in self._passive.items() if n.startswith(f"{arm.name}_")}
-        try:
-            ik = solve_ik(self.params, arm.name, T, passive=passive)
-        except RobotDescriptionError as exc:
-            raise err.InvalidGoal(str(exc)) from None
-        return self._ik_candidates(ik.elbow_up, ik.elbow_down, arm, state)
+            entries: tuple[IKSolution | IKFailure, ...] = (ik.elbow_up, ik.elbow_down)
+            what = "position"
+        else:
+            T = np.eye(4)
+            T[:3, :3] = rpy_matrix(tuple(math.radians(a) for a in goal.rpy_deg))
+            T[:3, 3] = goal.position_m
+            passive = {n: v for n, v in self._passive.items() if n.startswith(f"{arm.name}_")}
+            try:
+                entries = solve_ik_all(self.params, arm.name, T, passive=passive).candidates
+            except RobotDescriptionError as exc:
+                raise err.InvalidGoal(str(exc)) from None
+            what = "pose"
+        if elbow != "auto":
+            entries = tuple(e for e in entries if e.branch == elbow)
+        return self._ik_candidates(entries, arm, state, what, elbow)
 
-    def _ik_candidates(self, up: Any, down: Any, arm: ArmParams,
-                       state: Mapping[str, float]) -> list[tuple[str, np.ndarray]]:
-        """The (branch, (6,) J1..J6 goal [m, rad]) of each IK branch that has a solution.
+    def _ik_candidates(self, entries: Sequence[IKSolution | IKFailure], arm: ArmParams,
+                       state: Mapping[str, float], what: str = "pose",
+                       elbow: ElbowChoice = "auto") -> list[GoalCandidate]:
+        """The candidates of the IK ``entries`` that have a solution within the limits.
 
         All six joints come from the IK; a J1 or J4-J6 value within ``held_tolerance`` of the
         current one is taken as the current one (the joint is held, not moved by a rounding).
-        A value outside its limits is refused with the joint, value and limits.
+        Two solutions with the same six joint values are one candidate.
+
+        Raises:
+            GoalUnreachable: no entry has a solution; the message names, for each distinct
+                reason, the joint, the value it needs and its limits (mm, deg), and which
+                elbow branch and wrist solution it belongs to.
         """
-        out: list[tuple[str, np.ndarray]] = []
-        reasons: list[str] = []
+        out: list[GoalCandidate] = []
+        reasons: dict[str, list[tuple[str, str | None]]] = {}
         names = self._active_names(arm)
-        for branch, sol in (("elbow_up", up), ("elbow_down", down)):
+        for sol in entries:
+            label = (sol.branch, sol.wrist)
             if not isinstance(sol, IKSolution):
-                reasons.append(f"{branch}: {sol.message}")
+                subject = "the wrist centre" if what == "pose" else "the tool point"
+                reasons.setdefault(_failure_text(arm, sol, subject), []).append(label)
                 continue
             q = np.array([float(sol[n]) for n in names])
-            bad = []
+            bad = ""
             for k, name in enumerate(names):
                 lim = arm.joint(name)
                 if name.endswith(_HELD_SUFFIXES) and (
                         abs(q[k] - state[name]) <= self.options.held_tolerance):
                     q[k] = float(state[name])
                 if not lim.contains(float(q[k])):
-                    unit = "m" if lim.kind == "prismatic" else "deg"
-                    bad.append(f"{name} = {_to_display(lim.kind, q[k]):.4f} {unit} outside its "
-                               f"limits [{_to_display(lim.kind, lim.lower):.4f}, "
-                               f"{_to_display(lim.kind, lim.upper):.4f}] {unit}")
+                    bad = _limit_text(lim, float(q[k]))
+                    break
             if bad:
-                reasons.append(f"{branch}: needs {', '.join(bad)}")
+                reasons.setdefault(bad, []).append(label)
                 continue
-            out.append((branch, q))
+            if any(np.array_equal(q, c.q) for c in out):
+                continue
+            out.append(GoalCandidate(sol.branch, sol.wrist, q))
         if not out:
-            raise err.GoalUnreachable("no IK branch reaches the pose: " + "; ".join(reasons))
+            scope = "" if elbow == "auto" else f" with the {elbow.replace('_', ' ')} branch"
+            if len(reasons) == 1:
+                text, pairs = next(iter(reasons.items()))
+                detail = f"{text} ({_candidates_text(pairs)})"
+            else:
+                detail = "; ".join(f"{_candidates_text(pairs)}: {text}"
+                                   for text, pairs in reasons.items())
+            raise err.GoalUnreachable(f"no IK solution reaches the {what}{scope}: {detail}")
         return out
 
     def _verify(self, arm: str, path: np.ndarray, state: Mapping[str, float],
@@ -370,13 +489,14 @@ class PlanComputer:
         zones = tuple(inputs.zones)
         active = {k: float(v) for k, v in inputs.active.items()}
         state = self._full_state(active)
-        candidates = self._goal_candidates(arm, goal, state)
+        candidates = self._goal_candidates(arm, goal, state, inputs.elbow)
         names = self._active_names(arm)
         start6 = np.array([float(state[n]) for n in names])
         # One planar scene per candidate: the band and the wrist's envelope follow its lift and
         # wrist motion (module docstring).
         scenes: dict[str, tuple[planner.PlanarArm, tuple[Any, ...]]] = {}
-        for branch, q in candidates:
+        for cand in candidates:
+            q = cand.q
             moving = {n: float(q[k]) for k, n in enumerate(names)
                       if n.endswith(_HELD_SUFFIXES) and q[k] != start6[k]}
             try:
@@ -384,30 +504,31 @@ class PlanComputer:
                                                       goal=moving or None)
             except RobotDescriptionError as exc:
                 raise err.InvalidGoal(f"cannot build the planning scene: {exc}") from None
-            scenes[branch] = (parm, obstacles + self._zone_scene(
+            scenes[cand.label] = (parm, obstacles + self._zone_scene(
                 arm.name, state, zones, parm, start, moving or None))
         bounds = self.bounds(state)  # every arm's, at the planning state: once per plan
         env = envelope(arm.name, bounds, self.params, inputs.tracking, velocity_scale,
                        inputs.calibration_m)
         ladder = self._ladder(clearance_mm, env)
         tried: list[PlannerAttempt] = []
-        found: list[tuple[str, planner.PlanResult, np.ndarray]] = []
+        found: list[tuple[GoalCandidate, planner.PlanResult]] = []
         last: dict[str, str] = {}
         margin = 0.0
         for margin in ladder:
             opts = planner.PlannerOptions(resolution=math.radians(self.options.resolution_deg),
                                           clearance=margin / 1e3)
-            for branch, q in candidates:
-                parm, obstacles = scenes[branch]
+            for cand in candidates:
+                parm, obstacles = scenes[cand.label]
                 try:
-                    res = planner.plan(parm, obstacles, start, q[1:3], opts)
+                    res = planner.plan(parm, obstacles, start, cand.q[1:3], opts)
                 except planner.InvalidInput as exc:
                     raise err.InvalidGoal(str(exc)) from None
-                tried.append(PlannerAttempt(branch=branch, clearance_m=opts.clearance,
-                                            status=res.status, length_rad=float(res.length)))
+                tried.append(PlannerAttempt(branch=cand.branch, clearance_m=opts.clearance,
+                                            status=res.status, length_rad=float(res.length),
+                                            wrist=cand.wrist))
                 last[res.status] = res.message
                 if res.ok:
-                    found.append((branch, res, q))
+                    found.append((cand, res))
             if found:
                 break
         if not found:
@@ -430,13 +551,17 @@ class PlanComputer:
             raise err.StartInCollision(
                 f"the {arm.name} arm's current configuration collides {where}: "
                 f"{last.get('invalid_start', '')}")
-        found.sort(key=lambda br: br[1].length)
-        if found[0][1].length < 1e-9 and np.array_equal(found[0][2], start6):
+        # The shortest (J2, J3) path first; at equal length the smaller motion of J1, J4-J6
+        # (a flipped wrist turns J4 and J6 by half a turn for the same planar path).
+        found.sort(key=lambda cr: (round(cr[1].length, 9),
+                                   float(np.abs(cr[0].q - start6)[[0, 3, 4, 5]].sum())))
+        if found[0][1].length < 1e-9 and np.array_equal(found[0][0].q, start6):
             # a plan to where the arm is could never execute
             raise err.InvalidGoal(f"the {arm.name} arm is already at the goal; nothing to plan")
         failures = []
-        for branch, res, q in found:
-            full = self.joint_path(start6, q, res.path)
+        for cand, res in found:
+            branch = cand.label
+            full = self.joint_path(start6, cand.q, res.path)
             traj = parameterise(self.params, arm.name, full, {}, velocity_scale,
                                 self.options.dt)
             report, zone_rep, n_samples = self._verify(arm.name, full, state, zones)
@@ -469,9 +594,9 @@ class PlanComputer:
         obstacles = scenes[branch][1]
         digest = self._hash(arm.name, state, obstacles, full[:, 1:3], traj, zones,
                             (inputs.tracking.digest(), round(inputs.calibration_m, 9)), full)
-        plan = self._motion_plan(arm, branch, res, traj, report, n_samples, margin / 1e3,
+        plan = self._motion_plan(arm, cand, res, traj, report, n_samples, margin / 1e3,
                                  tried, digest, t0, goal, env)
-        return PlanOutcome(plan, traj, branch)
+        return PlanOutcome(plan, traj, cand.branch, cand.wrist)
 
     def bounds(self, state: Mapping[str, float]) -> dict[str, MotionBound]:
         """Every arm's displacement bound (radii r2, r3) at ``state``."""
@@ -533,7 +658,7 @@ class PlanComputer:
                 f"({env.first_collision_pairs})")
         return planar_zone_obstacles(zones, Cinv, band)
 
-    def _motion_plan(self, arm: ArmParams, branch: str, res: planner.PlanResult,
+    def _motion_plan(self, arm: ArmParams, cand: GoalCandidate, res: planner.PlanResult,
                      traj: JointTrajectory, report: PathCheckReport, n_samples: int,
                      margin_m: float, tried: list[PlannerAttempt], digest: str, t0: float,
                      goal: Goal, env: Envelope) -> MotionPlan:
@@ -548,7 +673,8 @@ class PlanComputer:
             arm=arm.name,
             created_at=datetime.now(UTC),
             goal_rad=(float(goal_q[0]), float(goal_q[1])),
-            branch=None if isinstance(goal, JointGoal) else branch,
+            branch=None if isinstance(goal, JointGoal) else cand.branch,
+            wrist=None if isinstance(goal, JointGoal) else cand.wrist,
             path_rad=full[:, 1:3],
             joint_names=traj.joint_names,
             goal_joints={n: float(v) for n, v in zip(traj.joint_names, full[-1], strict=True)},

@@ -95,12 +95,15 @@ class PlannerAttempt:
         status: The planner's status: ``"ok"``, ``"no_path"``, ``"invalid_start"`` or
             ``"invalid_goal"``.
         length_rad: The path's length in (J2, J3) space [rad] (0 without a path).
+        wrist: The wrist solution of the goal (``"no_flip"``, ``"flip"``); None for a joint
+            goal.
     """
 
     branch: str
     clearance_m: float
     status: str
     length_rad: float
+    wrist: str | None = None
 
 
 @dataclass(frozen=True)
@@ -155,6 +158,8 @@ class MotionPlan:
         planner: The planner's report.
         planning_time_s: Wall time the whole plan took [s].
         envelope: The tracking envelope the plan keeps free [m] (app.service.envelope).
+        wrist: The wrist solution of a pose or position goal (``"no_flip"``: cos(J5) >= 0,
+            ``"flip"``: cos(J5) <= 0, robot_description.wrist); None for a joint goal.
     """
 
     id: str
@@ -173,6 +178,7 @@ class MotionPlan:
     joint_names: tuple[str, ...] = ()
     goal_joints: Mapping[str, float] = field(default_factory=dict)
     joint_path: np.ndarray | None = None
+    wrist: str | None = None
 
     def __post_init__(self) -> None:
         path = _readonly(self.path_rad, 2)

@@ -179,7 +179,11 @@ def test_a_lift_beyond_its_limit_is_refused_with_the_joint_and_its_limits(srv: S
     assert r.status_code == 422, r.text
     detail = r.json()["detail"]
     assert r.json()["error"] == "goal_unreachable"
-    assert f"{ARM}_j1_lift" in detail and "0.35" in detail and "0.3" in detail
+    # The joint, the value it needs and its limits, in mm (the console's unit), said once.
+    # (both wrist solutions when J5 is off +-90 deg, after the earlier test's motion)
+    assert detail in tuple(
+        f"no IK solution reaches the pose: {ARM}_j1_lift needs 350.00 mm, outside its limits "
+        f"[0.00, 300.00] mm (elbow_up and elbow_down{w})" for w in ("", ", either wrist solution"))
 
 
 def test_approve_and_execute_check_the_start_of_the_full_path(srv: Server) -> None:

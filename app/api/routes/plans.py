@@ -28,7 +28,7 @@ async def create_plan(body: PlanRequest, service: ServiceDep, client: ClientDep)
     run on worker processes; when all are busy the answer is 503 with Retry-After at once."""
     service.check_planner_free()  # 503 at once, on the event loop, without taking a thread
     plan = await run_in_threadpool(service.plan, body.arm, body.goal, body.velocity_scale,
-                                   body.clearance_mm, client)
+                                   body.clearance_mm, client, body.elbow)
     return plan_response(plan)
 
 
