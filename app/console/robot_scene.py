@@ -24,9 +24,22 @@ URDF_PATH = Path(__file__).resolve().parents[2] / "robot_description" / "urdf" /
 
 GHOST_OK = (0.20, 0.60, 1.00)
 GHOST_BAD = (0.95, 0.15, 0.15)
+GHOST_OPACITY = 0.35
+
 PATH_COLOUR = (0.85, 0.10, 0.75)
 ZONE_COLOUR = (0.95, 0.35, 0.10)
 ZONE_SELECTED = (1.00, 0.80, 0.00)
+
+
+def rgb8(colour: Sequence[float]) -> tuple[int, int, int]:
+    """An RGB colour in [0, 1] as the 0-255 integers viser's scene props hold.
+
+    viser converts a float colour to integers when a node is added, but a later assignment to a
+    handle's ``color`` is sent as it is: floats in [0, 1] then read as 0-255 integers, i.e.
+    black (issue 13: a grey ghost however the target fared).
+    """
+    r, g, b = (round(min(max(float(c), 0.0), 1.0) * 255.0) for c in colour)
+    return (r, g, b)
 
 
 class RobotScene:
@@ -50,11 +63,13 @@ class RobotScene:
         self.joint_names: tuple[str, ...] = tuple(self.robot.get_actuated_joint_names())
         self._ghost_frame = scene.add_frame("/ghost", show_axes=False, visible=False)
         self.ghost = ViserUrdf(server, urdf_path, root_node_name="/ghost",
-                               mesh_color_override=(*GHOST_OK, 0.35))
+                               mesh_color_override=(*GHOST_OK, GHOST_OPACITY))
         self._ghost_meshes = list(self.ghost._meshes)  # viser 1.1: the MeshHandles it added
         for arm in ARM_NAMES:
             mount = params.arm(arm).mount
             scene.add_label(f"/labels/{arm}", f"{arm} arm", position=(mount.x, mount.y, 0.95))
+        self._marker = scene.add_icosphere("/target_marker", radius=0.02, color=GHOST_OK,
+                                           opacity=0.8, visible=False)
         self._path = None
         self._zone_handles: dict[str, viser.MeshHandle] = {}
         self._ghost_arm: str | None = None
@@ -70,7 +85,8 @@ class RobotScene:
     # -- ghost ---------------------------------------------------------------------------------
     def show_ghost(self, arm: str | None, positions: Mapping[str, float] | None,
                    ok: bool = True) -> None:
-        """Show the moving arm (only) at ``positions``, blue when ``ok`` else red; None hides."""
+        """Show the moving arm (only) at ``positions`` (every joint [m or rad]: the lift and
+        the wrist as well as J2, J3), blue when ``ok`` else red; None hides it."""
         if arm is None or positions is None:
             self._ghost_frame.visible = False
             return
@@ -79,12 +95,29 @@ class RobotScene:
                 # names look like "/ghost/visual/<arm>_base/...": keep the moving arm only
                 mesh.visible = mesh.name.split("/")[3].startswith(f"{arm}_")
             self._ghost_arm = arm
-        colour = GHOST_OK if ok else GHOST_BAD
+        colour = rgb8(GHOST_OK if ok else GHOST_BAD)
         for mesh in self._ghost_meshes:
             if mesh.visible and tuple(mesh.color) != colour:
                 mesh.color = colour
         self.ghost.update_cfg(self._vector(positions))
         self._ghost_frame.visible = True
+
+    def ghost_colour(self) -> tuple[int, int, int] | None:
+        """The colour (0-255) the ghost's visible meshes have, or None when it is hidden."""
+        if not self._ghost_frame.visible:
+            return None
+        shown = [tuple(m.color) for m in self._ghost_meshes if m.visible]
+        return shown[0] if shown and all(c == shown[0] for c in shown) else None
+
+    def show_target_marker(self, position: Sequence[float] | None, ok: bool = True) -> None:
+        """A small sphere at the target tool point [m], blue when ``ok`` else red (an
+        unreachable target has no ghost configuration; the marker shows where it is)."""
+        if position is None:
+            self._marker.visible = False
+            return
+        self._marker.color = rgb8(GHOST_OK if ok else GHOST_BAD)
+        self._marker.position = tuple(float(v) for v in position)
+        self._marker.visible = True
 
     # -- path ----------------------------------------------------------------------------------
     def show_path(self, points: np.ndarray | None) -> None:
