@@ -1,9 +1,11 @@
 """OperatorConsole: the viser console wired to the motion service.
 
 What the operator does: take control, pick the arm (default the middle arm, which carries the
-implant), drag the target gizmo at its tool (or type the target), look at the ghost and the
-C-space heatmap, press Plan, look at the preview (3D trace, scrubbed ghost, path on the map,
-joint plot, stats), press Approve and confirm the summary, press Execute, watch the progress.
+implant), drag or turn the target gizmo at its tool (or type the pose: x, y, z [mm], roll,
+pitch, yaw [deg]), pick the elbow branch (auto, up, down), look at the ghost (the complete IK
+configuration, all six joints) and the C-space heatmap, press Plan, look at the preview (3D
+trace, scrubbed ghost, path on the map, joint plot, stats), press Approve and confirm the
+summary, press Execute, watch the progress.
 STOP and E-STOP are always there, for every browser.
 
 Safety rules kept here (the service enforces them again):
@@ -49,6 +51,14 @@ import viser
 from app.console.access import AccessConfig, ConsoleAccess, Operator, login_url
 from app.console.control import BrowserPresence, ControlArbiter, NotInControl
 from app.console.heatmap import HeatmapCache, render
+from app.console.pose_target import (
+    LADDER_M,
+    PoseAssessment,
+    PoseTarget,
+    assess_pose,
+    describe_assessment,
+    trajectory_si,
+)
 from app.console.procedure import SEPARATION_TIME_PROCEDURE, Step
 from app.console.robot_scene import RobotScene
 from app.console.service_client import (
@@ -57,12 +67,12 @@ from app.console.service_client import (
     ServiceRefused,
     TelemetryFeed,
 )
-from app.console.targeting import TargetAssessment, assess_target
 from app.console.viser_guard import live_connection
 from app.core.access import bind_name
 from app.service.zones import Zone
+from robot_description.kinematics import forward_kinematics, tool_link
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
-from robot_description.position_ik import tool_position
+from robot_description.position_ik import solve_tool_position, tool_position
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +80,29 @@ log = logging.getLogger(__name__)
 def _md_escape(text: str) -> str:
     """``text`` shown literally in viser's markdown (names may hold ``_`` or ``.``)."""
     return "".join(f"\\{c}" if c in "\\`*_{}[]()#+-.!|<>~" else c for c in text)
+
+
+ELBOW_CHOICES = {"auto": "auto", "up": "elbow_up", "down": "elbow_down"}
+"""The Elbow dropdown's entries -> the plan request's ``elbow``."""
+
+def _moves_text(params: RobotParams, arm: str, pv: PlanPreview) -> str:
+    """The joints a previewed plan moves, from -> to (mm for the lift, deg otherwise)."""
+    if not pv.joints:
+        return (f"J2 and J3 from ({math.degrees(pv.q[0, 0]):.1f}, "
+                f"{math.degrees(pv.q[0, 1]):.1f}) deg to ({math.degrees(pv.q[-1, 0]):.1f}, "
+                f"{math.degrees(pv.q[-1, 1]):.1f}) deg")
+    first, last = pv.joints[0], pv.joints[-1]
+    parts = []
+    for name in first:
+        a, b = first[name], last[name]
+        if abs(b - a) <= 1e-9:
+            continue
+        short = name.removeprefix(f"{arm}_").split("_")[0].upper()
+        if params.arm(arm).joint(name).kind == "prismatic":
+            parts.append(f"{short} {a * 1e3:.1f} -> {b * 1e3:.1f} mm")
+        else:
+            parts.append(f"{short} {math.degrees(a):.1f} -> {math.degrees(b):.1f} deg")
+    return ", ".join(parts) or "nothing"
 
 
 CLEARANCE_CHOICES = ("auto (largest of 20/10/5/2/0 mm)", "20 mm", "10 mm", "5 mm", "2 mm",
@@ -120,6 +153,7 @@ class PlanPreview:
     times: np.ndarray  # (K,) [s]
     q: np.ndarray  # (K, 2) J2, J3 [rad]
     trace: np.ndarray  # (K, 3) tool points, robot frame [m]
+    joints: tuple[dict[str, float], ...] = ()  # (K,) the arm's joints per sample [m, rad]
 
 
 class OperatorConsole:
@@ -168,8 +202,9 @@ class OperatorConsole:
         self._heat_requested = 0.0
         # shared state (guarded by _state_lock)
         self.arm = "middle"
-        self.target: np.ndarray | None = None
-        self.assessment: TargetAssessment | None = None
+        self.target: np.ndarray | None = None  # (3,) the target tool point [m]
+        self.target_pose: PoseTarget | None = None  # the target tool pose (position, rotation)
+        self.assessment: PoseAssessment | None = None
         self.preview: PlanPreview | None = None
         self.approved_id: str | None = None
         self.lease: dict[str, Any] | None = None
@@ -261,7 +296,14 @@ class OperatorConsole:
             self.arm_dd = gui.add_dropdown("Arm", ARM_NAMES, initial_value="middle")
             self.x_in = gui.add_number("Target x [mm]", 0.0, step=0.1)
             self.y_in = gui.add_number("Target y [mm]", 0.0, step=0.1)
-            self.z_md = gui.add_markdown("")
+            self.z_in = gui.add_number("Target z [mm]", 0.0, step=0.1)
+            self.roll_in = gui.add_number("Roll [deg]", 0.0, step=0.1)
+            self.pitch_in = gui.add_number("Pitch [deg]", 0.0, step=0.1)
+            self.yaw_in = gui.add_number("Yaw [deg]", 0.0, step=0.1)
+            self.elbow_dd = gui.add_dropdown("Elbow", tuple(ELBOW_CHOICES), initial_value="auto")
+            self.z_md = gui.add_markdown(
+                "The tool frame's pose in the robot frame (the gizmo: red = tool x); roll, pitch, "
+                "yaw about the fixed x, y, z axes, R = Rz(yaw) Ry(pitch) Rx(roll).")
             self.target_md = gui.add_markdown("")
             self.speed = gui.add_slider("Speed [%]", min=1, max=100, step=1, initial_value=25)
             self.clear_dd = gui.add_dropdown("Clearance", CLEARANCE_CHOICES,
@@ -318,15 +360,18 @@ class OperatorConsole:
         self.map_panel.set_width(self.options.heatmap_px + 50)
         self.server.initial_camera.position = (1.55, -1.35, 1.45)
         self.server.initial_camera.look_at = (0.30, 0.0, 0.55)
+        # The target tool frame: translation along and rotation about its own axes.
         self.gizmo = self.server.scene.add_transform_controls(
-            "/target", scale=0.18, active_axes=(True, True, False), disable_rotations=True,
-            depth_test=False)
+            "/target", scale=0.18, depth_test=False)
         self.gizmo.on_update(self._on_gizmo)
         self.arm_dd.on_update(self._on_arm)
-        self.x_in.on_update(self._on_xy)
-        self.y_in.on_update(self._on_xy)
+        for h in (self.x_in, self.y_in, self.z_in):
+            h.on_update(self._on_position_input)
+        for h in (self.roll_in, self.pitch_in, self.yaw_in):
+            h.on_update(self._on_rotation_input)
+        self.elbow_dd.on_update(lambda ev: self._guard_input(ev, self._on_elbow))
         self.speed.on_update(lambda ev: self._guard_input(ev, self._invalidate_plan))
-        self.clear_dd.on_update(lambda ev: self._guard_input(ev, self._invalidate_plan))
+        self.clear_dd.on_update(lambda ev: self._guard_input(ev, self._on_elbow))
         self.res_dd.on_update(lambda ev: self._request_heatmap())
         self.plan_btn.on_click(lambda ev: self._command(ev, self._do_plan))
         self.scrub.on_update(self._on_scrub)
@@ -347,7 +392,8 @@ class OperatorConsole:
         self._show_procedure()
         # the accepted values of the shared inputs, to put back an observer's edits
         self._accepted: dict[int, Any] = {
-            id(h): h.value for h in (self.arm_dd, self.x_in, self.y_in, self.speed,
+            id(h): h.value for h in (self.arm_dd, self.x_in, self.y_in, self.z_in, self.roll_in,
+                                     self.pitch_in, self.yaw_in, self.elbow_dd, self.speed,
                                      self.clear_dd, self.plan_on_release)}
 
     # -- per-client -----------------------------------------------------------------------------
@@ -650,63 +696,96 @@ class OperatorConsole:
         return {**self.feed.snapshot.positions, **self._passive}
 
     def _reset_target(self) -> None:
+        """The target at the arm's current tool pose."""
         state = self.joint_state()
         if not state:
             return
-        p = tool_position(self.params, self.arm, state)
-        self._set_target(p)
+        self.set_target_pose(PoseTarget.of_tool(self.params, self.arm, state))
 
     def _set_target(self, p: np.ndarray) -> None:
+        """Target the tool point ``p`` (3,) [m] at the arm's current height, with the
+        orientation the held lift and wrist give there (J2 and J3 alone move it: the elbow
+        branch nearest the current joints; the current target's orientation when neither
+        reaches ``p``)."""
         state = self.joint_state()
-        z = float(tool_position(self.params, self.arm, state)[2])
-        p = np.array([float(p[0]), float(p[1]), z])
+        if not state:
+            return
+        arm = self.arm
+        p = np.array([float(p[0]), float(p[1]), float(tool_position(self.params, arm,
+                                                                     state)[2])])
         with self._state_lock:
-            self.target = p
+            current = self.target_pose
+        rotation = current.rotation if current is not None else PoseTarget.of_tool(
+            self.params, arm, state).rotation
+        ik = solve_tool_position(self.params, arm, p, state)
+        here = np.array([state[f"{arm}_j2_shoulder"], state[f"{arm}_j3_elbow"]])
+        sols = sorted(ik.solutions, key=lambda sol: float(np.abs(
+            np.array([sol["j2_shoulder"], sol["j3_elbow"]]) - here).sum()))
+        if sols:
+            T = forward_kinematics(self.params, {**state, **sols[0].as_dict()})[tool_link(arm)]
+            rotation = T[:3, :3]
+        self.set_target_pose(PoseTarget(p, rotation))
+
+    def set_target_pose(self, pose: PoseTarget) -> None:
+        """Make ``pose`` the target: the plan is discarded, the gizmo and the inputs show it
+        (mm and deg, rounded for display only), and it is assessed."""
+        with self._state_lock:
+            self.target_pose = pose
+            self.target = np.array(pose.position)
             self._invalidate_plan()
-        self.gizmo.position = tuple(p)
-        self.x_in.value = round(p[0] * 1e3, 1)
-        self.y_in.value = round(p[1] * 1e3, 1)
-        self._accepted[id(self.x_in)] = self.x_in.value
-        self._accepted[id(self.y_in)] = self.y_in.value
-        self.z_md.content = (f"Height z = {z * 1e3:.1f} mm, fixed by J1 and the wrist "
-                             "(only J2 and J3 are planned).")
+        self._show_gizmo(pose)
+        shown = [*(round(float(v) * 1e3, 1) for v in pose.position),
+                 *(round(math.degrees(float(a)), 2) for a in pose.rpy)]
+        for h, v in zip(self._pose_inputs(), shown, strict=True):
+            h.value = v
+            self._accepted[id(h)] = v
         self._assess()
+
+    def _show_gizmo(self, pose: PoseTarget) -> None:
+        """Put the gizmo at ``pose``, unless it is there already (a drag in progress reports
+        its own pose: writing the same rotation back, maybe as the other quaternion sign,
+        would only disturb it)."""
+        try:
+            there = PoseTarget.from_wxyz(np.asarray(self.gizmo.position, dtype=float),
+                                         np.asarray(self.gizmo.wxyz, dtype=float))
+        except ValueError:
+            there = None
+        if (there is None or np.abs(there.position - pose.position).max() > 1e-9
+                or np.abs(there.rotation - pose.rotation).max() > 1e-9):
+            self.gizmo.position = tuple(float(v) for v in pose.position)
+            self.gizmo.wxyz = tuple(float(v) for v in pose.wxyz)
+
+    def _pose_inputs(self) -> tuple[Any, ...]:
+        return (self.x_in, self.y_in, self.z_in, self.roll_in, self.pitch_in, self.yaw_in)
+
+    def _elbow(self) -> str:
+        return ELBOW_CHOICES.get(str(self.elbow_dd.value), "auto")
 
     def _assess(self) -> None:
         with self._state_lock:
-            target, arm = self.target, self.arm
+            pose, arm = self.target_pose, self.arm
         state = self.joint_state()
-        if target is None or not state:
+        if pose is None or not state:
             return
         try:
-            _, planar, obstacles = self.heatmap.get_scene(self.params, state, arm,
-                                                          self._zone_models(),
-                                                          self._resolution())
-            a = assess_target(self.params, state, arm, target, planar, obstacles)
-        except Exception as exc:
-            self.target_md.content = f"<span style='color:#c00'>Target invalid: {exc}</span>"
+            margin = self._clearance_mm()
+            a = assess_pose(self.params, state, arm, pose, self._elbow(), self._zone_models(),
+                            LADDER_M if margin is None else (margin / 1e3,))
+        except Exception as exc:  # shown, never silent
+            self.target_md.content = (f"<span style='color:#c00'>Target invalid: "
+                                      f"{_md_escape(str(exc))}</span>")
             self.scene.show_ghost(None, None)
+            self.scene.show_target_marker(pose.position, ok=False)
             return
         with self._state_lock:
             self.assessment = a
-        pref = a.preferred
-        if pref is not None and pref.q is not None:
-            ghost = dict(state)
-            ghost[f"{arm}_j2_shoulder"], ghost[f"{arm}_j3_elbow"] = pref.q
-            self.scene.show_ghost(arm, ghost, ok=True)
-            j2, j3 = np.degrees(pref.q)
-            self.target_md.content = (f"**Target ok** - ghost: {pref.branch} "
-                                      f"(J2 {j2:.1f} deg, J3 {j3:.1f} deg)  \n{a.reason}")
+        shown = a.preferred or next((c for c in a.candidates if c.joints is not None), None)
+        if shown is not None and shown.joints is not None:
+            self.scene.show_ghost(arm, {**state, **shown.joints}, ok=a.ok)
         else:
-            bad = next((b for b in a.branches if b.q is not None), None)
-            if bad is not None:
-                ghost = dict(state)
-                ghost[f"{arm}_j2_shoulder"], ghost[f"{arm}_j3_elbow"] = bad.q
-                self.scene.show_ghost(arm, ghost, ok=False)
-            else:
-                self.scene.show_ghost(None, None)
-            self.target_md.content = (f"<span style='color:#c00'>**Target not reachable "
-                                      f"collision-free**</span>  \n{a.reason}")
+            self.scene.show_ghost(None, None)
+        self.scene.show_target_marker(pose.position, ok=a.ok)
+        self.target_md.content = describe_assessment(self.params, a, state)
         self._request_heatmap()
 
     def _on_gizmo(self, ev: Any) -> None:
@@ -718,26 +797,67 @@ class OperatorConsole:
                 self._notify(ev.client, "Not in control", "only the controlling browser can "
                              "move the target", "yellow")
             with self._state_lock:
-                target = self.target
-            if target is not None:
-                self.gizmo.position = tuple(target)
+                pose = self.target_pose
+            if pose is not None:
+                self._show_gizmo(pose)
             return
-        self._set_target(np.asarray(self.gizmo.position, dtype=float))
+        try:
+            pose = PoseTarget.from_wxyz(np.asarray(self.gizmo.position, dtype=float),
+                                        np.asarray(self.gizmo.wxyz, dtype=float))
+        except ValueError as exc:
+            self._notify(ev.client, "Invalid target", str(exc))
+            return
+        self.set_target_pose(pose)
         if phase == "end" and self.plan_on_release.value:
             self._command(ev, self._do_plan)
 
-    def _on_xy(self, ev: Any) -> None:
+    def _put_back(self) -> None:
+        """Show the accepted target again in the inputs (after a refused edit)."""
+        with self._state_lock:
+            pose = self.target_pose
+        if pose is not None:
+            self.set_target_pose(pose)
+
+    def _on_position_input(self, ev: Any) -> None:
+        """x, y or z [mm] typed: the target moves, its orientation stays."""
         def apply() -> None:
             with self._state_lock:
-                target = self.target
-            if target is None:
+                pose = self.target_pose
+            if pose is None:
                 return
-            p = np.array([self.x_in.value / 1e3, self.y_in.value / 1e3, target[2]])
-            if not np.all(np.isfinite(p)):
-                self._notify(ev.client, "Invalid target", "x and y must be numbers")
+            p = np.array([self.x_in.value, self.y_in.value, self.z_in.value], dtype=float) / 1e3
+            try:
+                new = pose.with_position(p)
+            except ValueError as exc:
+                self._notify(ev.client, "Invalid target", f"x, y and z must be numbers: {exc}")
+                self._put_back()
                 return
-            self._set_target(p)
+            self.set_target_pose(new)
         self._guard_input(ev, apply)
+
+    def _on_rotation_input(self, ev: Any) -> None:
+        """Roll, pitch or yaw [deg] typed: the target turns about its point."""
+        def apply() -> None:
+            with self._state_lock:
+                pose = self.target_pose
+            if pose is None:
+                return
+            rpy = np.radians([self.roll_in.value, self.pitch_in.value, self.yaw_in.value])
+            try:
+                new = PoseTarget.from_rpy(pose.position, rpy)
+            except ValueError as exc:
+                self._notify(ev.client, "Invalid target",
+                             f"roll, pitch and yaw must be numbers: {exc}")
+                self._put_back()
+                return
+            self.set_target_pose(new)
+        self._guard_input(ev, apply)
+
+    def _on_elbow(self) -> None:
+        """The elbow choice or the clearance changed: the plan goes, the target is judged
+        again (they decide which candidate the ghost shows)."""
+        self._invalidate_plan()
+        self._assess()
 
     def _on_arm(self, ev: Any) -> None:
         def apply() -> None:
@@ -784,15 +904,15 @@ class OperatorConsole:
 
     def _do_plan(self, cid: int) -> None:
         with self._state_lock:
-            target, arm = self.target, self.arm
-        if target is None:
+            pose, arm = self.target_pose, self.arm
+        if pose is None:
             raise ServiceRefused(0, "no_target", "set a target first")
         self.plan_md.content = "Planning..."
-        goal = {"kind": "position", "position_m": [float(v) for v in target]}
+        goal = pose.service_goal()
         t0 = time.perf_counter()
         try:
             plan = self._svc(cid).plan(arm, goal, float(self.speed.value) / 100.0,
-                                       self._clearance_mm())
+                                       self._clearance_mm(), elbow=self._elbow())
             traj = self.service.trajectory(plan["id"], 400)
         except ConsoleServiceError as exc:
             self.plan_md.content = f"<span style='color:#c00'>**No plan**</span>: {exc}"
@@ -800,18 +920,14 @@ class OperatorConsole:
         self._show_preview(plan, traj, (time.perf_counter() - t0) * 1e3)
 
     def _show_preview(self, plan: dict[str, Any], traj: dict[str, Any], wall_ms: float) -> None:
-        names = traj["joint_names"]
         arm = plan["arm"]
+        names, rows = trajectory_si(traj)
         i2, i3 = names.index(f"{arm}_j2_shoulder"), names.index(f"{arm}_j3_elbow")
-        rows = np.asarray(traj["positions"], dtype=float)
-        q = np.radians(rows[:, [i2, i3]])
+        q = rows[:, [i2, i3]]
         state = self.joint_state()
-        trace = []
-        for a, b in q:
-            s = dict(state)
-            s[f"{arm}_j2_shoulder"], s[f"{arm}_j3_elbow"] = a, b
-            trace.append(tool_position(self.params, arm, s))
-        preview = PlanPreview(plan, np.asarray(traj["times_s"]), q, np.array(trace))
+        joints = tuple(dict(zip(names, row.tolist(), strict=True)) for row in rows)
+        trace = [tool_position(self.params, arm, {**state, **j}) for j in joints]
+        preview = PlanPreview(plan, np.asarray(traj["times_s"]), q, np.array(trace), joints)
         with self._state_lock:
             self.preview = preview
             self.approved_id = None
@@ -822,7 +938,8 @@ class OperatorConsole:
         st = plan["planner"]
         peak = max(t["peak_speeds"][n] for n in (f"{arm}_j2_shoulder", f"{arm}_j3_elbow"))
         self.plan_md.content = (
-            f"**Plan {plan['id'][:8]}** ({plan['arm']} arm, {plan['branch'] or 'joints'})  \n"
+            f"**Plan {plan['id'][:8]}** ({plan['arm']} arm, {plan['branch'] or 'joints'}"
+            f"{', wrist flipped' if plan.get('wrist') == 'flip' else ''})  \n"
             f"path length {st['length_deg']:.1f} deg, duration **{t['duration_s']:.2f} s** at "
             f"{t['velocity_scale'] * 100:.0f} % speed, peak joint speed {peak:.1f} deg/s  \n"
             f"expansions {st['expanded']}, planning {plan['planning_ms']:.0f} ms "
@@ -846,7 +963,10 @@ class OperatorConsole:
         t = pv.times[-1] * float(self.scrub.value) / 100.0
         k = int(np.clip(np.searchsorted(pv.times, t), 0, len(pv.times) - 1))
         ghost = self.joint_state()
-        ghost[f"{arm}_j2_shoulder"], ghost[f"{arm}_j3_elbow"] = pv.q[k]
+        if pv.joints:
+            ghost.update(pv.joints[k])
+        else:
+            ghost[f"{arm}_j2_shoulder"], ghost[f"{arm}_j3_elbow"] = pv.q[k]
         self.scene.show_ghost(arm, ghost, ok=True)
 
     def _play_preview(self) -> None:
@@ -882,9 +1002,8 @@ class OperatorConsole:
         modal = client.gui.add_modal("Approve this motion?")
         with modal:
             client.gui.add_markdown(
-                f"**{arm} arm** moves J2 and J3 from "
-                f"({pv.q[0, 0] * 180 / math.pi:.1f}, {pv.q[0, 1] * 180 / math.pi:.1f}) deg to "
-                f"({p['goal_deg'][0]:.1f}, {p['goal_deg'][1]:.1f}) deg; the other arms hold.  \n"
+                f"**{arm} arm** moves {_moves_text(self.params, arm, pv)}; the other arms "
+                "hold.  \n"
                 f"Duration **{t['duration_s']:.2f} s**, peak joint speed **{peak:.1f} deg/s** "
                 f"({t['velocity_scale'] * 100:.0f} % of the limits).  \n"
                 f"Minimum 3D clearance **{p['verification']['min_cross_arm_clearance_mm']:.1f} "
@@ -1222,7 +1341,7 @@ class OperatorConsole:
                                   self._resolution())
         current = np.array([state[f"{arm}_j2_shoulder"], state[f"{arm}_j3_elbow"]])
         goals = a.goals() if a is not None and a.arm == arm else None
-        valid = {b.branch: b.ok for b in a.branches} if goals else None
+        valid = a.goal_valid() if a is not None and goals else None
         img = render(layers, current=current, goals=goals, goal_valid=valid,
                      path=pv.q if pv is not None and pv.plan["arm"] == arm else None,
                      executed=ex, size_px=self.options.heatmap_px)

@@ -226,7 +226,10 @@ class PoseAssessment:
         elbow: The elbow choice the candidates were limited to.
         candidates: In solve_ik_all's order (elbow_up no_flip, flip, elbow_down ...), only the
             chosen branch's unless ``elbow`` is ``"auto"``.
-        preferred: The valid candidate the ghost shows (nearest the current joints), or None.
+        preferred: The valid candidate the ghost shows, or None: the one the service's
+            clearance ladder reaches first (the largest margin its planar goal clearance
+            exceeds), of those the nearest the current (J2, J3), then the smallest motion of
+            J1 and J4-J6.
     """
 
     arm: str
@@ -243,13 +246,13 @@ class PoseAssessment:
     @property
     def reason(self) -> str:
         """The candidates' verdicts for the panel, one per distinct verdict."""
-        groups: dict[str, list[str]] = {}
+        groups: dict[str, list[PoseCandidate]] = {}
         for c in self.candidates:
             text = f"free, {c.clearance_m * 1e3:.0f} mm clearance" if c.ok else c.reason
-            groups.setdefault(text, []).append(c.label)
+            groups.setdefault(text, []).append(c)
         if not groups:
             return "no IK candidate"
-        return "; ".join(f"{' and '.join(labels)}: {text}" for text, labels in groups.items())
+        return "; ".join(f"{candidates_text(cs)}: {text}" for text, cs in groups.items())
 
     def goals(self) -> dict[str, np.ndarray]:
         """Branch -> (2,) (J2, J3) [rad] for the map: per branch the preferred candidate if it
@@ -266,6 +269,20 @@ class PoseAssessment:
         g = self.goals()
         return {b: any(c.ok and c.q2 is not None and np.array_equal(c.q2, q)
                        for c in self.candidates if c.branch == b) for b, q in g.items()}
+
+
+def candidates_text(cands: Sequence[PoseCandidate]) -> str:
+    """The candidates a verdict belongs to: ``"elbow_up and elbow_down"``, with ``"(wrist
+    flipped)"`` or ``", either wrist solution"`` when that holds for every branch named."""
+    pairs = [(c.branch, c.wrist) for c in cands]
+    branches = list(dict.fromkeys(b for b, _ in pairs))
+    wrists = {w for _, w in pairs}
+    if set(pairs) != {(b, w) for b in branches for w in wrists}:
+        return " and ".join(c.label for c in cands)
+    names = " and ".join(branches)
+    if wrists == {"no_flip", "flip"}:
+        return f"{names}, either wrist solution"
+    return names + (" (wrist flipped)" if wrists == {"flip"} else "")
 
 
 def _display(lim: JointLimits, value: float) -> str:
@@ -316,9 +333,13 @@ def _judge(parm: object, obstacles: Sequence[Obstacle], q: np.ndarray) -> tuple[
     return True, "", gap
 
 
+LADDER_M = (0.020, 0.010, 0.005, 0.002, 0.0)
+"""The service's default clearance ladder [m] (app.service.options), for ranking candidates."""
+
+
 def assess_pose(params: RobotParams, joint_state: Mapping[str, float], arm: str,
-                target: PoseTarget, elbow: str = "auto",
-                zones: Sequence[Zone] = ()) -> PoseAssessment:
+                target: PoseTarget, elbow: str = "auto", zones: Sequence[Zone] = (),
+                ladder_m: Sequence[float] = LADDER_M) -> PoseAssessment:
     """Every IK candidate of ``target`` for ``arm`` at ``joint_state``, each judged.
 
     Args:
@@ -326,6 +347,8 @@ def assess_pose(params: RobotParams, joint_state: Mapping[str, float], arm: str,
         target: The tool pose.
         elbow: ``"auto"``, ``"elbow_up"`` or ``"elbow_down"`` (as the plan request).
         zones: The keep-out zones (robot frame).
+        ladder_m: The clearance margins [m] the service will try, largest first (one for an
+            explicit margin): they rank the valid candidates for the ghost.
 
     Raises:
         ValueError: an unknown elbow choice.
@@ -359,10 +382,67 @@ def assess_pose(params: RobotParams, joint_state: Mapping[str, float], arm: str,
         out.append(PoseCandidate(c.branch, c.wrist, joints, ok, reason, gap))
     valid = [c for c in out if c.ok and c.joints is not None]
 
-    def distance(c: PoseCandidate) -> tuple[float, float]:
+    rungs = sorted((float(m) for m in ladder_m), reverse=True) or [0.0]
+
+    def distance(c: PoseCandidate) -> tuple[int, float, float]:
+        rung = next((k for k, m in enumerate(rungs) if c.clearance_m > m), len(rungs))
         q = np.array([c.joints[n] for n in active])  # type: ignore[index]
         d = np.abs(q - current)
-        return float(np.hypot(d[1], d[2])), float(d[[0, 3, 4, 5]].sum())
+        return rung, float(np.hypot(d[1], d[2])), float(d[[0, 3, 4, 5]].sum())
 
     preferred = min(valid, key=distance, default=None)
     return PoseAssessment(arm, target, elbow, tuple(out), preferred)
+
+
+# -- the panel ------------------------------------------------------------------------------------
+def md_escape(text: str) -> str:
+    """``text`` shown literally in viser's markdown (joint names hold ``_``)."""
+    return "".join(f"\\{c}" if c in "\\`*_{}[]()#+-.!|<>~" else c for c in text)
+
+
+def _joint_values(params_arm: ArmParams, joints: Mapping[str, float]) -> str:
+    """``"J1 100.0 mm, J2 -32.1, J3 130.2, J4 -98.1, J5 90.0, J6 0.0 deg"``."""
+    parts = []
+    for k, (name, v) in enumerate(joints.items(), start=1):
+        if params_arm.joint(name).kind == "prismatic":
+            parts.append(f"J{k} {v * 1e3:.1f} mm")
+        else:
+            parts.append(f"J{k} {math.degrees(v):.1f}")
+    return ", ".join(parts) + " deg"
+
+
+def describe_assessment(params: RobotParams, a: PoseAssessment,
+                        joint_state: Mapping[str, float]) -> str:
+    """The target's verdict for the panel (markdown): the ghost's candidate and its six joints,
+    each candidate's verdict (the joint, value and limit of an unreachable one), and what the
+    preview does not check."""
+    arm = params.arm(a.arm)
+    verdicts = md_escape(a.reason)
+    if a.preferred is not None and a.preferred.joints is not None:
+        c = a.preferred
+        moved = [f"J{k}" for k, (n, v) in enumerate(c.joints.items(), start=1)
+                 if k not in (2, 3) and abs(v - float(joint_state[n])) > 1e-4]
+        lines = [f"**Target ok** - ghost: {md_escape(c.label)}",
+                 md_escape(_joint_values(arm, c.joints)), verdicts]
+        if moved:
+            lines.append(f"This goal moves {', '.join(moved)} too; the map shows them where "
+                         "they are now.")
+        lines.append("Quick planar check of the goal only: the service plans the motion and "
+                     "checks it in 3D.")
+        return "  \n".join(lines)
+    return ("<span style='color:#c00'>**Target not reachable collision-free**</span>  \n"
+            + verdicts)
+
+
+def trajectory_si(traj: Mapping[str, object]) -> tuple[list[str], np.ndarray]:
+    """(joint names, (K, J) positions [m, rad]) of a GET /api/plans/{id}/trajectory answer,
+    whose columns are in deg (revolute) and m (the lift)."""
+    names = [str(n) for n in traj["joint_names"]]  # type: ignore[union-attr]
+    units = [str(u) for u in traj["units"]]  # type: ignore[union-attr]
+    rows = np.asarray(traj["positions"], dtype=float).reshape(-1, len(names))
+    for k, unit in enumerate(units):
+        if unit == "deg":
+            rows[:, k] = np.radians(rows[:, k])
+        elif unit != "m":
+            raise ValueError(f"unknown unit {unit!r} of {names[k]}")
+    return names, rows

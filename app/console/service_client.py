@@ -141,11 +141,15 @@ class ServiceClient:
 
     # -- commands ------------------------------------------------------------------------------
     def plan(self, arm: str, goal: dict[str, Any], velocity_scale: float,
-             clearance_mm: float | None = None, client: str | None = None) -> dict[str, Any]:
-        """POST /api/plans; the Plan."""
+             clearance_mm: float | None = None, client: str | None = None,
+             elbow: str = "auto") -> dict[str, Any]:
+        """POST /api/plans; the Plan. ``elbow``: ``"auto"``, ``"elbow_up"`` or
+        ``"elbow_down"`` (sent only when not ``"auto"``, the service's default)."""
         body: dict[str, Any] = {"arm": arm, "goal": goal, "velocity_scale": velocity_scale}
         if clearance_mm is not None:
             body["clearance_mm"] = clearance_mm
+        if elbow != "auto":
+            body["elbow"] = elbow
         return self.request("POST", "/api/plans", json_body=body, command=True, client=client)
 
     def approve(self, plan_id: str, plan_hash: str, client: str | None = None) -> dict[str, Any]:

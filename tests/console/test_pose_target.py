@@ -181,3 +181,23 @@ def test_the_planar_verdict_agrees_with_the_brute_force_oracle(
         assert len(with_zone) >= len(obstacles)
         t1, t2 = c.q2
         assert c.ok == (not collides(parm, with_zone, float(t1), float(t2))), c
+
+
+def test_the_ghost_candidate_is_the_one_the_clearance_ladder_reaches_first() -> None:
+    """elbow_down is nearer the current joints but 16 mm from the left arm, elbow_up 76 mm:
+    at the service's 20 mm rung only elbow_up is a valid goal, so the ghost shows it; with a
+    0 mm margin the nearer one."""
+    goal = dict(STATE)
+    goal[f"{ARM}_j1_lift"] += 0.03
+    goal[f"{ARM}_j2_shoulder"] -= 0.15
+    goal[f"{ARM}_j3_elbow"] += 0.2
+    goal[f"{ARM}_j4_wrist_yaw"] += 0.3
+    goal[f"{ARM}_j5_wrist_pitch"] -= 0.2
+    target = PoseTarget.of_tool(PARAMS, ARM, goal)
+    a = assess_pose(PARAMS, STATE, ARM, target)
+    gaps = {c.branch: c.clearance_m for c in a.candidates if c.ok}
+    assert gaps["elbow_down"] < 0.02 < gaps["elbow_up"]
+    assert a.preferred is not None and a.preferred.branch == "elbow_up"
+    assert a.preferred.joints == pytest.approx({n: goal[n] for n in ACTIVE}, abs=1e-9)
+    nearest = assess_pose(PARAMS, STATE, ARM, target, ladder_m=(0.0,))
+    assert nearest.preferred is not None and nearest.preferred.branch == "elbow_down"
