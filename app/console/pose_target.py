@@ -401,14 +401,18 @@ def md_escape(text: str) -> str:
 
 
 def _joint_values(params_arm: ArmParams, joints: Mapping[str, float]) -> str:
-    """``"J1 100.0 mm, J2 -32.1, J3 130.2, J4 -98.1, J5 90.0, J6 0.0 deg"``."""
-    parts = []
-    for k, (name, v) in enumerate(joints.items(), start=1):
-        if params_arm.joint(name).kind == "prismatic":
-            parts.append(f"J{k} {v * 1e3:.1f} mm")
-        else:
-            parts.append(f"J{k} {math.degrees(v):.1f}")
-    return ", ".join(parts) + " deg"
+    """``"(J2 -32.1 deg, J3 130.2 deg; J1 100.0 mm, J4 -98.1, J5 90.0, J6 0.0 deg)"``: the
+    planned joints first, then the lift and the wrist."""
+    named = {k: (n, v) for k, (n, v) in enumerate(joints.items(), start=1)}
+
+    def one(k: int) -> str:
+        n, v = named[k]
+        if params_arm.joint(n).kind == "prismatic":
+            return f"J{k} {v * 1e3:.1f} mm"
+        return f"J{k} {math.degrees(v):.1f}"
+    rest = [one(k) for k in sorted(named) if k not in (2, 3)]
+    return (f"({one(2)} deg, {one(3)} deg; {', '.join(rest)} deg)" if 2 in named and 3 in named
+            else f"({', '.join(rest)})")
 
 
 def describe_assessment(params: RobotParams, a: PoseAssessment,
@@ -422,8 +426,8 @@ def describe_assessment(params: RobotParams, a: PoseAssessment,
         c = a.preferred
         moved = [f"J{k}" for k, (n, v) in enumerate(c.joints.items(), start=1)
                  if k not in (2, 3) and abs(v - float(joint_state[n])) > 1e-4]
-        lines = [f"**Target ok** - ghost: {md_escape(c.label)}",
-                 md_escape(_joint_values(arm, c.joints)), verdicts]
+        lines = [f"**Target ok** - ghost: {md_escape(c.label)} "
+                 f"{md_escape(_joint_values(arm, c.joints))}", verdicts]
         if moved:
             lines.append(f"This goal moves {', '.join(moved)} too; the map shows them where "
                          "they are now.")
