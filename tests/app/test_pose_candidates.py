@@ -139,6 +139,14 @@ def test_the_elbow_choice_is_honoured(srv: Server) -> None:
     # Without a choice the request is what it always was: auto.
     r = c.post("/api/plans", headers=AUTH, json={"arm": ARM, "goal": goal})
     assert r.status_code == 201 and r.json()["goal_joints"] == branches["auto"]
+    # A position goal (orientation left to the held joints) takes the choice too.
+    position = {"kind": "position", "position_m": goal["position_m"]}
+    for elbow in ("elbow_up", "elbow_down"):
+        r = c.post("/api/plans", headers=AUTH, json={"arm": ARM, "goal": position,
+                                                      "elbow": elbow})
+        assert r.status_code == 201, (elbow, r.text)
+        assert r.json()["branch"] == elbow
+        assert {x["branch"] for x in r.json()["planner"]["candidates"]} == {elbow}
 
 
 def test_bad_elbow_choices_are_refused_and_change_nothing(srv: Server) -> None:
