@@ -85,6 +85,7 @@ def _md_escape(text: str) -> str:
 ELBOW_CHOICES = {"auto": "auto", "up": "elbow_up", "down": "elbow_down"}
 """The Elbow dropdown's entries -> the plan request's ``elbow``."""
 
+
 def _moves_text(params: RobotParams, arm: str, pv: PlanPreview) -> str:
     """The joints a previewed plan moves, from -> to (mm for the lift, deg otherwise)."""
     if not pv.joints:
@@ -103,6 +104,12 @@ def _moves_text(params: RobotParams, arm: str, pv: PlanPreview) -> str:
         else:
             parts.append(f"{short} {math.degrees(a):.1f} -> {math.degrees(b):.1f} deg")
     return ", ".join(parts) or "nothing"
+
+
+def _peak_deg_s(peaks: dict[str, float]) -> float:
+    """The fastest revolute joint of a plan [deg/s] (the plan's ``peak_speeds``; the lift's is
+    in m/s and left out)."""
+    return max((v for n, v in peaks.items() if not n.endswith("_j1_lift")), default=0.0)
 
 
 CLEARANCE_CHOICES = ("auto (largest of 20/10/5/2/0 mm)", "20 mm", "10 mm", "5 mm", "2 mm",
@@ -825,10 +832,11 @@ class OperatorConsole:
                 pose = self.target_pose
             if pose is None:
                 return
-            p = np.array([self.x_in.value, self.y_in.value, self.z_in.value], dtype=float) / 1e3
             try:
+                p = np.array([self.x_in.value, self.y_in.value, self.z_in.value],
+                             dtype=float) / 1e3
                 new = pose.with_position(p)
-            except ValueError as exc:
+            except (TypeError, ValueError) as exc:
                 self._notify(ev.client, "Invalid target", f"x, y and z must be numbers: {exc}")
                 self._put_back()
                 return
@@ -842,10 +850,11 @@ class OperatorConsole:
                 pose = self.target_pose
             if pose is None:
                 return
-            rpy = np.radians([self.roll_in.value, self.pitch_in.value, self.yaw_in.value])
             try:
+                rpy = np.radians(np.array([self.roll_in.value, self.pitch_in.value,
+                                           self.yaw_in.value], dtype=float))
                 new = PoseTarget.from_rpy(pose.position, rpy)
-            except ValueError as exc:
+            except (TypeError, ValueError) as exc:
                 self._notify(ev.client, "Invalid target",
                              f"roll, pitch and yaw must be numbers: {exc}")
                 self._put_back()
@@ -936,7 +945,7 @@ class OperatorConsole:
         t = plan["trajectory"]
         v = plan["verification"]
         st = plan["planner"]
-        peak = max(t["peak_speeds"][n] for n in (f"{arm}_j2_shoulder", f"{arm}_j3_elbow"))
+        peak = _peak_deg_s(t["peak_speeds"])
         self.plan_md.content = (
             f"**Plan {plan['id'][:8]}** ({plan['arm']} arm, {plan['branch'] or 'joints'}"
             f"{', wrist flipped' if plan.get('wrist') == 'flip' else ''})  \n"
@@ -998,7 +1007,7 @@ class OperatorConsole:
         p = pv.plan
         arm = p["arm"]
         t = p["trajectory"]
-        peak = max(t["peak_speeds"][n] for n in (f"{arm}_j2_shoulder", f"{arm}_j3_elbow"))
+        peak = _peak_deg_s(t["peak_speeds"])
         modal = client.gui.add_modal("Approve this motion?")
         with modal:
             client.gui.add_markdown(
