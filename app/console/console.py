@@ -200,6 +200,9 @@ class OperatorConsole:
         self.scene = RobotScene(self.server, self.params)
         self.heatmap = HeatmapCache()
         self._cmd_lock = threading.Lock()
+        self._assess_lock = threading.Lock()
+        self._assessing = False  # an assessment runs (guarded by _assess_lock)
+        self._assess_again = False  # the target changed meanwhile: judge it again
         self._state_lock = threading.RLock()
         self._quit = threading.Event()
         self._heat_wake = threading.Event()
@@ -769,6 +772,30 @@ class OperatorConsole:
         return ELBOW_CHOICES.get(str(self.elbow_dd.value), "auto")
 
     def _assess(self) -> None:
+        """Judge the target (pose_target.assess_pose, some 20-60 ms) and show the verdict.
+
+        One assessment runs at a time: a call while one runs only asks for another after it,
+        which then judges the latest target (a drag sends tens of poses a second; each need not
+        be judged, the last must be)."""
+        with self._assess_lock:
+            if self._assessing:
+                self._assess_again = True
+                return
+            self._assessing = True
+        try:
+            while True:
+                self._assess_once()
+                with self._assess_lock:  # decide and clear under one lock: no request lost
+                    if not self._assess_again:
+                        self._assessing = False
+                        return
+                    self._assess_again = False
+        except BaseException:
+            with self._assess_lock:
+                self._assessing = False
+            raise
+
+    def _assess_once(self) -> None:
         with self._state_lock:
             pose, arm = self.target_pose, self.arm
         state = self.joint_state()
