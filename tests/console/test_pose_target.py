@@ -201,3 +201,24 @@ def test_the_ghost_candidate_is_the_one_the_clearance_ladder_reaches_first() -> 
     assert a.preferred.joints == pytest.approx({n: goal[n] for n in ACTIVE}, abs=1e-9)
     nearest = assess_pose(PARAMS, STATE, ARM, target, ladder_m=(0.0,))
     assert nearest.preferred is not None and nearest.preferred.branch == "elbow_down"
+
+
+@settings(max_examples=30, deadline=None)
+@given(lift=st.floats(0.0, 0.3), j2=st.floats(DEG(-60.0), DEG(60.0)),
+       j3=st.floats(DEG(-90.0), DEG(90.0)), j4=st.floats(DEG(-20.0), DEG(20.0)))
+def test_a_red_goal_is_red_in_the_scene_the_service_plans_in(
+        lift: float, j2: float, j3: float, j4: float) -> None:
+    """The service plans in the scene swept over the lift and wrist motion from the start; it
+    contains the goal's, so a goal the preview calls colliding collides there too (brute-force
+    oracle on the service's scene)."""
+    goal = {**STATE, f"{ARM}_j1_lift": lift, f"{ARM}_j2_shoulder": j2, f"{ARM}_j3_elbow": j3,
+            f"{ARM}_j4_wrist_yaw": STATE[f"{ARM}_j4_wrist_yaw"] + j4}
+    a = assess_pose(PARAMS, STATE, ARM, PoseTarget.of_tool(PARAMS, ARM, goal))
+    for c in a.candidates:
+        if c.joints is None or c.ok:
+            continue
+        moving = {n: v for n, v in c.joints.items()
+                  if not n.endswith(("j2_shoulder", "j3_elbow")) and v != STATE[n]}
+        parm, obstacles, _ = planar_scene(PARAMS, STATE, ARM, goal=moving or None)
+        t1, t2 = c.q2
+        assert collides(parm, obstacles, float(t1), float(t2)), c
