@@ -123,7 +123,7 @@ class GoalCandidate:
 
     @property
     def label(self) -> str:
-        """The candidate's name in messages and as a key (``"elbow_up, wrist flip"``)."""
+        """The candidate's name in messages and as a key (``"elbow_up (wrist flipped)"``)."""
         return candidate_label(self.branch, self.wrist)
 
 

@@ -188,15 +188,17 @@ def _canvas(page: Page) -> np.ndarray:
 def test_the_ghost_is_blue_when_free_and_red_when_it_collides_on_screen(
         rig: Rig, operator: Page) -> None:
     """Issue 13, defect 1: the ghost measured (168, 168, 168) over white whatever the target.
-    The pixels the ghost changes (against the ghost hidden inside the arm at its start) are
-    blue for a free target and red for a colliding one."""
+    Against the scene without a ghost (an unreachable target), the pixels the ghost changes
+    are red for a colliding target and blue for a free one."""
     q0 = rig.joints()
     start = _values(PoseTarget.of_tool(PARAMS, ARM, q0))
-    _type_pose(operator, rig, start)
-    operator.wait_for_timeout(1500)
-    ref = _canvas(operator)
+    high = (start[0], start[1], start[2] + 300.0, *start[3:])
     means = {}
     for name, (j2, j3) in (("collides", (10.0, 0.0)), ("free", (-8.0, 8.0))):
+        _type_pose(operator, rig, high)  # no configuration: no ghost
+        wait_for(lambda: rig.console.scene.ghost_colour() is None, 10, "no ghost")
+        operator.wait_for_timeout(1500)
+        ref = _canvas(operator)
         g = dict(q0)
         g[f"{ARM}_j2_shoulder"], g[f"{ARM}_j3_elbow"] = map(math.radians, (j2, j3))
         p = PoseTarget.of_tool(PARAMS, ARM, g).position * 1e3
