@@ -194,4 +194,13 @@ def test_an_unreachable_pose_names_each_joint_and_limit_once_and_changes_nothing
     detail = r.json()["detail"]
     assert "the wrist centre is " in detail and " mm from the J2 axis, beyond the reach " in detail
     assert " m " not in detail + " " and detail.count("beyond the reach") == 1
+    # A position goal off the tool's height: both heights in mm, once.
+    tool = forward_kinematics(PARAMS, q0)[f"{ARM}_tool"][:3, 3]
+    r = c.post("/api/plans", headers=AUTH, json={"arm": ARM, "goal": {
+        "kind": "position", "position_m": [tool[0], tool[1], tool[2] + 0.05]}})
+    assert r.status_code == 422 and r.json()["error"] == "goal_unreachable"
+    assert r.json()["detail"] == (
+        f"no IK solution reaches the position: the tool height is fixed at z = "
+        f"{tool[2] * 1e3:.1f} mm by J1 and the wrist (target z = {tool[2] * 1e3 + 50:.1f} mm); "
+        "a position goal moves only J2 and J3 (elbow_up and elbow_down)")
     assert _standing(c) == before
