@@ -15,7 +15,7 @@ import cv2
 import httpx
 import numpy as np
 import pytest
-from browser import click, fill_number, launch, open_console, wait_for
+from browser import TIMEOUT_MS, VIEWPORT, click, fill_number, launch, wait_for
 from live_server import Server
 from playwright.sync_api import Browser, Page, expect, sync_playwright
 
@@ -39,7 +39,10 @@ class Rig:
     """Service + console + browser for this module (as test_console_browser.py's)."""
 
     def __init__(self, tmp: Path) -> None:
-        self.service = Server(tmp, TOKEN, lease_timeout_s=1.5, service_heartbeat_timeout_s=2.0)
+        # One planning worker: the tests plan one at a time, and a start on a busy machine is
+        # quicker with one process fewer to warm.
+        self.service = Server(tmp, TOKEN, lease_timeout_s=1.5, service_heartbeat_timeout_s=2.0,
+                              plan_workers=1)
         self.console: OperatorConsole = start_console(
             self.service.url, TOKEN, ConsoleOptions(port=0, display_hz=15.0),
             AccessConfig(login_token=LOGIN))
@@ -69,9 +72,23 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     r.close()
 
 
+def _open(rig: Rig) -> Page:
+    """browser.open_console, with the software-WebGL alert closed by a dispatched click: on a
+    loaded machine an ordinary click waits on the animating canvas for over 30 s."""
+    page = rig.browser.new_page(viewport=VIEWPORT)
+    page.set_default_timeout(TIMEOUT_MS)
+    page.goto(rig.console.login_url)
+    page.get_by_role("button", name="EMERGENCY STOP").wait_for()
+    page.locator("canvas[data-engine]").wait_for()
+    alert = page.locator("#webgl-software-rendering button")
+    if alert.count():
+        alert.first.dispatch_event("click")
+    return page
+
+
 @pytest.fixture
 def operator(rig: Rig) -> Iterator[Page]:
-    page = open_console(rig.browser, rig.console.login_url)
+    page = _open(rig)
     wait_for(lambda: len(rig.console.server.get_clients()) >= 1, what="viser client")
     click(page, "Take control")
     expect(page.get_by_text(HOLDING)).to_be_visible()
@@ -125,7 +142,7 @@ def _new_plan(rig: Rig, page: Page) -> dict:
     click(page, "Plan")
     plan_id = wait_for(lambda: (p := rig.state()["latest_plans"].get(ARM)) != old and p,
                        60, "a new plan")
-    expect(page.get_by_text(f"Plan {plan_id[:8]}")).to_be_visible()
+    expect(page.get_by_text(f"Plan {plan_id[:8]}")).to_be_visible(timeout=TIMEOUT_MS)
     return rig.http.get(f"/api/plans/{plan_id}").json()["plan"]
 
 
