@@ -981,8 +981,8 @@ class OperatorConsole:
             f"expansions {st['expanded']}, planning {plan['planning_ms']:.0f} ms "
             f"(round trip {wall_ms:.0f} ms), margin {plan['clearance_margin_mm']:.0f} mm  \n"
             f"3D check passed{' (certified, continuous motion)' if v.get('certified') else ''}"
-            f": min clearance **{v['min_cross_arm_clearance_mm']:.1f} mm** "
-            f"({v['closest_pair'][0]} / {v['closest_pair'][1]})")
+            f": min clearance to the other arms **{v['min_cross_arm_clearance_mm']:.1f} mm** "
+            f"({' / '.join(v.get('cross_arm_pair') or ('?', '?'))})")
         self.scrub.disabled = False
         self.play_btn.disabled = False
         self.scrub.value = 100
