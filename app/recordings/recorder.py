@@ -2,13 +2,12 @@
 joint trajectories, the tool pose, and the events.
 
 The recorder lives in the service process and never touches the control loop: a thread of
-its own reads the control process's shared state (app.control.shared_state) at twice the
-control rate and writes every new tick of the execution (its ``tick`` counter shows any it
-missed on a saturated machine; nothing is interpolated). Messages are written as they come
+its own reads the control process's shared state (app.control.shared_state) at up to
+:data:`SAMPLE_HZ` and writes each new tick it sees (its ``tick`` counter shows the ticks in
+between; nothing is interpolated). Messages are written as they come
 (MCAP chunks of :data:`CHUNK_BYTES`, flushed), so a recording of a service that died part-way
-is readable up to its last chunk. The tool poses are the URDF FK of the executed joints,
-computed at :data:`TOOL_POSE_HZ` and written when the motion has ended (off the sampling
-path).
+is readable up to its last chunk. The tool poses are the URDF FK of the executed joints at
+:data:`TOOL_POSE_HZ`.
 
 Time stamps: MCAP ``log_time`` is wall-clock UTC [ns], mapped from the bridge's monotonic
 clock once at the start; each joint message also carries ``t_s``, the time since the
@@ -35,9 +34,16 @@ from app.recordings.schemas import CHANNELS, LEVELS
 
 log = logging.getLogger(__name__)
 
-TOOL_POSE_HZ = 50.0
+TOOL_POSE_HZ = 20.0
 """Rate of the ``/tool_pose`` samples (and always the last one): each is an FK of the arm,
-about 1 ms of Python in the service process, so not every control tick."""
+about 1 ms of Python in the service process, so not every control tick; computed as the
+samples come (spread over the motion), never in a burst after it, when the service is
+answering the stop and telemetry must show the arm at rest."""
+SAMPLE_HZ = 100.0
+"""Executed joints are sampled at up to this rate (each new control tick at most once; the
+``tick`` field shows the ticks in between). A thread of the service's process polling at the
+control rate (200 Hz on the simulator) cost the service enough to slow its telemetry under
+load; 100 Hz keeps every CANopen tick and every other simulator tick."""
 CHUNK_BYTES = 64 * 1024
 """MCAP chunk size: what a crash of the service can lose at most."""
 PROFILE = "mandible.execution.v1"
@@ -137,6 +143,7 @@ class ExecutionRecording:
                 topic=topic, message_encoding="json", schema_id=sid)
         self._wall_minus_mono = time.time() - time.monotonic()
         self._t0_state: float | None = None
+        self._last_pose_t = -math.inf
         self._executed: list[tuple[int, float, np.ndarray]] = []  # (tick, t_state, q (N,))
         self._ended = threading.Event()
         self._settle = True  # after the end, sample on until the arm is at rest
@@ -189,7 +196,7 @@ class ExecutionRecording:
                 if self._ended.is_set() and (not self._settle or (
                         not snap.moving and snap.exec_id != self.start.execution_id)):
                     break
-                time.sleep(self._period / 2)
+                time.sleep(max(self._period, 1.0 / SAMPLE_HZ))
         except Exception:  # a broken read ends the sampling, not the service
             log.exception("recording %s: sampling failed", self.path.name)
         finally:
@@ -206,26 +213,27 @@ class ExecutionRecording:
             "name": list(self.start.joint_names),
             "position": [float(q[c]) for c in self._cols],
             "velocity": [float(v[c]) for c in self._cols]})
+        if snap.t_state - self._last_pose_t >= 1.0 / TOOL_POSE_HZ:
+            self._pose(snap.t_state, q)
+
+    def _pose(self, t_state: float, q: np.ndarray) -> None:
+        """Write the tool pose of the joints ``q`` (N,) at ``t_state`` (one FK, ~1 ms)."""
+        self._last_pose_t = t_state
+        T = self._tool_pose(dict(zip(self._names, q.tolist(), strict=True)))
+        x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+        p = T[:3, 3]
+        self._write("/tool_pose", self._wall_ns(t_state), {
+            "frame_id": "robot", "child": f"{self.start.arm}_tool", "pose": {
+                "position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
+                "orientation": {"x": float(x), "y": float(y), "z": float(z),
+                                "w": float(w)}}})
 
     def _finish(self) -> None:
         try:
-            tool = f"{self.start.arm}_tool"
-            last_t = -math.inf
-            for k, (_, t_state, q) in enumerate(self._executed):
-                if t_state - last_t < 1.0 / TOOL_POSE_HZ and k != len(self._executed) - 1:
-                    continue
-                last_t = t_state
-                time.sleep(0)  # let the service's other threads in between two FKs
-                T = self._tool_pose(dict(zip(self._names, q.tolist(), strict=True)))
-                x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
-                p = T[:3, 3]
-                self._write("/tool_pose", self._wall_ns(t_state), {
-                    "frame_id": "robot", "child": tool, "pose": {
-                        "position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
-                        "orientation": {"x": float(x), "y": float(y), "z": float(z),
-                                        "w": float(w)}}})
+            if self._executed and self._last_pose_t != self._executed[-1][1]:
+                self._pose(self._executed[-1][1], self._executed[-1][2])  # the last sample's
         except Exception:
-            log.exception("recording %s: tool poses failed", self.path.name)
+            log.exception("recording %s: the last tool pose failed", self.path.name)
         outcome, reason = self._end or ("unknown", "the recording ended without an outcome")
         self.event("end", f"execution {self.start.execution_id} ended: {outcome}"
                    + (f" ({reason})" if reason else ""),

@@ -126,7 +126,7 @@ def test_a_completed_motion_is_recorded_as_the_bridge_ran_it(srv: Server) -> Non
     robot = yourdfpy.URDF.load(str(URDF_DIR / "robot.urdf"), load_meshes=False)
     poses = m["/tool_pose"]
     duration = executed[-1]["t_s"] - executed[0]["t_s"]
-    assert 0.8 * 50 * duration <= len(poses) <= 50 * duration + 2  # at 50 Hz, and the last
+    assert 0.8 * 20 * duration <= len(poses) <= 20 * duration + 2  # at 20 Hz, and the last
     cfg = {**st["positions"], **st["passive"]}
     robot.update_cfg({j: cfg[j] for j in robot.actuated_joint_names})
     T = robot.get_transform(f"{ARM}_tool", robot.base_link)
