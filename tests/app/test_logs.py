@@ -15,7 +15,9 @@ _REPO = Path(__file__).resolve().parents[2]
 
 def test_configure_logging_sets_the_level_and_exports_it(monkeypatch: pytest.MonkeyPatch
                                                          ) -> None:
-    monkeypatch.delenv(logs.ENV, raising=False)
+    # setenv first: monkeypatch then restores the variable (configure_logging writes
+    # os.environ itself, and a "warning" left there silenced every later `python -m app`).
+    monkeypatch.setenv(logs.ENV, "info")
     try:
         logs.configure_logging("test", "warning")
         assert logging.getLogger().level == logging.WARNING

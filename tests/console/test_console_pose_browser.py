@@ -226,8 +226,11 @@ def test_the_ghost_is_blue_when_free_and_red_when_it_collides_on_screen(
         shot = _canvas(operator)
         changed = np.abs(shot - ref).sum(axis=2) > 60.0
         assert changed.sum() > 500, f"{name}: the ghost changed {changed.sum()} pixels"
-        means[name] = shot[changed].mean(axis=0)
-    r, _, b = means["collides"]
-    assert r > b + 30.0, means
-    r, _, b = means["free"]
-    assert b > r + 30.0, means
+        # How the ghost changed those pixels (not their colour): a translucent red ghost
+        # keeps red and takes blue away, a blue one the other way round; a grey one (the
+        # defect) changes all three alike. Relative to the scene, whatever lies behind it.
+        means[name] = (shot - ref)[changed].mean(axis=0)
+    dr, _, db = means["collides"]
+    assert dr > db + 15.0, means
+    dr, _, db = means["free"]
+    assert db > dr + 15.0, means

@@ -17,6 +17,7 @@ from live_server import free_port
 def test_python_m_app_starts_service_and_console_and_stops_on_sigterm(tmp_path: Path) -> None:
     api, ui = free_port(), free_port()
     env = {**os.environ, "MANDIBLE_TOKEN": "main-command-token", "PYTHONUNBUFFERED": "1"}
+    env.pop("MANDIBLE_LOG_LEVEL", None)  # the default level, whatever the caller's shell has
     proc, seen = start_app(["--port", str(api), "--console-port", str(ui),
                             "--data-dir", str(tmp_path)], env)
     try:
