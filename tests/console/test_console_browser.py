@@ -4,6 +4,7 @@ service's own API, never through the console's internals alone."""
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 from collections.abc import Iterator
@@ -33,6 +34,27 @@ OBSERVING = re.compile(r"^You are observing \(operator, browser")
 PARAMS = load_parameters()
 
 
+class NotificationLog(logging.Handler):
+    """The console's notifications to the browsers, as it logs them (for failure messages)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.messages: list[str] = []
+        self._logger = logging.getLogger("app.console.console")
+        self._level = self._logger.level
+        self._logger.setLevel(logging.INFO)
+        self._logger.addHandler(self)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.getMessage().startswith("console notification"):
+            self.messages.append(record.getMessage())
+
+    def close(self) -> None:
+        self._logger.removeHandler(self)
+        self._logger.setLevel(self._level)
+        super().close()
+
+
 class Rig:
     """Service + console + browser for one test module."""
 
@@ -49,11 +71,13 @@ class Rig:
         self.pw = sync_playwright().start()
         self.browser: Browser = launch(self.pw)
         self.http = httpx.Client(base_url=self.service.url, timeout=30)
+        self.notes = NotificationLog()
 
     def state(self) -> dict:
         return self.http.get("/api/state").json()
 
     def close(self) -> None:
+        self.notes.close()
         self.http.close()
         self.browser.close()
         self.pw.stop()
@@ -98,9 +122,15 @@ def _plan_and_approve(page: Page, rig: Rig, target_mm: tuple[float, float]) -> d
              and abs(rig.console.target[0] * 1e3 - target_mm[0]) < 0.2
              and abs(rig.console.target[1] * 1e3 - target_mm[1]) < 0.2, what="target set")
     old = rig.state()["latest_plans"].get("middle")
+    seen = len(rig.notes.messages)
     click(page, "Plan")
-    plan_id = wait_for(lambda: (p := rig.state()["latest_plans"].get("middle")) != old and p,
-                       60, "a new plan")
+    try:
+        plan_id = wait_for(lambda: (p := rig.state()["latest_plans"].get("middle")) != old
+                           and p, 60, "a new plan")
+    except AssertionError as exc:  # say what the console showed: a flake must be readable
+        raise AssertionError(f"{exc}; the plan panel says {rig.console.plan_md.content!r}; "
+                             f"notifications since the click: {rig.notes.messages[seen:]}; "
+                             f"service state {rig.state()['state']}") from None
     expect(page.get_by_text(f"Plan {plan_id[:8]}")).to_be_visible()
     expect(page.get_by_role("button", name="Approve...")).to_be_enabled()
     click(page, "Approve...")

@@ -527,7 +527,12 @@ class SimulatedDrive:
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self._dropped or self.node.nmt.state != "OPERATIONAL":
             return
-        now = time.perf_counter()
+        # The motor integrates over the SYNC's own time stamp (the virtual bus stamps a frame
+        # when it is sent, SocketCAN when it is received): on a loaded host this thread may
+        # take SYNCs from its queue bunched together, while a real drive sees them as the
+        # master sent them. Integrating over the time of taking them made the simulated motors
+        # lag by whole periods under load and trip following errors the master never caused.
+        now = timestamp if timestamp > 0 else time.time()
         rx, tx = self._rx, self._tx
         with self._lock:
             if rx is not None and rx[0].pdo_parent.is_received:
