@@ -724,18 +724,20 @@ class Bench:
         ws_expired = any(e.get("kind") == "lease_expired" and e.get("lease_id") == lease_id
                          for e in events)
         reason_expired = st.get("reason") == LEASE_EXPIRED
-        # Longest time without a successful renewal answer, from the execute request to the
-        # last answer (the lease is issued while execute is being answered).
+        # Longest time without a successful renewal answer, from the execute answer to the
+        # last answer: the lease's clock restarts when the service has sent that answer (the
+        # client cannot renew a lease it has not heard of yet).
         acks = [t + ms / 1e3 for t, ms, code in renewer.records if code == "200"]
         last = [t + ms / 1e3 for t, ms, _ in renewer.records[-1:]]
-        gaps = np.diff([su.t_exec_sent, *acks, *last]) * 1e3
+        gaps = np.diff([su.t_exec_ack, *acks, *last]) * 1e3
         return {"expired": ws_expired or reason_expired or audit["expired"],
                 "signals": {"telemetry_event": ws_expired, "state_reason": reason_expired,
                             "audit_stop": audit["expired"]},
                 "audit_searched": audit["searched"], "outcome": audit["outcome"],
                 "state_after": st.get("state"), "duration_s": duration,
                 "motion_seen": started is not None, "attempts": su.attempts,
-                "renew_rtts_ms": [ms for _, ms, _ in renewer.records],
+                "renew_rtts_ms": [ms for _, ms, code in renewer.records if code == "200"],
+                "exec_ack_ms": (su.t_exec_ack - su.t_exec_sent) * 1e3,
                 "renew_codes": dict(Counter(code for _, _, code in renewer.records)),
                 "max_ack_gap_ms": float(np.max(gaps)) if gaps.size else math.nan,
                 "refused": renewer.refused}
@@ -928,6 +930,7 @@ def summarise(visits: list[Visit], conds: Sequence[Condition]) -> dict[str, dict
             "renew_ms": [ms for x in leases for ms in x["renew_rtts_ms"]],
             "renew_codes": sum((Counter(x["renew_codes"]) for x in leases), Counter()),
             "renew_max_gap_ms": [x["max_ack_gap_ms"] for x in leases],
+            "lease_exec_ack_ms": [x.get("exec_ack_ms", math.nan) for x in leases],
             "plans": dict(plans), "gets": dict(gets), "plan_lat": plan_lat,
             "get_lat": get_lat, "slowloris": dict(slow),
             "failures": [f for v in vs for f in v.failures],
@@ -1038,9 +1041,13 @@ def report(s: dict[str, dict[str, Any]], conds: Sequence[Condition], control_not
                      fmt(pct(x["renew_ms"], 50)), fmt(pct(x["renew_ms"], 99)),
                      fmt(max(x["renew_ms"]) if x["renew_ms"] else math.nan),
                      fmt(max(x["renew_max_gap_ms"]) if x["renew_max_gap_ms"] else math.nan, 0),
+                     fmt(max(x["lease_exec_ack_ms"]) if x["lease_exec_ack_ms"] else math.nan,
+                         0),
                      " ".join(f"{c}={n}" for c, n in sorted(x["renew_codes"].items()))])
-    print_table(["", "motions", "expired", "renewals", "RTT median", "RTT p99", "RTT max",
-                 "longest gap ms", "answers"], rows)
+    print_table(["", "motions", "expired", "accepted", "RTT median", "RTT p99", "RTT max",
+                 "longest gap ms", "execute RTT max", "answers"], rows)
+    print("  (RTTs of accepted renewals; the gap runs from the execute answer, when the "
+          "lease's clock restarts, to the last answer)")
     for k in keys:
         if s[k]["lease_expired"]:
             print(f"    {k}: expiry seen by {s[k]['lease_signals']}; outcomes "

@@ -610,6 +610,24 @@ class MotionService:
                             expires_in_s=max(0.0, deadline - time.monotonic()),
                             renewals=renewals)
 
+    def start_lease_clock(self, lease_id: str) -> None:
+        """Restart the lease's clock now that the execute answer carrying it has been sent.
+
+        The control process arms the lease when the motion starts, but the client learns the
+        lease id only from the answer, which a loaded service may take a few hundred ms to
+        send: that time came off the client's first renewal interval (a 561 ms gap was
+        measured against the 0.6 s lease). Called after the answer is written, so a service
+        that cannot answer never extends a lease. Never raises: a lease that has ended stays
+        ended.
+        """
+        lease, _ = self._leases.find(lease_id)
+        if lease is None:
+            return
+        try:
+            self.control.renew(lease.execution_id)
+        except (LeaseUnknown, BridgeError) as exc:
+            log.info("lease %s: clock not restarted after the answer (%s)", lease_id, exc)
+
     def progress(self) -> dict[str, Any] | None:
         """The running execution: plan id, execution id, t and duration [s]; None when idle
         (no service lock: the telemetry sampler calls it)."""

@@ -129,6 +129,34 @@ def test_a_client_that_keeps_renewing_sees_the_motion_finish_done(idle: Server) 
     assert r.status_code == 409 and r.json()["error"] == "lease_ended"
 
 
+def test_the_lease_clock_restarts_when_the_execute_answer_is_sent(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # A 2 s lease, and an answer carrying the lease id that leaves 1.2 s after the motion
+    # (and its lease) started, as on a loaded service. A client renewing 1 s after receiving
+    # it is within its lease. Before the fix the lease had at most 0.8 s left when the client
+    # could first know of it: this renewal was refused as expired, and the motion stopped.
+    srv = LiveServer(tmp_path, TOKEN, 2.0)
+    try:
+        c = srv.client
+        book = srv.app.state.service._leases
+        issue = book.issue
+
+        def slow_issue(*args: object, **kwargs: object) -> object:
+            time.sleep(1.2)  # after control.execute: the lease is armed, the answer not sent
+            return issue(*args, **kwargs)
+
+        monkeypatch.setattr(book, "issue", slow_issue)
+        plan, ex = _start(c, TARGET, scale=0.25)
+        monkeypatch.setattr(book, "issue", issue)
+        assert plan["trajectory"]["duration_s"] > 3.0
+        time.sleep(1.0)
+        r = c.post(f"/api/lease/{ex['lease_id']}/renew", headers=AUTH)
+        assert r.status_code == 200, r.text
+        assert _state(c)["state"] == "EXECUTING"
+    finally:
+        srv.stop()
+
+
 def test_a_client_that_stops_renewing_sees_a_controlled_stop(idle: Server) -> None:
     c = idle.client
     # At the default 25 % speed the controlled stop decelerates in a fraction of a second.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, BackgroundTasks, Path, Query
 from starlette.concurrency import run_in_threadpool
 
 from app.api.convert import (
@@ -16,6 +16,7 @@ from app.api.convert import (
 from app.api.deps import CallerDep, ClientDep, ServiceDep
 from app.api.responses import ExecutionStarted, Plan, PlanStatus, PlanTrajectory
 from app.api.schemas import ApproveRequest, PlanRequest
+from app.service.motion import MotionService
 
 router = APIRouter(prefix="/plans", tags=["plans"])
 
@@ -53,7 +54,17 @@ def approve_plan(plan_id: PlanId, body: ApproveRequest, service: ServiceDep,
 
 
 @router.post("/{plan_id}/execute", response_model=ExecutionStarted, status_code=202)
-def execute_plan(plan_id: PlanId, service: ServiceDep, caller: CallerDep) -> ExecutionStarted:
+def execute_plan(plan_id: PlanId, service: ServiceDep, caller: CallerDep,
+                 after: BackgroundTasks) -> ExecutionStarted:
     """Start the approved plan (refused when stale, busy or e-stopped, or when a stop came
-    after the approval); only the same token can renew its lease."""
-    return execution_response(service.execute(plan_id, caller))
+    after the approval); only the same token can renew its lease, whose clock restarts once
+    this answer has been sent (background tasks run after the response)."""
+    started = service.execute(plan_id, caller)
+    after.add_task(_start_lease_clock, service, started.lease_id)
+    return execution_response(started)
+
+
+async def _start_lease_clock(service: MotionService, lease_id: str) -> None:
+    # On the event loop, not the shared worker pool: a saturated pool would delay the
+    # restart to a moment unrelated to the answer. One message on the safety pipe.
+    service.start_lease_clock(lease_id)
