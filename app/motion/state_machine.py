@@ -39,7 +39,7 @@ class State(StrEnum):
 class Event(StrEnum):
     """Events that drive the state machine.
 
-    PLAN, APPROVE, EXECUTE, STOP, ESTOP, RESET_ESTOP, RESET_FAULT, CLEAR and ACKNOWLEDGE come
+    PLAN, APPROVE, EXECUTE, STOP, ESTOP, RESET_ESTOP, RESET_FAULT and ACKNOWLEDGE come
     from the operator; FINISHED and FAULT come from the robot bridge.
     """
 
@@ -52,7 +52,6 @@ class Event(StrEnum):
     FAULT = "fault"  # the bridge reported a fault, latched
     RESET_ESTOP = "reset_estop"  # the operator released the e-stop latch
     RESET_FAULT = "reset_fault"  # the operator cleared the fault
-    CLEAR = "clear"  # discard the current plan (e.g. it went stale)
     ACKNOWLEDGE = "acknowledge"  # the operator checked the robot after an unclean end
     RESUME_RECOVERY = "resume_recovery"  # a reset ended an e-stop/fault that interrupted it
 
@@ -94,7 +93,6 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.ESTOP, E.FAULT): S.ESTOP,
     (S.ESTOP, E.RESET_ESTOP): S.IDLE,
     (S.FAULT, E.RESET_FAULT): S.IDLE,
-    **{(s, E.CLEAR): S.IDLE for s in (S.PLANNED, S.APPROVED, S.DONE, S.STOPPED)},
     # after an unclean end: nothing moves until the operator acknowledged it
     (S.RECOVERY, E.ACKNOWLEDGE): S.IDLE,
     # the service only: an e-stop or fault that interrupted a pending recovery was reset, and
@@ -111,7 +109,6 @@ _NEEDS: dict[Event, str] = {
     E.FINISHED: "only an EXECUTING motion can finish",
     E.RESET_ESTOP: "there is no latched e-stop to reset",
     E.RESET_FAULT: "there is no latched fault to reset",
-    E.CLEAR: "there is no plan to discard",
     E.ACKNOWLEDGE: "there is no recovery to acknowledge",
     E.RESUME_RECOVERY: "only a reset back to IDLE can resume a pending recovery",
 }
@@ -183,29 +180,21 @@ class MotionStateMachine:
         with self._lock:
             return (self._snap.state, Event(event)) in TRANSITIONS
 
-    def transition(self, event: Event | str, reason: str = "",
-                   expect: State | None = None) -> State:
+    def transition(self, event: Event | str, reason: str = "") -> State:
         """Apply ``event``; returns the new state.
 
         Args:
             event: An Event (or its string value).
             reason: Why, recorded in the snapshot (e.g. the fault's reason).
-            expect: If given, the transition only happens when the current state is this one
-                (compare-and-set for callers that checked the state earlier).
 
         Raises:
-            IllegalTransition: the event is not allowed in the current state (or the state is
-                not ``expect``); the state is unchanged.
+            IllegalTransition: the event is not allowed in the current state; the state is
+                unchanged.
             ValueError: ``event`` is not an Event value.
         """
         ev = Event(event)
         with self._lock:
             cur = self._snap.state
-            if expect is not None and cur is not State(expect):
-                raise IllegalTransition(
-                    cur, ev, f"expected state {State(expect).value}, but the state changed "
-                    f"to {cur.value} in the meantime"
-                )
             try:
                 new = TRANSITIONS[(cur, ev)]
             except KeyError:

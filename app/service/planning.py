@@ -392,7 +392,7 @@ class PlanComputer:
         """
         opts = self.options
         with self._checker_lock:
-            self._check_zones(arm, [], zones)  # the checker's environment = these zones
+            self._use_zones(zones)
             report = check_path(self._checker, arm, state, np.asarray(path, dtype=float),
                                 max_step_rad=opts.verify_step_rad,
                                 min_distance_m=opts.verify_min_distance_m,
@@ -431,16 +431,11 @@ class PlanComputer:
         fixed = {f"{arm}_base", f"{arm}_carriage"}
         return [lk for lk in self._checker.links if lk.startswith(f"{arm}_") and lk not in fixed]
 
-    def _check_zones(self, arm: str, states: list[dict[str, float]],
-                     zones: tuple[Zone, ...]) -> EnvironmentReport:
-        """Give the checker ``zones`` as its environment, then check the moving arm against
-        them at ``states`` (checker lock held); no states: only the former (an empty report)."""
+    def _use_zones(self, zones: tuple[Zone, ...]) -> None:
+        """Give the checker ``zones`` as its environment (checker lock held)."""
         if self._zones_env != zones:
             self._checker.set_environment(zone_meshes(zones))
             self._zones_env = zones
-        if not states:
-            return EnvironmentReport(0, None, (), math.inf, 0, ("", ""))
-        return self._checker.check_environment(states, self._moving_links(arm))
 
     @staticmethod
     def _hash(arm: str, state: Mapping[str, float], obstacles: tuple[Any, ...],
@@ -647,7 +642,7 @@ class PlanComputer:
         # distance can abort the process at an exact touch (robot_description.path_check).
         opts = self.options
         with self._checker_lock:
-            self._check_zones(arm, [], zones)
+            self._use_zones(zones)
             env = check_path(self._checker, arm, state, np.asarray(start, dtype=float)[None, :],
                              max_step_rad=opts.verify_step_rad,
                              min_distance_m=opts.verify_min_distance_m,

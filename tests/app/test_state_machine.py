@@ -48,10 +48,6 @@ EXPECTED: dict[tuple[State, Event], State] = {
     (S.ESTOP, E.FAULT): S.ESTOP,
     (S.ESTOP, E.RESET_ESTOP): S.IDLE,
     (S.FAULT, E.RESET_FAULT): S.IDLE,
-    (S.PLANNED, E.CLEAR): S.IDLE,
-    (S.APPROVED, E.CLEAR): S.IDLE,
-    (S.DONE, E.CLEAR): S.IDLE,
-    (S.STOPPED, E.CLEAR): S.IDLE,
     (S.RECOVERY, E.ACKNOWLEDGE): S.IDLE,
     (S.IDLE, E.RESUME_RECOVERY): S.RECOVERY,
 }
@@ -61,7 +57,7 @@ ALL_PAIRS = list(itertools.product(State, Event))
 
 def test_table_matches_the_hand_written_one() -> None:
     assert TRANSITIONS == EXPECTED
-    assert len(ALL_PAIRS) == 9 * 12
+    assert len(ALL_PAIRS) == 9 * 11
 
 
 @pytest.mark.parametrize(("state", "event"), ALL_PAIRS, ids=lambda x: x.value)
@@ -104,7 +100,7 @@ def test_recovery_refuses_plan_approve_execute_until_acknowledged() -> None:
     snap = sm.snapshot()
     assert (snap.state, snap.event, snap.reason) == (
         S.RECOVERY, None, "the previous run ended uncleanly")
-    for ev in (E.PLAN, E.APPROVE, E.EXECUTE, E.CLEAR, E.RESET_ESTOP, E.RESET_FAULT):
+    for ev in (E.PLAN, E.APPROVE, E.EXECUTE, E.RESET_ESTOP, E.RESET_FAULT):
         with pytest.raises(IllegalTransition) as info:
             sm.transition(ev)
         assert "RECOVERY" in info.value.reason
@@ -145,13 +141,11 @@ def test_unknown_event_is_value_error() -> None:
         MotionStateMachine().transition("jump")
 
 
-def test_full_flow_and_expect() -> None:
+def test_full_flow() -> None:
     sm = MotionStateMachine()
     for ev, st in [(E.PLAN, S.PLANNED), (E.APPROVE, S.APPROVED), (E.EXECUTE, S.EXECUTING),
                    (E.FINISHED, S.DONE)]:
         assert sm.transition(ev) is st
-    with pytest.raises(IllegalTransition, match="expected state PLANNED"):
-        sm.transition(E.PLAN, expect=S.PLANNED)
     assert sm.state is S.DONE
 
 

@@ -66,7 +66,7 @@ def test_only_recovery_and_acknowledge_are_left_out() -> None:
     # The skip above must stay exactly that: a new state or event is driven here, or fails.
     assert set(SETUP) == set(HTTP_STATES)
     assert set(Event) - set(COMMAND_EVENT.values()) <= {
-        Event.FINISHED, Event.FAULT, Event.CLEAR, Event.RESUME_RECOVERY}  # bridge/internal
+        Event.FINISHED, Event.FAULT, Event.RESUME_RECOVERY}  # bridge/internal
     assert {s for (s, e) in TRANSITIONS if e is Event.ACKNOWLEDGE} <= NOT_OVER_HTTP
 
 
