@@ -58,10 +58,9 @@ import numpy as np
 from planner.arm import PlanarArm
 from planner.grid import build_grid
 from planner.obstacles import Obstacle
-from robot_description.extraction import moving_arm_model, planar_scene
-from robot_description.kinematics import cspace_frame
 from robot_description.parameters import PRISMATIC_SUFFIXES, RobotParams
-from robot_description.zones import Zone, planar_zone_obstacles
+from robot_description.planning_scene import planning_scene
+from robot_description.zones import Zone
 
 __all__ = [
     "BACKGROUND",
@@ -349,9 +348,8 @@ def layers_for_state(
 ) -> tuple[CSpaceLayers, PlanarArm, tuple[Obstacle, ...]]:
     """The moving arm's layers at a joint state, with the same obstacles the service plans with.
 
-    Obstacles: :func:`robot_description.extraction.planar_scene` (the other arms) plus the
-    keep-out zones projected as :meth:`app.service.motion.MotionService._zone_scene` does
-    (band from ``moving_arm_model``, frame ``cspace_frame`` at the moving arm's J1).
+    Obstacles: :func:`robot_description.planning_scene.planning_scene`, which the service
+    plans with (the other arms, then the keep-out zones over the moving arm's band).
 
     Args:
         params: The robot.
@@ -365,12 +363,8 @@ def layers_for_state(
         (layers, arm, obstacles): sources are the two other arms then ``"zone"`` (codes stable
         whether or not zones exist), then ``"other"`` if some obstacle is untagged.
     """
-    arm, obstacles, _ = planar_scene(params, joint_state, moving_arm)
-    if zones:
-        _, band = moving_arm_model(params, joint_state, moving_arm)
-        lift = float(joint_state[f"{moving_arm}_j1_lift"])
-        Cinv = np.linalg.inv(cspace_frame(params, moving_arm, lift))
-        obstacles = tuple(obstacles) + tuple(planar_zone_obstacles(zones, Cinv, band))
+    scene = planning_scene(params, joint_state, moving_arm, zones)
+    arm, obstacles = scene.arm, scene.obstacles
     names = [a for a in _ARMS if a in params.arms and a != moving_arm] + ["zone"]
     layers = compute_layers(arm, obstacles, resolution, margins, sources=names)
     return layers, arm, tuple(obstacles)

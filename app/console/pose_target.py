@@ -6,8 +6,8 @@ This is the console's quick preview only; the service decides (its own IK, the p
 certified 3D check). For each candidate the check is the planar one at the goal itself: the
 signed clearance of the moving arm's two links at the goal's (J2, J3) to every obstacle the
 other arms and the keep-out zones project into its plane, with the arm's lift and wrist as at
-the goal (robot_description.extraction.planar_scene of the goal configuration, zones over its
-band as app.service.planning projects them). The service plans the motion in a scene swept
+the goal (robot_description.planning_scene.planning_scene of the goal configuration, which
+the service plans with too). The service plans the motion in a scene swept
 over the whole lift and wrist motion, which contains this one (a larger band and a forearm
 covering every wrist angle on the way), so a red ghost means the planner refuses that goal
 too; a blue one only that the goal itself is free in the plane, not that a path exists or that
@@ -29,18 +29,17 @@ import numpy as np
 
 from planner.distance import link_distances
 from planner.obstacles import Obstacle, obstacle_arrays
-from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import (
     IKFailure,
     IKSolution,
-    cspace_frame,
     forward_kinematics,
     rpy_matrix,
     solve_ik_all,
     tool_link,
 )
 from robot_description.parameters import ArmParams, JointLimits, RobotParams
-from robot_description.zones import Zone, planar_zone_obstacles
+from robot_description.planning_scene import planning_scene
+from robot_description.zones import Zone
 
 ElbowChoice = Literal["auto", "elbow_up", "elbow_down"]
 ELBOW_CHOICES: tuple[str, ...] = get_args(ElbowChoice)
@@ -309,12 +308,8 @@ def _goal_scene(params: RobotParams, goal_state: Mapping[str, float], arm: str,
                 zones: Sequence[Zone]) -> tuple[object, tuple[Obstacle, ...]]:
     """The planar arm and obstacles of ``arm`` at ``goal_state`` (its lift and wrist held
     there), keep-out zones over its band included."""
-    parm, obstacles, _ = planar_scene(params, goal_state, arm)
-    if zones:
-        _, band = moving_arm_model(params, goal_state, arm)
-        Cinv = np.linalg.inv(cspace_frame(params, arm, float(goal_state[f"{arm}_j1_lift"])))
-        obstacles = tuple(obstacles) + tuple(planar_zone_obstacles(zones, Cinv, band))
-    return parm, tuple(obstacles)
+    scene = planning_scene(params, goal_state, arm, zones)
+    return scene.arm, scene.obstacles
 
 
 def _judge(parm: object, obstacles: Sequence[Obstacle], q: np.ndarray) -> tuple[bool, str, float]:

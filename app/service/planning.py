@@ -71,20 +71,18 @@ from app.service.results import (
 )
 from robot_description.collision import EnvironmentReport, RobotCollisionChecker
 from robot_description.errors import RobotDescriptionError
-from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import (
     IKFailure,
     IKSolution,
-    cspace_frame,
     rpy_matrix,
     solve_ik_all,
 )
 from robot_description.parameters import ARM_NAMES, ArmParams, JointLimits, RobotParams
 from robot_description.path_check import MotionBound, PathCheckReport, check_path, path_checker
+from robot_description.planning_scene import PlanningScene, planning_scene
 from robot_description.position_ik import solve_tool_position
 from robot_description.zones import (
     Zone,
-    planar_zone_obstacles,
     start_inside_footprint,
     zone_meshes,
     zones_payload,
@@ -495,12 +493,13 @@ class PlanComputer:
             moving = {n: float(q[k]) for k, n in enumerate(names)
                       if n.endswith(_HELD_SUFFIXES) and q[k] != start6[k]}
             try:
-                parm, obstacles, start = planar_scene(self.params, state, arm.name,
-                                                      goal=moving or None)
+                scene = planning_scene(self.params, state, arm.name, zones,
+                                       goal=moving or None)
             except RobotDescriptionError as exc:
                 raise err.InvalidGoal(f"cannot build the planning scene: {exc}") from None
-            scenes[cand.label] = (parm, obstacles + self._zone_scene(
-                arm.name, state, zones, parm, start, moving or None))
+            self._check_start_clear_of_zones(arm.name, state, zones, scene)
+            start = scene.start
+            scenes[cand.label] = (scene.arm, scene.obstacles)
         bounds = self.bounds(state)  # every arm's, at the planning state: once per plan
         env = envelope(arm.name, bounds, self.params, inputs.tracking, velocity_scale,
                        inputs.calibration_m)
@@ -620,21 +619,19 @@ class PlanComputer:
         return (*sorted((m for m in self.options.clearance_ladder_mm if m > floor),
                         reverse=True), floor)
 
-    def _zone_scene(self, arm: str, state: Mapping[str, float], zones: tuple[Zone, ...],
-                    parm: planner.PlanarArm, start: np.ndarray,
-                    goal: Mapping[str, float] | None = None) -> tuple[Any, ...]:
-        """Planar obstacles of the zones over the band of the motion to ``goal`` (J1, J4-J6;
-        None: held); raises StartInCollision for a start inside one."""
+    def _check_start_clear_of_zones(self, arm: str, state: Mapping[str, float],
+                                    zones: tuple[Zone, ...], scene: PlanningScene) -> None:
+        """Raise StartInCollision for a start inside a zone: inside a box's footprint (the
+        planar map only has its edges) or touching one in 3D."""
         if not zones:
-            return ()
-        _, band = moving_arm_model(self.params, state, arm, goal=goal)
-        Cinv = np.linalg.inv(cspace_frame(self.params, arm, state[f"{arm}_j1_lift"]))
-        t1, t2 = float(start[0]), float(start[1])
+            return
+        parm = scene.arm
+        t1, t2 = float(scene.start[0]), float(scene.start[1])
         s = np.linspace(0.0, 1.0, 64)[:, None]
         elbow = parm.l1 * np.array([math.cos(t1), math.sin(t1)])
         tip = elbow + parm.l2 * np.array([math.cos(t1 + t2), math.sin(t1 + t2)])
         pts = np.vstack([s * elbow, elbow + s * (tip - elbow)])
-        inside = start_inside_footprint(zones, Cinv, band, pts)
+        inside = start_inside_footprint(zones, scene.to_planar, scene.band, pts)
         if inside is not None:
             raise err.StartInCollision(
                 f"the {arm} arm starts inside the footprint of keep-out zone {inside.id}")
@@ -643,7 +640,7 @@ class PlanComputer:
         opts = self.options
         with self._checker_lock:
             self._use_zones(zones)
-            env = check_path(self._checker, arm, state, np.asarray(start, dtype=float)[None, :],
+            env = check_path(self._checker, arm, state, scene.start[None, :],
                              max_step_rad=opts.verify_step_rad,
                              min_distance_m=opts.verify_min_distance_m,
                              min_tol_m=None).environment_report()
@@ -651,7 +648,6 @@ class PlanComputer:
             raise err.StartInCollision(
                 f"the {arm} arm's current configuration touches a keep-out zone "
                 f"({env.first_collision_pairs})")
-        return planar_zone_obstacles(zones, Cinv, band)
 
     def _motion_plan(self, arm: ArmParams, cand: GoalCandidate, res: planner.PlanResult,
                      traj: JointTrajectory, report: PathCheckReport, n_samples: int,

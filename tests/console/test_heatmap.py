@@ -34,11 +34,12 @@ from planner.arm import PlanarArm
 from planner.distance import clearance
 from planner.grid import build_grid
 from planner.obstacles import Obstacle, PointObstacle, SegmentObstacle, obstacle_arrays
-from robot_description.extraction import moving_arm_model, planar_scene
+from robot_description.extraction import moving_arm_model
 from robot_description.kinematics import cspace_frame
 from robot_description.parameters import RobotParams, load_parameters
+from robot_description.planning_scene import planning_scene
 from robot_description.presets import PAPER_TARGET_DEG, preset_state
-from robot_description.zones import CylinderZone, Zone, planar_zone_obstacles
+from robot_description.zones import CylinderZone, Zone
 from tests.planner.scenes import arms, obstacle_lists
 
 RES = math.radians(1.0)
@@ -261,13 +262,11 @@ def test_zones_follow_the_service_projection(params, paper_state) -> None:
     zone = _zone_at(params, paper_state, (0.42, -0.25), 0.04, "a" * 32)
     layers, arm, obstacles = layers_for_state(params, paper_state, "middle", (zone,), RES)
     assert layers.sources == ("left", "right", "zone")
-    # Exactly the obstacles the service plans with: planar_scene + planar_zone_obstacles.
-    parm, base, _ = planar_scene(params, paper_state, "middle")
-    _, band = moving_arm_model(params, paper_state, "middle")
-    Cinv = np.linalg.inv(cspace_frame(params, "middle", paper_state["middle_j1_lift"]))
-    zone_obs = planar_zone_obstacles((zone,), Cinv, band)
-    assert len(zone_obs) == 1 and obstacles == tuple(base) + tuple(zone_obs)
-    assert parm == arm
+    # Exactly the obstacles the service plans with (robot_description.planning_scene, whose
+    # own test builds them independently).
+    scene = planning_scene(params, paper_state, "middle", (zone,))
+    assert len(scene.obstacles) == scene.n_arm_obstacles + 1
+    assert obstacles == scene.obstacles and arm == scene.arm
     _check_against_build_grid(layers, arm, obstacles, RES, MARGINS_M)
     assert np.count_nonzero(layers.cause == layers.code("zone")) > 100
 
