@@ -48,17 +48,16 @@ from pathlib import Path
 from typing import Any
 
 _ROOT = Path(__file__).resolve().parents[1]
-for _p in (_ROOT, _ROOT / "tests" / "app"):  # runnable as a plain script from anywhere
-    if str(_p) not in sys.path:
-        sys.path.insert(0, str(_p))
+if str(_ROOT) not in sys.path:  # runnable as a plain script from anywhere
+    sys.path.insert(0, str(_ROOT))
 
 import httpx  # noqa: E402
 import numpy as np  # noqa: E402
-from live_server import Server  # noqa: E402
 
 import planner  # noqa: E402
 from app.motion.trajectory import parameterise  # noqa: E402
 from app.service.models import JointGoal  # noqa: E402
+from app.testing.live_server import Server  # noqa: E402
 from bench.machine import load_average  # noqa: E402
 from bench.tables import print_table  # noqa: E402
 from robot_description.collision import RobotCollisionChecker, samples_for_segment  # noqa: E402
