@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 MAX_BUFFERED_BYTES = 256 * 1024
 """Unsent bytes above which a client misses the next samples."""
 BODY_TIMEOUT_S = 5.0
-"""Longest wait for the rest of a message once its header has arrived [s]."""
+"""Longest wait for the rest of a message once its first byte has arrived [s]."""
 MM = 1e-3
 ROTATION_TOL = 1e-4
 """How far from orthonormal a received rotation may be (float32 on the wire is ~1e-7)."""
@@ -201,7 +201,12 @@ class IgtlBridge:
         self._writers.add(writer)
         try:
             while True:
-                raw_header = await reader.readexactly(HEADER_BYTES)
+                # Idle between messages for as long as the navigation system likes, but a
+                # header once begun must arrive whole: a client (or page) that sends a few
+                # bytes and goes silent would hold one of the max_clients slots for ever.
+                first = await reader.readexactly(1)
+                raw_header = first + await asyncio.wait_for(
+                    reader.readexactly(HEADER_BYTES - 1), BODY_TIMEOUT_S)
                 header = parse_header(raw_header)
                 body = await asyncio.wait_for(reader.readexactly(header.body_size),
                                               BODY_TIMEOUT_S)
@@ -213,7 +218,8 @@ class IgtlBridge:
         except (asyncio.IncompleteReadError, ConnectionError):
             pass
         except (StreamBroken, TimeoutError) as exc:
-            log.warning("OpenIGTLink: %s disconnected: %s", peer, exc or "body timed out")
+            log.warning("OpenIGTLink: %s disconnected: %s", peer,
+                        str(exc) or f"message incomplete after {BODY_TIMEOUT_S:g} s")
         except Exception:  # never let one client end the server
             log.exception("OpenIGTLink: %s failed", peer)
         finally:

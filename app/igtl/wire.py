@@ -6,7 +6,7 @@ tracebacks. Here every message is checked before it is believed: the body size i
 (:data:`MAX_BODY_BYTES`), the CRC-64 of the body must match the header's, and the type must
 be one pyigtl knows. A message that fails is reported as :class:`WireError` and the stream
 goes on at the next header (the size field says where it is); a header that cannot be trusted
-(size above the bound) ends the connection.
+(an HTTP request, an unknown header version, a size above the bound) ends the connection.
 """
 
 from __future__ import annotations
@@ -22,6 +22,13 @@ HEADER_BYTES = MessageBase.IGTL_HEADER_SIZE
 MAX_BODY_BYTES = 1 << 20
 """Largest body accepted (1 MiB); a TRANSFORM is 48 bytes, a POINT list of 64 some 9 kB."""
 _HEADER = struct.Struct("> H 12s 20s II Q Q")
+HEADER_VERSIONS = (1, 2, 3)
+"""OpenIGTLink header versions accepted (1 and 2 are in use; 3 is reserved for the next)."""
+_HTTP_STARTS = (b"GET ", b"POST", b"PUT ", b"HEAD", b"OPTI", b"DELE", b"PATC", b"CONN",
+                b"TRAC", b"PRI ")
+# Any web page the workstation's browser opens can send an HTTP request to this port on
+# 127.0.0.1 (fetch, a form, an image URL): such bytes are refused by their first four, before
+# any field of them is read as a header.
 
 
 class WireError(Exception):
@@ -47,9 +54,17 @@ def parse_header(raw: bytes) -> Header:
     """Decode a 58-byte header.
 
     Raises:
-        StreamBroken: a body size above :data:`MAX_BODY_BYTES`, or undecodable names.
+        StreamBroken: an HTTP request (a web page reaching the port), a header version other
+            than :data:`HEADER_VERSIONS`, a body size above :data:`MAX_BODY_BYTES`, or
+            undecodable names.
     """
+    if raw[:4] in _HTTP_STARTS:
+        raise StreamBroken("an HTTP request on the OpenIGTLink port (a web page or a "
+                           "misconfigured client?): refused")
     version, mtype, device, _, _, size, crc = _HEADER.unpack(raw)
+    if version not in HEADER_VERSIONS:
+        raise StreamBroken(f"header version {version} is not OpenIGTLink's "
+                           f"({', '.join(map(str, HEADER_VERSIONS))})")
     if size > MAX_BODY_BYTES:
         raise StreamBroken(f"a body of {size} bytes is above the {MAX_BODY_BYTES} byte limit")
     try:

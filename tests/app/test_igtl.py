@@ -231,3 +231,47 @@ def test_a_target_beyond_the_goal_bounds_is_refused_before_anything_is_logged(
            if x["id"] > last]
     assert [x["kind"] for x in new] == ["refused"]  # the refusal, no target record
     assert c.get("/api/targets").json() == before
+
+
+def _closed_by_server(raw: socket.socket, within_s: float) -> bool:
+    """Read (tool poses come in) until the server closes the connection; False if it did
+    not within ``within_s``."""
+    raw.settimeout(0.2)
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            if not raw.recv(65536):
+                return True
+        except TimeoutError:
+            continue
+        except ConnectionError:
+            return True
+    return False
+
+
+def test_a_web_page_half_a_header_or_another_protocol_is_disconnected_and_changes_nothing(
+        rig: tuple[Server, IgtlBridge], monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    # Any page in the workstation's browser can POST to 127.0.0.1:<port>; a client that sends
+    # part of a header and goes silent would hold a client slot for ever; a stream of another
+    # version is not OpenIGTLink. Each is disconnected; none changes a target.
+    import app.igtl.bridge as igtl_bridge
+
+    monkeypatch.setattr(igtl_bridge, "BODY_TIMEOUT_S", 0.5)
+    srv, bridge = rig
+    before = srv.client.get("/api/targets").json()
+    good = TransformMessage(np.eye(4), device_name="RobotTarget_Middle").pack()
+    page = (b"POST /RobotTarget_Middle HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+            b"Origin: http://evil.example\r\nContent-Type: text/plain\r\n"
+            + f"Content-Length: {len(good)}\r\n\r\n".encode() + good)
+    other_version = struct.pack(">H", 9) + good[2:]
+    for data in (page, good[:10], other_version):
+        with socket.create_connection(("127.0.0.1", bridge.port), timeout=5) as raw:
+            raw.sendall(data)
+            assert _closed_by_server(raw, 5.0), data[:16]
+    text = caplog.text
+    assert "an HTTP request on the OpenIGTLink port" in text
+    assert "message incomplete after 0.5 s" in text
+    assert "header version 9 is not OpenIGTLink's" in text
+    time.sleep(0.3)
+    assert srv.client.get("/api/targets").json() == before
