@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -38,24 +39,36 @@ from robot_description.wrist import WRIST_VARIANTS, WristVariant, split_singular
 _ORTHO_TOL = 1e-6
 
 
-def _rot(axis: tuple[float, float, float], angle: float) -> np.ndarray:
-    """(3, 3) rotation about a unit axis [rad] (Rodrigues)."""
-    k = np.asarray(axis, dtype=float)
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+def rotation_about(axis: tuple[float, float, float], angle: float) -> np.ndarray:
+    """(3, 3) rotation about a unit axis [rad] (Rodrigues, written out: FK runs it for every
+    joint of every verification sample)."""
+    x, y, z = (float(a) for a in axis)
+    c, s = math.cos(angle), math.sin(angle)
+    C = 1.0 - c
+    return np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+                     [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+                     [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
 
 
 def rpy_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
     """(3, 3) URDF roll-pitch-yaw rotation Rz(yaw) Ry(pitch) Rx(roll) [rad]."""
     r, p, y = rpy
-    return _rot((0, 0, 1), y) @ _rot((0, 1, 0), p) @ _rot((1, 0, 0), r)
+    return (rotation_about((0, 0, 1), y) @ rotation_about((0, 1, 0), p)
+            @ rotation_about((1, 0, 0), r))
+
+
+@lru_cache(maxsize=4096)
+def _origin_of(rpy: tuple[float, ...], xyz: tuple[float, ...]) -> np.ndarray:
+    """(4, 4) joint origin transform, computed once per origin (read-only: shared)."""
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix((rpy[0], rpy[1], rpy[2]))
+    T[:3, 3] = xyz
+    T.setflags(write=False)
+    return T
 
 
 def _origin(j: JointSpec) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = rpy_matrix(j.rpy)
-    T[:3, 3] = j.xyz
-    return T
+    return _origin_of(tuple(map(float, j.rpy)), tuple(map(float, j.xyz)))
 
 
 def joint_transform(j: JointSpec, q: float) -> np.ndarray:
@@ -63,13 +76,13 @@ def joint_transform(j: JointSpec, q: float) -> np.ndarray:
     T = _origin(j)
     if j.kind == "revolute":
         M = np.eye(4)
-        M[:3, :3] = _rot(j.axis, q)
-        T = T @ M
-    elif j.kind == "prismatic":
+        M[:3, :3] = rotation_about(j.axis, q)
+        return T @ M
+    if j.kind == "prismatic":
         M = np.eye(4)
         M[:3, 3] = np.asarray(j.axis) * q
-        T = T @ M
-    return T
+        return T @ M
+    return T.copy()
 
 
 def _check_values(values: Mapping[str, float], valid: set[str]) -> None:

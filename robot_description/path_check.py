@@ -93,7 +93,7 @@ from trimesh.collision import CollisionManager
 
 from robot_description.collision import EnvironmentReport, LinkPair, RobotCollisionChecker
 from robot_description.errors import InvalidPose, UnknownName
-from robot_description.kinematics import forward_kinematics, joint_transform
+from robot_description.kinematics import forward_kinematics, joint_transform, rotation_about
 from robot_description.structure import JointSpec, arm_joints
 
 RADIUS_EPS_M = 1e-6
@@ -284,11 +284,9 @@ def _min_distance(m1: CollisionManager, m2: CollisionManager) -> tuple[float, tu
 
 
 def _rotation(axis: tuple[float, float, float], angle: float) -> np.ndarray:
-    """(4, 4) rotation about a unit axis through the origin [rad] (Rodrigues, as kinematics)."""
-    k = np.asarray(axis, dtype=float)
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    """(4, 4) rotation about a unit axis through the origin [rad] (kinematics' Rodrigues)."""
     M = np.eye(4)
-    M[:3, :3] = np.eye(3) + math.sin(angle) * kx + (1.0 - math.cos(angle)) * (kx @ kx)
+    M[:3, :3] = rotation_about(axis, angle)
     return M
 
 
