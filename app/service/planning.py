@@ -311,7 +311,8 @@ class PlanComputer:
             what = "position"
         else:
             T = np.eye(4)
-            T[:3, :3] = rpy_matrix(tuple(math.radians(a) for a in goal.rpy_deg))
+            roll, pitch, yaw = (math.radians(a) for a in goal.rpy_deg)
+            T[:3, :3] = rpy_matrix((roll, pitch, yaw))
             T[:3, 3] = goal.position_m
             passive = {n: v for n, v in self._passive.items() if n.startswith(f"{arm.name}_")}
             try:
