@@ -5,7 +5,7 @@ Usage::
     python bench/bench_service.py [--quick] [--requests N] [--ws-seconds S]
 
 One run starts the real server (uvicorn serving ``app.main.create_app`` in a thread, as the
-integration tests do: ``tests/app/live_server.Server``) and measures:
+integration tests do: ``app.testing.live_server.Server``) and measures:
 
 1. **Plan latency.** N plan requests (default 300, ``--quick`` 60) for the middle arm at the
    service's 1 deg grid resolution, cycling through several joint goals so that consecutive

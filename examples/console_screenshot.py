@@ -16,17 +16,15 @@ from pathlib import Path
 import numpy as np
 from playwright.sync_api import sync_playwright
 
+from app.console.console import ConsoleOptions
+from app.console.launch import start_console
+from app.testing.chromium import click, fill_number, launch, open_console
+from app.testing.live_server import Server
+from robot_description.parameters import load_parameters
+from robot_description.position_ik import tool_position
+from robot_description.presets import PAPER_TARGET_DEG, preset_state
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO / "tests" / "app"), str(REPO / "tests" / "console")]
-
-from browser import click, fill_number, launch, open_console  # noqa: E402
-from live_server import Server  # noqa: E402
-
-from app.console.console import ConsoleOptions  # noqa: E402
-from app.console.launch import start_console  # noqa: E402
-from robot_description.parameters import load_parameters  # noqa: E402
-from robot_description.position_ik import tool_position  # noqa: E402
-from robot_description.presets import PAPER_TARGET_DEG, preset_state  # noqa: E402
 
 
 def main(out: Path) -> None:

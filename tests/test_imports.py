@@ -80,3 +80,25 @@ def test_planner_imports_only_numpy_and_scipy() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == ""
+
+
+def test_benchmarks_and_examples_do_not_reach_into_the_tests() -> None:
+    # They share the in-process service and the chromium helpers through app.testing; a path
+    # into tests/ would make them break whenever a test helper moves.
+    helpers = {p.stem for p in (_ROOT / "tests").rglob("*.py") if not p.stem.startswith("test_")}
+    bad: list[tuple[str, str]] = []
+    for folder in ("bench", "examples"):
+        for path in sorted((_ROOT / folder).rglob("*.py")):
+            tree = ast.parse(path.read_text(), filename=str(path))
+            rel = str(path.relative_to(_ROOT))
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Constant) and isinstance(node.value, str) \
+                        and "tests" in node.value.replace("\\\\", "/").split("/"):
+                    bad.append((rel, node.value))
+                elif isinstance(node, ast.Import):
+                    bad += [(rel, a.name) for a in node.names
+                            if a.name.split(".")[0] in helpers | {"tests"}]
+                elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0 \
+                        and node.module.split(".")[0] in helpers | {"tests"}:
+                    bad.append((rel, node.module))
+    assert bad == [], f"bench/ or examples/ reach into tests/: {bad}"
