@@ -45,6 +45,7 @@ KINDS: tuple[str, ...] = (
     "acknowledge",
     "target",
     "registration",
+    "confirmation",
 )
 """Every kind of record the log accepts.
 

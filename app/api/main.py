@@ -10,6 +10,7 @@ from app.api.routes import (
     lease,
     log,
     plans,
+    procedure,
     safety,
     state,
     targets,
@@ -29,3 +30,4 @@ api_router.include_router(zones.router)
 api_router.include_router(control.router)
 api_router.include_router(targets.router)
 api_router.include_router(bridge.router)
+api_router.include_router(procedure.router)

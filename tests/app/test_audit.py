@@ -77,6 +77,7 @@ def test_every_kind_is_accepted(log: AuditLog) -> None:
         "plan", "approve", "execute_start", "execute_end", "stop",
         "estop", "reset", "fault", "refused", "error", "zone",
         "service_start", "service_stop", "acknowledge", "target", "registration",
+        "confirmation",
     }  # fmt: skip
 
 
