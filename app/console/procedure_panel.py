@@ -468,7 +468,12 @@ class ProcedurePanel:
                     or cur[2].text != text:
                 raise ServiceRefused(0, "not_current", f"'{text}' is not the action to confirm "
                                      "now")
-            run.done(cur[0])
+        # In the service's audit log first (durable, under the operator's name): a confirmation
+        # the log does not hold is not done, and the procedure does not move on.
+        self.host._svc(cid).confirm(run.procedure.plan_name[:64], cur[0] + 1, text[:200])
+        with self._lock:
+            if self.run is run and run.current() == cur:  # commands run one at a time
+                run.done(cur[0])
         who = self.host._operator(cid)
         log.info("procedure confirmation by %s: %s", who.name if who else f"browser {cid}", text)
         self.host._notify(None, "Confirmed", text, "green", everyone=True)

@@ -192,6 +192,13 @@ class ServiceClient:
         """DELETE /api/zones/{id}."""
         return self.request("DELETE", f"/api/zones/{zone_id}", command=True, client=client)
 
+    def confirm(self, procedure: str, step: int, text: str,
+                client: str | None = None) -> dict[str, Any]:
+        """POST /api/procedure/confirmations: the team's confirmation, in the audit log."""
+        return self.request("POST", "/api/procedure/confirmations", command=True,
+                            json_body={"procedure": procedure, "step": step, "text": text},
+                            client=client)
+
 
 @dataclass
 class TelemetrySnapshot:

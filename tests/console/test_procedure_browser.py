@@ -159,6 +159,12 @@ def test_confirmations_name_what_is_confirmed_and_the_procedure_says_when_it_is_
     button.click()
     wait_for(lambda: run.position == at + 1, 10, "the confirmation recorded")
     expect(operator.get_by_text("Confirmed").first).to_be_visible()
+    # In the service's audit log, under the operator's name, with the action's number.
+    recs = rig.http.get("/api/log", params={"limit": 20}).json()["records"]
+    conf = next(r for r in recs if r["kind"] == "confirmation")
+    assert conf["detail"] == {"procedure": run.procedure.plan_name[:64], "step": at + 1,
+                              "text": LEFT_FIXED}
+    assert conf["client"].startswith("console")
     expect(operator.get_by_role("button", name=f"Confirm: {LEFT_FIXED}")).to_have_count(0)
     expect(operator.get_by_text(re.compile(r"Right arm to the right bone segment")).first
            ).to_be_visible()
