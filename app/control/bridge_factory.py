@@ -24,6 +24,10 @@ class BridgeSpec:
         bridge_config: Drive configuration TOML (None: the shipped one).
         sim_following_error: The simulator's following-error windows (revolute [rad], lift
             [m]); None: SimOptions' defaults.
+        data_dir: The service's data directory: the CANopen bridge keeps the last known joint
+            positions there and checks the start-up against them (not for the in-process
+            simulated drives of ``can_interface = "virtual"``, which start afresh each time).
+            None: not checked.
     """
 
     kind: Literal["sim", "canopen"] = "sim"
@@ -32,6 +36,7 @@ class BridgeSpec:
     can_channel: str = "can0"
     bridge_config: Path | None = None
     sim_following_error: tuple[float, float] | None = None
+    data_dir: Path | None = None
 
 
 def make_bridge(spec: BridgeSpec) -> RobotBridge:
@@ -42,16 +47,24 @@ def make_bridge(spec: BridgeSpec) -> RobotBridge:
     initial = dict(spec.initial_positions)
     if spec.kind == "canopen":
         # Imported here: python-can and canopen are only needed for the hardware bridge.
-        from app.bridge.canopen import CanopenBridge, SimulatedDriveBus, load_config
+        from app.bridge.canopen import (
+            CanopenBridge,
+            PositionStore,
+            SimulatedDriveBus,
+            load_config,
+        )
 
         config = load_config(spec.bridge_config, params)
         drives = None
+        store = None
         if spec.can_interface == "virtual":
             # No hardware can be on an in-process virtual bus: start simulated drives there
             # (at the preset's joint positions), owned and stopped by the bridge.
             drives = SimulatedDriveBus(config, spec.can_channel, "virtual", initial)
+        elif spec.data_dir is not None:
+            store = PositionStore(spec.data_dir)
         return CanopenBridge(config, spec.can_interface, spec.can_channel,
-                             simulated_drives=drives)
+                             simulated_drives=drives, positions=store)
     if spec.kind != "sim":
         raise ValueError(f"unknown bridge kind {spec.kind!r}; valid: 'sim', 'canopen'")
     from app.bridge.sim import SimOptions, SimulatedBridge

@@ -11,6 +11,7 @@ from app.bridge.canopen.config import (
     parse_config,
 )
 from app.bridge.canopen.errors import CanopenConfigError, CanopenStartupError
+from app.bridge.canopen.positions import PositionStore
 from app.bridge.canopen.simulated_drives import DriveSnapshot, SimulatedDrive, SimulatedDriveBus
 
 __all__ = [
@@ -24,6 +25,7 @@ __all__ = [
     "DriveSnapshot",
     "DriveStatus",
     "JointDrive",
+    "PositionStore",
     "SimulatedDrive",
     "SimulatedDriveBus",
     "default_config_path",

@@ -34,8 +34,17 @@ Every target lies on the path, and the commanded velocity reaches zero in about
 drive of the arm(s) of the running trajectory gets a CiA 402 quick stop and holds in Quick Stop
 Active; once each is at rest (its positions still) it is re-enabled (transition 16); then the
 execution ends STOPPED and the next execute() can start.
-E-stop: quick stop on all drives at once (a halt, not a path-following stop), then disable
-voltage once each is at rest; latched.
+Start position: with a position store (the data directory), the drives' positions after
+commissioning (0x6064, with the home offset 0x607C written) are compared with the last known
+ones; a joint that moved more than its start tolerance while off, or a missing or corrupt
+file, refuses the start-up unless an operator accepted exactly that (positions.py). The
+positions are saved when every drive is at rest and at a clean close.
+E-stop (IEC 60204-1 stop category 1, per joint): quick stop on all drives at once (each on its
+own ramp 0x6085: a halt off the planned path, not a path-following stop), then "disable
+voltage" once each is at rest; latched. A drive with a holding brake (the lifts J1) then sets
+its brake output and keeps holding the axis for its brake engage delay (0x2100:2, written at
+commissioning) before its power stage goes off; close() waits for every drive to report it.
+STOP is category 2 (power stays on, held in Quick Stop Active, then re-enabled).
 Faults: the faulted drive is left in its fault state, every other drive gets a quick stop,
 the execution ends in FAULT; the Fault names the node, the joint and the error code.
 
@@ -75,6 +84,14 @@ from app.bridge.canopen.cia402 import Controlword, Goal, State
 from app.bridge.canopen.commissioning import DriveIdentity
 from app.bridge.canopen.config import CanopenConfig
 from app.bridge.canopen.errors import CanopenStartupError
+from app.bridge.canopen.positions import (
+    PositionSaver,
+    PositionStore,
+    StoredPosition,
+    apply_ack,
+    check_positions,
+    refusal_message,
+)
 from app.bridge.canopen.simulated_drives import SimulatedDriveBus
 from app.bridge.streaming import (
     TICK_HISTORY,
@@ -281,6 +298,10 @@ class CanopenBridge(StreamingBridge):
         simulated_drives: Simulated drives to start with the bridge and stop with it (a demo
             or a test on the virtual bus); None for real drives.
         bus_kwargs: Extra arguments for ``can.Bus`` (e.g. ``bitrate``).
+        positions: Where the last known joint positions are kept (the data directory): the
+            start-up then refuses a joint that moved while off (positions.py), and the
+            positions are saved at rest and at close. None: not checked (simulated drives
+            started with the bridge, which have no memory across processes).
     """
 
     _exec: _Execution | None
@@ -288,7 +309,8 @@ class CanopenBridge(StreamingBridge):
     def __init__(self, config: CanopenConfig, interface: str, channel: str,
                  options: CanopenOptions | None = None,
                  simulated_drives: SimulatedDriveBus | None = None,
-                 bus_kwargs: Mapping[str, Any] | None = None) -> None:
+                 bus_kwargs: Mapping[str, Any] | None = None,
+                 positions: PositionStore | None = None) -> None:
         drives = config.drives
         super().__init__(
             names=[d.joint for d in drives],
@@ -349,6 +371,13 @@ class CanopenBridge(StreamingBridge):
         self._seen: list[bool] = [False] * n  # answered SDO in this start-up
         self._startup_emcy: list[tuple[int, int, int]] = []  # (node, code, register)
         self._startup_resets: set[int] = set()  # drives given a fault reset at start-up
+        self.positions = positions
+        self._saver: PositionSaver | None = None
+        self._saved = np.full(n, np.nan)  # [counts] positions last saved (nan: none)
+        self._inpos_counts = np.array([d.in_position * abs(d.scale) for d in drives])
+        # The longest brake engage delay: after "disable voltage" a drive holds its axis this
+        # long before it reports the power stage off.
+        self._brake_time = max((d.brake_engage_time for d in drives), default=0.0)
 
     # -- helpers -------------------------------------------------------------------------------
     def _who(self, i: int) -> str:
@@ -389,7 +418,8 @@ class CanopenBridge(StreamingBridge):
             powered = {State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.SWITCHED_ON,
                        State.READY_TO_SWITCH_ON}
             self._wait_cycles(3)
-            self._wait_quietly(lambda: not any(s in powered for s in self._states), 0.5)
+            self._wait_quietly(lambda: not any(s in powered for s in self._states),
+                               0.5 + self._brake_time)
         else:
             for i, node in enumerate(self._nodes):
                 if not self._seen[i]:
@@ -461,6 +491,7 @@ class CanopenBridge(StreamingBridge):
                                       for c in history))
         positions = [commissioning.read_position(node, d)
                      for node, d in zip(self._nodes, self._drives, strict=True)]
+        position_check = self._check_start_positions([c for _, c in positions])
         startup_faults = self._faults_found(positions)
         self._wait(lambda: bool(np.all(np.isfinite(self._rx.t_hb))), bus.heartbeat_timeout,
                    lambda: self._missing("no heartbeat within "
@@ -494,7 +525,8 @@ class CanopenBridge(StreamingBridge):
         self._report = commissioning.CommissioningReport(
             started_at, self.interface, self.channel, bus.rate_hz, bus.heartbeat_period,
             tuple(entries), startup_faults, startup_emcy, bus.bitrate,
-            self.config.bus_load.nominal, self.config.bus_load.worst)
+            self.config.bus_load.nominal, self.config.bus_load.worst, position_check,
+            str(self.positions.path) if self.positions is not None else None)
         log.info("CANopen %s", self._report.summary())
         log.info("CANopen bridge up: %d drives enabled on %s/%s at %.0f Hz", self._n,
                  self.interface, self.channel, bus.rate_hz)
@@ -503,6 +535,74 @@ class CanopenBridge(StreamingBridge):
         self._post([BridgeEvent(EventKind.COMMISSIONED, self.now(), None,
                                 "commissioning report", detail=self._report.as_dict())])
         self.flush_events()
+
+    def _check_start_positions(self, counts: list[int]
+                               ) -> tuple[commissioning.JointCheck, ...]:
+        """Compare the drives' positions [counts] with the last known ones (positions.py):
+        refuse a joint that moved while off, or a missing or corrupt file, unless an
+        operator's acknowledgement covers it; start the saver.
+
+        Raises:
+            CanopenStartupError: naming every node and joint not plausible, and how to accept.
+        """
+        store = self.positions
+        if store is None:
+            return ()
+        ack = store.pending_ack()
+        checks = apply_ack(check_positions(self._drives, counts, store), self._drives, ack)
+        if any(c.problem is not None and c.accepted_by is None for c in checks):
+            try:
+                store.write_refusal(checks)
+            except OSError as exc:
+                log.error("CANopen: writing the refusal to %s failed: %s", store.directory, exc)
+            raise CanopenStartupError(refusal_message(checks, store, ack))
+        accepted = [c for c in checks if c.accepted_by is not None]
+        for c in accepted:
+            log.warning("CANopen start-up position of node %d (%s) accepted by operator %s "
+                        "(%s): %s", c.node_id, c.joint, c.accepted_by,
+                        ack.get("reason") if ack else "", c.problem)
+        if accepted and ack is not None:
+            store.consume_ack(ack, accepted)
+            # What the operator accepted is the new last known position, at once.
+            store.save({c.joint: StoredPosition(c.node_id, c.reported) for c in checks},
+                       "accepted by operator " + str(ack["operator"]))
+            self._saved = np.array([c.reported for c in checks], dtype=float)
+        else:
+            self._saved = np.array([c.stored for c in checks], dtype=float)
+        self._saver = PositionSaver(store)
+        return checks
+
+    def _save_at_rest(self, counts: np.ndarray, alive: np.ndarray) -> None:
+        """Submit the positions [counts] when every drive is alive and at rest, no trajectory
+        runs, and a joint moved by more than its in-position window since the last save
+        (lock held; the saver thread writes)."""
+        if (self._saver is None or not self._running or self._exec is not None
+                or not alive.all() or np.any(self._still < _REST_PERIODS)):
+            return
+        if np.all(np.abs(counts - self._saved) <= self._inpos_counts):
+            return
+        self._saved = counts.astype(float)
+        self._saver.submit(self._stored(counts), "at rest")
+
+    def _stored(self, counts: np.ndarray) -> dict[str, StoredPosition]:
+        return {d.joint: StoredPosition(d.node_id, int(c))
+                for d, c in zip(self._drives, counts, strict=True)}
+
+    def _save_at_close(self) -> None:
+        """A clean close: the drives' last positions, written before the bridge returns (a
+        drive that stopped sending keeps the position saved before)."""
+        saver = self._saver
+        if saver is None:
+            return
+        with self._lock, self._rx.lock:
+            alive = self.now() - self._rx.t_pdo < self.config.bus.pdo_timeout
+            counts = np.where(alive, self._rx.counts, self._saved)
+        keep = np.isfinite(counts)
+        saver.submit({d.joint: StoredPosition(d.node_id, int(c))
+                      for d, c, k in zip(self._drives, counts, keep, strict=True) if k},
+                     "clean close")
+        if not saver.flush():
+            log.error("CANopen: saving the joint positions at close timed out")
 
     def _faults_found(self, positions: list[tuple[int, int]]) -> tuple[tuple[int, int], ...]:
         """Every drive whose statusword says FAULT at start-up, logged with its error code
@@ -604,9 +704,21 @@ class CanopenBridge(StreamingBridge):
             with self._lock:
                 self._goal = [Goal.DISABLED] * self._n
                 target = self._cycle_no + 3
-            self._wait_quietly(lambda: self._cycle_no >= target, 0.5)
+            # A drive with a brake holds its axis for the engage delay before its power stage
+            # goes off: the bus stays up until every drive reports it.
+            self._wait_quietly(lambda: self._cycle_no >= target and self._torque_off(),
+                               0.5 + self._brake_time)
+            self._save_at_close()
             self._stop_consumers()
         self._shut_down()
+
+    def _torque_off(self) -> bool:
+        """No drive that still sends TPDOs has its power stage on (lock held)."""
+        with self._rx.lock:
+            alive = self.now() - self._rx.t_pdo < self.config.bus.pdo_timeout
+        return not any(alive[i] and self._states[i] in (State.OPERATION_ENABLED,
+                                                        State.QUICK_STOP_ACTIVE)
+                       for i in range(self._n))
 
     def _stop_consumers(self) -> None:
         """An orderly close: the drives, disabled, stop consuming our heartbeat and watching
@@ -644,6 +756,9 @@ class CanopenBridge(StreamingBridge):
         with self._lock:
             self._running = False
             self._connected = False
+        saver, self._saver = self._saver, None
+        if saver is not None:
+            saver.close()
         network, self._network = self._network, None
         if network is not None:
             try:
@@ -1034,6 +1149,7 @@ class CanopenBridge(StreamingBridge):
             else:
                 self._note_startup_emcy(emcy)
             events += self._advance(now, dt)
+            self._save_at_rest(counts, now - t_pdo < self.config.bus.pdo_timeout)
             cw = self._controlwords()
             self._seq += 1
             seq_now = self._seq

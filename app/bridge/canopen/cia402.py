@@ -39,6 +39,11 @@ QUICK_STOP_DECELERATION = 0x6085
 FOLLOWING_ERROR_WINDOW = 0x6065  # [counts]
 FOLLOWING_ERROR_TIMEOUT = 0x6066  # [ms]
 SUPPORTED_DRIVE_MODES = 0x6502
+# Manufacturer-specific (drive.eds): automatic holding-brake control. Sub 1: 1 = the drive
+# sets its brake output on every transition that switches the power stage off and releases it
+# on enabling; sub 2: brake engage delay [ms], the time it keeps the power stage on, holding
+# the axis, after setting the brake output (see commissioning.py for why this mechanism).
+BRAKE_CONTROL = 0x2100
 
 PROFILE_402 = 402  # low 16 bits of the device type 0x1000
 MODE_CSP = 8  # cyclic synchronous position mode (0x6060 / 0x6061)

@@ -10,8 +10,30 @@ are sent on every SYNC):
 
 Drive-side protection (from drives.toml, every value read back): following-error window and
 time-out (0x6065/0x6066), software position limits (0x607D), abort connection option (0x6007),
-fault reaction (0x605E), interpolation time period (0x60C2), communication cycle period (0x1006)
-and the RPDO deadline (0x1400:5, event timer). Identity (0x1000, 0x1018), polarity (0x607E) and
+fault reaction (0x605E), interpolation time period (0x60C2), communication cycle period (0x1006),
+the RPDO deadline (0x1400:5, event timer), the home offset (0x607C) and the brake control.
+
+Home offset: the drives have absolute encoders and are not homed; ``home_offset_counts`` is the
+calibration found at installation, written to 0x607C at every start-up and read back, so that
+0x6064 (encoder reading plus offset, as drives with absolute encoders apply it) is the joint
+position. A drive that applies 0x607C only in a homing run would show the raw reading: the
+installation's calibration check (and the persisted last known position, positions.py) is
+what catches that.
+
+Brake control (0x2100, manufacturer-specific in drive.eds): CiA 402 drives switch their
+holding-brake output themselves, in step with their power stage: on every transition that
+switches the power stage off (disable voltage, shutdown, disable operation, the end of a quick
+stop or fault reaction) the drive sets the brake output and keeps the power stage on, holding
+the axis in position, for its brake engage delay, and only then switches it off; on enabling
+it releases the brake. CiA 402 leaves the timing objects to the manufacturer (drives name them
+e.g. "brake engage delay" / "brake close time"), so they are vendor objects; 0x2100 stands for
+them here and is the object to map per vendor. This is chosen over the host switching the
+brake (0x60FE:1 bit 0 "set brake" by SDO or in a PDO) because the drive sequences brake and
+power stage on its own clock in every case, also when the host is gone (abort connection,
+fault reaction), and the RPDO stays 6 bytes. The bridge writes 0x2100:1 (on for joints with
+``brake = true``) and 0x2100:2 (``brake_engage_ms``), reads both back, and after "disable
+voltage" waits for the drives to report the power stage off (their engage delay) before it
+leaves the bus. Identity (0x1000, 0x1018), polarity (0x607E) and
 the factor group (0x608F, 0x6091, 0x6092) are checked against drives.toml.
 
 Every other PDO the object dictionary has is disabled, and so is every RPDO/TPDO 1-4 the drive
@@ -32,6 +54,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError, SdoVariable
 from app.bridge.canopen import cia402
 from app.bridge.canopen.config import BusSettings, JointDrive
 from app.bridge.canopen.errors import CanopenStartupError
+from app.bridge.canopen.positions import JointCheck
 
 SYNCHRONOUS = 1  # PDO transmission type: acyclic synchronous / every SYNC
 _PREDEFINED_PDOS = 4  # RPDO/TPDO 1-4: the CiA 301/402 predefined connection set
@@ -213,16 +236,6 @@ def check_units(node: canopen.RemoteNode, drive: JointDrive) -> tuple[ObjectChec
     except (SdoCommunicationError, SdoAbortedError) as exc:
         raise CanopenStartupError(f"{_who(drive)}: reading polarity and units (0x607E, "
                                   f"0x608F, 0x6091, 0x6092) failed ({exc})") from exc
-    try:
-        home = _read(node, cia402.HOME_OFFSET, 0)
-    except (SdoCommunicationError, SdoAbortedError) as exc:
-        raise CanopenStartupError(f"{_who(drive)}: reading the home offset 0x607C failed "
-                                  f"({exc})") from exc
-    if home != drive.home_offset:
-        raise CanopenStartupError(
-            f"{_who(drive)}: home offset 0x607C is {home} counts, {_where(drive)} expects "
-            f"{drive.home_offset} (home_offset_counts): its actual position 0x6064 would not "
-            "be the joint position; was it homed again?")
     if polarity != drive.polarity:
         raise CanopenStartupError(
             f"{_who(drive)}: polarity 0x607E is 0x{polarity:02X}, {_where(drive)} expects "
@@ -240,8 +253,6 @@ def check_units(node: canopen.RemoteNode, drive: JointDrive) -> tuple[ObjectChec
             f"{_who(drive)}: gear ratio 0x6091 is {gm}/{gs} = {gm / gs:.6g}, {_where(drive)} "
             f"gear_ratio is {drive.gear_ratio:.6g}")
     out = [ObjectCheck(cia402.POLARITY, 0, "polarity", drive.polarity, polarity, False),
-           ObjectCheck(cia402.HOME_OFFSET, 0, "home offset [counts]", drive.home_offset, home,
-                       False),
            ObjectCheck(cia402.GEAR_RATIO, 1, "gear: motor revolutions", gm, gm, False),
            ObjectCheck(cia402.GEAR_RATIO, 2, "gear: shaft revolutions", gs, gs, False)]
     if drive.kind == "revolute":
@@ -298,6 +309,11 @@ def protection_objects(drive: JointDrive, bus: BusSettings
         (cia402.INTERPOLATION_PERIOD, 2, "interpolation time index", ip_index),
         (cia402.COMM_CYCLE_PERIOD, 0, "communication cycle period [us]",
          round(bus.period * 1e6)),
+        # Before the position is read (read_position): 0x6064 includes it.
+        (cia402.HOME_OFFSET, 0, "home offset [counts]", drive.home_offset),
+        (cia402.BRAKE_CONTROL, 1, "automatic brake control (1 on)", int(drive.brake)),
+        (cia402.BRAKE_CONTROL, 2, "brake engage delay [ms]",
+         round(drive.brake_engage_time * 1000)),
     )
 
 
@@ -444,6 +460,9 @@ class CommissioningReport:
         bitrate: The configured bit rate [bit/s].
         bus_load_nominal, bus_load_worst: The PDO layout's load of the bus (fraction of the
             bit rate), without and with worst-case bit stuffing.
+        position_check: Every drive's reported position against the last known one
+            (positions.py); empty when the bridge keeps no positions (simulated drives).
+        positions_file: The file of the last known positions, or None.
     """
 
     started_at: str
@@ -457,6 +476,8 @@ class CommissioningReport:
     bitrate: int = 0
     bus_load_nominal: float = 0.0
     bus_load_worst: float = 0.0
+    position_check: tuple[JointCheck, ...] = ()
+    positions_file: str | None = None
 
     def as_dict(self) -> dict[str, object]:
         """Plain data (JSON types only)."""
@@ -483,11 +504,23 @@ class CommissioningReport:
                               "description": cia402.describe_error(code)}
                              for n, code, reg in self.startup_emcy]}
 
+    def start_position_dict(self) -> dict[str, object]:
+        """The start-up position check (plain data). Not in :meth:`as_dict` yet: the API's
+        model of the report (app/api/routes/bridge.py) refuses keys it does not know, so
+        ``GET /api/bridge`` shows it once that model has these two fields."""
+        return {"positions_file": self.positions_file,
+                "position_check": [c.as_dict() for c in self.position_check]}
+
     def summary(self) -> str:
         """One line: the bus, the drives, the faults and EMCYs seen during start-up."""
         faults = "; ".join(f"node {n} 0x{c:04X}" for n, c in self.startup_faults) or "none"
         emcy = "; ".join(f"node {n} 0x{c:04X}" for n, c, _ in self.startup_emcy) or "none"
+        accepted = "; ".join(f"node {c.node_id} by {c.accepted_by}" for c in self.position_check
+                             if c.accepted_by is not None) or "none"
+        check = (f"; start position checked against {self.positions_file}, accepted by an "
+                 f"operator: {accepted}" if self.positions_file else
+                 "; start position not checked against a last known one")
         return (f"commissioning on {self.interface}/{self.channel} at {self.rate_hz:g} Hz: "
                 f"{len(self.drives)} drives, bus load {self.bus_load_nominal:.1%} nominal, "
                 f"{self.bus_load_worst:.1%} worst case of {self.bitrate} bit/s; found in "
-                f"FAULT: {faults}; EMCY during start-up: {emcy}")
+                f"FAULT: {faults}; EMCY during start-up: {emcy}{check}")

@@ -16,7 +16,10 @@ timing of the bus and one ``[joints.<full joint name>]`` table per active joint:
     product_code = 0x00000402           # expected 0x1018:2
     serial = 1001                       # expected 0x1018:4 (optional)
     polarity = 0                        # expected 0x607E (optional, default 0)
-    home_offset_counts = 0              # expected 0x607C (optional, default 0)
+    home_offset_counts = 0              # written to 0x607C, read back (optional, default 0)
+    start_tolerance_deg = 0.1           # start-up plausibility ([m]: start_tolerance; optional)
+    brake = false                       # a holding brake the drive controls (optional)
+    brake_engage_ms = 150               # the drive's brake engage delay (with brake = true)
 
 Counts: ``counts = round(sign * q * counts_per_unit * gear_ratio)`` with q in [m] or [rad].
 Every problem is a :class:`CanopenConfigError` naming the file and the entry.
@@ -47,11 +50,13 @@ _BUS_KEYS = {"rate_hz", "heartbeat_period_ms", "heartbeat_timeout_factor", "pdo_
 _BITRATES = (10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)  # CiA 301
 _COMMON_KEYS = {"node_id", "counts_per_unit", "gear_ratio", "sign", "vendor_id",
                 "product_code"}
-_OPTIONAL_KEYS = {"serial", "polarity", "home_offset_counts"}
+_OPTIONAL_KEYS = {"serial", "polarity", "home_offset_counts", "brake", "brake_engage_ms"}
 _ABORT_OPTIONS = (1, 2, 3)  # 0x6007: fault, disable voltage, quick stop (0 = ignore: refused)
 _FAULT_REACTIONS = (0, 1, 2, 3, 4)  # 0x605E (CiA 402)
 _PRISMATIC_KEYS = {"lower", "upper", "following_error", "in_position"}
 _REVOLUTE_KEYS = {"lower_deg", "upper_deg", "following_error_deg", "in_position_deg"}
+_PRISMATIC_OPTIONAL = {"start_tolerance"}
+_REVOLUTE_OPTIONAL = {"start_tolerance_deg"}
 
 
 def default_config_path() -> Path:
@@ -82,8 +87,16 @@ class JointDrive:
         vendor_id, product_code: The identity the node must report (0x1018:1, 0x1018:2).
         serial: The serial number it must report (0x1018:4), or None: not pinned.
         polarity: The expected 0x607E (0: the drive does not invert; ``sign`` does it).
-        home_offset: The expected home offset 0x607C [counts] (checked, not written): the
-            offset that makes 0x6064 the joint position ``to_si`` converts.
+        home_offset: The home offset 0x607C [counts], written at commissioning and read
+            back: the drive's absolute encoder reading plus it is 0x6064, the joint position
+            ``to_si`` converts (the calibration at installation; no homing run).
+        start_tolerance: Largest move of the joint between the last known position (persisted
+            by the bridge) and the one its drive reports at the next start-up [m or rad];
+            default: the following-error window.
+        brake: The joint has a holding brake that its drive controls (the lifts: vertical).
+        brake_engage_time: The drive's brake engage delay [s]: on every transition that
+            switches the power stage off it sets its brake output and holds the axis this long
+            first (0.0 without a brake).
     """
 
     joint: str
@@ -103,6 +116,9 @@ class JointDrive:
     serial: int | None = None
     polarity: int = 0
     home_offset: int = 0
+    start_tolerance: float = 0.0
+    brake: bool = False
+    brake_engage_time: float = 0.0
 
     @property
     def scale(self) -> float:
@@ -293,11 +309,13 @@ def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive
     arm = name.split("_", 1)[0]
     lim = params.arm(arm).joint(name)
     extra = _PRISMATIC_KEYS if lim.kind == "prismatic" else _REVOLUTE_KEYS
+    optional = _OPTIONAL_KEYS | (_PRISMATIC_OPTIONAL if lim.kind == "prismatic"
+                                 else _REVOLUTE_OPTIONAL)
     keys = set(raw)
-    if keys - _COMMON_KEYS - _OPTIONAL_KEYS - extra:
+    if keys - _COMMON_KEYS - optional - extra:
         raise CanopenConfigError(
-            f"{where}: unknown keys {sorted(keys - _COMMON_KEYS - _OPTIONAL_KEYS - extra)} "
-            f"for a {lim.kind} joint; valid: {sorted(_COMMON_KEYS | _OPTIONAL_KEYS | extra)}")
+            f"{where}: unknown keys {sorted(keys - _COMMON_KEYS - optional - extra)} "
+            f"for a {lim.kind} joint; valid: {sorted(_COMMON_KEYS | optional | extra)}")
     missing = (_COMMON_KEYS | extra) - keys
     if missing:
         raise CanopenConfigError(f"{where}: missing keys {sorted(missing)}")
@@ -327,11 +345,27 @@ def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive
     polarity = _integer(raw, "polarity", where, 0, 255) if "polarity" in raw else 0
     home = (_integer(raw, "home_offset_counts", where, -(2**31), INT32_MAX)
             if "home_offset_counts" in raw else 0)
+    tol = (_number(raw, f"start_tolerance{sfx}", where) * k if f"start_tolerance{sfx}" in raw
+           else ferr)
+    brake = raw.get("brake", False)
+    if not isinstance(brake, bool):
+        raise CanopenConfigError(f"{where}: brake must be true or false, got {brake!r}")
+    if brake and "brake_engage_ms" not in raw:
+        raise CanopenConfigError(f"{where}: brake = true needs brake_engage_ms (the time the "
+                                 "drive holds the axis after setting its brake output)")
+    if not brake and "brake_engage_ms" in raw:
+        raise CanopenConfigError(f"{where}: brake_engage_ms is given but brake is not true")
+    engage = _integer(raw, "brake_engage_ms", where, 1, 65_535) / 1000.0 if brake else 0.0
+    if lim.kind == "prismatic" and not brake:
+        # J1 is a vertical lift: with the power stage off and no brake it drops under gravity.
+        raise CanopenConfigError(f"{where}: a vertical lift needs its holding brake "
+                                 "(brake = true, brake_engage_ms)")
     drive = JointDrive(name, lim.kind, node_id, cpu, gear, int(sign), lower, upper,
                        lim.velocity, lim.acceleration, ferr, inpos,
                        vendor_id=_integer(raw, "vendor_id", where, 0, u32),
                        product_code=_integer(raw, "product_code", where, 0, u32),
-                       serial=serial, polarity=polarity, home_offset=home)
+                       serial=serial, polarity=polarity, home_offset=home,
+                       start_tolerance=tol, brake=brake, brake_engage_time=engage)
     if max(abs(lower), abs(upper)) * abs(drive.scale) > INT32_MAX:
         raise CanopenConfigError(
             f"{where}: the limits are out of the int32 position range at "
@@ -340,6 +374,8 @@ def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive
         raise CanopenConfigError(
             f"{where}: resolution too coarse: the in-position window is "
             f"{inpos * abs(drive.scale):.3g} counts (< 1)")
+    if tol * abs(drive.scale) < 1.0:
+        raise CanopenConfigError(f"{where}: start_tolerance{sfx} is below one count")
     return drive
 
 

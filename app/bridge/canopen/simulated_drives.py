@@ -20,7 +20,14 @@ Each drive enforces what a real drive would, on its own timers (50 Hz, also with
 * the following-error window 0x6065 for longer than 0x6066 (motor time): EMCY 0x8611, fault;
 * the software position limits 0x607D: a target outside them is clipped to the limit and
   statusword bit 11 (internal limit active) is set;
-* the fault reaction 0x605E: 0 power off at once, 1-4 a ramp on 0x6085, then FAULT.
+* the fault reaction 0x605E: 0 power off at once, 1-4 a ramp on 0x6085, then FAULT;
+* the home offset 0x607C: 0x6064 is the encoder reading plus it (absolute encoder);
+* the holding brake (0x2100, see commissioning.py): on every transition that switches the
+  power stage off the drive sets its brake output, and with automatic brake control on
+  (0x2100:1 = 1) holds the axis for the engage delay 0x2100:2 before the power stage goes off
+  (it still reports the state it leaves meanwhile); otherwise at once. The brake itself takes
+  ``brake_time`` to engage mechanically; an axis with ``gravity`` (the lifts) whose power
+  stage is off before its brake holds drops meanwhile (free fall, down to its 0x607D limit).
 
 Every EMCY error code is also entered into the error history 0x1003 (newest in sub-index 1).
 
@@ -32,7 +39,8 @@ state + 0x603F), :meth:`SimulatedDrive.stop_following` (the motor stops moving),
 :meth:`SimulatedDrive.override_status` (statusword bits 9-13 as a real drive may report
 them), :meth:`SimulatedDrive.switch_off` (disables itself without a fault),
 :meth:`SimulatedDrive.refuse_quick_stop`,
-:meth:`SimulatedDrive.set_identity` (another device type, vendor, product or serial).
+:meth:`SimulatedDrive.set_identity` (another device type, vendor, product or serial),
+:meth:`SimulatedDrive.move_by_hand` (the axis moved while off).
 """
 
 from __future__ import annotations
@@ -58,12 +66,15 @@ from app.bridge.canopen.config import CanopenConfig, JointDrive
 
 _SDO_VALUE_RANGE = 0x06090030  # SDO abort: "value range of parameter exceeded"
 _MAX_DT = 0.1  # [s] longest SYNC interval integrated at once (after a pause, do not jump)
-_VOLATILE = (0x1006, 0x1016, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x6007, 0x605A,
-             0x605E, 0x6060, 0x6065, 0x6066, 0x607D, 0x6085, 0x60C2)
+_VOLATILE = (0x1006, 0x1016, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x2100, 0x6007,
+             0x605A, 0x605E, 0x6060, 0x6065, 0x6066, 0x607D, 0x6085, 0x60C2)
 _WINDOW_OFF = 0xFFFFFFFF  # 0x6065: following-error supervision off
 _HISTORY_DEPTH = 4  # sub-indices of 0x1003 in drive.eds
+GRAVITY = 9.81  # [m/s^2]
 _POWERED = {State.READY_TO_SWITCH_ON, State.SWITCHED_ON, State.OPERATION_ENABLED,
             State.QUICK_STOP_ACTIVE}
+# The power stage produces torque (holds the axis) only in these states.
+_TORQUE = {State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE}
 
 
 @dataclass(frozen=True)
@@ -103,12 +114,16 @@ class SimulatedDrive:
         encoder: 0x608F (encoder increments, motor revolutions).
         gear: 0x6091 (motor revolutions, shaft revolutions); 0x6092 is set so that the
             position unit is one encoder increment.
+        gravity: Acceleration [counts/s^2] (signed: the direction it falls) of the axis when
+            neither the power stage nor the brake holds it; 0.0: a horizontal axis.
+        brake_time: The holding brake's mechanical engage time [s] after its output is set.
     """
 
     def __init__(self, node_id: int, eds: Path, initial_counts: int = 0,
                  time_constant: float = 0.004, serial: int = 0,
                  encoder: tuple[int, int] = (131072, 1),
-                 gear: tuple[int, int] = (1, 1)) -> None:
+                 gear: tuple[int, int] = (1, 1), gravity: float = 0.0,
+                 brake_time: float = 0.05) -> None:
         if not time_constant > 0:
             raise ValueError(f"time_constant must be > 0, got {time_constant}")
         self.node = canopen.LocalNode(node_id, str(eds))
@@ -133,6 +148,17 @@ class SimulatedDrive:
         # deadline is armed by the first RPDO after it, as CiA 301 says.
         self._armed_at = time.time()
         self._history: list[int] = []  # 0x1003, newest first
+        self._gravity = gravity
+        self._brake_time = brake_time
+        self._home_offset = 0  # 0x607C [counts]: 0x6064 = encoder reading + it
+        self._brake_auto = False  # 0x2100:1
+        self._brake_delay = 0.0  # 0x2100:2 [s]
+        # perf_counter time the brake output was set (None: released; -inf: set at power-on)
+        self._brake_set_at: float | None = -math.inf
+        self._off_at = -math.inf  # perf_counter time the power stage went off
+        self._pending_off: tuple[State, float] | None = None  # (state, perf_counter when)
+        self._fall_v = 0.0  # [counts/s] speed of an unheld axis falling
+        self._brake_log: list[tuple[str, float, float]] = []  # (what, perf_counter, counts)
         self._lock = threading.Lock()
         self._state = State.NOT_READY_TO_SWITCH_ON
         self._mode = 0
@@ -263,6 +289,15 @@ class SimulatedDrive:
         elif index == cia402.QUICK_STOP_OPTION:
             with self._lock:
                 self._qs_option = int(od.decode_raw(data))
+        elif index == cia402.HOME_OFFSET:
+            offset = int(od.decode_raw(data))
+            with self._lock:
+                # The encoder reading stays; what the drive reports shifts with the offset.
+                delta = offset - self._home_offset
+                self._home_offset = offset
+                self._pos += delta
+                self._target += delta
+                self._trail.clear()
         elif index == cia402.ERROR_HISTORY and subindex == 0:
             if od.decode_raw(data) != 0:
                 raise SdoAbortedError(0x06090030)  # only 0 (clear) may be written
@@ -285,6 +320,10 @@ class SimulatedDrive:
             self._abort_option = value
         elif index == cia402.FAULT_REACTION_OPTION:
             self._fault_reaction = value
+        elif index == cia402.BRAKE_CONTROL and subindex == 1:
+            self._brake_auto = value == 1
+        elif index == cia402.BRAKE_CONTROL and subindex == 2:
+            self._brake_delay = value / 1000.0
         elif index == cia402.RPDO1_COMM and subindex == 5:
             self._rpdo_deadline = value / 1000.0
             self._armed_at = time.time()  # armed by the next RPDO
@@ -332,18 +371,23 @@ class SimulatedDrive:
         when the master's heartbeat or its RPDOs are overdue."""
         emcy: list[tuple[int, int]] = []
         with self._lock:
-            dt = 0.0 if self._last_tick is None else min(now - self._last_tick, _MAX_DT)
+            last = self._last_tick
+            dt = 0.0 if last is None else min(now - last, _MAX_DT)
             self._last_tick = now
-            if self._state is State.FAULT_REACTION_ACTIVE:
+            if self._pending_off is not None:
+                state, when = self._pending_off
+                if now >= when:  # the brake engage delay is over: power stage off
+                    self._finish_off(state, now)
+            elif self._state is State.FAULT_REACTION_ACTIVE:
                 self._ramp(dt)
                 if self._fault_reaction == 0 or self._vel == 0.0:
-                    self._state = State.FAULT  # transition 14: the reaction has ended
-                    self._vel = 0.0
+                    self._power_off_to(State.FAULT)  # transition 14: the reaction has ended
             elif self._own_clock and self._state is State.QUICK_STOP_ACTIVE:
                 self._ramp(dt)
                 self._halted = self._vel == 0.0
                 if self._halted and self._qs_option in (1, 2, 3, 4):
-                    self._state = State.SWITCH_ON_DISABLED  # option codes 1-4: then disable
+                    self._power_off_to(State.SWITCH_ON_DISABLED)  # option codes 1-4
+            self._fall(now if last is None else last, now)
             if not self._dropped:
                 operational = self.node.nmt.state == "OPERATIONAL"
                 if (self._consumer_timeout > 0 and self._master_seen is not None
@@ -354,6 +398,55 @@ class SimulatedDrive:
                         and cia402.EMCY_RPDO_TIMEOUT not in self._lost):
                     emcy += self._lose_master(cia402.EMCY_RPDO_TIMEOUT)
         self._send_emcy(emcy)
+
+    def _power_off_to(self, state: State, now: float | None = None) -> None:
+        """Switch the power stage off into ``state`` (lock held): set the brake output, and
+        with automatic brake control hold the axis for the engage delay first."""
+        now = time.perf_counter() if now is None else now
+        self._off_speeds.append(abs(self._vel))  # 0 unless switched off at speed
+        self._vel = 0.0  # the power stage holds the axis until it goes off
+        if self._brake_set_at is None:
+            self._brake_set_at = now
+            self._brake_log.append(("brake_set", now, self._pos))
+        delay = self._brake_delay if self._brake_auto else 0.0
+        if delay > 0.0:
+            self._pending_off = (state, now + delay)
+        else:
+            self._finish_off(state, now)
+
+    def _finish_off(self, state: State, now: float) -> None:
+        """The power stage goes off (lock held)."""
+        self._pending_off = None
+        self._state = state
+        self._vel = 0.0
+        self._off_at = now
+        self._fall_v = 0.0
+        self._own_clock = False
+        self._brake_log.append(("power_off", now, self._pos))
+
+    def _release_brake(self) -> None:
+        """The power stage is on again (transition 4): release the brake (lock held)."""
+        if self._brake_set_at is not None:
+            self._brake_set_at = None
+            self._brake_log.append(("brake_released", time.perf_counter(), self._pos))
+
+    def _fall(self, t0: float, t1: float) -> None:
+        """Gravity on an axis held by neither power stage nor brake over [t0, t1] (perf_counter
+        [s]; lock held): a fall from the power-off until the brake holds."""
+        if self._gravity == 0.0 or self._state in _TORQUE or self._pending_off is not None:
+            return
+        held_from = (math.inf if self._brake_set_at is None
+                     else self._brake_set_at + self._brake_time)
+        a, b = max(t0, self._off_at), min(t1, held_from)
+        if b > a:
+            dt = b - a
+            g = self._gravity
+            self._pos += self._fall_v * dt + 0.5 * g * dt * dt
+            self._fall_v += g * dt
+            lo, hi = self._limits  # the mechanical end stops, at the software limits
+            self._pos = min(max(self._pos, float(lo)), float(hi))
+        if t1 >= held_from:
+            self._fall_v = 0.0
 
     def _ramp(self, dt: float) -> None:
         """Decelerate on 0x6085 for ``dt`` [s] on the drive's own timer (lock held)."""
@@ -370,8 +463,11 @@ class SimulatedDrive:
         if option == 1 and self._fault_cause is None:
             self._trip(code, 0x11, lasting=True)  # generic + communication error register
         elif option == 2 and self._state not in (State.FAULT, State.FAULT_REACTION_ACTIVE):
-            self._state = State.SWITCH_ON_DISABLED
-            self._vel = 0.0
+            if self._state in _TORQUE:
+                self._power_off_to(State.SWITCH_ON_DISABLED)
+            else:
+                self._state = State.SWITCH_ON_DISABLED
+                self._vel = 0.0
         elif option == 3 and self._state is State.OPERATION_ENABLED:
             self._state = State.QUICK_STOP_ACTIVE
             self._halted = False
@@ -383,6 +479,11 @@ class SimulatedDrive:
         """Enter Fault Reaction Active with ``code`` (lock held; the EMCY is the caller's).
         ``lasting``: the cause stays until it is gone (a fault reset is refused till then)."""
         self._fault_cause = code if lasting else None
+        if self._pending_off is not None:  # already holding on its brake delay: keep it
+            self._pending_off = (State.FAULT, self._pending_off[1])
+            self._error_code = code
+            self._error_register = register
+            return
         self._error_code = code
         self._error_register = register
         if self._fault_reaction == 0 or self._state not in _POWERED:
@@ -409,6 +510,8 @@ class SimulatedDrive:
         self._abort_option = int(od[cia402.ABORT_CONNECTION_OPTION].default)
         self._fault_reaction = int(od[cia402.FAULT_REACTION_OPTION].default)
         self._rpdo_deadline = int(od[cia402.RPDO1_COMM][5].default) / 1000.0
+        self._brake_auto = int(od[cia402.BRAKE_CONTROL][1].default) == 1
+        self._brake_delay = int(od[cia402.BRAKE_CONTROL][2].default) / 1000.0
         self._armed_at = time.time()
 
     # -- CiA 402 -------------------------------------------------------------------------------
@@ -431,6 +534,8 @@ class SimulatedDrive:
         """Device control (lock held): CiA 402 transitions 2-12, 15, 16."""
         reset_edge = bool(cw & 0x80) and not self._reset_bit
         self._reset_bit = bool(cw & 0x80)
+        if self._pending_off is not None:
+            return  # switching the power stage off after the brake engage delay
         if self._state in (State.FAULT, State.FAULT_REACTION_ACTIVE):
             if reset_edge and self._fault_cause == cia402.EMCY_RPDO_TIMEOUT:
                 self._rpdo_check()  # this very RPDO may be the master's first one back
@@ -456,6 +561,7 @@ class SimulatedDrive:
               and not self._refuse_enable):
             self._state = State.OPERATION_ENABLED  # 4
             self._target = round(self._pos)  # no jump until the next RPDO
+            self._release_brake()
         elif s is State.SWITCHED_ON and cmd is Controlword.SHUTDOWN:
             self._state = State.READY_TO_SWITCH_ON  # 6
         elif s is State.OPERATION_ENABLED and cmd is Controlword.SWITCH_ON:
@@ -469,7 +575,11 @@ class SimulatedDrive:
         elif s is State.QUICK_STOP_ACTIVE and cmd is Controlword.ENABLE_OPERATION:
             self._state = State.OPERATION_ENABLED  # 16 (quick stop option code 5-8)
             self._own_clock = False
-        if self._state not in _POWERED:
+        new = self._state
+        if s in _TORQUE and new not in _TORQUE:
+            self._state = s  # until the power stage is off (brake engage delay)
+            self._power_off_to(new)
+        elif new not in _POWERED:
             if s in _POWERED:
                 self._off_speeds.append(abs(self._vel))  # 0 unless switched off at speed
             self._vel = 0.0  # power stage off: the holding brake keeps the axis still
@@ -483,6 +593,8 @@ class SimulatedDrive:
             return []  # the fault reaction runs on the drive's own timer (tick)
         if s is State.QUICK_STOP_ACTIVE and self._own_clock:
             return []  # so does a quick stop after losing the master
+        if self._pending_off is not None:
+            return []  # holding still until the power stage goes off
         self._sim_time += dt
         now = self._sim_time  # motor time: consistent with the integrated motion
         if s is State.OPERATION_ENABLED and self._mode == cia402.MODE_CSP:
@@ -515,7 +627,7 @@ class SimulatedDrive:
             if v1 == 0.0:
                 self._halted = True
                 if self._qs_option in (1, 2, 3, 4):
-                    self._state = State.SWITCH_ON_DISABLED  # option codes 1-4: then disable
+                    self._power_off_to(State.SWITCH_ON_DISABLED)  # option codes 1-4
         else:
             self._vel = 0.0
         if s is not State.OPERATION_ENABLED:
@@ -591,8 +703,39 @@ class SimulatedDrive:
         """Leave Operation Enabled by itself without a fault (a local enable input opened):
         Switch On Disabled."""
         with self._lock:
+            if self._state in _TORQUE:  # an enable input: no brake delay
+                now = time.perf_counter()
+                if self._brake_set_at is None:
+                    self._brake_set_at = now
+                    self._brake_log.append(("brake_set", now, self._pos))
+                self._finish_off(State.SWITCH_ON_DISABLED, now)
             self._state = State.SWITCH_ON_DISABLED
             self._vel = 0.0
+
+    def move_by_hand(self, counts: float) -> None:
+        """Move the axis by ``counts`` while its power stage is off (pushed by hand with the
+        brake released, say): the encoder sees it, the master does not know.
+
+        Raises:
+            RuntimeError: the power stage holds the axis.
+        """
+        with self._lock:
+            if self._state in _TORQUE or self._pending_off is not None:
+                raise RuntimeError(f"node {self.node_id}: the power stage holds the axis")
+            self._pos += counts
+            self._target = round(self._pos)
+
+    def brake_log(self) -> tuple[tuple[str, float, float], ...]:
+        """What the brake and the power stage did: ("brake_set" | "power_off" |
+        "brake_released", perf_counter time [s], position [counts]), oldest first."""
+        with self._lock:
+            return tuple(self._brake_log)
+
+    def brake_holding(self) -> bool:
+        """The brake output is set and the brake has had its mechanical engage time."""
+        with self._lock:
+            return (self._brake_set_at is not None
+                    and time.perf_counter() >= self._brake_set_at + self._brake_time)
 
     def delay_mode_display(self, seconds: float) -> None:
         """Show a newly written mode of operation in 0x6061 only ``seconds`` later (as drives
@@ -669,6 +812,8 @@ class SimulatedDrive:
             self._own_clock = False
             self._lost.clear()
             self._rx = self._tx = None
+            if self._pending_off is not None:
+                self._finish_off(self._pending_off[0], time.perf_counter())
         if self._dropped:
             self._dropped = False
             self.node.network.subscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
@@ -717,11 +862,13 @@ class SimulatedDriveBus:
         initial_positions: Full joint name -> start position [m or rad]; others start at 0
             (or at the limit nearest to 0).
         time_constant: First-order response of every drive [s].
+        brake_time: Mechanical engage time of every holding brake [s] (the shipped
+            brake_engage_ms, 150 ms, has a margin over it).
     """
 
     def __init__(self, config: CanopenConfig, channel: str, interface: str = "virtual",
                  initial_positions: Mapping[str, float] | None = None,
-                 time_constant: float = 0.004) -> None:
+                 time_constant: float = 0.004, brake_time: float = 0.05) -> None:
         self.config = config
         self.channel = channel
         self.interface = interface
@@ -730,9 +877,12 @@ class SimulatedDriveBus:
         start = dict(initial_positions or {})
         for d in config.drives:
             q = start.get(d.joint, min(max(0.0, d.lower), d.upper))
+            # The lifts are vertical: unheld, they fall (q decreasing) at g.
+            gravity = -GRAVITY * d.scale if d.kind == "prismatic" else 0.0
             self.drives[d.joint] = SimulatedDrive(
                 d.node_id, config.bus.eds, d.to_counts(q), time_constant,
-                serial=1000 + d.node_id, encoder=_encoder_of(d), gear=_gear_of(d))
+                serial=1000 + d.node_id, encoder=_encoder_of(d), gear=_gear_of(d),
+                gravity=gravity, brake_time=brake_time)
         self._started = False
         self._quit = threading.Event()
         self._watch: threading.Thread | None = None

@@ -84,10 +84,6 @@ def _set(index: int, values: tuple[int, int]) -> Callable[[SimulatedDrive], None
     (lambda d: (d.set_units(0x6091, (50, 1)), d.set_units(0x6092, (131072 * 50, 1))),
      r"node 22 \(middle_j2_shoulder\): gear ratio 0x6091 is 50/1 = 50, drives.toml "
      r"\[joints.middle_j2_shoulder\] gear_ratio is 100"),
-    # the drive was homed again: its position actual no longer the joint's
-    (lambda d: d.node.set_data(0x607C, 0, struct.pack("<i", 5000)),
-     r"node 22 \(middle_j2_shoulder\): home offset 0x607C is 5000 counts, drives.toml "
-     r"\[joints.middle_j2_shoulder\] expects 0 \(home_offset_counts\)"),
     # position unit not one increment
     (_set(0x6092, (1000, 1)), r"node 22 \(middle_j2_shoulder\): position factor"),
     # a 16-bit encoder where drives.toml has a 17-bit one
