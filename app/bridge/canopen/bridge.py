@@ -1079,6 +1079,16 @@ class CanopenBridge(StreamingBridge):
             sw, counts = commissioning.read_position(node, d)
         except CanopenStartupError as exc:
             raise FaultLatched(f"cannot reset: {exc}") from None
+        with self._lock, self._rx.lock:
+            last = int(self._rx.counts[i])  # its last TPDO before it went
+        moved = abs(counts - last) / abs(d.scale)
+        if moved > d.start_tolerance:
+            # As at start-up: a joint that moved while its drive was off is not trusted.
+            k, unit = (1000.0, "mm") if d.kind == "prismatic" else (180.0 / math.pi, "deg")
+            raise FaultLatched(
+                f"cannot reset: {self._who(i)} moved {moved * k:.4g} {unit} while its drive "
+                f"was off (last known {last} counts, now {counts}; tolerance "
+                f"{d.start_tolerance * k:.4g} {unit}); close and start up again to accept it")
         with self._lock:
             self._q[i] = counts / self._scale[i]
             self._cmd[i] = self._q[i]

@@ -350,16 +350,16 @@ def _drive(name: str, raw: Any, params: RobotParams, source: Path) -> JointDrive
     brake = raw.get("brake", False)
     if not isinstance(brake, bool):
         raise CanopenConfigError(f"{where}: brake must be true or false, got {brake!r}")
+    if lim.kind == "prismatic" and not brake:
+        # J1 is a vertical lift: with the power stage off and no brake it drops under gravity.
+        raise CanopenConfigError(f"{where}: a vertical lift needs its holding brake "
+                                 "(brake = true, brake_engage_ms)")
     if brake and "brake_engage_ms" not in raw:
         raise CanopenConfigError(f"{where}: brake = true needs brake_engage_ms (the time the "
                                  "drive holds the axis after setting its brake output)")
     if not brake and "brake_engage_ms" in raw:
         raise CanopenConfigError(f"{where}: brake_engage_ms is given but brake is not true")
     engage = _integer(raw, "brake_engage_ms", where, 1, 65_535) / 1000.0 if brake else 0.0
-    if lim.kind == "prismatic" and not brake:
-        # J1 is a vertical lift: with the power stage off and no brake it drops under gravity.
-        raise CanopenConfigError(f"{where}: a vertical lift needs its holding brake "
-                                 "(brake = true, brake_engage_ms)")
     drive = JointDrive(name, lim.kind, node_id, cpu, gear, int(sign), lower, upper,
                        lim.velocity, lim.acceleration, ferr, inpos,
                        vendor_id=_integer(raw, "vendor_id", where, 0, u32),

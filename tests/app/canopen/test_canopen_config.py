@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 import tomllib
 from pathlib import Path
@@ -45,6 +46,17 @@ def test_shipped_config_maps_the_18_active_joints_in_bridge_order() -> None:
         assert d.velocity == lim.velocity and d.acceleration == lim.acceleration
     assert cfg.bus.rate_hz == 100.0 and cfg.bus.eds.is_file()
     assert cfg.bus.heartbeat_timeout == pytest.approx(0.3)
+
+
+def test_the_shipped_start_tolerances_and_brakes() -> None:
+    cfg = load_config()
+    for d in cfg.drives:
+        if d.kind == "prismatic":  # the vertical lifts: brake, 150 ms engage delay, 0.2 mm
+            assert d.brake and d.brake_engage_time == 0.15
+            assert d.start_tolerance == pytest.approx(0.0002)
+        else:
+            assert not d.brake and d.brake_engage_time == 0.0
+            assert d.start_tolerance == pytest.approx(math.radians(0.1))
 
 
 def test_counts_conversion_round_trips_with_sign_and_gear() -> None:
@@ -111,6 +123,20 @@ BAD = [
                  id="bad-serial"),
     pytest.param(["joints", "middle_j2_shoulder", "polarity"], 256, "polarity must be an "
                  "integer in [0, 255]", id="bad-polarity"),
+    pytest.param(["joints", "middle_j1_lift", "brake"], False, "[joints.middle_j1_lift]: a "
+                 "vertical lift needs its holding brake", id="lift-without-brake"),
+    pytest.param(["joints", "middle_j1_lift", "brake_engage_ms"], KeyError, "brake = true needs "
+                 "brake_engage_ms", id="brake-without-delay"),
+    pytest.param(["joints", "middle_j1_lift", "brake_engage_ms"], 0, "brake_engage_ms must be "
+                 "an integer in [1, 65535]", id="brake-delay-zero"),
+    pytest.param(["joints", "middle_j2_shoulder", "brake_engage_ms"], 100, "brake_engage_ms is "
+                 "given but brake is not true", id="delay-without-brake"),
+    pytest.param(["joints", "middle_j2_shoulder", "brake"], "yes", "brake must be true or false",
+                 id="brake-not-bool"),
+    pytest.param(["joints", "middle_j2_shoulder", "start_tolerance_deg"], -1.0,
+                 "start_tolerance_deg must be > 0", id="start-tolerance"),
+    pytest.param(["joints", "middle_j1_lift", "start_tolerance"], 1e-9, "start_tolerance is "
+                 "below one count", id="start-tolerance-coarse"),
     pytest.param(["bus", "abort_connection_option"], 0, "0 would let a drive keep moving",
                  id="abort-ignore"),
     pytest.param(["bus", "bitrate"], 999_999, "bitrate must be one of", id="bitrate"),

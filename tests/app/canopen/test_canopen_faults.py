@@ -164,6 +164,22 @@ def test_a_replacement_drive_of_another_identity_is_refused_at_reset(rig: Rig) -
     assert rig.bridge.faults()
 
 
+def test_a_drive_that_rebooted_after_its_joint_moved_is_refused_at_reset(rig: Rig) -> None:
+    # J3's drive loses power, its joint is pushed 1 deg meanwhile, and it comes back: the
+    # reset compares its position with the last one it sent (as start-up does with the file).
+    rig.drives.drive(J3).drop_out()
+    assert wait_for(lambda: any(f.joint == J3 for f in rig.bridge.faults()), 3.0)
+    rig.drives.drive(J3).power_cycle()
+    rig.drives.drive(J3).move_by_hand(rig.config.drive(J3).to_counts(math.radians(1.0)))
+    assert wait_for(lambda: rig.drives.drive(J3).snapshot().nmt_state == "PRE-OPERATIONAL",
+                    2.0)
+    time.sleep(0.15)  # a heartbeat arrives
+    with pytest.raises(FaultLatched, match=r"cannot reset: node 23 \(middle_j3_elbow\) moved "
+                       r"1 deg while its drive was off .*tolerance 0\.1 deg"):
+        rig.bridge.reset_fault()
+    assert rig.bridge.faults()
+
+
 # -- statusword bits 9, 11, 12, 13 (defect 7) ---------------------------------------------------
 @pytest.mark.parametrize(("clear", "pattern"), [
     (SW_REMOTE, r"node 23 \(middle_j3_elbow\) is operation_enabled but not remote-controlled "
