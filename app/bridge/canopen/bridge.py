@@ -561,6 +561,11 @@ class CanopenBridge(StreamingBridge):
             log.warning("CANopen start-up position of node %d (%s) accepted by operator %s "
                         "(%s): %s", c.node_id, c.joint, c.accepted_by,
                         ack.get("reason") if ack else "", c.problem)
+        if ack is not None and not accepted:
+            # Not needed now: a stale acknowledgement must not accept a later refusal.
+            log.warning("CANopen: the position acknowledgement by %s was not needed (every "
+                        "joint plausible); discarded", ack.get("operator"))
+            store.discard_ack()
         if accepted and ack is not None:
             store.consume_ack(ack, accepted)
             # What the operator accepted is the new last known position, at once.

@@ -22,7 +22,8 @@ naming node and joint, unless an operator has accepted exactly what was refused:
    drive still reports the position that was refused (within its tolerance): an arm that moved
    again since is refused again. The acknowledgement is used once (deleted), appended to
    ``canopen_position_acks.jsonl`` (fsynced, append-only), logged as a warning and shown in
-   the commissioning report (``GET /api/bridge``: ``position_check``).
+   the commissioning report (``position_check``). An acknowledgement the next start-up does
+   not need (every joint plausible) is discarded, so it cannot accept a later refusal.
 
 ``python3 -m app.bridge.canopen.positions show --data-dir DIR`` prints the stored positions and
 a pending refusal.
@@ -233,6 +234,11 @@ class PositionStore:
             log.error("CANopen position check: acknowledgement %s is unreadable (%s); "
                       "ignored", path, exc)
             return None
+
+    def discard_ack(self) -> None:
+        """Delete an acknowledgement (and its refusal) that was not needed."""
+        (self.directory / ACK_FILE).unlink(missing_ok=True)
+        (self.directory / REFUSAL_FILE).unlink(missing_ok=True)
 
     def consume_ack(self, ack: Mapping[str, Any], accepted: Sequence[JointCheck]) -> None:
         """Record that ``ack`` accepted ``accepted`` (append-only log, fsynced), then delete it

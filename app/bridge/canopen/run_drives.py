@@ -10,6 +10,11 @@ On a Linux host with a vcan interface (no hardware)::
 The drives then see only CAN frames from another process through the kernel, as real drives
 would (SocketCAN timing, no shared interpreter). They run until SIGINT / SIGTERM (or
 ``--seconds``), then power off and leave the bus.
+
+Their encoders start at 0 (the lifts at their lower limit) each time this process starts, so
+a service that keeps its last known positions (its data directory) refuses the next start-up
+after a restart of this process with the joints moved (positions.py): accept it, or use a
+fresh data directory for the bench.
 """
 
 from __future__ import annotations

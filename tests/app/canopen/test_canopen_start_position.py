@@ -78,10 +78,14 @@ def test_a_plausible_start_is_accepted_and_the_positions_are_kept(
     assert saved["why"] == "clean close"
     assert store.load() == _counts(drives)
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]  # no temp left
-    # ... and the next start-up, with nothing moved, is plausible.
+    # ... and the next start-up, with nothing moved, is plausible; an acknowledgement left
+    # from before is not needed and is discarded (it must not accept a later refusal).
+    pos.write_atomic(tmp_path / pos.ACK_FILE, {"operator": "old", "joints": [
+        {"joint": J3, "node_id": 23, "reported": store.load()[J3].counts + 100_000}]})
     with _bridge(config, drives, store) as again:
         report = again.commissioning_report()
         assert report is not None and all(c.problem is None for c in report.position_check)
+    assert not (tmp_path / pos.ACK_FILE).exists()
 
 
 def test_a_joint_moved_while_off_is_refused_naming_node_and_joint_until_accepted(
