@@ -812,8 +812,14 @@ class SimulatedDrive:
             self._own_clock = False
             self._lost.clear()
             self._rx = self._tx = None
+            now = time.perf_counter()
             if self._pending_off is not None:
-                self._finish_off(self._pending_off[0], time.perf_counter())
+                self._finish_off(self._pending_off[0], now)
+            elif self._state in _TORQUE:  # power lost under torque: no brake delay
+                self._finish_off(self._state, now)
+            if self._brake_set_at is None:  # a fail-safe brake engages when unpowered
+                self._brake_set_at = now
+                self._brake_log.append(("brake_set", now, self._pos))
         if self._dropped:
             self._dropped = False
             self.node.network.subscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
