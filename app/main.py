@@ -77,7 +77,8 @@ def _bridge_spec(settings: Settings, joint_state: dict[str, float]) -> BridgeSpe
                       can_interface=settings.can_interface, can_channel=settings.can_channel,
                       bridge_config=settings.bridge_config,
                       sim_following_error=(math.radians(settings.sim_following_error_deg),
-                                           settings.sim_following_error_lift_mm / 1e3))
+                                           settings.sim_following_error_lift_mm / 1e3),
+                      data_dir=settings.data_dir)
 
 
 def _restore(audit: AuditLog, settings: Settings

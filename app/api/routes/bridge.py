@@ -5,8 +5,9 @@ For the CANopen bridge the report lists every node with the identity it reported
 0x1018) and every object start-up wrote (heartbeat, quick stop, following-error window and
 time-out, software limits, abort connection and fault reaction, interpolation and cycle period,
 RPDO deadline, mode) or only checked (identity, polarity, factor group), each with the value
-read back. It is sent by the control process right after its bridge connected; ``null`` for
-the simulator (and in the moment before it arrives).
+read back, and every drive's start-up position against the last known one. It is sent by
+the control process right after its bridge connected; ``null`` for the simulator (and in the
+moment before it arrives).
 """
 
 from __future__ import annotations
@@ -65,6 +66,20 @@ class StartupError(BaseModel):
     error_register: int | None = None
 
 
+class PositionCheckEntry(BaseModel):
+    """One drive's start-up position against the last known one (app.bridge.canopen.positions)."""
+
+    model_config = _CONFIG
+    joint: str
+    node_id: int
+    reported: int  # 0x6064 at start-up [counts]
+    stored: int | None  # the last known position [counts]
+    moved: float | None  # [m or rad] as a joint motion
+    tolerance: float  # [m or rad]
+    problem: str | None  # why the start-up would be refused; None: plausible
+    accepted_by: str | None  # the operator whose acknowledgement accepted the problem
+
+
 class Commissioning(BaseModel):
     """The start-up report of the CANopen bridge."""
 
@@ -80,6 +95,8 @@ class Commissioning(BaseModel):
     drives: list[DriveEntry]
     startup_faults: list[StartupError]
     startup_emcy: list[StartupError]
+    positions_file: str | None = None  # None: the start position was not checked
+    position_check: list[PositionCheckEntry] = []
 
 
 class BridgeStatus(BaseModel):

@@ -502,14 +502,9 @@ class CommissioningReport:
                                for n, code in self.startup_faults],
             "startup_emcy": [{"node_id": n, "error_code": code, "error_register": reg,
                               "description": cia402.describe_error(code)}
-                             for n, code, reg in self.startup_emcy]}
-
-    def start_position_dict(self) -> dict[str, object]:
-        """The start-up position check (plain data). Not in :meth:`as_dict` yet: the API's
-        model of the report (app/api/routes/bridge.py) refuses keys it does not know, so
-        ``GET /api/bridge`` shows it once that model has these two fields."""
-        return {"positions_file": self.positions_file,
-                "position_check": [c.as_dict() for c in self.position_check]}
+                             for n, code, reg in self.startup_emcy],
+            "positions_file": self.positions_file,
+            "position_check": [c.as_dict() for c in self.position_check]}
 
     def summary(self) -> str:
         """One line: the bus, the drives, the faults and EMCYs seen during start-up."""

@@ -172,6 +172,7 @@ class SimulatedDrive:
         self._reset_bit = False
         self._last_sync: float | None = None
         self._syncs = 0
+        self._late_answers = 0  # SYNCs taken too late to answer (a loaded host, not a drive)
         self._dropped = False
         self._stuck = False
         self._pending_emcy_reset = False
@@ -324,6 +325,8 @@ class SimulatedDrive:
             self._brake_auto = value == 1
         elif index == cia402.BRAKE_CONTROL and subindex == 2:
             self._brake_delay = value / 1000.0
+        elif index == cia402.COMM_CYCLE_PERIOD:
+            self._cycle = value / 1e6
         elif index == cia402.RPDO1_COMM and subindex == 5:
             self._rpdo_deadline = value / 1000.0
             self._armed_at = time.time()  # armed by the next RPDO
@@ -510,6 +513,7 @@ class SimulatedDrive:
         self._abort_option = int(od[cia402.ABORT_CONNECTION_OPTION].default)
         self._fault_reaction = int(od[cia402.FAULT_REACTION_OPTION].default)
         self._rpdo_deadline = int(od[cia402.RPDO1_COMM][5].default) / 1000.0
+        self._cycle = int(od[cia402.COMM_CYCLE_PERIOD].default or 0) / 1e6  # 0x1006 [s]
         self._brake_auto = int(od[cia402.BRAKE_CONTROL][1].default) == 1
         self._brake_delay = int(od[cia402.BRAKE_CONTROL][2].default) / 1000.0
         self._armed_at = time.time()
@@ -655,13 +659,24 @@ class SimulatedDrive:
             dt = 0.0 if self._last_sync is None else min(now - self._last_sync, _MAX_DT)
             self._last_sync = now
             self._syncs += 1
+            before = self._pos
             emcy = self._step(dt)
+            # The master attributes a TPDO to the last SYNC sent before the frame's time stamp
+            # (a real drive answers within microseconds). Taken from the queue more than half
+            # a cycle (0x1006) late while the motor moves, this answer would be read as the
+            # next SYNC's and show a period's step of following error the motor does not
+            # have: it is not sent (a missing answer is what the master tolerates, up to its
+            # TPDO time-out). At rest a late answer says the same whichever SYNC it is read
+            # for, and is sent (dropping those too timed out idle drives on a loaded host).
+            late = (self._cycle > 0 and time.time() - now > 0.5 * self._cycle
+                    and self._pos != before)
+            self._late_answers += late
             sw, pos, err = self._statusword(), round(self._pos), self._error_code
             emcy_reset, self._pending_emcy_reset = self._pending_emcy_reset, False
         self._send_emcy(emcy)
         if emcy_reset:
             self.node.emcy.reset()  # EMCY "error reset / no error" after a fault reset
-        if tx is not None:
+        if tx is not None and not late:
             tx[0].raw = sw
             tx[1].raw = pos
             if tx[2] is not None:
@@ -829,6 +844,12 @@ class SimulatedDrive:
         """The thread of python-can's cyclic task sending our heartbeat, if any."""
         task = getattr(self.node.nmt, "_send_task", None)
         return getattr(getattr(task, "_task", None), "thread", None)
+
+    @property
+    def late_answers(self) -> int:
+        """SYNCs this drive took from its queue too late to answer (see ``_on_sync``)."""
+        with self._lock:
+            return self._late_answers
 
     def snapshot(self) -> DriveSnapshot:
         """The drive's current state."""

@@ -127,7 +127,8 @@ def test_drive_dropping_out_mid_motion_is_a_fault_naming_node_and_joint(
         srv: CanopenServer) -> None:
     c = srv.client
     plan = _plan_and_approve(c, TARGET)
-    assert c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code == 202
+    r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
+    assert r.status_code == 202, r.text
     time.sleep(0.5)
     assert _state(c)["moving"]
     drives = srv.bridge.simulated_drives
@@ -177,7 +178,19 @@ def test_get_bridge_shows_the_commissioning_report(srv: CanopenServer) -> None:
             assert objects[key]["written"] and objects[key]["read_back"] == objects[key][
                 "value"], (d["joint"], key)
         assert not objects[("0x1018", 1)]["written"]  # checked, not written
+    # The virtual bus's drives start fresh each time: no last known position to check.
+    assert rep["positions_file"] is None and rep["position_check"] == []
     assert c.post("/api/bridge", headers=AUTH).status_code == 405  # read-only
+
+
+def test_the_service_gives_the_bridge_its_data_directory(tmp_path: Path) -> None:
+    # The CANopen bridge keeps the last known joint positions there and checks the start-up
+    # position against them; without it the check is off.
+    from app.core.config import Settings
+    from app.main import _bridge_spec
+
+    settings = Settings(data_dir=tmp_path, token="t" * 24, bridge="canopen")
+    assert _bridge_spec(settings, {}).data_dir == tmp_path
 
 
 def test_get_bridge_with_the_simulator_has_no_report(tmp_path: Path) -> None:

@@ -64,7 +64,7 @@ def test_a_plausible_start_is_accepted_and_the_positions_are_kept(
         assert report is not None and report.positions_file == str(store.path)
         assert len(report.position_check) == 18
         assert all(c.problem is None and c.moved == 0.0 for c in report.position_check)
-        assert report.start_position_dict()["position_check"][0]["joint"] == \
+        assert report.as_dict()["position_check"][0]["joint"] == \
             config.drives[0].joint
         # A move, then at rest: the new position is saved (by the saver thread).
         q0 = bridge.read_state().positions[J2]

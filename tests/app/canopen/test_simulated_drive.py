@@ -52,3 +52,20 @@ def test_syncs_sent_late_move_the_motor_for_as_long_as_they_were_late() -> None:
     drive._on_sync(0x80, bytearray(), t0 + 3 * PERIOD)
     expected = target * (1.0 - math.exp(-3 * PERIOD / TAU))
     assert drive.snapshot().position == pytest.approx(expected, rel=REL)
+
+
+def test_a_sync_taken_more_than_half_a_cycle_late_is_not_answered_while_moving() -> None:
+    # The master would read that answer as the next SYNC's (it matches by time stamp) and see
+    # a period's step as following error. The motion is still integrated. At rest a late
+    # answer is harmless, and it is sent.
+    target = 100_000
+    drive = _enabled_drive(target)
+    drive._cache(0x1006, 0, 10_000)  # 10 ms cycle, as commissioning writes it
+    t = time.time()
+    drive._on_sync(0x80, bytearray(), t - 0.030)  # the first: no motion yet (dt 0)
+    assert drive.late_answers == 0
+    drive._on_sync(0x80, bytearray(), t - 0.020)  # 20 ms late, moving: not answered
+    assert drive.late_answers == 1
+    drive._on_sync(0x80, bytearray(), time.time())  # on time
+    assert drive.late_answers == 1
+    assert drive.snapshot().position > 0.9 * target
