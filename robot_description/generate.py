@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
+from robot_description.colours import ARM_COLOURS
 from robot_description.meshes import robot_link_meshes
 from robot_description.parameters import RobotParams, load_parameters
 from robot_description.structure import JointSpec, robot_joints, robot_links
@@ -14,7 +15,7 @@ URDF_DIR = Path(__file__).resolve().parent / "urdf"
 
 MESH_SUBDIR = "meshes"
 
-_COLOURS = {"middle": "0.20 0.45 0.80 1", "left": "0.85 0.45 0.15 1", "right": "0.25 0.65 0.30 1"}
+_COLOURS = {arm: " ".join(f"{c:.2f}" for c in rgb) + " 1" for arm, rgb in ARM_COLOURS.items()}
 _GREY = "0.6 0.6 0.62 1"
 _IMPLANT = "0.95 0.90 0.75 1"
 

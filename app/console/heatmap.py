@@ -58,6 +58,7 @@ import numpy as np
 from planner.arm import PlanarArm
 from planner.grid import build_grid
 from planner.obstacles import Obstacle
+from robot_description.colours import ARM_COLOURS, rgb8
 from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import cspace_frame
 from robot_description.parameters import PRISMATIC_SUFFIXES, RobotParams
@@ -98,13 +99,12 @@ _ARMS = ("left", "middle", "right")
 # --------------------------------------------------------------------------- colours (RGB)
 
 SOURCE_COLOURS: Mapping[str, tuple[int, int, int]] = {
-    "left": (30, 90, 215),  # blue
-    "middle": (135, 55, 175),  # purple
-    "right": (225, 105, 15),  # orange
+    **{arm: rgb8(ARM_COLOURS[arm]) for arm in _ARMS},  # the 3D view's arm colours
     "zone": (110, 110, 110),  # grey
     "other": (95, 65, 40),  # brown
 }
-"""Colour of the cells each source occupies."""
+"""Colour of the cells each source occupies: an arm's is its colour in the 3D view
+(robot_description.colours, one palette for both)."""
 
 LEVEL_COLOURS: tuple[tuple[int, int, int], ...] = (
     (245, 200, 40),  # free, < margins[1] (5 mm): saturated amber

@@ -34,6 +34,7 @@ from planner.arm import PlanarArm
 from planner.distance import clearance
 from planner.grid import build_grid
 from planner.obstacles import Obstacle, PointObstacle, SegmentObstacle, obstacle_arrays
+from robot_description.colours import ARM_COLOURS, rgb8
 from robot_description.extraction import moving_arm_model, planar_scene
 from robot_description.kinematics import cspace_frame
 from robot_description.parameters import RobotParams, load_parameters
@@ -359,8 +360,11 @@ def test_obstacle_pixels_carry_the_arm_colour(paper) -> None:
     layers = paper[0]
     img = render_base(layers)
     lay = plot_layout(layers)
-    for name, check in (("left", lambda p: p[2] > p[0] + 80 and p[2] > p[1] + 60),
-                        ("right", lambda p: p[0] > p[2] + 80 and p[0] > p[1] + 40)):
+    # Issue 13, defect 8: each arm's cells in its 3D colour (left orange, right green).
+    for arm, rgb in ARM_COLOURS.items():
+        assert SOURCE_COLOURS[arm] == rgb8(rgb)
+    for name, check in (("left", lambda p: p[0] > p[2] + 80 and p[0] > p[1] + 40),
+                        ("right", lambda p: p[1] > p[0] + 60 and p[1] > p[2] + 60)):
         mask = layers.cause == layers.code(name)
         deep = mask.copy()
         for s in (-2, 2):
