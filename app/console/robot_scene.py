@@ -17,6 +17,7 @@ import numpy as np
 import viser
 from viser.extras import ViserUrdf
 
+from robot_description.kinematics import forward_kinematics
 from robot_description.parameters import ARM_NAMES, RobotParams
 from robot_description.zones import Zone, zone_mesh
 
@@ -29,6 +30,13 @@ GHOST_OPACITY = 0.35
 PATH_COLOUR = (0.85, 0.10, 0.75)
 ZONE_COLOUR = (0.95, 0.35, 0.10)
 ZONE_SELECTED = (1.00, 0.80, 0.00)
+
+LABEL_RISE_M = 0.20
+"""How far an arm's name floats above its elbow [m]."""
+LABEL_MOVE_RAD = 0.02
+LABEL_MOVE_M = 0.005
+"""An arm's label follows its elbow once J2 has turned this far [rad] or J1 moved this far
+[m] since the label was placed (forward kinematics of the whole robot costs ~4 ms)."""
 
 
 def rgb8(colour: Sequence[float]) -> tuple[int, int, int]:
@@ -65,9 +73,14 @@ class RobotScene:
         self.ghost = ViserUrdf(server, urdf_path, root_node_name="/ghost",
                                mesh_color_override=(*GHOST_OK, GHOST_OPACITY))
         self._ghost_meshes = list(self.ghost._meshes)  # viser 1.1: the MeshHandles it added
-        for arm in ARM_NAMES:
-            mount = params.arm(arm).mount
-            scene.add_label(f"/labels/{arm}", f"{arm} arm", position=(mount.x, mount.y, 0.95))
+        self.params = params
+        # Each name floats above its own arm's elbow and follows it (issue 13 defect 8: at
+        # the column tops, "left arm" sat over the middle arm's forearm in the default view).
+        self._labels = {arm: scene.add_label(f"/labels/{arm}", f"{arm} arm",
+                                             position=(params.arm(arm).mount.x,
+                                                       params.arm(arm).mount.y, 0.95))
+                        for arm in ARM_NAMES}
+        self._label_at: dict[str, tuple[float, float]] = {}  # arm -> (J1 [m], J2 [rad])
         self._marker = scene.add_icosphere("/target_marker", radius=0.02, color=GHOST_OK,
                                            opacity=0.8, visible=False)
         self._path = None
@@ -81,6 +94,31 @@ class RobotScene:
     def show_robot(self, positions: Mapping[str, float]) -> None:
         """Pose the live robot; ``positions`` holds active and passive joints [m or rad]."""
         self.robot.update_cfg(self._vector(positions))
+        self._place_labels(positions)
+
+    def label_position(self, arm: str) -> np.ndarray:
+        """(3,) where ``arm``'s name is shown, robot frame [m]."""
+        return np.asarray(self._labels[arm].position, dtype=float)
+
+    def _place_labels(self, positions: Mapping[str, float]) -> None:
+        """Each arm's name above its elbow, when J1 or J2 moved enough since it was put."""
+        moved = []
+        for arm in ARM_NAMES:
+            now = (float(positions.get(f"{arm}_j1_lift", 0.0)),
+                   float(positions.get(f"{arm}_j2_shoulder", 0.0)))
+            was = self._label_at.get(arm)
+            if (was is None or abs(now[0] - was[0]) > LABEL_MOVE_M
+                    or abs(now[1] - was[1]) > LABEL_MOVE_RAD):
+                moved.append((arm, now))
+        if not moved:
+            return
+        full = {n: float(positions.get(n, 0.0)) for n in self.joint_names}
+        T = forward_kinematics(self.params, full)
+        for arm, now in moved:
+            elbow = T[f"{arm}_forearm"][:3, 3]  # the forearm's frame sits on the J3 axis
+            self._labels[arm].position = (float(elbow[0]), float(elbow[1]),
+                                          float(elbow[2]) + LABEL_RISE_M)
+            self._label_at[arm] = now
 
     # -- ghost ---------------------------------------------------------------------------------
     def show_ghost(self, arm: str | None, positions: Mapping[str, float] | None,
@@ -136,16 +174,25 @@ class RobotScene:
         with self._lock:
             return set(self._zone_handles)
 
-    def show_zones(self, zones: Sequence[dict], selected: str | None = None) -> None:
-        """Draw the service's keep-out zones (GET /api/zones entries), replacing the old ones."""
+    def show_zones(self, zones: Sequence[dict], selected: str | None = None,
+                   names: Mapping[str, str] | None = None) -> None:
+        """Draw the service's keep-out zones (GET /api/zones entries), replacing the old ones;
+        each with its short name (``names``: id -> name) above it."""
         with self._lock:
             for handle in self._zone_handles.values():
-                handle.remove()
+                handle.remove()  # its name label goes with it (a child node)
             self._zone_handles.clear()
             for entry in zones:
                 zone = Zone.model_validate(entry)
                 mesh = zone_mesh(zone.zone)
                 colour = ZONE_SELECTED if zone.id == selected else ZONE_COLOUR
+                vertices = np.asarray(mesh.vertices, dtype=np.float32)
                 self._zone_handles[zone.id] = self.server.scene.add_mesh_simple(
-                    f"/zones/{zone.id}", vertices=np.asarray(mesh.vertices, dtype=np.float32),
+                    f"/zones/{zone.id}", vertices=vertices,
                     faces=np.asarray(mesh.faces, dtype=np.uint32), color=colour, opacity=0.4)
+                if names and zone.id in names:
+                    top = vertices.max(axis=0)
+                    centre = (vertices.max(axis=0) + vertices.min(axis=0)) / 2.0
+                    self.server.scene.add_label(
+                        f"/zones/{zone.id}/name", names[zone.id],
+                        position=(float(centre[0]), float(centre[1]), float(top[2]) + 0.03))
