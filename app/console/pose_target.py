@@ -289,7 +289,7 @@ def _display(lim: JointLimits, value: float) -> str:
     return f"{value * 1e3:.1f}" if lim.kind == "prismatic" else f"{math.degrees(value):.1f}"
 
 
-def _failure_text(arm: ArmParams, f: IKFailure) -> str:
+def failure_text(arm: ArmParams, f: IKFailure) -> str:
     """An IK failure as the panel says it: mm for the lift and for distances, deg for angles."""
     if f.kind == "joint_limit" and f.joint is not None and f.value is not None:
         lim = arm.joint(f.joint)
@@ -368,7 +368,7 @@ def assess_pose(params: RobotParams, joint_state: Mapping[str, float], arm: str,
         if elbow != "auto" and c.branch != elbow:
             continue
         if isinstance(c, IKFailure):
-            out.append(PoseCandidate(c.branch, c.wrist, None, False, _failure_text(a, c),
+            out.append(PoseCandidate(c.branch, c.wrist, None, False, failure_text(a, c),
                                      math.nan))
             continue
         assert isinstance(c, IKSolution)

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from app.console.pose_target import failure_text
 from robot_description.errors import RobotDescriptionError
 from robot_description.kinematics import (
     IKFailure,
@@ -264,7 +265,9 @@ def check_reachable(params: RobotParams, plan: SurgicalPlan,
                 continue
             sols = [b for b in (ik.elbow_up, ik.elbow_down) if isinstance(b, IKSolution)]
             if not sols:
-                why = "; ".join(f"{b.branch}: {b.message}" for b in (ik.elbow_up, ik.elbow_down)
+                # mm and deg, as the rest of the console (the IK's own message is in m)
+                why = "; ".join(f"{b.branch}: {failure_text(params.arm(t.arm), b)}"
+                                for b in (ik.elbow_up, ik.elbow_down)
                                 if isinstance(b, IKFailure))
                 bad.append(f"{step.name} ({t.arm}): {why}")
     if bad:

@@ -43,6 +43,7 @@ import json
 import logging
 import math
 import os
+import re
 import threading
 import time
 import uuid
@@ -181,6 +182,20 @@ def _failure_text(arm: ArmParams, f: IKFailure, subject: str) -> str:
             return (f"the tool height is fixed at z = {b:.1f} mm by J1 and the wrist (target "
                     f"z = {d:.1f} mm); a position goal moves only J2 and J3")
     return f.message
+
+
+_PLANNER_CLEARANCE = re.compile(r"\(clearance (-?\d+(?:\.\d+)?) mm\)")
+
+
+def _overlap_text(planner_message: str) -> str:
+    """What the planner's ``"goal collides (clearance -24.34 mm)"`` adds to a sentence that
+    says what collides and at which clearance: ``": 24.34 mm too close"``, or ``""``. The
+    planner's clearance is the gap minus the margin [mm]; quoted whole, "collides" and
+    "clearance" came twice and read as two findings (issue 13 defect 5)."""
+    m = _PLANNER_CLEARANCE.search(planner_message)
+    if m is None:  # not the form above: quote it rather than lose it
+        return f" ({planner_message})" if planner_message else ""
+    return f": {max(0.0, -float(m.group(1))):.2f} mm too close"
 
 
 def zones_digest(zones: tuple[Zone, ...]) -> str:
@@ -539,7 +554,8 @@ class PlanComputer:
             if "no_path" in last:
                 raise err.NoPathFound(f"no collision-free path {where}: {last['no_path']}")
             if "invalid_goal" in last:
-                raise err.GoalInCollision(f"the goal collides {where}: {last['invalid_goal']}")
+                raise err.GoalInCollision(
+                    f"the goal collides{_overlap_text(last['invalid_goal'])} {where}")
             if clearance_mm is None:  # the last rung is the envelope: say what it is made of
                 raise err.StartInCollision(
                     f"the {arm.name} arm is already closer to an obstacle than the tracking "
@@ -549,8 +565,8 @@ class PlanComputer:
                     f"{env.calibration * 1e3:.2f} mm); a slower motion has a smaller envelope "
                     f"({last.get('invalid_start', '')})")
             raise err.StartInCollision(
-                f"the {arm.name} arm's current configuration collides {where}: "
-                f"{last.get('invalid_start', '')}")
+                f"the {arm.name} arm's current configuration collides"
+                f"{_overlap_text(last.get('invalid_start', ''))} {where}")
         # The shortest (J2, J3) path first; at equal length the smaller motion of J1, J4-J6
         # (a flipped wrist turns J4 and J6 by half a turn for the same planar path).
         found.sort(key=lambda cr: (round(cr[1].length, 9),

@@ -9,6 +9,7 @@ import copy
 import itertools
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -238,6 +239,11 @@ def test_a_plan_with_an_unreachable_target_is_refused_when_the_robot_is_given() 
     text = json.dumps(doc)
     assert procedure_from_text(text, "x").plan_name  # the plan itself is well formed
     with pytest.raises(ProcedureError, match=r"cannot reach: place_implant \(middle\): "
-                                             r"elbow_up: .*; elbow_down: "):
+                                             r"elbow_up: .*; elbow_down: ") as info:
         procedure_from_text(text, "x", params=PARAMS)
+    # mm like the rest of the console, not the IK's own "0.750500 m ... reach 0.570000 m"
+    # (issue 13 defect 5)
+    why = str(info.value)
+    assert re.search(r"\d+ mm from the J2 axis, beyond the reach \d+ mm", why), why
+    assert not re.search(r"\d m\b", why), why
     assert load_procedure(EXAMPLE, params=PARAMS).motions  # the example's targets all reach
