@@ -69,6 +69,7 @@ from app.console.service_client import (
     TelemetryFeed,
 )
 from app.console.viser_guard import live_connection
+from app.console.zone_names import ZoneNames
 from app.core.access import bind_name
 from robot_description.kinematics import forward_kinematics, tool_link
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
@@ -227,6 +228,7 @@ class OperatorConsole:
         self.lease: dict[str, Any] | None = None
         self.executed: list[tuple[float, float, float]] = []
         self._zones: list[dict[str, Any]] = []
+        self.zone_names = ZoneNames()
         self._passive: dict[str, float] = {}
         self._client_gui: dict[int, dict[str, Any]] = {}
         self._build_gui()
@@ -267,7 +269,7 @@ class OperatorConsole:
         self.feed.wait_connected(5.0)
         self.presence.start()
         self._reset_target()
-        self.scene.show_zones(self._zones)
+        self._show_zones()
         self._refresh_zone_list()
         for target in (self._display_loop, self._lease_loop, self._heatmap_loop,
                        self._http_renew_loop):
@@ -588,6 +590,10 @@ class OperatorConsole:
             self._notify(ev.client, f"{what.upper()} FAILED", str(exc))
         with self._state_lock:
             self.lease = None
+        # A stop ends the plan: the service will not execute it, so nothing may show it as
+        # ready (issue 13 defect 4: the path stayed drawn and Play preview enabled).
+        self._discard_plan("<span style='color:#c00'>**No plan**</span>: "
+                           f"{'E-STOP' if what == 'estop' else 'STOP'} pressed; plan again.")
 
     def _on_reset(self, ev: viser.GuiEvent) -> None:
         def reset(cid: int) -> None:
@@ -904,20 +910,53 @@ class OperatorConsole:
                     return
                 self.arm = str(self.arm_dd.value)
                 self.heatmap.invalidate()
+            self._forget_arm_display()
             self._reset_target()
         self._guard_input(ev, apply)
 
     def select_arm(self, arm: str) -> None:
         """Select the moving arm (console-side, e.g. the procedure)."""
         with self._state_lock:
+            changed = arm != self.arm
             self.arm = arm
             self.heatmap.invalidate()
         self.arm_dd.value = arm
         self._accepted[id(self.arm_dd)] = arm
+        if changed:
+            self._forget_arm_display()
+
+    def _forget_arm_display(self) -> None:
+        """The arm changed: the previous arm's plan, executed path, stats and joint plot go
+        (issue 13 defect 3: they stayed on the new arm's map)."""
+        with self._state_lock:
+            arm = self.arm
+            self.executed = []
+        self._discard_plan(f"No plan for the {arm} arm yet.")
+        self._clear_plot()
+
+    def _clear_plot(self) -> None:
+        """An empty joint plot (no plan on screen)."""
+        z = np.zeros(2)
+        self.plot.scales = {"x": {"time": False}}
+        self.plot.data = (np.array([0.0, 1.0]), z, z, z, z)
 
     # =========================================================================================
     # plan, preview, approve, execute
     # =========================================================================================
+    def _discard_plan(self, why: str) -> None:
+        """No plan any more, shown alike everywhere: the panel says ``why`` (markdown), the
+        path leaves the 3D view and the map, preview, approve and execute are disabled."""
+        with self._state_lock:
+            self.preview = None
+            self.approved_id = None
+        self.scene.show_path(None)
+        self.plan_md.content = why
+        self.approve_btn.disabled = True
+        self.execute_btn.disabled = True
+        self.scrub.disabled = True
+        self.play_btn.disabled = True
+        self._request_heatmap()
+
     def _invalidate_plan(self) -> None:
         with self._state_lock:
             had = self.preview is not None
@@ -950,8 +989,9 @@ class OperatorConsole:
             plan = self._svc(cid).plan(arm, goal, float(self.speed.value) / 100.0,
                                        self._clearance_mm(), elbow=self._elbow())
             traj = self.service.trajectory(plan["id"], 400)
-        except ConsoleServiceError as exc:
-            self.plan_md.content = f"<span style='color:#c00'>**No plan**</span>: {exc}"
+        except ConsoleServiceError as exc:  # the old plan is no plan either (issue 13 defect 4)
+            self._discard_plan(f"<span style='color:#c00'>**No plan**</span>: "
+                               f"{_md_escape(str(exc))}")
             raise
         self._show_preview(plan, traj, (time.perf_counter() - t0) * 1e3)
 
@@ -1101,24 +1141,36 @@ class OperatorConsole:
 
     def _zones_changed(self, selected: str | None = None) -> None:
         self._zones = self.service.zones()
-        self.scene.show_zones(self._zones, selected)
+        self._show_zones(selected)
         self._refresh_zone_list(selected)
         self.heatmap.invalidate()
         self._invalidate_plan()
         self._assess()
 
+    def _show_zones(self, selected: str | None = None) -> None:
+        """The zones in 3D, each with its short name."""
+        names = {z["id"]: self.zone_names.name(z["id"]) for z in self._zones}
+        self.scene.show_zones(self._zones, selected, names)
+
+    def _selected_zone(self) -> str:
+        """The id of the zone the dropdown names, or ``"(none)"``."""
+        return self.zone_names.id_of(str(self.zone_dd.value)) or "(none)"
+
     def _refresh_zone_list(self, selected: str | None = None) -> None:
-        ids = tuple(z["id"] for z in self._zones) or ("(none)",)
-        self.zone_dd.options = ids
-        self.zone_dd.value = selected if selected in ids else ids[-1]
+        """The dropdown and the list name each zone by its short name (issue 13 defect 10:
+        zones were named only by a 32-character id)."""
+        names = tuple(self.zone_names.name(z["id"]) for z in self._zones) or ("(none)",)
+        self.zone_dd.options = names
+        want = self.zone_names.name(selected) if selected is not None else None
+        self.zone_dd.value = want if want in names else names[-1]
         self.zone_md.content = "\n".join(
-            f"- `{z['id'][:8]}` {z['zone']['shape']} at "
+            f"- **{self.zone_names.name(z['id'])}** {z['zone']['shape']} at "
             f"({', '.join(f'{v * 1e3:.0f}' for v in z['zone']['center_m'])}) mm"
             for z in self._zones) or "No keep-out zones."
 
     def _on_zone_select(self) -> None:
-        sel = str(self.zone_dd.value)
-        self.scene.show_zones(self._zones, sel)
+        sel = self._selected_zone()
+        self._show_zones(sel)
         zone = next((z for z in self._zones if z["id"] == sel), None)
         if zone is None:
             self.zone_gizmo.visible = False
@@ -1138,7 +1190,7 @@ class OperatorConsole:
     def _on_zone_gizmo(self, ev: Any) -> None:
         if ev.client_id is None:
             return
-        sel = str(self.zone_dd.value)
+        sel = self._selected_zone()
         zone = next((z for z in self._zones if z["id"] == sel), None)
         if self.control.holder != ev.client_id or zone is None:
             if getattr(ev, "phase", "") == "start":
@@ -1157,16 +1209,17 @@ class OperatorConsole:
         self._zones_changed(z["id"])
 
     def _do_zone_apply(self, cid: int) -> None:
-        sel = str(self.zone_dd.value)
+        sel = self._selected_zone()
         if sel == "(none)":
             raise ServiceRefused(0, "no_zone", "select a zone first")
         svc = self._svc(cid)
         new = svc.add_zone(self._zone_spec())
+        self.zone_names.replace(sel, new["id"])  # the moved zone keeps its name
         svc.delete_zone(sel)
         self._zones_changed(new["id"])
 
     def _do_zone_delete(self, cid: int) -> None:
-        sel = str(self.zone_dd.value)
+        sel = self._selected_zone()
         if sel == "(none)":
             raise ServiceRefused(0, "no_zone", "no zone selected")
         self._svc(cid).delete_zone(sel)
@@ -1300,9 +1353,9 @@ class OperatorConsole:
         self._notify(None, f"Motion {snap.state.lower()}",
                      snap.fault or f"the robot is {snap.state}", colour, everyone=True)
         with self._state_lock:
-            self.preview = None
-            self.approved_id = None
-        self.scene.show_path(None)
+            pv = self.preview
+        self._discard_plan(f"Plan {pv.plan['id'][:8]} ended: {snap.state}." if pv is not None
+                           else f"Motion ended: {snap.state}.")
         self._reset_target()
 
     def _request_heatmap(self) -> None:
