@@ -260,13 +260,18 @@ def _colours_and_labels(rig: Rig, page: Page) -> None:
         x, y = (round(float(v)) for v in _project(page, rig, mid[None])[0])
         assert _arm_pixels(shown[y - 2:y + 3, x - 2:x + 3], arm).mean() > 0.5, arm
         # The name (drawn in WebGL, not in the DOM): the pixels it changes, found by hiding
-        # it, lie over no other arm and beside its own.
+        # it, lie over no other arm. Only near its anchor: whatever else changed meanwhile
+        # (a ghost, a marker) is not the name.
+        before = _canvas_hsv(page)
         scene._labels[arm].visible = False
         page.wait_for_timeout(1000)
         hidden = _canvas_hsv(page)
         scene._labels[arm].visible = True
         page.wait_for_timeout(1000)
-        text = np.abs(hidden[..., 2] - shown[..., 2]) > 60
+        u, v = (round(float(c)) for c in _project(page, rig, scene.label_position(arm)[None])[0])
+        near = np.zeros(hidden.shape[:2], bool)
+        near[max(0, v - 60):v + 30, max(0, u - 100):u + 100] = True
+        text = (np.abs(hidden[..., 2] - before[..., 2]) > 60) & near
         assert text.sum() > 30, f"{arm}: its label changed {text.sum()} pixels"
         under = cv2.dilate(text.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         for other in ARM_NAMES:
