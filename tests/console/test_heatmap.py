@@ -44,6 +44,7 @@ from robot_description.zones import CylinderZone, Zone
 from tests.planner.scenes import arms, obstacle_lists
 
 RES = math.radians(1.0)
+TIE_M = 1e-12  # [m] a distance this close to the margin is a tie (float rounding)
 TAGS = ("left upper arm", "right forearm", "middle implant", "zone 1234abcd head", "", "tray")
 
 
@@ -211,9 +212,12 @@ def _assert_clear_inside(layers, arm, obstacles, cells, margin, rng) -> int:
         q = np.array([[layers.lo[0] + (i + u) * res, layers.lo[1] + (j + v) * res]
                       for u, v in offsets])
         # The planner's exact distance and the independent workspace oracle.
-        assert np.all(clearance(arm, a, b, r, q, margin) > -1e-12), (i, j, margin)
+        assert np.all(clearance(arm, a, b, r, q, margin) > -TIE_M), (i, j, margin)
         for t1, t2 in q:
-            assert not collides(arm, obstacles, t1, t2, margin), (i, j, t1, t2, margin)
+            # A clear cell's clearance is at least the margin; the oracle counts touching as
+            # a collision, so an exact tie (e.g. an obstacle behind the J2 axis, at the margin
+            # from the upper arm for every theta1) is held to the same tolerance.
+            assert not collides(arm, obstacles, t1, t2, margin - TIE_M), (i, j, t1, t2, margin)
         tried += len(q)
     return tried
 
