@@ -115,22 +115,45 @@ def _target_mm(j2_deg: float, j3_deg: float) -> tuple[float, float]:
     return float(p[0] * 1e3), float(p[1] * 1e3)
 
 
+def _plan(page: Page, rig: Rig, slower_if_too_close: bool = True) -> str:
+    """Click Plan; the new plan's id. After a stop close to an obstacle the arm can be nearer
+    to it than the tracking envelope of a motion at the console's 25 % (refused as
+    start_in_collision, "a slower motion has a smaller envelope"): then, as a surgeon would,
+    plan once more at 5 %."""
+    if slower_if_too_close:
+        rig.console.speed.value = 25  # the console's default (an earlier retry left it lower)
+    old = rig.state()["latest_plans"].get("middle")
+    seen = len(rig.notes.messages)
+    click(page, "Plan")
+
+    def outcome() -> str | None:
+        p = rig.state()["latest_plans"].get("middle")
+        if p and p != old:
+            return "plan:" + p
+        refused = [m for m in rig.notes.messages[seen:] if "Refused" in m]
+        return ("refused:" + refused[0]) if refused else None
+
+    try:
+        got = wait_for(outcome, 60, "a new plan or a refusal")
+    except AssertionError as exc:  # say what the console showed: a flake must be readable
+        raise AssertionError(f"{exc}; the plan panel says {rig.console.plan_md.content!r}; "
+                             f"notifications since the click: {rig.notes.messages[seen:]}; "
+                             f"service state {rig.state()['state']}") from None
+    if got.startswith("plan:"):
+        return got[len("plan:"):]
+    if slower_if_too_close and "start_in_collision" in got and "slower motion" in got:
+        rig.console.speed.value = 5
+        return _plan(page, rig, slower_if_too_close=False)
+    raise AssertionError(f"the plan was refused: {got}")
+
+
 def _plan_and_approve(page: Page, rig: Rig, target_mm: tuple[float, float]) -> dict:
     fill_number(page, "Target x [mm]", target_mm[0])
     fill_number(page, "Target y [mm]", target_mm[1])
     wait_for(lambda: rig.console.target is not None
              and abs(rig.console.target[0] * 1e3 - target_mm[0]) < 0.2
              and abs(rig.console.target[1] * 1e3 - target_mm[1]) < 0.2, what="target set")
-    old = rig.state()["latest_plans"].get("middle")
-    seen = len(rig.notes.messages)
-    click(page, "Plan")
-    try:
-        plan_id = wait_for(lambda: (p := rig.state()["latest_plans"].get("middle")) != old
-                           and p, 60, "a new plan")
-    except AssertionError as exc:  # say what the console showed: a flake must be readable
-        raise AssertionError(f"{exc}; the plan panel says {rig.console.plan_md.content!r}; "
-                             f"notifications since the click: {rig.notes.messages[seen:]}; "
-                             f"service state {rig.state()['state']}") from None
+    plan_id = _plan(page, rig)
     expect(page.get_by_text(f"Plan {plan_id[:8]}")).to_be_visible()
     expect(page.get_by_role("button", name="Approve...")).to_be_enabled()
     click(page, "Approve...")
