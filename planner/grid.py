@@ -107,14 +107,26 @@ def _span_marks(
     return np.concatenate(which), np.concatenate(first), np.concatenate(stop)
 
 
+def _add_counts(mark: np.ndarray, index: np.ndarray, sign: int) -> None:
+    """mark[index] += sign for every entry of index, repeated indices counted each time.
+
+    The same as ``np.add.at`` (which is slow, one unbuffered step per entry), from a sort.
+
+    Args:
+        mark: (n,) int array, changed in place. index: (k,) int indices into it.
+    """
+    cells, counts = np.unique(index, return_counts=True)
+    mark[cells] += (sign * counts).astype(mark.dtype)
+
+
 def _rasterise_rows(
     lo: np.ndarray, hi: np.ndarray, start: float, res: float, n: int
 ) -> np.ndarray:
     """(n,) bool: cells of one axis that closed circular arcs [lo, hi] [rad] touch."""
     _, first, stop = _span_marks(lo, hi, start, res, n)
     mark = np.zeros(n + 1, dtype=np.int64)
-    np.add.at(mark, first, 1)
-    np.add.at(mark, stop, -1)
+    _add_counts(mark, first, 1)
+    _add_counts(mark, stop, -1)
     return np.cumsum(mark[:n]) > 0
 
 
@@ -183,8 +195,8 @@ def build_grid(
             # memory of int64; every row's marks sum to zero, so one flat cumulative sum over
             # the padded rows is the same as one per row.
             mark = np.zeros(n1 * (n2 + 1), dtype=np.int32)
-            np.add.at(mark, base + first, 1)
-            np.add.at(mark, base + stop, -1)
+            _add_counts(mark, base + first, 1)
+            _add_counts(mark, base + stop, -1)
             np.cumsum(mark, out=mark)
             np.logical_or(occupied, mark.reshape(n1, n2 + 1)[:, :n2], out=occupied)
     return OccupancyGrid(resolution, lo, occupied, rows)

@@ -100,13 +100,36 @@ def swept_arcs(
     """
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
+    length = np.asarray(length, dtype=float)
+    h = np.asarray(half_width, dtype=float)
+    rho = np.asarray(inflation, dtype=float)
     shape = np.broadcast_shapes(
-        a.shape[:-1], b.shape[:-1], np.shape(inflation), np.shape(length), np.shape(half_width)
+        a.shape[:-1], b.shape[:-1], rho.shape, length.shape, h.shape
     )
-    ax = np.broadcast_to(a[..., 0], shape)
-    ay = np.broadcast_to(a[..., 1], shape)
-    bx = np.broadcast_to(b[..., 0], shape)
-    by = np.broadcast_to(b[..., 1], shape)
+    full = np.zeros(shape, dtype=bool)
+    active = np.zeros(shape, dtype=bool)
+    out = [np.full(shape, np.nan) for _ in range(4)]
+    # Broad phase, before any per-pair work: a pair can touch only if some point of AB lies
+    # within r_max = |far corner| + inflation of the pivot, and every point of AB is within
+    # half its length of its midpoint. The cut is loose (1e-9 m) so round-off never drops a
+    # pair; the exact tests below decide. Most pairs of a grid are far, so they stop here.
+    mx = 0.5 * (a[..., 0] + b[..., 0])
+    my = 0.5 * (a[..., 1] + b[..., 1])
+    half_seg = 0.5 * np.hypot(b[..., 0] - a[..., 0], b[..., 1] - a[..., 1])
+    r_max_all = np.hypot(length, h) + rho
+    near = np.nonzero(
+        np.broadcast_to(np.hypot(mx, my) - half_seg <= r_max_all + 1e-9, shape)
+    )
+    if near[0].size == 0:
+        return SweptArcs(full, active, *out)
+
+    def pick(x: np.ndarray, k: int | None = None) -> np.ndarray:
+        """x (or its component k) at the near pairs, as a contiguous 1-D array."""
+        x = x if k is None else x[..., k]
+        return x if x.ndim == 0 else np.broadcast_to(x, shape)[near]
+
+    ax, ay, bx, by = pick(a, 0), pick(a, 1), pick(b, 0), pick(b, 1)
+    length, h, rho = pick(length), pick(h), pick(rho)
 
     # Line frame: unit direction t and normal n = (t_y, -t_x) pointing from the pivot to the
     # line, so a point of the line is p n + s t, at polar angle nu + atan2(s, p).
@@ -129,27 +152,28 @@ def swept_arcs(
     s_lo = np.minimum(sa, sb)
     s_hi = np.maximum(sa, sb)
 
-    length = np.broadcast_to(np.asarray(length, dtype=float), shape)
-    h = np.broadcast_to(np.asarray(half_width, dtype=float), shape)
-    rho = np.broadcast_to(np.asarray(inflation, dtype=float), shape)
     r_c = np.hypot(length, h)  # pivot -> far corner
     s_near = np.minimum(np.maximum(0.0, s_lo), s_hi)
-    full = np.hypot(p, s_near) <= h + rho
+    full_near = np.hypot(p, s_near) <= h + rho
     r_max = r_c + rho
     reach_s = np.sqrt(np.maximum(r_max * r_max - p * p, 0.0))
     s0 = np.maximum(s_lo, -reach_s)
     s1 = np.minimum(s_hi, reach_s)
-    active = (~full) & (p <= r_max) & (s0 <= s1)
+    active_near = (~full_near) & (p <= r_max) & (s0 <= s1)
+    full[near] = full_near
+    active[near] = active_near
 
-    out = [np.full(shape, np.nan) for _ in range(4)]
-    idx = np.nonzero(active)
-    if idx[0].size == 0:
+    sel = np.nonzero(active_near)[0]
+    if sel.size == 0:
         return SweptArcs(full, active, *out)
     # Only the pairs that can touch pay for the trigonometry below. Arrays are laid out
     # candidates-first, (4, K), so the reductions run over contiguous rows.
-    p, rho, s0, s1 = p[idx], rho[idx], s0[idx], s1[idx]
-    length, h, r_c = length[idx], h[idx], r_c[idx]
-    nu = np.arctan2(-tx[idx], ty[idx])  # angle of n
+    p, s0, s1 = p[sel], s0[sel], s1[sel]
+    rho = rho[sel] if rho.ndim else rho
+    length = length[sel] if length.ndim else length
+    h = h[sel] if h.ndim else h
+    r_c = r_c[sel] if r_c.ndim else r_c
+    nu = np.arctan2(-tx[sel], ty[sel])  # angle of n
     gamma_c = np.arctan2(h, length)
     big_h = h + rho  # side edge offset
     m = length + rho  # end edge offset
@@ -172,6 +196,7 @@ def swept_arcs(
         d <= m, 0.0, np.where(d <= d_end, np.arccos(np.minimum(m / d, 1.0)), gamma_c - delta)
     )
     beta = nu + np.arctan2(cand, p)
+    idx = tuple(axis[sel] for axis in near)
     for k, values in enumerate(
         (
             np.min(beta - psi_b, axis=0),
