@@ -19,11 +19,39 @@ from collections.abc import Iterable
 
 import numpy as np
 from scipy import ndimage
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 COARSE_CELL = math.radians(4.0)  # rad: coarse cell size the factor aims at
-_DIRECTIONS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, math.sqrt(2.0)), (1, -1, math.sqrt(2.0)))
+_MOVES = tuple(
+    (di, dj, math.hypot(di, dj)) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)
+)  # the 8-connected moves of the fine search, each with its length in cells
+
+
+def _grid_graph(coarse: np.ndarray) -> csr_matrix:
+    """8-connected graph of the free cells of a (c1, c2) bool grid, both directions per edge.
+
+    Node i * c2 + j is cell (i, j); an edge joins two free neighbours, weighted by the move's
+    length in cells. Built directly in CSR form (rows in order, no sort or conversion).
+
+    Returns:
+        (c1 c2, c1 c2) CSR matrix of edge lengths.
+    """
+    c1, c2 = coarse.shape
+    pad = np.zeros((c1 + 2, c2 + 2), dtype=bool)
+    pad[1:-1, 1:-1] = coarse
+    index = np.arange(c1 * c2).reshape(c1, c2)
+    valid = np.empty((c1, c2, len(_MOVES)), dtype=bool)
+    for k, (di, dj, _) in enumerate(_MOVES):
+        valid[:, :, k] = coarse & pad[1 + di : 1 + di + c1, 1 + dj : 1 + dj + c2]
+    valid = valid.reshape(c1 * c2, len(_MOVES))
+    step = np.array([di * c2 + dj for di, dj, _ in _MOVES])
+    cost = np.array([c for _, _, c in _MOVES])
+    indptr = np.zeros(c1 * c2 + 1, dtype=np.int64)
+    np.cumsum(np.count_nonzero(valid, axis=1), out=indptr[1:])
+    indices = (index.reshape(-1, 1) + step)[valid]
+    data = np.broadcast_to(cost, valid.shape)[valid]
+    return csr_matrix((data, indices, indptr), shape=(c1 * c2, c1 * c2))
 
 
 def coarse_factor(resolution: float) -> int:
@@ -53,24 +81,16 @@ def corridor_mask(
     c1, c2 = -(-n1 // factor), -(-n2 // factor)
     padded = np.zeros((c1 * factor, c2 * factor), dtype=bool)
     padded[:n1, :n2] = free
-    coarse = padded.reshape(c1, factor, c2, factor).any(axis=(1, 3))
-    index = np.arange(c1 * c2).reshape(c1, c2)
-    rows, cols, costs = [], [], []
-    for di, dj, cost in _DIRECTIONS:
-        i0, i1 = max(0, -di), c1 - max(0, di)
-        j0, j1 = max(0, -dj), c2 - max(0, dj)
-        both = coarse[i0:i1, j0:j1] & coarse[i0 + di : i1 + di, j0 + dj : j1 + dj]
-        rows.append(index[i0:i1, j0:j1][both])
-        cols.append(index[i0 + di : i1 + di, j0 + dj : j1 + dj][both])
-        costs.append(np.full(int(both.sum()), cost))
-    graph = coo_matrix(
-        (np.concatenate(costs), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(c1 * c2, c1 * c2),
-    ).tocsr()
-    src = sorted({int(index[i // factor, j // factor]) for i, j in sources})
-    dst = sorted({int(index[i // factor, j // factor]) for i, j in targets})
+    # Two single-axis reductions: numpy's two-axis any() is several times slower here.
+    blocks = padded.reshape(c1, factor, c2, factor)
+    coarse = np.logical_or.reduce(np.logical_or.reduce(blocks, axis=3), axis=1)
+    graph = _grid_graph(coarse)
+    src = sorted({(i // factor) * c2 + j // factor for i, j in sources})
+    dst = sorted({(i // factor) * c2 + j // factor for i, j in targets})
+    # The graph holds both directions of every edge, so the directed search is the undirected
+    # one without scipy symmetrising the matrix first (most of its cost here).
     dist, pred, _ = dijkstra(
-        graph, directed=False, indices=src, min_only=True, return_predecessors=True
+        graph, directed=True, indices=src, min_only=True, return_predecessors=True
     )
     best = min(dst, key=lambda k: dist[k])
     if not np.isfinite(dist[best]):
