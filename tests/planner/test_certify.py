@@ -47,6 +47,10 @@ def _roomy(arm: PlanarArm, q0: np.ndarray, q1: np.ndarray, margin: float) -> boo
     k = arm.reach * dq[0] + arm.forearm_reach * dq[1]
     if margin <= 0.0:
         return False
+    # The margin must be one the checker's squared distances can hold: 7e-238 m underflows
+    # to a contact (a refusal, the safe side), which no check can be asked to see.
+    if margin <= 1e-9:
+        return False
     return k == 0.0 or (margin > 4.0 * k / (_DENSE - 1) and 4.0 * k / margin < _MAX_SAMPLES / 4)
 
 
