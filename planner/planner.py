@@ -9,11 +9,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from scipy import ndimage
 
 from planner.arm import PlanarArm
 from planner.astar import SearchResult, weighted_astar
 from planner.certify import SegmentChecker, grid_segments_free
+from planner.connectivity import connected_ends
 from planner.corridor import coarse_factor, corridor_mask
 from planner.errors import GoalInCollision, InvalidInput, NoPath, PlanningFailed, StartInCollision
 from planner.grid import OccupancyGrid, build_grid
@@ -174,18 +174,14 @@ def _search(
         the reason.
     """
     free = ~grid.occupied
-    # Free-space connectivity first: answers "no path" without searching.
-    labels, _ = ndimage.label(free, structure=np.ones((3, 3), dtype=bool))
-    start_labels = {labels[c] for c in sources}
-    targets = {c: v for c, v in targets.items() if labels[c] in start_labels}
+    # Free-space connectivity first: answers "no path" without searching. The labels (int32
+    # per cell) are released inside connected_ends, before the searches (the peak at 0.25 deg).
+    sources, targets = connected_ends(free, sources, targets)
     if not targets:
         return (
             SearchResult(np.empty((0, 2), dtype=np.int64), math.inf, 0),
             "start and goal lie in different connected regions of the free C-space",
         )
-    goal_labels = {labels[c] for c in targets}
-    sources = {c: v for c, v in sources.items() if labels[c] in goal_labels}
-    del labels  # (n1, n2) int32: not kept alive through the searches (the peak at 0.25 deg)
     goal_xy = (float(goal[0]), float(goal[1]))
     lo_xy = (float(grid.lo[0]), float(grid.lo[1]))
     corridor = corridor_mask(free, sources, targets, coarse_factor(grid.resolution))
