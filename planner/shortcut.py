@@ -9,7 +9,7 @@ every segment they keep is proven free (:mod:`planner.certify`):
    of exact tests each).
 2. Relaxation: move each interior vertex towards the straight line between its neighbours
    (full step, then halves) while both of its segments stay proven free, or drop it where its
-   neighbours see each other (tested in the full step's batch). This pulls the path from the grid's
+   neighbours see each other (tested in the same batch). This pulls the path from the grid's
    cell centres onto the true obstacle boundaries, which the grid alone cannot reach.
 """
 
@@ -24,7 +24,6 @@ BatchTest = Callable[[np.ndarray, np.ndarray], np.ndarray]
 _START_FAN = 48  # later waypoints tried at once from the exact start (earlier ones to the goal)
 _SPREAD = 32  # waypoints tried at once in the first round of each grid jump
 _EXACT_FAN = 12  # of the start's (goal's) candidates beyond the grid's best, tried exactly
-_FAN_BATCH = 4  # of those, tried per exact batch, best first
 
 
 def path_length(path: np.ndarray) -> float:
@@ -92,16 +91,10 @@ def _fan(
     if rest.size:
         pick = rest[np.unique(np.linspace(0, rest.size - 1, min(rest.size, _EXACT_FAN)).round()
                               .astype(np.int64))]
-        # Best first, a few at a time: the first batch with a pass holds the answer (every
-        # later one is worse), so the worse candidates are not proven for nothing. A
-        # segment's verdict does not depend on its batch: the same answer as one batch.
-        order = pick[::-1] if farthest else pick
-        for first in range(0, order.size, _FAN_BATCH):
-            batch = order[first : first + _FAN_BATCH]
-            ok_exact = free_many(a[batch], b[batch])
-            if np.any(ok_exact):
-                found = index[batch][ok_exact]
-                return int(found.max()) if farthest else int(found.min())
+        ok_exact = free_many(a[pick], b[pick])
+        if np.any(ok_exact):
+            found = index[pick][ok_exact]
+            best = int(found.max()) if farthest else int(found.min())
     return best
 
 
@@ -132,8 +125,8 @@ def relax(
     """Tighten a path by moving interior vertices towards their neighbours' chord.
 
     Alternate vertices move together (odd, then even), so each move is checked against
-    neighbours that stay put; every vertex tries its removal (the chord between its neighbours)
-    and the full step, then, where both fail, the halves; removal wins, then the largest step.
+    neighbours that stay put; every vertex tries the full step, its halves and its removal
+    (the chord between its neighbours) in one batch, and removal wins.
 
     Args:
         path: (K, 2) waypoints [rad] joined by free segments; the ends never move.
@@ -159,25 +152,17 @@ def relax(
             t = np.minimum(np.maximum(np.sum((v - a) * ab, axis=1) / denom, 0.0), 1.0)
             step = a + t[:, None] * ab - v
             cand = v[None] + steps[:, None, None] * step[None]  # (alphas, K, 2)
-            # Largest first: the chord (the vertex goes) and the full step in one batch, the
-            # smaller steps only for the vertices where both failed. Each segment's verdict
-            # does not depend on its batch, so this is the same choice as testing every step
-            # at once, without proving steps that a larger one makes moot.
-            ok = free_many(np.vstack([a, a, cand[0]]), np.vstack([b, cand[0], b]))
-            k = len(ks)
-            chord = ok[:k]
-            ok_step = np.zeros((len(steps), k), dtype=bool)
-            ok_step[0] = ok[k : 2 * k] & ok[2 * k :]
-            rest = np.flatnonzero(~chord & ~ok_step[0])
-            if rest.size and len(steps) > 1:
-                flat = cand[1:, rest].reshape(-1, 2)
-                na = len(steps) - 1
-                a_rep = np.tile(a[rest], (na, 1))
-                b_rep = np.tile(b[rest], (na, 1))
-                ok = free_many(np.vstack([a_rep, flat]), np.vstack([flat, b_rep]))
-                ok_step[1:, rest] = (ok[: len(flat)] & ok[len(flat) :]).reshape(na, rest.size)
-            best = np.argmax(ok_step, axis=0)
-            moved = ok_step[best, np.arange(k)] & ~chord
+            na = len(steps)
+            flat = cand.reshape(-1, 2)
+            a_rep = np.tile(a, (na, 1))
+            b_rep = np.tile(b, (na, 1))
+            # One batch: both segments of every candidate, and the chord a -> b itself (the
+            # vertex can go when its neighbours see each other).
+            ok = free_many(np.vstack([a_rep, flat, a]), np.vstack([flat, b_rep, b]))
+            chord = ok[2 * len(flat) :]
+            ok = (ok[: len(flat)] & ok[len(flat) : 2 * len(flat)]).reshape(na, len(ks))
+            best = np.argmax(ok, axis=0)
+            moved = ok[best, np.arange(len(ks))] & ~chord
             path[ks[moved]] = cand[best[moved], np.flatnonzero(moved)]
             # Alternate vertices: removing several leaves every kept chord's ends in place.
             path = np.delete(path, ks[chord], axis=0)
