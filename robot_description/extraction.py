@@ -528,15 +528,16 @@ def moving_arm_model(
     return arm, band
 
 
-def planar_scene(
+def planar_scene_and_band(
     params: RobotParams,
     joint_state: Mapping[str, float],
     moving_arm: str,
     *,
     band_margin: float = 0.0,
     goal: Mapping[str, float] | None = None,
-) -> tuple[PlanarArm, tuple[Obstacle, ...], np.ndarray]:
-    """The planner's inputs for the moving arm at the given joint state.
+) -> tuple[PlanarArm, tuple[Obstacle, ...], np.ndarray, tuple[float, float]]:
+    """The planner's inputs for the moving arm at the given joint state, and its height band
+    (z_bottom, z_top) [m] over the motion (:func:`moving_arm_model`'s, computed once).
 
     The moving arm's wrist and end are folded into its planar forearm and its band
     (:func:`moving_arm_model`), so every joint of the moving arm must be given too. With
@@ -549,6 +550,7 @@ def planar_scene(
             end; J2/J3 limits [rad]).
         obstacles: :func:`extract_obstacles` of the other arms over that band [m, planar frame].
         start: (2,) current (theta1, theta2) = (J2, J3) of the moving arm [rad].
+        band: (z_bottom, z_top) [m] of the moving arm in its planar frame.
 
     Raises:
         The errors of :func:`extract_obstacles`; MissingJoint for a missing moving-arm joint.
@@ -574,4 +576,18 @@ def planar_scene(
     obstacles = extract_obstacles(params, joint_state, moving_arm, band=band)
     start = np.array([float(joint_state[f"{moving_arm}_j2_shoulder"]),
                       float(joint_state[f"{moving_arm}_j3_elbow"])])
+    return arm, obstacles, start, band
+
+
+def planar_scene(
+    params: RobotParams,
+    joint_state: Mapping[str, float],
+    moving_arm: str,
+    *,
+    band_margin: float = 0.0,
+    goal: Mapping[str, float] | None = None,
+) -> tuple[PlanarArm, tuple[Obstacle, ...], np.ndarray]:
+    """(arm, obstacles, start) of :func:`planar_scene_and_band`."""
+    arm, obstacles, start, _ = planar_scene_and_band(params, joint_state, moving_arm,
+                                                     band_margin=band_margin, goal=goal)
     return arm, obstacles, start

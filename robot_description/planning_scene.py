@@ -17,7 +17,7 @@ import numpy as np
 
 from planner.arm import PlanarArm
 from planner.obstacles import Obstacle
-from robot_description.extraction import moving_arm_model, planar_scene
+from robot_description.extraction import planar_scene_and_band
 from robot_description.kinematics import cspace_frame
 from robot_description.parameters import RobotParams
 from robot_description.zones import Zone, planar_zone_obstacles
@@ -64,8 +64,8 @@ def planning_scene(params: RobotParams, joint_state: Mapping[str, float], moving
     Raises:
         The errors of :func:`robot_description.extraction.planar_scene`.
     """
-    arm, arm_obstacles, start = planar_scene(params, joint_state, moving_arm, goal=goal)
-    _, band = moving_arm_model(params, joint_state, moving_arm, goal=goal)
+    arm, arm_obstacles, start, band = planar_scene_and_band(params, joint_state, moving_arm,
+                                                            goal=goal)
     lift = float(joint_state[f"{moving_arm}_j1_lift"])
     to_planar = np.linalg.inv(cspace_frame(params, moving_arm, lift))
     zone_obstacles = planar_zone_obstacles(zones, to_planar, band) if zones else ()
