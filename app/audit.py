@@ -21,12 +21,12 @@ import math
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Self
+from typing import Any, Protocol, Self
 
 KINDS: tuple[str, ...] = (
     "plan",
@@ -66,6 +66,23 @@ fraction of a millisecond of its release."""
 URGENT_KINDS = frozenset({"stop", "estop", "fault", "execute_end"})
 """Records that go ahead of any waiting write: a stop's acknowledgement waits for at most the
 one write in progress, not for a queue of refusals' fsyncs."""
+
+
+class Journaled(Protocol):
+    """A record already stored durably elsewhere (app.gateway.stop_journal.JournalEntry)."""
+
+    @property
+    def seq(self) -> int: ...
+    @property
+    def rid(self) -> str: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def client(self) -> str: ...
+    @property
+    def ts(self) -> str: ...
+    @property
+    def detail(self) -> dict[str, Any]: ...
 
 
 @dataclass
@@ -128,6 +145,7 @@ CREATE TABLE IF NOT EXISTS audit (
 );
 CREATE INDEX IF NOT EXISTS audit_kind_id ON audit (kind, id);
 CREATE INDEX IF NOT EXISTS audit_arm_id ON audit (arm, id);
+CREATE INDEX IF NOT EXISTS audit_journal_rid ON audit (json_extract(detail, '$.journal.rid'));
 """
 
 
@@ -236,7 +254,12 @@ class AuditLog:
                 f"audit log schema version {version} is not supported "
                 f"(this code reads version {SCHEMA_VERSION})"
             )
-        conn.executescript(f"BEGIN; {_SCHEMA} PRAGMA user_version = {SCHEMA_VERSION}; COMMIT;")
+        # IMMEDIATE: the write lock first (waiting for it like any write). A deferred BEGIN
+        # reads the schema, then upgrades to a write; if another connection committed in
+        # between, SQLite refuses the upgrade at once ("database is locked", no wait), so
+        # opening the log while another process appended to it nearly always failed.
+        conn.executescript(
+            f"BEGIN IMMEDIATE; {_SCHEMA} PRAGMA user_version = {SCHEMA_VERSION}; COMMIT;")
 
     @property
     def path(self) -> Path:
@@ -345,6 +368,63 @@ class AuditLog:
         finally:
             for p in batch:
                 p.done = True
+
+    def copy_journaled(self, entries: Sequence[Journaled]) -> list[AuditRecord]:
+        """Copy records of the front door's stop journal into the log, each at most once.
+
+        The copy keeps the journal's time as the record's timestamp (so it may be a few ms
+        older than a record appended just before it) and carries ``detail.journal`` =
+        ``{"rid", "seq"}``; an entry whose rid is already in the log is not copied again
+        (the front door, and the service at its start, may both copy one). One transaction
+        for all of them.
+
+        Returns:
+            The log's record of each entry (the existing one, or the new copy), in order.
+
+        Raises:
+            InvalidAuditInput: an entry of an unknown kind or with a bad detail.
+            AuditWriteError: SQLite could not store them (none is stored then).
+        """
+        rows = []
+        for e in entries:
+            _check_kind(e.kind)
+            rows.append((e, _encode_detail({**e.detail,
+                                            "journal": {"rid": e.rid, "seq": e.seq}})))
+        if not rows:
+            return []
+        out: list[AuditRecord] = []
+        with self._write_lock.hold(urgent=False):
+            try:
+                conn = self._require_open()
+                _begin(conn)
+                try:
+                    for e, detail_json in rows:
+                        found = conn.execute(
+                            f"SELECT {_COLUMNS} FROM audit WHERE "
+                            "json_extract(detail, '$.journal.rid') = ?", (e.rid,)).fetchone()
+                        if found is None:
+                            row = (e.ts, e.kind, e.client, None, None, None, detail_json)
+                            row_id = conn.execute(
+                                "INSERT INTO audit (ts, kind, client, arm, plan_id, "
+                                "plan_hash, detail) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                                row).lastrowid
+                            found = (row_id, *row)
+                        out.append(_record(found))
+                    conn.execute("COMMIT")
+                except BaseException:
+                    conn.execute("ROLLBACK")
+                    raise
+            except sqlite3.Error as err:
+                raise AuditWriteError(f"could not copy {len(rows)} journaled record(s) "
+                                      f"into the audit log: {err}") from err
+        return out
+
+    def has_journaled(self, rid: str) -> bool:
+        """Whether the journal record ``rid`` is in the log."""
+        with self._lock:
+            return self._require_reader().execute(
+                "SELECT 1 FROM audit WHERE json_extract(detail, '$.journal.rid') = ?",
+                (rid,)).fetchone() is not None
 
     def page(
         self,

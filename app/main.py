@@ -27,6 +27,7 @@ from app.audit import AuditLog
 from app.control import BridgeSpec, ControlClient, ControlOptions
 from app.core.config import Settings, get_settings, resolve_token
 from app.core.tokens import load_named_tokens
+from app.gateway.stop_journal import journal_path, read_entries
 from app.recordings.recorder import Recorder
 from app.service.motion import MotionService, ServiceOptions
 from app.service.recovery import assess, record_service_start, record_service_stop
@@ -90,6 +91,11 @@ def _restore(audit: AuditLog, settings: Settings
         ZoneStoreCorrupt: the zones file is unreadable (the service refuses to start rather
             than run without zones it was told to keep).
     """
+    # Stops a front door journaled but did not copy before it died are part of the trail
+    # the assessment reads (app.gateway.stop_journal).
+    copied = audit.copy_journaled(read_entries(journal_path(settings.data_dir)))
+    if copied:
+        log.info("stop journal: %d record(s) present in the audit log", len(copied))
     finding = assess(audit)
     store = ZoneStore.in_data_dir(settings.data_dir)
     zones = store.load()

@@ -7,12 +7,15 @@ is a :class:`FrontDoorDesk`:
 * ``act_stop`` / ``act_estop``: one tagged request on the front door's own pipe to the control
   process (app.control.core ``_serve_front_door``), answered by a thread there that does
   nothing else: (a motion was running, its execution id).
-* ``record_stop`` / ``record_estop``: the ``stop`` / ``estop`` record in the audit log through
-  the front door's own connection to it (SQLite serialises the writers of the two processes),
-  durable before the answer; then a notice to the service, which settles its state machine
-  and withdraws approvals (``MotionService.settle_stop``) on its own time. Safety never
-  waits for that: the control process refuses any execute approved before a stop (its stop
-  count).
+* ``record_stop`` / ``record_estop``: the ``stop`` / ``estop`` record, durable before the
+  answer, in the front door's stop journal (app.gateway.stop_journal: a preallocated file of
+  its own, so the record never waits behind the service's writes to the audit log); then a
+  notice to the service, which settles its state machine and withdraws approvals
+  (``MotionService.settle_stop``) on its own time. Safety never waits for that: the control
+  process refuses any execute approved before a stop (its stop count). A thread of the desk
+  copies each journaled record into the audit log right after (through the front door's
+  own connection to it) and tells the service, which holds the requests that came after the
+  stop until then, so that a client reading the log after a stop's answer finds the stop.
 
 The answer's ``state`` is the state the service's machine reaches with that stop, computed
 from the last state the service reported (a notice on every transition) with the same
@@ -29,14 +32,17 @@ from __future__ import annotations
 
 import itertools
 import logging
+import queue
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any
 
-from app.audit import AuditLog
+from app.audit import AuditLog, AuditWriteError
+from app.gateway.stop_journal import JournalEntry, StopJournal, StopJournalError
 from app.motion.state_machine import TRANSITIONS, Event, State
 from app.service import errors as err
 from app.service.motion import Caller
@@ -47,6 +53,8 @@ log = logging.getLogger(__name__)
 
 REPLY_TIMEOUT_S = 1.0
 """Longest wait for the control process's answer to a stop [s] (as the service's)."""
+COPY_RETRY_S = 0.5
+"""Wait before the copier tries again to copy journaled records the audit log refused [s]."""
 
 
 @dataclass
@@ -81,13 +89,27 @@ class FrontDoorDesk:
         link: The front door's pipe end to the control process (tagged requests).
         audit: The front door's own AuditLog on the service's file.
         notify: Sends a notice to the service (False when it could not be sent).
+        journal_file: The stop journal's file (app.gateway.stop_journal.journal_path of the
+            data directory). What it holds and the log lacks is copied at once.
     """
 
     def __init__(self, link: Connection, audit: AuditLog,
-                 notify: Callable[[dict[str, Any]], bool]) -> None:
+                 notify: Callable[[dict[str, Any]], bool], journal_file: Path) -> None:
         self._link = link
         self.audit = audit
         self._notify = notify
+        self.journal = StopJournal(journal_file,
+                                   copied=lambda e: audit.has_journaled(e.rid),
+                                   copy=lambda e: self._copy([e]))
+        self._to_copy: queue.SimpleQueue[JournalEntry | None] = queue.SimpleQueue()
+        for entry in self.journal.entries():  # a front door before us may have died first
+            if audit.has_journaled(entry.rid):  # a read: no write lock taken at start
+                self.journal.mark_copied(entry)
+            else:
+                self._to_copy.put(entry)
+        self._copier = threading.Thread(target=self._copy_loop, name="front-journal-copier",
+                                        daemon=True)
+        self._copier.start()
         self._lock = threading.Lock()
         self._tags = itertools.count(1)
         self._state = State.IDLE
@@ -226,9 +248,9 @@ class FrontDoorDesk:
     def record_stop(self, client: str, acted: tuple[bool, int]) -> CommandOutcome:
         """Log the stop ``act_stop`` made, tell the service; the answer."""
         moving = acted[0]
-        self.audit.append("stop", client=client, detail={
+        entry = self._journal("stop", client, {
             "during_execution": moving, "state": self._state.value, "via": "front_door"})
-        self._tell("stop", client, acted)
+        self._tell("stop", client, acted, entry)
         # While a motion runs the service stays EXECUTING until it has ended (at rest).
         state = self._state if moving else TRANSITIONS.get((self._state, Event.STOP),
                                                            self._state)
@@ -237,15 +259,67 @@ class FrontDoorDesk:
 
     def record_estop(self, client: str, acted: tuple[bool, int]) -> CommandOutcome:
         """Log the e-stop ``act_estop`` made, tell the service; the answer."""
-        self.audit.append("estop", client=client, detail={
+        entry = self._journal("estop", client, {
             "state": self._state.value, "during_execution": acted[0], "via": "front_door"})
-        self._tell("estop", client, acted)
+        self._tell("estop", client, acted, entry)
         return CommandOutcome(state=TRANSITIONS[(self._state, Event.ESTOP)].value,
                              detail="all arms halted, latched")
 
-    def _tell(self, kind: str, client: str, acted: tuple[bool, int]) -> None:
+    def _journal(self, kind: str, client: str, detail: dict[str, Any]) -> JournalEntry:
+        """The record, durable in the stop journal (``_tell`` queues its copy).
+
+        Raises:
+            AuditWriteError: the journal could not store it (the stop is not acknowledged).
+        """
+        try:
+            entry = self.journal.write(kind, client, detail)
+        except StopJournalError as exc:
+            raise AuditWriteError(str(exc)) from exc
+        return entry
+
+    def _copy(self, entries: list[JournalEntry]) -> None:
+        """Copy ``entries`` into the audit log and tell the service (raises AuditWriteError)."""
+        self.audit.copy_journaled(entries)
+        for e in entries:
+            self.journal.mark_copied(e)
+        self._notify({"kind": "journal_copied", "rids": [e.rid for e in entries]})
+
+    def _copy_loop(self) -> None:
+        """The copier thread: journaled records into the audit log, in order, until close."""
+        while True:
+            first = self._to_copy.get()
+            if first is None:
+                return
+            batch = [first]
+            while not self._to_copy.empty():
+                more = self._to_copy.get()
+                if more is None:
+                    self._to_copy.put(None)
+                    break
+                batch.append(more)
+            while True:
+                try:
+                    self._copy(batch)
+                    break
+                except AuditWriteError:
+                    # Durable in the journal already; the log gets it when it takes writes.
+                    log.exception("front door: copying %d stop record(s) into the audit "
+                                  "log failed; retrying", len(batch))
+                    time.sleep(COPY_RETRY_S)
+
+    def close(self) -> None:
+        """End the copier once it has copied what is queued (waits up to 5 s), close the
+        journal. The audit log is the caller's."""
+        self._to_copy.put(None)
+        self._copier.join(timeout=5.0)
+        self.journal.close()
+
+    def _tell(self, kind: str, client: str, acted: tuple[bool, int],
+              entry: JournalEntry) -> None:
         if not self._notify({"kind": kind, "client": client, "moving": acted[0],
-                             "execution_id": acted[1]}):
+                             "execution_id": acted[1], "rid": entry.rid}):
             # The robot stopped and the record is written; the service catches up from the
             # control process's flags (the e-stop latch) when it reads the state.
             log.warning("front door: could not tell the service about the %s", kind)
+        # After the notice: the service then learns of the stop before of its copy.
+        self._to_copy.put(entry)

@@ -99,6 +99,7 @@ def create_front_door_app(settings: Settings, token: str, named_tokens: dict[str
             with contextlib.suppress(asyncio.CancelledError):
                 await flusher
             app.state.safety_pool.shutdown(wait=False)
+            desk.close()
             desk.audit.close()
 
     app = FastAPI(title=f"{settings.title} (front door)", lifespan=lifespan,

@@ -9,7 +9,11 @@ the bytes the front door had read, and served. Every HTTP answer says ``Connecti
 (a keep-alive connection would bypass the front door for its next request, a stop included).
 
 The front door's notices (its stops, its accepted renewals) are settled on the service's
-safety threads (``MotionService.settle_stop`` / ``settle_estop``, ``note_renewal``); the
+safety threads (``MotionService.settle_stop`` / ``settle_estop``, ``note_renewal``). A stop's
+record reaches the audit log a moment after its answer (the front door journals it first,
+app.gateway.stop_journal): connections handed over after a stop's notice wait until the
+front door reports the record copied (at most :data:`COPY_WAIT_S`), so a client that reads
+the log after the answer finds the stop. The
 service tells the front door every state it enters and every lease it issues and retires.
 A front door that died is restarted at once on the same listening socket
 (:meth:`FrontedServer._supervise`), and one that no longer answers the service's pings
@@ -35,6 +39,9 @@ from app.gateway.process import READY_TIMEOUT_S, FrontDoorProcess, FrontDoorSpec
 
 log = logging.getLogger(__name__)
 
+COPY_WAIT_S = 1.0
+"""Longest a connection handed over after a stop waits for the stop's record in the audit
+log [s]; then it is served anyway (the record is durable in the front door's journal)."""
 SUPERVISE_EVERY_S = 0.1
 """How often the service checks that its front door runs [s]."""
 PING_EVERY_S = 0.5
@@ -68,6 +75,8 @@ class FrontedServer(uvicorn.Server):
         self._ready: asyncio.Event | None = None
         self._supervisor: asyncio.Task[None] | None = None
         self._adopting: set[asyncio.Task[None]] = set()  # referenced until done
+        # rid -> set when the front door has copied that stop's record into the audit log
+        self._uncopied: dict[str, asyncio.Event] = {}
         self._last_pong = 0.0
 
     # -- life cycle ------------------------------------------------------------------------
@@ -138,6 +147,16 @@ class FrontedServer(uvicorn.Server):
 
     async def _adopt(self, sock: socket.socket, data: bytes) -> None:
         loop = asyncio.get_running_loop()
+        if self._uncopied:  # handed over after a stop: served once its record is in the log
+            waiting = dict(self._uncopied)
+            try:
+                await asyncio.wait_for(
+                    asyncio.gather(*(e.wait() for e in waiting.values())), COPY_WAIT_S)
+            except TimeoutError:
+                log.warning("front door: stop record(s) %s not copied into the audit log "
+                            "within %g s", sorted(waiting), COPY_WAIT_S)
+                for rid in waiting:
+                    self._uncopied.pop(rid, None)
 
         def protocol() -> asyncio.Protocol:
             return self.config.http_protocol_class(  # type: ignore[call-arg]
@@ -168,7 +187,14 @@ class FrontedServer(uvicorn.Server):
                 self._ready.set()
         elif kind == "renewed":
             state.service.note_renewal(str(notice.get("lease_id")))
+        elif kind == "journal_copied":
+            for rid in notice.get("rids") or ():
+                done = self._uncopied.pop(str(rid), None)
+                if done is not None:
+                    done.set()
         elif kind in ("stop", "estop"):
+            if notice.get("rid"):
+                self._uncopied.setdefault(str(notice["rid"]), asyncio.Event())
             client = str(notice.get("client", "front door"))
             settle = (state.service.settle_estop if kind == "estop"
                       else state.service.settle_stop)

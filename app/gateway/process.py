@@ -32,6 +32,7 @@ from app.gateway import handoff
 from app.gateway.desk import FrontDoorDesk
 from app.gateway.front_app import create_front_door_app
 from app.gateway.protocol import front_door_protocol
+from app.gateway.stop_journal import journal_path
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +108,8 @@ def front_door_main(spec: FrontDoorSpec, listen: socket.socket, channel: socket.
         os.setpriority(os.PRIO_PROCESS, 0, spec.nice)
     channel.setblocking(False)
     audit = AuditLog(spec.audit_path, checkpoints=False)  # the service's connection does them
-    desk = FrontDoorDesk(link, audit, lambda notice: handoff.send_notice(channel, notice))
+    desk = FrontDoorDesk(link, audit, lambda notice: handoff.send_notice(channel, notice),
+                         journal_path(spec.audit_path.parent))
     app = create_front_door_app(spec.settings, spec.token, spec.named_tokens, desk)
     limits = spec.settings.limits()
     config = uvicorn.Config(

@@ -10,6 +10,7 @@ import sqlite3
 import subprocess
 import sys
 import threading
+import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -374,3 +375,30 @@ def test_a_log_without_checkpoints_leaves_them_to_the_other(tmp_path: Path) -> N
 
     assert wal_pages_after(False, "front") > 1400
     assert wal_pages_after(True, "service") < 1000
+
+
+def test_the_log_opens_while_another_connection_appends(tmp_path: Path) -> None:
+    """Opening the log takes the write lock up front. Before, its schema script began
+    deferred, read, then upgraded to a write; SQLite refuses that upgrade at once when
+    another connection committed in between, so opening the log while another process
+    appended to it (a restarted front door, a reader of the log) failed 98 times in 100."""
+    path = tmp_path / "audit.sqlite3"
+    other = AuditLog(path)
+    stop = threading.Event()
+    appended = []
+
+    def append_often() -> None:
+        while not stop.is_set():
+            appended.append(other.append("plan", client="other").id)
+            time.sleep(0.001)
+
+    writer = threading.Thread(target=append_often)
+    writer.start()
+    try:
+        for _ in range(40):
+            AuditLog(path).close()
+    finally:
+        stop.set()
+        writer.join(10)
+        other.close()
+    assert len(appended) >= 10  # the opens did overlap appends

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -30,6 +31,7 @@ from app.gateway import handoff
 from app.gateway.desk import FrontDoorDesk
 from app.gateway.front_app import create_front_door_app
 from app.gateway.protocol import front_door_protocol, served_here
+from app.gateway.stop_journal import journal_path, read_entries
 from robot_description.presets import PAPER_TARGET_DEG
 
 TOKEN = "test-token-front-door-0123456789"
@@ -122,9 +124,17 @@ def test_estop_is_answered_and_logged_while_the_service_is_frozen(service: Servi
                       for m in r.headers["server-timing"].split(","))
         assert set(stages) == {"app", "wait", "ctl", "rec"}  # the server's share, by stage
         assert 0.0 < stages["ctl"] + stages["rec"] <= stages["app"] < 5000.0
-        estops = service.records("estop")
+        # Durable before the answer: in the front door's stop journal ...
+        journaled = [e for e in read_entries(journal_path(service.data)) if e.kind == "estop"]
+        assert [(e.client, e.detail["via"]) for e in journaled] == [("pytest", "front_door")]
+        # ... and copied into the audit log by the front door, the service still frozen.
+        deadline = time.monotonic() + 5.0
+        while not (estops := service.records("estop")):
+            assert time.monotonic() < deadline, "the e-stop never reached the audit log"
+            time.sleep(0.02)
         assert [e["client"] for e in estops] == ["pytest"]
         assert estops[0]["via"] == "front_door" and estops[0]["during_execution"] is True
+        assert estops[0]["journal"]["rid"] == journaled[0].rid
         assert took < 5.0
     finally:
         service.proc.send_signal(signal.SIGCONT)
@@ -312,7 +322,8 @@ def test_without_a_service_the_front_door_still_stops_and_answers_503(tmp_path: 
     port = free_port()
     settings = Settings(port=port, data_dir=tmp_path)
     audit = AuditLog(tmp_path / "audit.sqlite3")
-    desk = FrontDoorDesk(near, audit, lambda n: handoff.send_notice(theirs, n))
+    desk = FrontDoorDesk(near, audit, lambda n: handoff.send_notice(theirs, n),
+                         journal_path(tmp_path))
     desk.note_lease({"kind": "lease_open", "lease_id": "ab12", "execution_id": 7,
                      "plan_id": "p1", "arm": "middle", "client": "pytest",
                      "owner": token_identity(TOKEN), "timeout": 0.6})
@@ -347,6 +358,7 @@ def test_without_a_service_the_front_door_still_stops_and_answers_503(tmp_path: 
             assert c.post("/api/lease/cd34/renew", headers=AUTH).status_code == 503
             desk.note_lease({"kind": "lease_close", "lease_id": "ab12"})
             assert c.post("/api/lease/ab12/renew", headers=AUTH).status_code == 503
+        desk.close()  # the copier is done with what it was given
         records = list(audit.page(limit=10))
         assert [r.kind for r in records] == ["refused", "estop"]  # newest first
         assert records[0].client == "bob" and records[0].detail["error"] == "lease_not_yours"
@@ -355,3 +367,40 @@ def test_without_a_service_the_front_door_still_stops_and_answers_503(tmp_path: 
         thread.join(10)
         near.close()
         theirs.close()
+
+
+def test_an_estop_never_waits_for_the_audit_log_and_a_later_read_finds_it(
+        service: Service) -> None:
+    """Another connection holds the audit log's write lock (as the service does through the
+    fsync of each of its records): the e-stop is still answered, its record durable in the
+    front door's stop journal, and a log read sent after the answer is served only once the
+    record is in the log, so it finds it. Before the journal the e-stop's answer waited for
+    the lock; without the hold-back the read came back without the e-stop."""
+    blocker = sqlite3.connect(service.data / "audit.sqlite3", isolation_level=None,
+                              timeout=5.0)
+    blocker.execute("BEGIN IMMEDIATE")  # the write lock, until we let go
+    held = True
+    try:
+        with service.client(timeout=10.0) as c:
+            r = c.post("/api/estop", headers=AUTH)  # answered with the lock still held
+            assert r.status_code == 200, r.text
+            assert [e.kind for e in read_entries(journal_path(service.data))] == ["estop"]
+            page: dict = {}
+
+            def read_log() -> None:
+                with service.client(timeout=10.0) as c2:
+                    page["body"] = c2.get("/api/log", params={"limit": 5},
+                                          headers=AUTH).json()
+
+            reader = threading.Thread(target=read_log)
+            reader.start()
+            time.sleep(0.3)  # the read has (most likely) reached the service by now
+            blocker.execute("ROLLBACK")
+            held = False
+            reader.join(15)
+        kinds = [rec["kind"] for rec in page["body"]["records"]]
+        assert "estop" in kinds, kinds
+    finally:
+        if held:
+            blocker.execute("ROLLBACK")
+        blocker.close()
