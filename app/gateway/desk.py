@@ -85,6 +85,10 @@ class FrontLease:
 class FrontDoorDesk:
     """Stop and e-stop for the front door's routes.
 
+    ``record_stop`` / ``record_estop`` write one slot of the stop journal and queue its copy:
+    bounded work that waits for no other process, so the routes run them on the event loop
+    (``records_on_loop``).
+
     Args:
         link: The front door's pipe end to the control process (tagged requests).
         audit: The front door's own AuditLog on the service's file.
@@ -92,6 +96,8 @@ class FrontDoorDesk:
         journal_file: The stop journal's file (app.gateway.stop_journal.journal_path of the
             data directory). What it holds and the log lacks is copied at once.
     """
+
+    records_on_loop = True
 
     def __init__(self, link: Connection, audit: AuditLog,
                  notify: Callable[[dict[str, Any]], bool], journal_file: Path) -> None:

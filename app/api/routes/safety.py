@@ -41,10 +41,18 @@ def _note(request: Request, stage: str, t0: float) -> None:
 
 async def on_safety_thread(request: Request, fn: Callable[..., _T], *args: Any) -> _T:
     """Run ``fn(*args)`` on the safety threads (not the shared worker pool) and await it;
-    its time is noted as the stage ``rec``."""
-    pool = request.app.state.safety_pool
+    its time is noted as the stage ``rec``.
+
+    Where the service object says ``records_on_loop`` (the front door's desk: its record is
+    one write of a preallocated journal slot, bounded and needing no lock another process
+    holds), ``fn`` runs right here on the event loop instead: two thread hand-overs fewer on
+    the stop path, each of which waits for a core on a saturated machine.
+    """
     t0 = time.perf_counter()
     try:
+        if getattr(request.app.state.service, "records_on_loop", False):
+            return fn(*args)
+        pool = request.app.state.safety_pool
         return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
     finally:
         _note(request, "rec", t0)
