@@ -28,6 +28,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
+from app.errors import AppError
+
 KINDS: tuple[str, ...] = (
     "plan",
     "approve",
@@ -131,7 +133,7 @@ CREATE INDEX IF NOT EXISTS audit_arm_id ON audit (arm, id);
 """
 
 
-class AuditError(Exception):
+class AuditError(AppError):
     """Root of every error raised by the audit log."""
 
 

@@ -23,11 +23,12 @@ from app.console.access import AccessConfig, login_url
 from app.console.console import ConsoleOptions
 from app.core.config import Settings, resolve_console_token
 from app.core.logs import configure_logging
+from app.errors import AppError
 from app.main import create_app
 from app.server import build_server
 
 
-class StartupFailed(RuntimeError):
+class StartupFailed(AppError, RuntimeError):
     """The service did not come up (bad settings, busy port, bridge refused)."""
 
 

@@ -8,6 +8,7 @@ from planner.cspace import colliding_theta2, forearm_intervals, upper_arm_interv
 from planner.errors import (
     GoalInCollision,
     InvalidInput,
+    MandibleError,
     NoPath,
     PlannerError,
     PlanningFailed,
@@ -20,6 +21,7 @@ from planner.planner import PlannerOptions, PlanResult, PlanTiming, plan
 __all__ = [
     "GoalInCollision",
     "InvalidInput",
+    "MandibleError",
     "NoPath",
     "Obstacle",
     "OccupancyGrid",

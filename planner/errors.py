@@ -1,7 +1,18 @@
-"""The planner's exception tree: every failure the planner reports derives from PlannerError."""
+"""The project's exception root, and the planner's exception tree.
+
+``MandibleError`` is the root of every error the project raises: the planner's, the robot
+description's (``RobotDescriptionError``) and the application's (``app.errors.AppError``). It
+lives here because the planner is the lowest layer: every package may import it, and it
+imports nothing of the project, so the root costs no upward import. Every failure the planner
+reports derives from ``PlannerError``.
+"""
 
 
-class PlannerError(Exception):
+class MandibleError(Exception):
+    """Root of every error raised by the project (planner, robot_description, app)."""
+
+
+class PlannerError(MandibleError):
     """Root of every error raised by the planner package."""
 
 

@@ -1,7 +1,10 @@
-"""The robot description's exception tree: every failure derives from RobotDescriptionError."""
+"""The robot description's exception tree: every failure derives from RobotDescriptionError,
+itself under the project's root (planner.errors.MandibleError)."""
+
+from planner.errors import MandibleError
 
 
-class RobotDescriptionError(Exception):
+class RobotDescriptionError(MandibleError):
     """Root of every error raised by the robot_description package."""
 
 

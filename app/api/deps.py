@@ -28,14 +28,12 @@ class AuthMissing(ServiceError):
     """No bearer token on a command endpoint."""
 
     code = "unauthorized"
-    status = 401
 
 
 class AuthInvalid(ServiceError):
     """A bearer token that is not the service's."""
 
     code = "forbidden"
-    status = 403
 
 
 async def get_service(request: Request) -> MotionService:

@@ -1,20 +1,22 @@
 """Robot bridges: the RobotBridge interface and the simulated robot behind it."""
 
 from app.bridge.base import (
-    BridgeError,
     BridgeEvent,
-    EStopLatched,
     EventKind,
     ExecutionProgress,
     ExecutionResult,
     Fault,
-    FaultLatched,
     JointStates,
     Listener,
-    MotionBusy,
-    NotConnected,
     Outcome,
     RobotBridge,
+)
+from app.bridge.errors import (
+    BridgeError,
+    EStopLatched,
+    FaultLatched,
+    MotionBusy,
+    NotConnected,
     TrajectoryRejected,
 )
 from app.bridge.sim import SimOptions, SimulatedBridge

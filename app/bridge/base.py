@@ -3,6 +3,7 @@
 Units are SI throughout: joint positions in [m] (J1 lift) or [rad] (the revolute joints),
 velocities in [m/s] or [rad/s], times in [s] on the bridge's monotonic clock.
 Joints are addressed by their full URDF name, e.g. ``"left_j2_shoulder"``.
+The errors a bridge raises are in app.bridge.errors.
 """
 
 from __future__ import annotations
@@ -18,34 +19,6 @@ from typing import Any, Self
 import numpy as np
 
 log = logging.getLogger(__name__)
-
-
-# ---------------------------------------------------------------------------------------------
-# Exceptions
-# ---------------------------------------------------------------------------------------------
-class BridgeError(Exception):
-    """Root of every error raised by a robot bridge."""
-
-
-class NotConnected(BridgeError):
-    """The bridge is used before connect() or after close()."""
-
-
-class EStopLatched(BridgeError):
-    """A motion command while the e-stop is latched; call reset_estop() first."""
-
-
-class FaultLatched(BridgeError):
-    """A motion command while a fault is latched; clear its cause, then call reset_fault()."""
-
-
-class MotionBusy(BridgeError):
-    """A motion command while another trajectory is still running or decelerating."""
-
-
-class TrajectoryRejected(BridgeError, ValueError):
-    """A trajectory that is malformed, outside the joint limits, too fast, or does not start at
-    the current joint positions. The message names the joint, the sample and the bound."""
 
 
 # ---------------------------------------------------------------------------------------------

@@ -27,7 +27,8 @@ from typing import Literal
 
 import numpy as np
 
-from app.bridge.base import BridgeEvent, EventKind, FaultLatched, Outcome, TrackingLimits
+from app.bridge.base import BridgeEvent, EventKind, Outcome, TrackingLimits
+from app.bridge.errors import FaultLatched
 from app.bridge.streaming import LoopStats, StreamingBridge, TrajectoryCursor, paced_ticks
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 

@@ -26,17 +26,19 @@ import numpy as np
 
 from app.bridge.base import (
     BridgeEvent,
-    EStopLatched,
     EventKind,
     ExecutionProgress,
     ExecutionResult,
     Fault,
-    FaultLatched,
     JointStates,
-    MotionBusy,
-    NotConnected,
     Outcome,
     RobotBridge,
+)
+from app.bridge.errors import (
+    EStopLatched,
+    FaultLatched,
+    MotionBusy,
+    NotConnected,
     TrajectoryRejected,
 )
 

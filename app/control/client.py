@@ -38,18 +38,18 @@ from typing import Any, Literal
 import numpy as np
 
 from app.bridge import base
+from app.bridge import errors as berr
 from app.bridge.base import (
     BridgeEvent,
     EventKind,
     ExecutionProgress,
     ExecutionResult,
     Fault,
-    FaultLatched,
     JointStates,
-    NotConnected,
     RobotBridge,
     TrackingLimits,
 )
+from app.bridge.errors import FaultLatched, NotConnected
 from app.control import errors as cerr
 from app.control.bridge_factory import BridgeSpec
 from app.control.core import ControlCore, ControlOptions
@@ -60,10 +60,10 @@ log = logging.getLogger(__name__)
 
 
 _ERRORS: dict[str, type[Exception]] = {
-    **{name: cls for name, cls in vars(base).items()
-       if isinstance(cls, type) and issubclass(cls, base.BridgeError)},
+    **{name: cls for name, cls in vars(berr).items()
+       if isinstance(cls, type) and issubclass(cls, berr.BridgeError)},
     **{name: cls for name, cls in vars(cerr).items()
-       if isinstance(cls, type) and issubclass(cls, base.BridgeError)},
+       if isinstance(cls, type) and issubclass(cls, berr.BridgeError)},
     "ValueError": ValueError, "KeyError": KeyError, "TypeError": TypeError,
     "AttributeError": AttributeError,
 }
@@ -175,9 +175,9 @@ class ControlClient(RobotBridge):
             _raise(ready.recv())
             names, self._period = self._call("info")
             self._tracking = self._call("tracking")
-        except (cerr.ControlError, EOFError, OSError, base.BridgeError, ValueError) as exc:
+        except (cerr.ControlError, EOFError, OSError, berr.BridgeError, ValueError) as exc:
             self._teardown()
-            if isinstance(exc, base.BridgeError | ValueError):
+            if isinstance(exc, berr.BridgeError | ValueError):
                 raise
             raise cerr.ControlError(f"the control process failed to start: {exc}") from None
         finally:
@@ -200,7 +200,7 @@ class ControlClient(RobotBridge):
         if self._lost is None:
             try:
                 self._call("shutdown", timeout=5.0)
-            except (base.BridgeError, OSError, EOFError):
+            except (berr.BridgeError, OSError, EOFError):
                 pass
         self._teardown()
 

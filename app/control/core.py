@@ -48,7 +48,8 @@ from typing import Any
 
 import numpy as np
 
-from app.bridge.base import BridgeError, BridgeEvent, EventKind, RobotBridge
+from app.bridge.base import BridgeEvent, EventKind, RobotBridge
+from app.bridge.errors import BridgeError
 from app.control.errors import LeaseUnknown, StopRequested
 from app.control.shared_state import SharedState
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from app.bridge.base import BridgeError
+from app.bridge.errors import BridgeError
 
 
 class ControlError(BridgeError):

@@ -17,13 +17,15 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from urllib.parse import urlsplit
 
+from app.errors import AppError
+
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 _WILDCARD_BINDS = ("", "0.0.0.0", "::", "[::]")
 _NAME = re.compile(r"^(?:\[[0-9a-f:.]{2,45}\]|[a-z0-9](?:[a-z0-9.-]{0,251}[a-z0-9])?)$")
 _DEFAULT_PORTS = {"http": 80, "https": 443}
 
 
-class AccessConfigError(ValueError):
+class AccessConfigError(AppError, ValueError):
     """A configured host name or origin is malformed (the message names it)."""
 
 

@@ -12,11 +12,13 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from app.errors import AppError
+
 _NAME = re.compile(r"^[A-Za-z0-9_.-]{1,32}$")
 MIN_TOKEN_LENGTH = 16
 
 
-class TokenFileError(ValueError):
+class TokenFileError(AppError, ValueError):
     """The tokens file is unreadable or malformed (the message names the line)."""
 
 

@@ -21,6 +21,8 @@ import socket
 from dataclasses import dataclass
 from typing import Any
 
+from app.errors import AppError
+
 log = logging.getLogger(__name__)
 
 MAX_MESSAGE_BYTES = 512 * 1024
@@ -32,7 +34,7 @@ _CONNECTION = b"C"
 _NOTICE = b"N"
 
 
-class HandoffRefused(Exception):
+class HandoffRefused(AppError):
     """The other end cannot take the message now (its buffer is full) or is gone."""
 
 

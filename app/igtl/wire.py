@@ -17,6 +17,8 @@ from typing import Any
 
 from pyigtl.messages import CRC64, MessageBase
 
+from app.errors import AppError
+
 HEADER_BYTES = MessageBase.IGTL_HEADER_SIZE
 """OpenIGTLink header size (58 bytes)."""
 MAX_BODY_BYTES = 1 << 20
@@ -31,11 +33,11 @@ _HTTP_STARTS = (b"GET ", b"POST", b"PUT ", b"HEAD", b"OPTI", b"DELE", b"PATC", b
 # any field of them is read as a header.
 
 
-class WireError(Exception):
+class WireError(AppError):
     """A message that was skipped (bad CRC, unknown type, undecodable body)."""
 
 
-class StreamBroken(Exception):
+class StreamBroken(AppError):
     """A header whose size cannot be trusted: the connection must end."""
 
 

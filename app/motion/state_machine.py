@@ -21,6 +21,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 
+from app.errors import AppError
+
 
 class State(StrEnum):
     """Motion states."""
@@ -56,7 +58,7 @@ class Event(StrEnum):
     RESUME_RECOVERY = "resume_recovery"  # a reset ended an e-stop/fault that interrupted it
 
 
-class IllegalTransition(RuntimeError):
+class IllegalTransition(AppError, RuntimeError):
     """An event that is not allowed in the current state.
 
     Attributes:

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
+from app.errors import AppError
 from robot_description.errors import UnknownName
 from robot_description.parameters import ArmParams, JointLimits, RobotParams
 
@@ -71,7 +72,7 @@ MAX_SAMPLES = 1_000_000
 _TIME_MERGE_TOL = 1e-9  # grid instants this close [s] to a waypoint time are replaced by it
 
 
-class TrajectoryError(ValueError):
+class TrajectoryError(AppError, ValueError):
     """Root of every error raised by the time parameterisation."""
 
 

@@ -14,10 +14,11 @@ from typing import IO, Any
 
 from mcap.reader import NonSeekingReader, make_reader
 
+from app.errors import AppError
 from app.recordings.recorder import PROFILE
 
 
-class RecordingError(Exception):
+class RecordingError(AppError):
     """A recording that is missing or not one of ours."""
 
 

@@ -56,7 +56,8 @@ from typing import Any
 import numpy as np
 
 from app.audit import AuditLog
-from app.bridge.base import BridgeError, BridgeEvent, EventKind, Outcome
+from app.bridge.base import BridgeEvent, EventKind, Outcome
+from app.bridge.errors import BridgeError
 from app.control import ControlClient, ControlLost, LeaseUnknown, StopRequested
 from app.core.units import chosen_mm, deg, mm
 from app.motion.state_machine import (

@@ -34,6 +34,7 @@ from typing import Any
 from pydantic import TypeAdapter, ValidationError
 
 from app.audit import MAX_PAGE, AuditLog, AuditRecord
+from app.errors import AppError
 from robot_description.zones import MAX_ZONES, Zone, ZoneSpec
 
 ZONES_FILE = "zones.json"
@@ -46,7 +47,7 @@ VERSION = 1
 _SPEC: TypeAdapter[Any] = TypeAdapter(ZoneSpec)
 
 
-class ZoneStoreError(Exception):
+class ZoneStoreError(AppError):
     """Root of the zone store's errors."""
 
 

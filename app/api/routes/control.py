@@ -12,7 +12,7 @@ import time
 from fastapi import APIRouter, Request
 from pydantic import BaseModel, ConfigDict
 
-from app.bridge.base import BridgeError
+from app.bridge.errors import BridgeError
 
 router = APIRouter(tags=["control"])
 

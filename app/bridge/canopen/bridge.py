@@ -70,15 +70,7 @@ import canopen
 import numpy as np
 from canopen.emcy import EmcyError
 
-from app.bridge.base import (
-    BridgeEvent,
-    EventKind,
-    FaultLatched,
-    MotionBusy,
-    Outcome,
-    TrackingLimits,
-    TrajectoryRejected,
-)
+from app.bridge.base import BridgeEvent, EventKind, Outcome, TrackingLimits
 from app.bridge.canopen import cia402, commissioning
 from app.bridge.canopen.cia402 import Controlword, Goal, State
 from app.bridge.canopen.commissioning import DriveIdentity
@@ -93,6 +85,7 @@ from app.bridge.canopen.positions import (
     refusal_message,
 )
 from app.bridge.canopen.simulated_drives import SimulatedDriveBus
+from app.bridge.errors import FaultLatched, MotionBusy, TrajectoryRejected
 from app.bridge.streaming import (
     TICK_HISTORY,
     StreamingBridge,

@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from app.bridge.canopen.config import JointDrive
+from app.errors import AppError
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +62,7 @@ ACK_LOG = "canopen_position_acks.jsonl"
 _VERSION = 1
 
 
-class PositionFileError(Exception):
+class PositionFileError(AppError):
     """The positions file is missing, unreadable or malformed (the message says which)."""
 
 

@@ -27,7 +27,7 @@ from conftest import (
 )
 
 from app.bridge import BridgeEvent, EStopLatched, EventKind, FaultLatched, Outcome
-from app.bridge.base import ExecutionResult, MotionBusy, NotConnected, TrajectoryRejected
+from app.bridge.base import ExecutionResult
 from app.bridge.canopen import (
     CanopenBridge,
     CanopenConfig,
@@ -36,6 +36,7 @@ from app.bridge.canopen import (
 )
 from app.bridge.canopen.bridge import stop_step
 from app.bridge.canopen.cia402 import SW_TARGET_REACHED, Controlword, State, decode_state
+from app.bridge.errors import MotionBusy, NotConnected, TrajectoryRejected
 from app.motion.trajectory import parameterise
 from robot_description.parameters import load_parameters
 

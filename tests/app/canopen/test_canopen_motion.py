@@ -21,8 +21,8 @@ from conftest import (
 )
 
 from app.bridge import Outcome
-from app.bridge.base import TrajectoryRejected
 from app.bridge.canopen.cia402 import SW_TARGET_REACHED, State
+from app.bridge.errors import TrajectoryRejected
 
 J2 = "middle_j2_shoulder"
 

@@ -17,7 +17,6 @@ from pathlib import Path
 import pytest
 from conftest import fresh_channel
 
-from app.bridge.base import NotConnected
 from app.bridge.canopen import (
     CanopenBridge,
     CanopenConfig,
@@ -27,6 +26,7 @@ from app.bridge.canopen import (
     run_drives,
 )
 from app.bridge.canopen.cia402 import State
+from app.bridge.errors import NotConnected
 
 J2 = "middle_j2_shoulder"
 J3 = "middle_j3_elbow"
