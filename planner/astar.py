@@ -75,7 +75,7 @@ def weighted_astar(
     # Pad with a ring of blocked cells so neighbour indices never leave the grid.
     padded = np.zeros((n1 + 2, width), dtype=np.uint8)
     padded[1:-1, 1:-1] = free
-    open_cell = bytearray(memoryview(padded).cast("B"))  # one copy, no bytes in between
+    open_cell = bytearray(padded.data.cast("B"))  # one copy, no bytes in between
     del padded
     # Only the cells the search touches get entries: no O(grid) set-up beyond the free mask.
     g: dict[int, float] = {}

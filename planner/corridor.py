@@ -44,13 +44,13 @@ def _grid_graph(coarse: np.ndarray) -> csr_matrix:
     valid = np.empty((c1, c2, len(_MOVES)), dtype=bool)
     for k, (di, dj, _) in enumerate(_MOVES):
         valid[:, :, k] = coarse & pad[1 + di : 1 + di + c1, 1 + dj : 1 + dj + c2]
-    valid = valid.reshape(c1 * c2, len(_MOVES))
+    moves = valid.reshape(c1 * c2, len(_MOVES))  # (c1 c2, moves): node -> valid moves
     step = np.array([di * c2 + dj for di, dj, _ in _MOVES])
     cost = np.array([c for _, _, c in _MOVES])
     indptr = np.zeros(c1 * c2 + 1, dtype=np.int64)
-    np.cumsum(np.count_nonzero(valid, axis=1), out=indptr[1:])
-    indices = (index.reshape(-1, 1) + step)[valid]
-    data = np.broadcast_to(cost, valid.shape)[valid]
+    np.cumsum(np.count_nonzero(moves, axis=1), out=indptr[1:])
+    indices = (index.reshape(-1, 1) + step)[moves]
+    data = np.broadcast_to(cost, moves.shape)[moves]
     return csr_matrix((data, indices, indptr), shape=(c1 * c2, c1 * c2))
 
 

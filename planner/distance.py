@@ -13,7 +13,12 @@ from planner.arm import PlanarArm
 
 
 def point_segment_distance(
-    px: np.ndarray, py: np.ndarray, ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray
+    px: np.ndarray | float,
+    py: np.ndarray | float,
+    ax: np.ndarray | float,
+    ay: np.ndarray | float,
+    bx: np.ndarray | float,
+    by: np.ndarray | float,
 ) -> np.ndarray:
     """Distance [m] from points P to segments AB; all arguments broadcast together."""
     dx, dy = bx - ax, by - ay
@@ -31,7 +36,7 @@ def _cross(
     ay: np.ndarray | float,
     bx: np.ndarray | float,
     by: np.ndarray | float,
-) -> np.ndarray:
+) -> np.ndarray | float:
     """z of (A - O) x (B - O): > 0 when O, A, B turn counter-clockwise."""
     return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
 

@@ -52,7 +52,7 @@ class OccupancyGrid:
     @property
     def shape(self) -> tuple[int, int]:
         """(n1, n2) number of cells along theta1 and theta2."""
-        return self.occupied.shape  # type: ignore[return-value]
+        return self.occupied.shape
 
     def centre(self, i: np.ndarray | int, j: np.ndarray | int) -> np.ndarray:
         """Cell centre(s) [rad], shape (..., 2)."""

@@ -109,7 +109,7 @@ class PlanResult:
         return self
 
 
-def _config(name: str, q: Sequence[float], arm: PlanarArm) -> np.ndarray:
+def _config(name: str, q: Sequence[float] | np.ndarray, arm: PlanarArm) -> np.ndarray:
     try:
         arr = np.asarray(q, dtype=float).reshape(2)
     except (TypeError, ValueError) as exc:
@@ -207,8 +207,8 @@ def _refused(status: Status, message: str, t0: float) -> PlanResult:
 def plan(
     arm: PlanarArm,
     obstacles: Sequence[Obstacle],
-    start: Sequence[float],
-    goal: Sequence[float],
+    start: Sequence[float] | np.ndarray,
+    goal: Sequence[float] | np.ndarray,
     options: PlannerOptions | None = None,
 ) -> PlanResult:
     """Plan a collision-free joint-space path for the planar arm.
@@ -216,8 +216,8 @@ def plan(
     Args:
         arm: The planar arm (its joint limits bound the search).
         obstacles: Points and segments in the arm frame [m].
-        start: (theta1, theta2) [rad], inside the joint limits.
-        goal: (theta1, theta2) [rad], inside the joint limits.
+        start: (theta1, theta2) [rad], inside the joint limits: a sequence or a (2,) array.
+        goal: (theta1, theta2) [rad], inside the joint limits: a sequence or a (2,) array.
         options: Planner settings (defaults: 1 deg, w = 0.7, no margin, shortcutting on).
 
     Returns:

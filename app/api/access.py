@@ -129,7 +129,7 @@ def install(app: FastAPI, settings: Settings) -> None:
     """Put the guard in front of ``app``; ``app.state.access_origins`` takes further origins."""
     registry = OriginRegistry()
     app.state.access_origins = registry
-    app.add_middleware(AccessGuard, policy=policy_of(settings, settings.host),  # type: ignore[arg-type]
+    app.add_middleware(AccessGuard, policy=policy_of(settings, settings.host),
                        registry=registry)
 
 

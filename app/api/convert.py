@@ -104,7 +104,7 @@ def planner_stats(report: PlannerReport) -> PlannerStats:
 def plan_response(plan: MotionPlan) -> Plan:
     """A plan as POST /api/plans answers it."""
     return Plan(
-        id=plan.id, hash=plan.hash, arm=plan.arm,  # type: ignore[arg-type]
+        id=plan.id, hash=plan.hash, arm=plan.arm,
         created_at=plan.created_at.isoformat(timespec="milliseconds"),
         goal_deg=(deg(plan.goal_rad[0]), deg(plan.goal_rad[1])),
         branch=plan.branch,

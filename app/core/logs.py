@@ -25,7 +25,7 @@ ENV: Final = "MANDIBLE_LOG_LEVEL"
 def level_from_env(default: LogLevel = "info") -> LogLevel:
     """The level in :data:`ENV`, or ``default`` when unset or not one of :data:`LEVELS`."""
     value = os.environ.get(ENV, "").strip().lower()
-    return value if value in LEVELS else default  # type: ignore[return-value]
+    return value if value in LEVELS else default
 
 
 def configure_logging(role: str, level: LogLevel | None = None) -> None:

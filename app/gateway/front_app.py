@@ -111,7 +111,7 @@ def create_front_door_app(settings: Settings, token: str, named_tokens: dict[str
     register_error_handlers(app)
     install_limits(app, settings.max_body_bytes)
     access.install(app, settings)
-    app.add_middleware(CloseAfterResponse, timing=True)  # type: ignore[arg-type]
+    app.add_middleware(CloseAfterResponse, timing=True)
     app.include_router(safety.stop_router, prefix="/api")
     app.include_router(lease.router, prefix="/api")
 

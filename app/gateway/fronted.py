@@ -150,7 +150,7 @@ class FrontedServer(uvicorn.Server):
             sock.close()
             return
         if data and not transport.is_closing():
-            proto.data_received(data)  # type: ignore[attr-defined]
+            proto.data_received(data)
 
     def _on_notice(self, notice: dict[str, Any]) -> None:
         kind = notice.get("kind")

@@ -626,7 +626,7 @@ class CanopenBridge(StreamingBridge):
         return self._report
 
     def _missing(self, what: str, mask: np.ndarray) -> str:
-        return f"{what} " + ", ".join(self._who(i) for i in np.flatnonzero(mask))
+        return f"{what} " + ", ".join(self._who(i) for i in np.flatnonzero(mask).tolist())
 
     def _not_enabled(self, what: str) -> str:
         with self._lock:
@@ -1294,7 +1294,7 @@ class CanopenBridge(StreamingBridge):
         # Following error: the actual position reported after SYNC k against the target that
         # SYNC k latched (not the newest command: that would count the bus delay as error).
         ok = (seq >= 0) & (self._seq - seq < _HISTORY)
-        for i in np.flatnonzero(ok & self._armed):
+        for i in np.flatnonzero(ok & self._armed).tolist():
             err = abs(self._q[i] - self._hist[seq[i] % _HISTORY, i])
             if err > self._ferr[i]:
                 self._ferr_count[i] += 1

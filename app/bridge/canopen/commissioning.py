@@ -146,10 +146,6 @@ def read_error_history(node: canopen.RemoteNode, drive: JointDrive) -> tuple[int
                                   f"({exc})") from exc
 
 
-def _who(drive: JointDrive) -> str:
-    return f"node {drive.node_id} ({drive.joint})"
-
-
 def _where(drive: JointDrive) -> str:
     return f"drives.toml [joints.{drive.joint}]"
 
@@ -378,19 +374,22 @@ def consumer_entry(bus: BusSettings) -> int:
 
 
 def _configure_pdos(node: canopen.RemoteNode, deadline_ms: int) -> None:
+    # canopen types a node's PDO maps and its id as optional; a RemoteNode built with a node
+    # id, as the bridge builds every one, has all three.
+    rpdo, tpdo, node_id = node.rpdo.map, node.tpdo.map, node.id
+    assert rpdo is not None and tpdo is not None and node_id is not None
     for maps, cob_base, objects in (
-            (node.rpdo.map, 0x200, (cia402.CONTROLWORD, cia402.TARGET_POSITION)),
-            (node.tpdo.map, 0x180, (cia402.STATUSWORD, cia402.POSITION_ACTUAL,
-                                    cia402.ERROR_CODE))):
+            (rpdo, 0x200, (cia402.CONTROLWORD, cia402.TARGET_POSITION)),
+            (tpdo, 0x180, (cia402.STATUSWORD, cia402.POSITION_ACTUAL, cia402.ERROR_CODE))):
         for number, pdo in maps.items():
             pdo.clear()
-            pdo.cob_id = pdo.predefined_cob_id or (cob_base + node.id)
+            pdo.cob_id = pdo.predefined_cob_id or (cob_base + node_id)
             pdo.enabled = number == 1
             if number == 1:
                 for index in objects:
                     pdo.add_variable(index)
                 pdo.trans_type = SYNCHRONOUS
-                if maps is node.rpdo.map:
+                if maps is rpdo:
                     pdo.event_timer = deadline_ms  # RPDO deadline monitoring (CiA 301)
             pdo.save()
 

@@ -410,8 +410,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"by {ack['operator']}: {ack['reason']}")
         return 0
     try:
-        for joint, p in store.load().items():
-            print(f"{joint}: node {p.node_id}, {p.counts} counts")
+        for joint, stored in store.load().items():
+            print(f"{joint}: node {stored.node_id}, {stored.counts} counts")
     except PositionFileError as exc:
         print(exc)
     refusal = store.directory / REFUSAL_FILE

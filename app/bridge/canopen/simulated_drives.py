@@ -102,6 +102,30 @@ class DriveSnapshot:
     syncs: int
 
 
+def _od_default(od: canopen.ObjectDictionary, index: int, subindex: int | None = None
+                ) -> int | None:
+    """The EDS default of object ``index`` (or of its ``subindex``), None when it has none."""
+    obj = od[index]
+    if subindex is not None:
+        if isinstance(obj, canopen.objectdictionary.ODVariable):
+            raise TypeError(f"object 0x{index:04X} of the EDS has no sub-indices")
+        obj = obj[subindex]
+    if not isinstance(obj, canopen.objectdictionary.ODVariable):
+        raise TypeError(f"object 0x{index:04X} of the EDS is a record or array; name a "
+                        "sub-index")
+    return obj.default
+
+
+def _required_default(od: canopen.ObjectDictionary, index: int, subindex: int | None = None
+                      ) -> int:
+    """:func:`_od_default` as an int, for the objects drive.eds must give a default."""
+    value = _od_default(od, index, subindex)
+    if value is None:
+        sub = "" if subindex is None else f":{subindex}"
+        raise TypeError(f"object 0x{index:04X}{sub} of the EDS has no default")
+    return int(value)
+
+
 class SimulatedDrive:
     """One CiA 402 servo drive in cyclic synchronous position mode on a canopen LocalNode.
 
@@ -504,18 +528,18 @@ class SimulatedDrive:
 
     def _load_defaults(self) -> None:
         od = self.node.object_dictionary
-        self._qs_decel = float(od[cia402.QUICK_STOP_DECELERATION].default or 0)
-        self._qs_option = int(od[cia402.QUICK_STOP_OPTION].default or 0)
-        self._window = int(od[cia402.FOLLOWING_ERROR_WINDOW].default)
-        self._window_time = int(od[cia402.FOLLOWING_ERROR_TIMEOUT].default) / 1000.0
-        limits = od[cia402.SOFTWARE_POSITION_LIMIT]
-        self._limits = (int(limits[1].default), int(limits[2].default))
-        self._abort_option = int(od[cia402.ABORT_CONNECTION_OPTION].default)
-        self._fault_reaction = int(od[cia402.FAULT_REACTION_OPTION].default)
-        self._rpdo_deadline = int(od[cia402.RPDO1_COMM][5].default) / 1000.0
-        self._cycle = int(od[cia402.COMM_CYCLE_PERIOD].default or 0) / 1e6  # 0x1006 [s]
-        self._brake_auto = int(od[cia402.BRAKE_CONTROL][1].default) == 1
-        self._brake_delay = int(od[cia402.BRAKE_CONTROL][2].default) / 1000.0
+        self._qs_decel = float(_od_default(od, cia402.QUICK_STOP_DECELERATION) or 0)
+        self._qs_option = int(_od_default(od, cia402.QUICK_STOP_OPTION) or 0)
+        self._window = _required_default(od, cia402.FOLLOWING_ERROR_WINDOW)
+        self._window_time = _required_default(od, cia402.FOLLOWING_ERROR_TIMEOUT) / 1000.0
+        self._limits = (_required_default(od, cia402.SOFTWARE_POSITION_LIMIT, 1),
+                        _required_default(od, cia402.SOFTWARE_POSITION_LIMIT, 2))
+        self._abort_option = _required_default(od, cia402.ABORT_CONNECTION_OPTION)
+        self._fault_reaction = _required_default(od, cia402.FAULT_REACTION_OPTION)
+        self._rpdo_deadline = _required_default(od, cia402.RPDO1_COMM, 5) / 1000.0
+        self._cycle = int(_od_default(od, cia402.COMM_CYCLE_PERIOD) or 0) / 1e6  # 0x1006 [s]
+        self._brake_auto = _required_default(od, cia402.BRAKE_CONTROL, 1) == 1
+        self._brake_delay = _required_default(od, cia402.BRAKE_CONTROL, 2) / 1000.0
         self._armed_at = time.time()
 
     # -- CiA 402 -------------------------------------------------------------------------------
