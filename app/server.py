@@ -136,6 +136,8 @@ class LimitedH11Protocol(H11Protocol):
         self._waiting_for: Literal["head", "body"] | None = None
         self._upgraded = False
 
+    # Narrowed to Transport (a TCP connection) as in uvicorn's own H11Protocol, which ignores
+    # the same override check.
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
         if len(self.connections) > self.max_connections and not self._make_room():
@@ -309,7 +311,8 @@ def build_server(app: ASGIApp, host: str, port: int, limits: ServerLimits,
         ws_max_size=limits.ws_max_size_bytes,
         ws_ping_interval=limits.ws_ping_interval_s,
         ws_ping_timeout=limits.ws_ping_timeout_s,
-        timeout_keep_alive=limits.keep_alive_timeout_s,  # type: ignore[arg-type]  # a float works
+        # uvicorn annotates an int but only hands it to loop.call_later: float seconds work.
+        timeout_keep_alive=limits.keep_alive_timeout_s,  # type: ignore[arg-type]
         backlog=limits.max_connections,
         limit_concurrency=None,  # counts idle connections: the cap above replaces it
         # Telemetry frames are small and sent to every client at 60 Hz: compressing each
@@ -320,7 +323,11 @@ def build_server(app: ASGIApp, host: str, port: int, limits: ServerLimits,
         access_log=False,
     )
     if front_door:
+        from fastapi import FastAPI
+
         from app.gateway.fronted import FrontedServer
 
-        return FrontedServer(config, app)  # type: ignore[arg-type]
+        # The front door reads the app's state (settings, audit log): create_app()'s app.
+        assert isinstance(app, FastAPI), f"the front door needs a FastAPI app, got {app!r}"
+        return FrontedServer(config, app)
     return uvicorn.Server(config)

@@ -126,11 +126,10 @@ def scene_from_dict(data: Any) -> Scene:
     limits_deg = arm_obj["limits_deg"]
     if not isinstance(limits_deg, list) or len(limits_deg) != 2:
         raise InvalidInput("arm.limits_deg must be [[lo1, hi1], [lo2, hi2]]")
-    limits = tuple(
-        tuple(math.radians(v) for v in _pair(pair, f"arm.limits_deg[{k}]"))
-        for k, pair in enumerate(limits_deg)
-    )
-    arm = PlanarArm(limits=limits, **dims)  # type: ignore[arg-type]
+    (lo1, hi1), (lo2, hi2) = (_pair(pair, f"arm.limits_deg[{k}]")
+                              for k, pair in enumerate(limits_deg))
+    limits = ((math.radians(lo1), math.radians(hi1)), (math.radians(lo2), math.radians(hi2)))
+    arm = PlanarArm(l1=dims["l1"], w1=dims["w1"], l2=dims["l2"], w2=dims["w2"], limits=limits)
     if not isinstance(top["obstacles"], list):
         raise InvalidInput("obstacles must be a list")
     obstacles = tuple(_obstacle(o, k) for k, o in enumerate(top["obstacles"]))

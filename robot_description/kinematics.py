@@ -204,6 +204,10 @@ class IKSolution:
         raise UnknownName(f"no joint {name!r}; valid: {self.joint_names}")
 
 
+IKFailureKind = Literal["out_of_reach", "too_close", "joint_limit", "wrong_height"]
+"""Why a branch has no IK solution (IKFailure.kind)."""
+
+
 @dataclass(frozen=True)
 class IKFailure:
     """Why a branch (and wrist solution) has no solution.
@@ -225,7 +229,7 @@ class IKFailure:
 
     arm: str
     branch: Branch
-    kind: Literal["out_of_reach", "too_close", "joint_limit", "wrong_height"]
+    kind: IKFailureKind
     message: str
     joint: str | None = None
     value: float | None = None

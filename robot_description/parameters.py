@@ -26,7 +26,9 @@ ACTIVE_JOINTS: tuple[str, ...] = (
 )
 """Active joint suffixes of every arm; the URDF joint name is ``f"{arm}_{suffix}"``."""
 
-PASSIVE_JOINTS: dict[str, tuple[str, ...]] = {
+PassiveKind = Literal["prismatic", "spherical"]
+
+PASSIVE_JOINTS: dict[PassiveKind, tuple[str, ...]] = {
     "prismatic": ("passive_slide",),
     "spherical": ("passive_rx", "passive_ry", "passive_rz"),
 }
@@ -146,7 +148,7 @@ class ArmParams:
     """All parameters of one arm; ``joints`` in chain order (active, then passive)."""
 
     name: str
-    passive_kind: Literal["prismatic", "spherical"]
+    passive_kind: PassiveKind
     mount: Mount
     column: Column
     upper_arm: UpperArm
@@ -266,7 +268,8 @@ def _joint(t: _Table, arm: str, suffix: str, passive: bool) -> JointLimits:
 
 
 def _arm(t: _Table, name: str) -> ArmParams:
-    passive_kind = t.string("passive", tuple(PASSIVE_JOINTS))
+    passive = t.string("passive", tuple(PASSIVE_JOINTS))
+    passive_kind = next(k for k in PASSIVE_JOINTS if k == passive)  # the key: a PassiveKind
     m = t.table("mount")
     mount = Mount(m.number("x"), m.number("y"), m.number("z"), math.radians(m.number("yaw_deg")))
     m.done()
@@ -321,7 +324,7 @@ def _arm(t: _Table, name: str) -> ArmParams:
                 "[-180, 180] deg (planner C-space)"
             )
     t.done()
-    return ArmParams(name, passive_kind, mount, column, upper, fore, wrist, ee,  # type: ignore[arg-type]
+    return ArmParams(name, passive_kind, mount, column, upper, fore, wrist, ee,
                      tuple(joints))
 
 

@@ -161,9 +161,16 @@ def _loc(loc: Sequence[int | str]) -> str:
     return out or "(plan)"
 
 
+def _vec3_m(v_mm: Sequence[float]) -> tuple[float, float, float]:
+    """A validated 3-vector [mm] (a ``_Vec3``) in [m]."""
+    x, y, z = v_mm
+    return (x * MM, y * MM, z * MM)
+
+
 def _pose_m(position_mm: Sequence[float], rpy_deg: Sequence[float]) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = rpy_matrix(tuple(math.radians(a) for a in rpy_deg))  # type: ignore[arg-type]
+    roll, pitch, yaw = rpy_deg
+    T[:3, :3] = rpy_matrix((math.radians(roll), math.radians(pitch), math.radians(yaw)))
     T[:3, 3] = np.asarray(position_mm, dtype=float) * MM
     return T
 
@@ -199,8 +206,7 @@ def parse_plan(data: Mapping[str, Any], limits: RegistrationLimits | None = None
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise PlanError(f"invalid surgical plan: steps: duplicate step names {dup}")
-    fids = tuple(FiducialPair(f.name, tuple(v * MM for v in f.image_mm),  # type: ignore[arg-type]
-                              tuple(v * MM for v in f.robot_mm))  # type: ignore[arg-type]
+    fids = tuple(FiducialPair(f.name, _vec3_m(f.image_mm), _vec3_m(f.robot_mm))
                  for f in plan.fiducials)
     reg = register_fiducials([f.image_m for f in fids], [f.robot_m for f in fids],
                              [f.name for f in fids], limits)

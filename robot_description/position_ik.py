@@ -29,6 +29,7 @@ import numpy as np
 from robot_description.errors import InvalidPose
 from robot_description.kinematics import (
     IKFailure,
+    IKFailureKind,
     IKResult,
     IKSolution,
     arm_forward_kinematics,
@@ -92,8 +93,8 @@ def solve_tool_position(
     x, y = float(pt[0]), float(pt[1])
     wrist, singular = wrist_variant_of(held[f"{n}_j5_wrist_pitch"])
 
-    def fail(kind: str, msg: str, distance: float, bound: float) -> IKResult:
-        return IKResult(n, *(IKFailure(n, b, kind, msg, wrist=wrist,  # type: ignore[arg-type]
+    def fail(kind: IKFailureKind, msg: str, distance: float, bound: float) -> IKResult:
+        return IKResult(n, *(IKFailure(n, b, kind, msg, wrist=wrist,
                                        distance=distance, bound=bound) for b in BRANCHES))
 
     dz = float(pt[2] - p0[2])

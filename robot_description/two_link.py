@@ -94,9 +94,10 @@ def solve_two_link(
     c = 1.0 if den == 0.0 else min(1.0, max(-1.0, (r * r - l1 * l1 - l2 * l2) / den))
     beta = math.acos(c)
     out = []
-    for branch, b in (("elbow_up", beta), ("elbow_down", -beta)):
+    branches: tuple[tuple[Branch, float], ...] = (("elbow_up", beta), ("elbow_down", -beta))
+    for branch, b in branches:
         t1 = math.atan2(y, x) - math.atan2(l2 * math.sin(b), l1 + l2 * math.cos(b))
-        out.append(TwoLinkAngles(branch, t1, b - offset))  # type: ignore[arg-type]
+        out.append(TwoLinkAngles(branch, t1, b - offset))
     return out[0], out[1]
 
 

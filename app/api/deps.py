@@ -9,6 +9,7 @@ from typing import Annotated
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.security.utils import get_authorization_scheme_param
+from starlette.requests import HTTPConnection
 
 from app.audit import AuditLog
 from app.core.config import Settings
@@ -56,8 +57,8 @@ def token_identity(token: str) -> str:
     return hashlib.sha256(b"mandible-lease\0" + token.encode()).hexdigest()[:32]
 
 
-def caller_from(request: Request, scheme: str | None, token: str | None) -> Caller:
-    """The Caller of a request with these credentials.
+def caller_from(request: HTTPConnection, scheme: str | None, token: str | None) -> Caller:
+    """The Caller of a request (or of a WebSocket handshake) with these credentials.
 
     Raises:
         AuthMissing, AuthInvalid: no valid bearer token.
@@ -96,7 +97,7 @@ async def require_token(caller: Annotated[Caller, Depends(require_caller)]) -> s
     return caller.name
 
 
-def _token_owner(request: Request, token: str) -> str | None:
+def _token_owner(request: HTTPConnection, token: str) -> str | None:
     """The name of a named token (app.core.tokens), or None for the main token."""
     named: dict[str, str] = getattr(request.app.state, "named_tokens", {})
     owner = None
@@ -106,7 +107,8 @@ def _token_owner(request: Request, token: str) -> str | None:
     return owner
 
 
-def _token_refusal(request: Request, scheme: str | None, token: str | None) -> ServiceError | None:
+def _token_refusal(request: HTTPConnection, scheme: str | None, token: str | None
+                   ) -> ServiceError | None:
     """AuthMissing / AuthInvalid for a request without a valid bearer token, else None."""
     if not token or (scheme or "").lower() != "bearer":
         return AuthMissing("this command needs 'Authorization: Bearer <token>'")

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from app.bridge.base import RobotBridge
+from app.bridge.streaming import StreamingBridge
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class BridgeSpec:
     data_dir: Path | None = None
 
 
-def make_bridge(spec: BridgeSpec) -> RobotBridge:
+def make_bridge(spec: BridgeSpec) -> StreamingBridge:
     """The (unconnected) bridge ``spec`` describes."""
     from robot_description.parameters import load_parameters
 

@@ -48,8 +48,10 @@ from typing import Any
 
 import numpy as np
 
-from app.bridge.base import BridgeEvent, EventKind, RobotBridge
+from app.bridge.base import BridgeEvent, EventKind
 from app.bridge.errors import BridgeError
+from app.bridge.sim import SimulatedBridge
+from app.bridge.streaming import StreamingBridge
 from app.control.errors import LeaseUnknown, StopRequested
 from app.control.shared_state import SharedState
 
@@ -107,7 +109,8 @@ class ControlCore:
     """The control process's state and threads (see the module docstring).
 
     Args:
-        bridge: The robot bridge (not yet connected).
+        bridge: The robot bridge (not yet connected): a streaming bridge, whose tick the core
+            publishes.
         state: The shared state block (attached).
         safety: Pipe end for stop / estop / renew.
         commands: Pipe end for execute, resets and queries.
@@ -116,7 +119,7 @@ class ControlCore:
         front_door: Pipe end for the front door's stop / estop (tagged requests), or None.
     """
 
-    def __init__(self, bridge: RobotBridge, state: SharedState, safety: Connection,
+    def __init__(self, bridge: StreamingBridge, state: SharedState, safety: Connection,
                  commands: Connection, events: Connection, options: ControlOptions,
                  front_door: Connection | None = None) -> None:
         self.bridge = bridge
@@ -145,7 +148,7 @@ class ControlCore:
 
         ``on_connected`` is called with None once the bridge is connected, or with the error
         that kept it from connecting (run() then re-raises it)."""
-        self.bridge.set_tick_observer(self._publish)  # type: ignore[attr-defined]
+        self.bridge.set_tick_observer(self._publish)
         self.bridge.add_listener(self._on_bridge_event)
         try:
             self.bridge.connect()
@@ -267,14 +270,20 @@ class ControlCore:
             "wait": self.bridge.wait,
             "info": lambda: (tuple(self.bridge.joint_names), self.bridge.control_period),
             "tracking": self.bridge.tracking_limits,
-            "loop_stats": lambda: self.bridge.loop_stats(),  # type: ignore[attr-defined]
-            "inject_fault": lambda kind, joint: self.bridge.inject_fault(  # type: ignore
-                kind, joint),
-            "clear_injected_faults": lambda: self.bridge.clear_injected_faults(),  # type: ignore
-            "inject_lag": lambda joint, offset: self.bridge.inject_lag(  # type: ignore
-                joint, offset),
+            "loop_stats": lambda: self.bridge.loop_stats(),
+            "inject_fault": lambda kind, joint: self._simulator().inject_fault(kind, joint),
+            "clear_injected_faults": lambda: self._simulator().clear_injected_faults(),
+            "inject_lag": lambda joint, offset: self._simulator().inject_lag(joint, offset),
             "shutdown": self.shutdown,
         })
+
+    def _simulator(self) -> SimulatedBridge:
+        """The bridge, for the simulator's fault-injection test hooks; another bridge has none
+        and answers them with AttributeError (as calling the missing method did)."""
+        if not isinstance(self.bridge, SimulatedBridge):
+            raise AttributeError(f"{type(self.bridge).__name__} has no fault injection (a "
+                                 "test hook of the simulated robot)")
+        return self.bridge
 
     def _serve(self, conn: Connection, ops: dict[str, Callable[..., Any]]) -> None:
         while not self._quit.is_set():
@@ -305,7 +314,7 @@ class ControlCore:
         try:
             return fn()
         finally:
-            self.bridge.publish_now()  # type: ignore[attr-defined]
+            self.bridge.publish_now()
 
     def stop(self) -> tuple[bool, int]:
         """Controlled stop; returns (a motion was running, its execution id or 0)."""
@@ -314,14 +323,14 @@ class ControlCore:
             self.state.set_fields(stop_epoch=float(self._epoch))
             progress = self.bridge.progress()
             self.bridge.stop()
-        self.bridge.publish_now()  # type: ignore[attr-defined]
+        self.bridge.publish_now()
         return progress is not None, progress.execution_id if progress else 0
 
     def estop(self) -> tuple[bool, int]:
         """E-stop first, bookkeeping after; returns (a motion was running, its id or 0)."""
         progress = self.bridge.progress()
         self.bridge.estop()
-        self.bridge.publish_now()  # type: ignore[attr-defined]
+        self.bridge.publish_now()
         with self._motion_lock:
             self._epoch += 1
             self.state.set_fields(stop_epoch=float(self._epoch))
@@ -340,7 +349,7 @@ class ControlCore:
                     f"a stop was accepted after the approval (stop {self._epoch}, approval at "
                     f"stop {expected_epoch}); the motion was not started")
             exec_id = self.bridge.execute(times, positions, names)
-            self.bridge.publish_now()  # type: ignore[attr-defined]
+            self.bridge.publish_now()
             self._tags = {exec_id: dict(tag or {})}
             if lease_timeout is not None:
                 now = time.monotonic()

@@ -140,6 +140,8 @@ class FrontedServer(uvicorn.Server):
         loop = asyncio.get_running_loop()
 
         def protocol() -> asyncio.Protocol:
+            # uvicorn types the class as any asyncio.Protocol; it is an H11Protocol subclass
+            # (app.server), built with the arguments uvicorn's own Server gives it.
             return self.config.http_protocol_class(  # type: ignore[call-arg]
                 config=self.config, server_state=self.server_state,
                 app_state=self.lifespan.state, _loop=loop)

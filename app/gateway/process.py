@@ -113,6 +113,7 @@ def front_door_main(spec: FrontDoorSpec, listen: socket.socket, channel: socket.
     config = uvicorn.Config(
         app, log_level=spec.log_level, access_log=False, lifespan="on",
         http=front_door_protocol(limits, channel, desk.knows_lease),
+        # uvicorn annotates an int but only hands it to loop.call_later: float seconds work.
         timeout_keep_alive=limits.keep_alive_timeout_s,  # type: ignore[arg-type]
         backlog=limits.max_connections, limit_concurrency=None, ws="none")
     _FrontDoorServer(config, channel, desk).run(sockets=[listen])

@@ -135,12 +135,13 @@ def stopping_travel(arm: str, bound: MotionBound, params: RobotParams, limits: T
     and ``s* v_k`` lie in ``[0, V_k t_halt]`` (``s*`` is a breakpoint ``q_j(t) / v_j <= t``,
     and nothing moves after ``t_halt``), so each such term is at most ``R_k V_k t_halt``."""
     joint = params.arm(arm).joint
-    names = (f"{arm}_j2_shoulder", f"{arm}_j3_elbow")
-    speeds = tuple(joint(n).velocity * velocity_scale for n in names)
-    decels = tuple(float(limits.stop_decel.get(n, math.inf)) for n in names)
+    j2, j3 = f"{arm}_j2_shoulder", f"{arm}_j3_elbow"
+    speeds = (joint(j2).velocity * velocity_scale, joint(j3).velocity * velocity_scale)
+    decels = (float(limits.stop_decel.get(j2, math.inf)),
+              float(limits.stop_decel.get(j3, math.inf)))
     radii = (bound.r2, bound.r3)
     delay = sum(r * v for r, v in zip(radii, speeds, strict=True)) * limits.trip_delay_s
-    travel = delay + halt_deviation(radii, speeds, decels)  # type: ignore[arg-type]
+    travel = delay + halt_deviation(radii, speeds, decels)
     extra = [(f"{arm}_{s}", bound.radii[i]) for s, i in _EXTRA_RADIUS.items()
              if len(bound.radii) == 6 and bound.radii[i] > 0.0]
     if not extra:
@@ -149,7 +150,7 @@ def stopping_travel(arm: str, bound: MotionBound, params: RobotParams, limits: T
         decel = float(limits.stop_decel.get(name, math.inf))
         return joint(name).velocity * velocity_scale / decel if math.isfinite(decel) else 0.0
 
-    t_halt = max(halt_time(n) for n in (*names, *(n for n, _ in extra)))
+    t_halt = max(halt_time(n) for n in (j2, j3, *(n for n, _ in extra)))
     return travel + sum(r * joint(n).velocity * velocity_scale * (limits.trip_delay_s + t_halt)
                         for n, r in extra)
 

@@ -77,7 +77,8 @@ def pose_matrix(position_m: tuple[float, float, float],
     """(4, 4) pose from a position [m] and roll/pitch/yaw [deg] (robot_description's
     convention)."""
     T = np.eye(4)
-    T[:3, :3] = rpy_matrix(tuple(math.radians(a) for a in rpy_deg))  # type: ignore[arg-type]
+    roll, pitch, yaw = rpy_deg
+    T[:3, :3] = rpy_matrix((math.radians(roll), math.radians(pitch), math.radians(yaw)))
     T[:3, 3] = position_m
     return T
 

@@ -42,7 +42,7 @@ def _caller(ws: WebSocket, token: object) -> Caller | ServiceError:
     if isinstance(token, str) and token:
         scheme, value = "bearer", token
     try:
-        return caller_from(ws, scheme or None, value or None)  # type: ignore[arg-type]
+        return caller_from(ws, scheme or None, value or None)
     except ServiceError as exc:
         return exc
 
