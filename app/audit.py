@@ -28,6 +28,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol, Self
 
+from app.errors import AppError
+
 KINDS: tuple[str, ...] = (
     "plan",
     "approve",
@@ -149,7 +151,7 @@ CREATE INDEX IF NOT EXISTS audit_journal_rid ON audit (json_extract(detail, '$.j
 """
 
 
-class AuditError(Exception):
+class AuditError(AppError):
     """Root of every error raised by the audit log."""
 
 

@@ -159,6 +159,8 @@ class FrontedServer(uvicorn.Server):
                     self._uncopied.pop(rid, None)
 
         def protocol() -> asyncio.Protocol:
+            # uvicorn types the class as any asyncio.Protocol; it is an H11Protocol subclass
+            # (app.server), built with the arguments uvicorn's own Server gives it.
             return self.config.http_protocol_class(  # type: ignore[call-arg]
                 config=self.config, server_state=self.server_state,
                 app_state=self.lifespan.state, _loop=loop)
@@ -169,7 +171,7 @@ class FrontedServer(uvicorn.Server):
             sock.close()
             return
         if data and not transport.is_closing():
-            proto.data_received(data)  # type: ignore[attr-defined]
+            proto.data_received(data)
 
     def _on_notice(self, notice: dict[str, Any]) -> None:
         kind = notice.get("kind")

@@ -70,15 +70,7 @@ import canopen
 import numpy as np
 from canopen.emcy import EmcyError
 
-from app.bridge.base import (
-    BridgeEvent,
-    EventKind,
-    FaultLatched,
-    MotionBusy,
-    Outcome,
-    TrackingLimits,
-    TrajectoryRejected,
-)
+from app.bridge.base import BridgeEvent, EventKind, Outcome, TrackingLimits
 from app.bridge.canopen import cia402, commissioning
 from app.bridge.canopen.cia402 import Controlword, Goal, State
 from app.bridge.canopen.commissioning import DriveIdentity
@@ -93,6 +85,7 @@ from app.bridge.canopen.positions import (
     refusal_message,
 )
 from app.bridge.canopen.simulated_drives import SimulatedDriveBus
+from app.bridge.errors import FaultLatched, MotionBusy, TrajectoryRejected
 from app.bridge.streaming import (
     TICK_HISTORY,
     StreamingBridge,
@@ -633,7 +626,7 @@ class CanopenBridge(StreamingBridge):
         return self._report
 
     def _missing(self, what: str, mask: np.ndarray) -> str:
-        return f"{what} " + ", ".join(self._who(i) for i in np.flatnonzero(mask))
+        return f"{what} " + ", ".join(self._who(i) for i in np.flatnonzero(mask).tolist())
 
     def _not_enabled(self, what: str) -> str:
         with self._lock:
@@ -1301,7 +1294,7 @@ class CanopenBridge(StreamingBridge):
         # Following error: the actual position reported after SYNC k against the target that
         # SYNC k latched (not the newest command: that would count the bus delay as error).
         ok = (seq >= 0) & (self._seq - seq < _HISTORY)
-        for i in np.flatnonzero(ok & self._armed):
+        for i in np.flatnonzero(ok & self._armed).tolist():
             err = abs(self._q[i] - self._hist[seq[i] % _HISTORY, i])
             if err > self._ferr[i]:
                 self._ferr_count[i] += 1

@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from app.bridge.canopen.config import JointDrive
+from app.errors import AppError
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +62,7 @@ ACK_LOG = "canopen_position_acks.jsonl"
 _VERSION = 1
 
 
-class PositionFileError(Exception):
+class PositionFileError(AppError):
     """The positions file is missing, unreadable or malformed (the message says which)."""
 
 
@@ -409,8 +410,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"by {ack['operator']}: {ack['reason']}")
         return 0
     try:
-        for joint, p in store.load().items():
-            print(f"{joint}: node {p.node_id}, {p.counts} counts")
+        for joint, stored in store.load().items():
+            print(f"{joint}: node {stored.node_id}, {stored.counts} counts")
     except PositionFileError as exc:
         print(exc)
     refusal = store.directory / REFUSAL_FILE
