@@ -42,6 +42,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from app.errors import AppError
+
 SLOT_BYTES = 1024
 """Bytes per slot (a stop's record is about 250)."""
 SLOTS = 256
@@ -53,7 +55,7 @@ FILE_NAME = "stop_journal.bin"
 """The journal's file name in the data directory, next to the audit log."""
 
 
-class StopJournalError(Exception):
+class StopJournalError(AppError):
     """The journal could not store a record (disk full, file unwritable, record too big)."""
 
 
