@@ -231,10 +231,15 @@ def _held(
     return values
 
 
-def _segment(
+def segment_profile(
     a: np.ndarray, b: np.ndarray, vmax: np.ndarray, amax: np.ndarray, jmax: np.ndarray
 ) -> ruckig.Trajectory:
-    """One rest-to-rest, phase-synchronised ruckig trajectory from a to b (len(a) DoF)."""
+    """One rest-to-rest, phase-synchronised ruckig trajectory from a to b (len(a) DoF; the
+    limits (len(a),) [m/s, rad/s; /s^2; /s^3]). Also app.motion.blending's segments.
+
+    Raises:
+        ParameterisationError: ruckig refused or failed.
+    """
     dof = len(a)
     inp = ruckig.InputParameter(dof)
     inp.current_position = a.tolist()
@@ -331,7 +336,7 @@ def parameterise(
             segments.append(None)
             durations.append(0.0)
             continue
-        traj = _segment(a[mv], b[mv], vmax[mv], amax[mv], jmax[mv])
+        traj = segment_profile(a[mv], b[mv], vmax[mv], amax[mv], jmax[mv])
         segments.append((traj, mv))
         durations.append(float(traj.duration))
     waypoint_times = np.concatenate([[0.0], np.cumsum(durations)])
