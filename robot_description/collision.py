@@ -248,6 +248,7 @@ class RobotCollisionChecker:
         }
         self._link_mgr = {link: _manager(dict(ps)) for link, ps in self._parts.items()}
         self._env: CollisionManager | None = None  # set_environment() (e.g. keep-out zones)
+        self._env_meshes: dict[str, trimesh.Trimesh] = {}
         self.environment: tuple[str, ...] = ()
         arms = list(params.arms)
         self._arm_pairs = [(a, b) for i, a in enumerate(arms) for b in arms[i + 1:]]
@@ -262,6 +263,8 @@ class RobotCollisionChecker:
         :meth:`check_environment`.
         """
         self._env = _manager(dict(objects)) if objects else None
+        # The meshes too: path_check covers them with balls (robot_description.part_distance).
+        self._env_meshes: dict[str, trimesh.Trimesh] = dict(objects)
         self.environment = tuple(objects)
 
     def check_environment(

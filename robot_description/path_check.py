@@ -94,6 +94,7 @@ from trimesh.collision import CollisionManager
 from robot_description.collision import EnvironmentReport, LinkPair, RobotCollisionChecker
 from robot_description.errors import InvalidPose, UnknownName
 from robot_description.kinematics import forward_kinematics, joint_transform, rotation_about
+from robot_description.part_distance import PairTable, PartSet, part_set_from_managers
 from robot_description.structure import JointSpec, arm_joints
 
 RADIUS_EPS_M = 1e-6
@@ -305,24 +306,37 @@ def _axis_distances(points: np.ndarray, c: np.ndarray, u: np.ndarray) -> np.ndar
 
 @dataclass
 class _Layout:
-    """Which links move, and the fcl managers for one set of moving joints (internal).
+    """Which links move, and the pair tables for one set of moving joints (internal).
 
     Attributes:
         moving_joints: The joints (1..6, chain index) that move, J2 and J3 always included.
         group: Effective motion group of each of the arm's links: the last moving joint
             between the arm's base and the link (0: none, the link is static).
         moving: The links of a group > 0.
+        constant: The checked link pairs whose distance the path does not change.
+        partners: Same-arm checked pairs whose distance changes: lower-group link -> the
+            higher-group links it is checked against.
+        link_parts: Per moving link, its parts' indices in the PathChecker's PartSet.
+        rows, ball_link: The moving links' covering balls, and for each its moving link.
+        cross: Table of (moving part, part of another arm) pairs.
+        same: Table of (higher-group part, lower-group part) pairs of the partner links.
+        const: Table of the part pairs of ``constant``; ``const_cross``: its cross-arm ones.
+        const_links: Link pair of each row of ``const``.
     """
 
     moving_joints: tuple[int, ...]
     group: dict[str, int]
     moving: tuple[str, ...]
-    moving_mgr: CollisionManager
-    same: list[tuple[str, CollisionManager, CollisionManager]]
     constant: tuple[LinkPair, ...]
-    holders: dict[str, list[CollisionManager]]
-    static_mgrs: list[tuple[str, CollisionManager]]
     partners: dict[str, tuple[str, ...]]
+    link_parts: list[np.ndarray]
+    rows: np.ndarray
+    ball_link: np.ndarray
+    cross: PairTable
+    same: PairTable
+    const: PairTable
+    const_cross: PairTable
+    const_links: list[LinkPair]
 
 
 class PathChecker:
@@ -381,8 +395,15 @@ class PathChecker:
             self._raw[lk] = max((k for k, j in enumerate(self._active, start=1)
                                  if lk in carried(j.child)), default=0)
         self._others = [lk for lk in checker.links if not lk.startswith(f"{arm}_")]
-        self._others_mgr = self._manager(self._others)
         self._link_of = {name: lk for lk, ps in self._all_parts.items() for name, _ in ps}
+        # Own fcl objects of every part (sharing the checker's geometry), covering balls and
+        # the branch-and-bound distance search (robot_description.part_distance).
+        self._ps = part_set_from_managers(self._all_parts, checker._link_mgr)
+        self._parts_of = {lk: np.array([self._ps.index[n] for n, _ in ps], dtype=int)
+                          for lk, ps in self._all_parts.items()}
+        self._env_key: object = None  # the checker's environment manager the set below is of
+        self._env_ps: PartSet | None = None
+        self._env_tables: dict[tuple[int, ...], PairTable] = {}
         self._origins = [joint_transform(j, 0.0) for j in self._active]  # (4, 4) at q = 0
         self._layouts: dict[tuple[int, ...], _Layout] = {}
         self._lay = self._layout(())
@@ -406,9 +427,7 @@ class PathChecker:
             return self._layouts[key]
         group = {lk: max((m for m in key if m <= self._raw[lk]), default=0) for lk in self._own}
         moving = tuple(lk for lk in self._own if group[lk] != _STATIC)
-        moving_mgr = self._manager(moving)
         # Same-arm checked pairs whose distance changes: links in different motion groups.
-        # For each lower-group link, one query against all its higher-group partners.
         partners: dict[str, list[str]] = {}
         constant: list[LinkPair] = []
         for a, b in self.checker.same_arm_checked:
@@ -417,23 +436,34 @@ class PathChecker:
                 continue
             lo, hi = (a, b) if group[a] < group[b] else (b, a)
             partners.setdefault(lo, []).append(hi)
-        same = [(lo, self._manager([lo]), self._manager(sorted(his)))
-                for lo, his in sorted(partners.items())]
         # Cross-arm pairs between static links never change either: between the other arms,
         # and the moving arm's static links against the other arms.
         others = self._others
         constant += [_pair(a, b) for i, a in enumerate(others) for b in others[i + 1:]
                      if a.split("_", 1)[0] != b.split("_", 1)[0]]
         constant += [_pair(a, b) for a in self._own if group[a] == _STATIC for b in others]
-        # Every manager holding a moving part, to move it at each sample.
-        holders: dict[str, list[CollisionManager]] = {lk: [moving_mgr] for lk in moving}
-        static_mgrs: list[tuple[str, CollisionManager]] = []
-        for lo, lo_mgr, hi_mgr in same:
-            (holders[lo].append(lo_mgr) if lo in holders else static_mgrs.append((lo, lo_mgr)))
-            for hi in partners[lo]:
-                holders[hi].append(hi_mgr)
-        lay = _Layout(key, group, moving, moving_mgr, same, tuple(sorted(constant)), holders,
-                      static_mgrs, {lo: tuple(sorted(his)) for lo, his in partners.items()})
+        constant = sorted(constant)
+        ps, parts_of = self._ps, self._parts_of
+
+        def part_pairs(links_a: list[str], links_b: list[str]) -> list[tuple[int, int]]:
+            return [(i, j) for la in links_a for lb in links_b
+                    for i in parts_of[la].tolist() for j in parts_of[lb].tolist()]
+
+        link_parts = [parts_of[lk] for lk in moving]
+        rows = np.concatenate([ps.balls[i] for lp in link_parts for i in lp.tolist()])
+        ball_link = np.concatenate([np.full(len(ps.balls[i]), k, dtype=int)
+                                    for k, lp in enumerate(link_parts) for i in lp.tolist()])
+        cross = ps.table(part_pairs(list(moving), list(others)))
+        same = ps.table([pq for lo, his in sorted(partners.items())
+                         for pq in part_pairs(sorted(his), [lo])])
+        const_rows = [(pq, (a, b)) for a, b in constant for pq in part_pairs([a], [b])]
+        const = ps.table([pq for pq, _ in const_rows])
+        const_cross = ps.table([pq for pq, (a, b) in const_rows
+                                if a.split("_", 1)[0] != b.split("_", 1)[0]])
+        lay = _Layout(key, group, moving, tuple(constant),
+                      {lo: tuple(sorted(his)) for lo, his in partners.items()},
+                      link_parts, rows, ball_link, cross, same, const, const_cross,
+                      [lp for _, lp in const_rows])
         self._layouts[key] = lay
         return lay
 
@@ -499,19 +529,36 @@ class PathChecker:
     # -- one sample -----------------------------------------------------------------------------
     def _prepare(self, state: Mapping[str, float], lay: _Layout
                  ) -> tuple[dict[str, np.ndarray], MotionBound]:
-        """Pose the static managers at ``state``; moving links relative to their raw group's
-        frame (the child of the last active joint above them)."""
+        """Pose every part at ``state`` (the static ones stay there for the whole path); the
+        moving links relative to their raw group's frame (the child of the last active joint
+        above them)."""
         frames = forward_kinematics(self.checker.params, state)
-        for lk in self._others:
-            for name, _ in self._all_parts[lk]:
-                self._others_mgr.set_transform(name, frames[lk])
-        for lk, mgr in lay.static_mgrs:
-            for name, _ in self._all_parts[lk]:
-                mgr.set_transform(name, frames[lk])
+        for lk, idx in self._parts_of.items():
+            self._ps.pose(idx, frames[lk])
         chain = [frames[self._active[0].parent]] + [frames[j.child] for j in self._active]
         rel = {lk: np.linalg.inv(chain[self._raw[lk]]) @ frames[lk] for lk in lay.moving}
         self._root = chain[0]
+        self._rel_stack = np.stack([rel[lk] for lk in lay.moving])
+        self._raw_idx = [self._raw[lk] for lk in lay.moving]
         return rel, self._bound(frames, lay)
+
+    def _env_table(self, env: CollisionManager | None, lay: _Layout) -> PairTable | None:
+        """The (moving part, environment object) table of ``lay``, for the checker's current
+        environment (rebuilt when ``set_environment`` replaced it)."""
+        if env is None:
+            return None
+        if self._env_key is not env:
+            meshes = self.checker._env_meshes  # package-internal: the objects' meshes
+            objs = env._objs  # trimesh's fcl handles (the geometry is shared)
+            self._env_ps = PartSet([(n, n, objs[n]["geom"], np.asarray(m.vertices))
+                                    for n, m in meshes.items()])
+            self._env_key, self._env_tables = env, {}
+        if lay.moving_joints not in self._env_tables:
+            assert self._env_ps is not None
+            self._env_tables[lay.moving_joints] = self._ps.table(
+                [(i, j) for lk in lay.moving for i in self._parts_of[lk].tolist()
+                 for j in range(len(self._env_ps))], self._env_ps)
+        return self._env_tables[lay.moving_joints]
 
     def _sample(self, rel: Mapping[str, np.ndarray], q: np.ndarray, lay: _Layout,
                 env: CollisionManager | None) -> tuple[float, LinkPair, float, LinkPair, float,
@@ -527,22 +574,24 @@ class PathChecker:
                 M = np.eye(4)
                 M[:3, 3] = np.asarray(j.axis, dtype=float) * float(v)
             chain.append(chain[-1] @ org @ M)
-        for lk in lay.moving:
-            T = chain[self._raw[lk]] @ rel[lk]
-            for name, _ in self._all_parts[lk]:
-                for mgr in lay.holders[lk]:
-                    mgr.set_transform(name, T)
-        d, (na, nb) = _min_distance(lay.moving_mgr, self._others_mgr)
-        cross, cross_pair = float(d), _pair(self._link_of[na], self._link_of[nb])
+        Ts = np.stack([chain[r] for r in self._raw_idx]) @ self._rel_stack
+        ps = self._ps
+        ps.pose_links(lay.link_parts, lay.rows, lay.ball_link, Ts)
+        cross, p = ps.min_distance(lay.cross)
+        link = ps.link
+        cross_pair = (_pair(link[lay.cross.a[p]], link[lay.cross.b[p]]) if p >= 0
+                      else ("", ""))
         robot, robot_pair = cross, cross_pair
-        for lo, lo_mgr, hi_mgr in lay.same:
-            d, (_, nb) = _min_distance(lo_mgr, hi_mgr)
-            if d < robot:
-                robot, robot_pair = float(d), _pair(lo, self._link_of[nb])
+        d, p = ps.min_distance(lay.same, best=cross)
+        if p >= 0:
+            robot, robot_pair = d, _pair(link[lay.same.a[p]], link[lay.same.b[p]])
         d_env, env_pair = math.inf, ("", "")
-        if env is not None:
-            d, (na, obj) = _min_distance(lay.moving_mgr, env)
-            d_env, env_pair = float(d), (self._link_of[na], obj)
+        table = self._env_table(env, lay)
+        if table is not None and len(table):
+            assert self._env_ps is not None
+            d, p = ps.min_distance(table, other=self._env_ps)
+            if p >= 0:
+                d_env, env_pair = d, (link[table.a[p]], self._env_ps.names[table.b[p]])
         return robot, robot_pair, cross, cross_pair, d_env, env_pair
 
     # -- the path -------------------------------------------------------------------------------
@@ -617,18 +666,20 @@ class PathChecker:
         rel, bound = self._prepare(start, lay)
         env = self.checker._env  # the checker's environment objects (set_environment)
         self._rel, self._env, self._start, self._cur = rel, env, start, lay
-        # Constant pairs: once, exactly; they fail only on contact (as the sampled check).
-        # Unsigned, on the checker's per-link managers (see _min_distance for why not signed).
-        self.checker._pose(start)  # package-internal: poses the checker's per-link managers
-        links = self.checker._link_mgr
-        const = {(a, b): _min_distance(links[a], links[b])[0] for a, b in lay.constant}
-        const_pair = min(const, key=const.__getitem__) if const else ("", "")
-        const_min = const.get(const_pair, math.inf)
-        cross_const = {p: v for p, v in const.items()
-                       if p[0].split("_", 1)[0] != p[1].split("_", 1)[0]}
-        cross_const_pair = (min(cross_const, key=cross_const.__getitem__) if cross_const
+        # Constant pairs: once, at the start pose; they fail only on contact (as the sampled
+        # check). The smallest of them, the smallest cross-arm one and every touching one, by
+        # the branch and bound of part_distance (unsigned: see _min_distance).
+        ps = self._ps
+        const_min, row = ps.min_distance(lay.const)
+        const_pair = lay.const_links[row] if row >= 0 else ("", "")
+        cc = lay.const_cross
+        cross_const_min, row = ps.min_distance(cc)
+        cross_const_pair = (_pair(ps.link[cc.a[row]], ps.link[cc.b[row]]) if row >= 0
                             else ("", ""))
-        cross_const_min = cross_const.get(cross_const_pair, math.inf)
+        touch: dict[LinkPair, float] = {}
+        for row, v in ps.touching(lay.const):
+            lp = lay.const_links[row]
+            touch[lp] = min(v, touch.get(lp, math.inf))
 
         seg_len = np.linalg.norm(np.diff(q[:, 1:3], axis=0), axis=1)  # (J2, J3) arc [rad]
         s0 = np.concatenate([[0.0], np.cumsum(seg_len)])
@@ -643,7 +694,7 @@ class PathChecker:
 
         samples = [sample(0, 0.0)]
         # A sample's worst problem: (reason, in_env) or None.
-        touching = [(p, v) for p, v in const.items() if v <= 0.0]
+        touching = sorted(touch.items())
 
         def problem(x: PathSample) -> tuple[str, bool] | None:
             if x.d_robot <= 0.0 or x.d_env <= 0.0:
