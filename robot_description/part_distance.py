@@ -1,19 +1,19 @@
-"""Smallest fcl distance over a set of convex part pairs, skipping pairs a proven bound clears.
+"""Smallest fcl distance over sets of convex part pairs, skipping pairs a proven bound clears.
 
 The certified path check (robot_description.path_check) needs, at every sample, the smallest
 distance between the moving arm's convex parts and everything they can hit. fcl's broad phase
 (trimesh's CollisionManager) finds it, but every sample then pays for moving each part in
 every manager that holds it and for a Python callback per candidate pair. This module does the
-same search with a lower bound it can prove:
+same search on a lower bound it can prove, computed for all pairs at once with numpy:
 
-Sphere cover. Every part is the convex hull of its vertices (fcl ``Convex``). Its vertices'
-box in their principal axes contains the hull; that box is cut into ``n`` equal slabs along its
+Ball cover. Every part is the convex hull of its vertices (fcl ``Convex``). Its vertices' box
+in their principal axes contains the hull; that box is cut into ``n`` equal slabs along its
 longest side, and each slab lies in the ball about its centre whose radius is the slab's half
-diagonal. For a compact part (``n = 1``) the ball about the box centre through the farthest
-vertex is used instead (a ball is convex, so holding the vertices it holds the hull). Either
-way the union of the balls contains the part, in the part's own frame, hence in any pose of it
-(a rigid motion moves the balls with it). Radii carry a relative 1e-9 and an absolute
-``COVER_EPS_M`` for float rounding.
+diagonal. For a compact part (``n = 1``, or when that is no tighter) the ball about the box
+centre through the farthest vertex is used instead (a ball is convex: holding the vertices it
+holds the hull). Either way the union of the balls contains the part in the part's own frame,
+hence in any pose of it (a rigid motion moves the balls with it). Radii carry a relative 1e-9
+and an absolute ``COVER_EPS_M`` for float rounding.
 
 Lower bound. For parts A, B covered by balls (a_i, r_i), (b_j, s_j)::
 
@@ -21,11 +21,13 @@ Lower bound. For parts A, B covered by balls (a_i, r_i), (b_j, s_j)::
 
 since any point of A lies in some ball a_i and any point of B in some ball b_j.
 
-Branch and bound. The pairs are tried in increasing order of their bound; a pair is skipped
-(and so is every later one) once its bound is at least the smallest fcl distance found so far
-plus ``SKIP_SLACK_M``: its true distance is then at least that bound, and fcl's GJK distance of
-it at least the bound minus fcl's 1e-6 m tolerance, so it could not have been the minimum. The
-result is the same minimum (and, but for ties, the same pair) as fcl over every pair.
+Branch and bound (:func:`search`). The pairs are tried in increasing order of their bound; a
+pair is skipped (and so is every later one) once its bound is at least the smallest fcl
+distance found so far plus ``SKIP_SLACK_M``: its true distance is then at least that bound, and
+fcl's GJK distance of it at least the bound minus fcl's 1e-6 m tolerance, so it could not have
+been the minimum. The result is the same minimum (and, but for ties, the same pair) as fcl over
+every pair. With a ``cutoff`` the search only answers "the minimum, if it is below the cutoff":
+otherwise it returns a proven lower bound (at least the cutoff) without measuring anything.
 
 Distances are fcl's *unsigned* ones (-1 for intersecting parts; see path_check._min_distance
 for why not signed): an intersection ends the search at once.
@@ -36,6 +38,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import fcl
 import numpy as np
@@ -88,110 +91,78 @@ def sphere_cover(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centres, radii * (1 + 1e-9) + COVER_EPS_M
 
 
-@dataclass(frozen=True)
-class PairTable:
-    """Part pairs to search, with their covering-ball pairs (internal layout of PartSet).
-
-    Attributes:
-        a, b: (P,) part indices of each pair.
-        sa, sb: (Q,) ball indices of every ball pair, grouped by part pair.
-        starts: (P,) first ball pair of each part pair in ``sa``/``sb``.
-    """
-
-    a: np.ndarray
-    b: np.ndarray
-    sa: np.ndarray
-    sb: np.ndarray
-    starts: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.a)
-
-
 class PartSet:
-    """Convex parts with their own fcl objects, poses, covering balls and pair searches.
+    """Convex parts with their own fcl objects, poses and covering balls.
 
-    A part's fcl object is set to its pose only when one of its pairs needs an exact distance
-    (most pairs are skipped by the bound, and most parts with them).
+    A part's fcl object is given its pose only when one of its pairs needs an fcl distance
+    (most pairs are skipped by the bound, and most parts with them). The balls of a part are
+    consecutive: part i has balls ``start[i]:start[i + 1]``.
 
     Args:
         parts: (part name, link name, fcl geometry, (N, 3) vertices [m] in the link frame) per
-            part; the geometry is shared, not copied (python-fcl never frees it from an object).
+            part; the geometry is shared, not copied (python-fcl never frees it from an
+            object, so several objects may hold one geometry).
     """
 
-    def __init__(self, parts: Sequence[tuple[str, str, fcl.CollisionGeometry, np.ndarray]]) -> None:
+    def __init__(self, parts: Sequence[tuple[str, str, Any, np.ndarray]]) -> None:
         self.names: tuple[str, ...] = tuple(p[0] for p in parts)
         self.link: tuple[str, ...] = tuple(p[1] for p in parts)
         self.index: dict[str, int] = {n: i for i, n in enumerate(self.names)}
         self._objs = [fcl.CollisionObject(g, fcl.Transform()) for _, _, g, _ in parts]
-        centres, radii, owner = [], [], []
-        self.balls: list[np.ndarray] = []  # part -> its ball indices
-        for i, (_, _, _, verts) in enumerate(parts):
+        centres, radii = [], []
+        for _, _, _, verts in parts:
             c, r = sphere_cover(verts)
-            self.balls.append(np.arange(len(radii), len(radii) + len(r)))
             centres.append(c)
-            radii.extend(r.tolist())
-            owner.extend([i] * len(r))
-        self._local = np.vstack(centres) if centres else np.zeros((0, 3))
-        self.radius = np.asarray(radii, dtype=float)
-        self.owner = np.asarray(owner, dtype=int)
-        self.world = self._local.copy()  # (S, 3) ball centres at the current poses [m]
+            radii.append(r)
+        self.start = np.cumsum([0] + [len(r) for r in radii])
+        self.local = np.vstack(centres) if centres else np.zeros((0, 3))
+        """(S, 3) ball centres in their link frames [m]."""
+        self.radius = np.concatenate(radii) if radii else np.zeros(0)
+        """(S,) ball radii [m]."""
+        self.world = self.local.copy()
+        """(S, 3) ball centres at the current poses [m]."""
         self._T: list[np.ndarray] = [np.eye(4) for _ in parts]
         self._stale: set[int] = set(range(len(parts)))  # poses not yet given to fcl
-        self.exact_calls = 0  # fcl distance queries made (for profiling and tests)
+        self.exact_calls = 0
+        """fcl distance queries made so far (for profiling and tests)."""
 
     def __len__(self) -> int:
         return len(self.names)
 
+    def balls(self, parts: Sequence[int] | np.ndarray) -> np.ndarray:
+        """The ball indices of ``parts``, part after part."""
+        idx = [int(i) for i in parts]
+        if not idx:
+            return np.zeros(0, dtype=int)
+        return np.concatenate([np.arange(self.start[i], self.start[i + 1]) for i in idx])
+
     def pose(self, parts: Sequence[int] | np.ndarray, T: np.ndarray) -> None:
         """Place ``parts`` (indices, all in one rigid body) at ``T`` (4, 4), robot <- link."""
-        idx = np.asarray(parts, dtype=int)
-        for i in idx.tolist():
-            self._T[i] = T
-            self._stale.add(i)
-        rows = np.concatenate([self.balls[i] for i in idx.tolist()]) if len(idx) else idx
-        self.world[rows] = self._local[rows] @ T[:3, :3].T + T[:3, 3]
+        for i in parts:
+            self._T[int(i)] = T
+            self._stale.add(int(i))
+        rows = self.balls(parts)
+        self.world[rows] = self.local[rows] @ T[:3, :3].T + T[:3, 3]
 
-    def pose_links(self, link_parts: Sequence[np.ndarray], rows: np.ndarray,
-                   ball_link: np.ndarray, Ts: np.ndarray) -> None:
-        """Place several rigid bodies at once: body k's parts ``link_parts[k]`` at ``Ts[k]``
-        ((K, 4, 4)); ``rows`` (R,) are all their balls and ``ball_link`` (R,) each ball's k."""
-        for k, ps in enumerate(link_parts):
+    def pose_bodies(self, body_parts: Sequence[Sequence[int]], rows: np.ndarray,
+                    ball_body: np.ndarray, Ts: np.ndarray) -> None:
+        """Place several rigid bodies at once.
+
+        Args:
+            body_parts: Per body k, its parts.
+            rows: (R,) every ball of those parts.
+            ball_body: (R,) each ball's body k.
+            Ts: (K, 4, 4) body k's pose, robot <- link.
+        """
+        for k, ps in enumerate(body_parts):
             T = Ts[k]
-            for i in ps.tolist():
+            for i in ps:
                 self._T[i] = T
-                self._stale.add(i)
-        R, t = Ts[ball_link, :3, :3], Ts[ball_link, :3, 3]
-        self.world[rows] = np.einsum("rij,rj->ri", R, self._local[rows]) + t
+            self._stale.update(ps)
+        R, t = Ts[ball_body, :3, :3], Ts[ball_body, :3, 3]
+        self.world[rows] = np.einsum("rij,rj->ri", R, self.local[rows]) + t
 
-    def table(self, pairs: Sequence[tuple[int, int]], other: PartSet | None = None
-              ) -> PairTable:
-        """The search table of ``pairs`` (i, j): part i of this set, part j of ``other``
-        (default: this set)."""
-        o = self if other is None else other
-        a = np.array([p[0] for p in pairs], dtype=int)
-        b = np.array([p[1] for p in pairs], dtype=int)
-        sa: list[int] = []
-        sb: list[int] = []
-        starts: list[int] = []
-        for i, j in zip(a.tolist(), b.tolist(), strict=True):
-            starts.append(len(sa))
-            ga, gb = self.balls[i], o.balls[j]
-            sa.extend(np.repeat(ga, len(gb)).tolist())
-            sb.extend(np.tile(gb, len(ga)).tolist())
-        return PairTable(a, b, np.asarray(sa, dtype=int), np.asarray(sb, dtype=int),
-                         np.asarray(starts, dtype=int))
-
-    def bounds(self, table: PairTable, other: PartSet | None = None) -> np.ndarray:
-        """(P,) proven lower bounds [m] on the distance of each pair at the current poses."""
-        o = self if other is None else other
-        if len(table) == 0:
-            return np.zeros(0)
-        gap = (np.linalg.norm(self.world[table.sa] - o.world[table.sb], axis=1)
-               - self.radius[table.sa] - o.radius[table.sb])
-        return np.minimum.reduceat(gap, table.starts)
-
-    def _obj(self, k: int) -> fcl.CollisionObject:
+    def _obj(self, k: int) -> Any:
         """Part k's fcl object, at its current pose."""
         if k in self._stale:
             T = self._T[k]
@@ -206,46 +177,96 @@ class PartSet:
         self.exact_calls += 1
         return float(fcl.distance(self._obj(i), o._obj(j), _REQUEST, fcl.DistanceResult()))
 
-    def min_distance(self, table: PairTable, best: float = math.inf,
-                     other: PartSet | None = None) -> tuple[float, int]:
-        """Smallest fcl distance [m] over the pairs of ``table`` that is below ``best``, and
-        its pair's row in the table (``(best, -1)`` when no pair comes below ``best``).
 
-        Branch and bound on :meth:`bounds` (module docstring): the same minimum as fcl over
-        every pair; -1 (an intersection) ends the search.
-        """
-        lb = self.bounds(table, other)
-        found = -1
-        for p in np.argsort(lb, kind="stable").tolist():
-            if lb[p] >= best + SKIP_SLACK_M:
-                break
-            d = self.distance(int(table.a[p]), int(table.b[p]), other)
-            if d < best:
-                best, found = d, p
-                if d <= 0.0:
-                    break
-        return best, found
+@dataclass(frozen=True)
+class Block:
+    """All pairs of some parts of one set (rows) with some parts of another (columns).
 
-    def touching(self, table: PairTable, other: PartSet | None = None
-                 ) -> list[tuple[int, float]]:
-        """Rows of ``table`` whose parts touch or intersect (fcl distance <= 0), with it; only
-        pairs whose bound is at most ``SKIP_SLACK_M`` are measured (the others are apart)."""
-        lb = self.bounds(table, other)
-        out = []
-        for p in np.flatnonzero(lb <= SKIP_SLACK_M).tolist():
-            d = self.distance(int(table.a[p]), int(table.b[p]), other)
+    Attributes:
+        rows, cols: (A,), (B,) the parts.
+        row_balls, col_balls: Their balls, part after part.
+        row_starts, col_starts: (A,), (B,) each part's first ball in ``row_balls`` /
+            ``col_balls``.
+    """
+
+    rows: np.ndarray
+    cols: np.ndarray
+    row_balls: np.ndarray
+    col_balls: np.ndarray
+    row_starts: np.ndarray
+    col_starts: np.ndarray
+    radii: np.ndarray
+    """(row balls, column balls) sums of the two radii [m]."""
+    all_cols: bool
+    """The columns are every ball of their set, in order (no gather needed)."""
+
+    @staticmethod
+    def of(a: PartSet, rows: Sequence[int], b: PartSet, cols: Sequence[int]) -> Block:
+        """The block of parts ``rows`` of ``a`` against parts ``cols`` of ``b``."""
+        r = np.asarray(rows, dtype=int)
+        c = np.asarray(cols, dtype=int)
+        rs = np.cumsum([0] + [int(a.start[i + 1] - a.start[i]) for i in r[:-1]]) if len(r) else r
+        cs = np.cumsum([0] + [int(b.start[j + 1] - b.start[j]) for j in c[:-1]]) if len(c) else c
+        ra, rb = a.balls(r), b.balls(c)
+        return Block(r, c, ra, rb, np.asarray(rs, dtype=int), np.asarray(cs, dtype=int),
+                     a.radius[ra][:, None] + b.radius[rb][None, :],
+                     bool(np.array_equal(rb, np.arange(len(b.radius)))))
+
+    def bounds(self, a: PartSet, b: PartSet) -> np.ndarray:
+        """(A, B) proven lower bounds [m] on the distance of every pair at the current poses
+        (module docstring): the smallest ball gap of each part pair."""
+        if len(self.rows) == 0 or len(self.cols) == 0:
+            return np.full((len(self.rows), len(self.cols)), math.inf)
+        wb = b.world if self.all_cols else b.world[self.col_balls]
+        # Differences, not |a|^2 + |b|^2 - 2ab: that loses ~1e-8 m to cancellation near 0.
+        d = a.world[self.row_balls][:, None, :] - wb[None, :, :]
+        gap = np.sqrt(np.einsum("ijk,ijk->ij", d, d)) - self.radii
+        gap = np.minimum.reduceat(gap, self.row_starts, axis=0)
+        return np.minimum.reduceat(gap, self.col_starts, axis=1)
+
+
+def search(a: PartSet, b: PartSet, block: Block, lb: np.ndarray, cutoff: float = math.inf
+           ) -> tuple[float, int, int, bool]:
+    """The smallest fcl distance over the pairs of ``block`` whose bound ``lb`` (A, B) [m] is
+    finite (+inf excludes a pair), if it is below ``cutoff`` [m] (module docstring).
+
+    Returns:
+        (value [m], part of ``a``, part of ``b``, exact): exact True: the minimum and its pair
+        (-1 when the parts intersect); False: a proven lower bound on the minimum, at least
+        ``min(cutoff, smallest bound)``, and no pair (-1, -1).
+    """
+    flat = lb.ravel()
+    if flat.size == 0:
+        return math.inf, -1, -1, True
+    low = float(flat.min())
+    if low == math.inf:  # no pair at all: nothing to measure
+        return math.inf, -1, -1, True
+    if low >= cutoff:  # nothing can come below the cutoff: the bound is the answer
+        return low, -1, -1, False
+    cand = np.flatnonzero(flat < cutoff + SKIP_SLACK_M)
+    best, found = cutoff, -1
+    ncol = lb.shape[1]
+    for f in cand[np.argsort(flat[cand], kind="stable")].tolist():
+        if flat[f] >= best + SKIP_SLACK_M:
+            break
+        i, j = int(block.rows[f // ncol]), int(block.cols[f % ncol])
+        d = a.distance(i, j, b)
+        if d < best:
+            best, found = d, f
             if d <= 0.0:
-                out.append((p, d))
-        return out
+                break
+    if found < 0:  # every pair measured was >= cutoff, every other one's bound above it
+        return cutoff, -1, -1, False
+    return best, int(block.rows[found // ncol]), int(block.cols[found % ncol]), True
 
 
-def part_set_from_managers(parts: Mapping[str, Sequence[tuple[str, object]]],
-                           managers: Mapping[str, object]) -> PartSet:
+def part_set_from_managers(parts: Mapping[str, Sequence[tuple[str, Any]]],
+                           managers: Mapping[str, Any]) -> PartSet:
     """A PartSet of every part of ``parts`` (link -> [(part name, trimesh mesh)]), sharing the
     fcl geometry of the link managers ``managers`` (link -> trimesh CollisionManager)."""
     rows = []
     for link, ps in parts.items():
-        objs = managers[link]._objs  # type: ignore[attr-defined]  # trimesh's fcl handles
+        objs = managers[link]._objs  # trimesh's fcl handles (package-internal)
         for name, mesh in ps:
-            rows.append((name, link, objs[name]["geom"], np.asarray(mesh.vertices)))  # type: ignore[attr-defined]
+            rows.append((name, link, objs[name]["geom"], np.asarray(mesh.vertices)))
     return PartSet(rows)

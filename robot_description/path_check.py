@@ -94,7 +94,13 @@ from trimesh.collision import CollisionManager
 from robot_description.collision import EnvironmentReport, LinkPair, RobotCollisionChecker
 from robot_description.errors import InvalidPose, UnknownName
 from robot_description.kinematics import forward_kinematics, joint_transform, rotation_about
-from robot_description.part_distance import PairTable, PartSet, part_set_from_managers
+from robot_description.part_distance import (
+    SKIP_SLACK_M,
+    Block,
+    PartSet,
+    part_set_from_managers,
+    search,
+)
 from robot_description.structure import JointSpec, arm_joints
 
 RADIUS_EPS_M = 1e-6
@@ -160,12 +166,15 @@ class PathSample:
         s: (J2, J3) arc length from the path start, sqrt(dq2^2 + dq3^2) summed [rad].
         d_robot: Smallest distance of the varying robot pairs (cross-arm and same-arm) [m];
             this and the other distances are -1 when two parts intersect (unsigned query).
-        robot_pair: The pair realising it.
+        robot_pair: The pair realising it (``("", "")`` when the value is only a bound).
         d_cross: Smallest distance between the moving arm and the other arms [m].
         cross_pair: The pair realising it.
         d_env: Smallest distance between the moving links and the environment [m] (inf: none).
         env_pair: (link, object) realising it.
         joints: (6,) the arm's active joints J1..J6 at this sample [m, rad].
+        exact: For (d_robot, d_cross, d_env): True when the value is the distance fcl measures
+            at this pose (attained), False when it is only a proven lower bound on it (the
+            check measures a distance only where its value can matter: module docstring).
     """
 
     segment: int
@@ -179,12 +188,12 @@ class PathSample:
     d_env: float
     env_pair: tuple[str, str]
     joints: tuple[float, ...]
+    exact: tuple[bool, bool, bool] = (True, True, True)
 
     @property
     def d(self) -> float:
-        """The distance that limits the next step [m]."""
+        """The distance that limits the next step [m] (a lower bound when not exact)."""
         return min(self.d_robot, self.d_env)
-
 
 @dataclass(frozen=True)
 class PathCheckReport:
@@ -304,9 +313,10 @@ def _axis_distances(points: np.ndarray, c: np.ndarray, u: np.ndarray) -> np.ndar
     return np.linalg.norm(v - np.outer(v @ u, u), axis=1)
 
 
+
 @dataclass
 class _Layout:
-    """Which links move, and the pair tables for one set of moving joints (internal).
+    """Which links move, and the pair blocks for one set of moving joints (internal).
 
     Attributes:
         moving_joints: The joints (1..6, chain index) that move, J2 and J3 always included.
@@ -316,12 +326,14 @@ class _Layout:
         constant: The checked link pairs whose distance the path does not change.
         partners: Same-arm checked pairs whose distance changes: lower-group link -> the
             higher-group links it is checked against.
-        link_parts: Per moving link, its parts' indices in the PathChecker's PartSet.
-        rows, ball_link: The moving links' covering balls, and for each its moving link.
-        cross: Table of (moving part, part of another arm) pairs.
-        same: Table of (higher-group part, lower-group part) pairs of the partner links.
-        const: Table of the part pairs of ``constant``; ``const_cross``: its cross-arm ones.
-        const_links: Link pair of each row of ``const``.
+        mov_parts: The moving links' parts (indices in the PathChecker's PartSet).
+        body_parts: Per moving link, its parts.
+        mov_balls, ball_body: The moving links' covering balls, and each one's moving link.
+        block: The moving parts against every part of the robot.
+        cross_mask, same_mask: (moving parts, parts) which pairs of ``block`` are cross-arm
+            pairs, and which same-arm partner pairs (higher-group part, lower-group part).
+        const_mask, const_cross_mask: (parts, parts) the part pairs of ``constant`` (each
+            once), and the cross-arm ones among them.
     """
 
     moving_joints: tuple[int, ...]
@@ -329,23 +341,29 @@ class _Layout:
     moving: tuple[str, ...]
     constant: tuple[LinkPair, ...]
     partners: dict[str, tuple[str, ...]]
-    link_parts: list[np.ndarray]
-    rows: np.ndarray
-    ball_link: np.ndarray
-    cross: PairTable
-    same: PairTable
-    const: PairTable
-    const_cross: PairTable
-    const_links: list[LinkPair]
+    mov_parts: list[int]
+    body_parts: list[list[int]]
+    mov_balls: np.ndarray
+    ball_body: np.ndarray
+    block: Block
+    cross_mask: np.ndarray
+    same_mask: np.ndarray
+    const_mask: np.ndarray
+    const_cross_mask: np.ndarray
+
+
+_Values = tuple[float, LinkPair, float, LinkPair, float, tuple[str, str], tuple[bool, bool, bool]]
+"""What one sample measures: (robot, pair, cross-arm, pair, environment, pair, exact)."""
 
 
 class PathChecker:
     """Certified check of joint-space paths of one arm, on the geometry of ``checker``.
 
-    Builds its own fcl managers from the checker's convex parts (the very meshes whose distances
-    it measures and whose vertices give the radii), so that one sample only moves the moving
-    arm's parts; one set of managers per set of moving joints (cached). Use
-    :func:`path_checker` to get a cached instance.
+    Measures with fcl objects of its own that share the checker's convex parts (the very meshes
+    whose distances it measures and whose vertices give the radii and the covering balls,
+    robot_description.part_distance), so that one sample only moves the moving arm's parts and
+    measures only the pairs its bound cannot clear; one set of pair blocks per set of moving
+    joints (cached). Use :func:`path_checker` to get a cached instance.
 
     Args:
         checker: The robot's collision checker (its allowed pairs decide what is checked; its
@@ -395,15 +413,17 @@ class PathChecker:
             self._raw[lk] = max((k for k, j in enumerate(self._active, start=1)
                                  if lk in carried(j.child)), default=0)
         self._others = [lk for lk in checker.links if not lk.startswith(f"{arm}_")]
-        self._link_of = {name: lk for lk, ps in self._all_parts.items() for name, _ in ps}
-        # Own fcl objects of every part (sharing the checker's geometry), covering balls and
-        # the branch-and-bound distance search (robot_description.part_distance).
+        # Own fcl objects of every part (sharing the checker's geometry) and their covering
+        # balls, for the branch-and-bound distance search (robot_description.part_distance).
         self._ps = part_set_from_managers(self._all_parts, checker._link_mgr)
-        self._parts_of = {lk: np.array([self._ps.index[n] for n, _ in ps], dtype=int)
-                          for lk, ps in self._all_parts.items()}
+        self._parts_of: dict[str, list[int]] = {
+            lk: [self._ps.index[n] for n, _ in ps] for lk, ps in self._all_parts.items()}
+        every = range(len(self._ps))
+        self._all_block = Block.of(self._ps, every, self._ps, every)
+        self._part_arm = np.array([lk.split("_", 1)[0] for lk in self._ps.link])
         self._env_key: object = None  # the checker's environment manager the set below is of
         self._env_ps: PartSet | None = None
-        self._env_tables: dict[tuple[int, ...], PairTable] = {}
+        self._env_blocks: dict[tuple[int, ...], Block] = {}
         self._origins = [joint_transform(j, 0.0) for j in self._active]  # (4, 4) at q = 0
         self._layouts: dict[tuple[int, ...], _Layout] = {}
         self._lay = self._layout(())
@@ -412,13 +432,6 @@ class PathChecker:
         self.moving: tuple[str, ...] = self._lay.moving
         self._constant: tuple[LinkPair, ...] = self._lay.constant
         self._partners = self._lay.partners
-
-    def _manager(self, links: list[str] | tuple[str, ...]) -> CollisionManager:
-        m = CollisionManager()
-        for lk in links:
-            for name, mesh in self._all_parts[lk]:
-                m.add_object(name, mesh)
-        return m
 
     def _layout(self, extra: tuple[int, ...]) -> _Layout:
         """The (cached) layout for J2, J3 and the joints ``extra`` (chain indices) moving."""
@@ -443,30 +456,29 @@ class PathChecker:
                      if a.split("_", 1)[0] != b.split("_", 1)[0]]
         constant += [_pair(a, b) for a in self._own if group[a] == _STATIC for b in others]
         constant = sorted(constant)
-        ps, parts_of = self._ps, self._parts_of
-
-        def part_pairs(links_a: list[str], links_b: list[str]) -> list[tuple[int, int]]:
-            return [(i, j) for la in links_a for lb in links_b
-                    for i in parts_of[la].tolist() for j in parts_of[lb].tolist()]
-
-        link_parts = [parts_of[lk] for lk in moving]
-        rows = np.concatenate([ps.balls[i] for lp in link_parts for i in lp.tolist()])
-        ball_link = np.concatenate([np.full(len(ps.balls[i]), k, dtype=int)
-                                    for k, lp in enumerate(link_parts) for i in lp.tolist()])
-        cross = ps.table(part_pairs(list(moving), list(others)))
-        same = ps.table([pq for lo, his in sorted(partners.items())
-                         for pq in part_pairs(sorted(his), [lo])])
-        const_rows = [(pq, (a, b)) for a, b in constant for pq in part_pairs([a], [b])]
-        const = ps.table([pq for pq, _ in const_rows])
-        const_cross = ps.table([pq for pq, (a, b) in const_rows
-                                if a.split("_", 1)[0] != b.split("_", 1)[0]])
+        ps = self._ps
+        link = np.array(ps.link)
+        body_parts = [self._parts_of[lk] for lk in moving]
+        mov_parts = [i for bp in body_parts for i in bp]
+        ball_body = np.concatenate([np.full(int(ps.start[i + 1] - ps.start[i]), k, dtype=int)
+                                    for k, bp in enumerate(body_parts) for i in bp])
+        block = Block.of(ps, mov_parts, ps, range(len(ps)))
+        rows = link[mov_parts]
+        cross_mask = np.broadcast_to(self._part_arm[None, :] != self.arm,
+                                     (len(mov_parts), len(ps))).copy()
+        hi_lo = {(hi, lo) for lo, his in partners.items() for hi in his}
+        same_mask = np.array([[(a, b) in hi_lo for b in link] for a in rows], dtype=bool)
+        pairs = set(constant)
+        const_mask = np.array([[i < j and link[i] != link[j]
+                                and _pair(link[i], link[j]) in pairs
+                                for j in range(len(ps))] for i in range(len(ps))], dtype=bool)
+        const_cross = const_mask & (self._part_arm[:, None] != self._part_arm[None, :])
         lay = _Layout(key, group, moving, tuple(constant),
-                      {lo: tuple(sorted(his)) for lo, his in partners.items()},
-                      link_parts, rows, ball_link, cross, same, const, const_cross,
-                      [lp for _, lp in const_rows])
+                      {lo: tuple(sorted(his)) for lo, his in partners.items()}, mov_parts,
+                      body_parts, ps.balls(mov_parts), ball_body, block, cross_mask, same_mask,
+                      const_mask, const_cross)
         self._layouts[key] = lay
         return lay
-
     # -- geometry -------------------------------------------------------------------------------
     def motion_bound(self, state: Mapping[str, float],
                      moving: tuple[str, ...] = ()) -> MotionBound:
@@ -527,72 +539,113 @@ class PathChecker:
         return MotionBound(radii[1], radii[2], a2, a3, axis_dist, tuple(radii))
 
     # -- one sample -----------------------------------------------------------------------------
-    def _prepare(self, state: Mapping[str, float], lay: _Layout
-                 ) -> tuple[dict[str, np.ndarray], MotionBound]:
-        """Pose every part at ``state`` (the static ones stay there for the whole path); the
-        moving links relative to their raw group's frame (the child of the last active joint
-        above them)."""
+
+    # -- one sample -----------------------------------------------------------------------------
+    def _prepare(self, state: Mapping[str, float], lay: _Layout) -> MotionBound:
+        """Pose every part at ``state`` (the static ones stay there for the whole path) and
+        keep each moving link relative to the frame of its motion group (the child of the
+        last moving joint above it: the held joints between fix the link in that frame)."""
         frames = forward_kinematics(self.checker.params, state)
         for lk, idx in self._parts_of.items():
             self._ps.pose(idx, frames[lk])
         chain = [frames[self._active[0].parent]] + [frames[j.child] for j in self._active]
-        rel = {lk: np.linalg.inv(chain[self._raw[lk]]) @ frames[lk] for lk in lay.moving}
-        self._root = chain[0]
-        self._rel_stack = np.stack([rel[lk] for lk in lay.moving])
-        self._raw_idx = [self._raw[lk] for lk in lay.moving]
-        return rel, self._bound(frames, lay)
+        self._chain0 = chain
+        self._first, self._last = min(lay.moving_joints), max(lay.moving_joints)
+        self._grp = [lay.group[lk] for lk in lay.moving]
+        self._rel = np.stack([np.linalg.inv(chain[g]) @ frames[lk]
+                              for lk, g in zip(lay.moving, self._grp, strict=True)])
+        return self._bound(frames, lay)
 
-    def _env_table(self, env: CollisionManager | None, lay: _Layout) -> PairTable | None:
-        """The (moving part, environment object) table of ``lay``, for the checker's current
-        environment (rebuilt when ``set_environment`` replaced it)."""
+    def _env_for(self, env: CollisionManager | None, lay: _Layout
+                 ) -> tuple[PartSet | None, Block | None]:
+        """The environment's parts and their block against ``lay``'s moving parts, for the
+        checker's current environment (rebuilt when ``set_environment`` replaced it)."""
         if env is None:
-            return None
+            return None, None
         if self._env_key is not env:
             meshes = self.checker._env_meshes  # package-internal: the objects' meshes
             objs = env._objs  # trimesh's fcl handles (the geometry is shared)
             self._env_ps = PartSet([(n, n, objs[n]["geom"], np.asarray(m.vertices))
                                     for n, m in meshes.items()])
-            self._env_key, self._env_tables = env, {}
-        if lay.moving_joints not in self._env_tables:
-            assert self._env_ps is not None
-            self._env_tables[lay.moving_joints] = self._ps.table(
-                [(i, j) for lk in lay.moving for i in self._parts_of[lk].tolist()
-                 for j in range(len(self._env_ps))], self._env_ps)
-        return self._env_tables[lay.moving_joints]
+            self._env_key, self._env_blocks = env, {}
+        eps = self._env_ps
+        assert eps is not None
+        if lay.moving_joints not in self._env_blocks:
+            self._env_blocks[lay.moving_joints] = Block.of(self._ps, lay.mov_parts, eps,
+                                                           range(len(eps)))
+        return eps, self._env_blocks[lay.moving_joints]
 
-    def _sample(self, rel: Mapping[str, np.ndarray], q: np.ndarray, lay: _Layout,
-                env: CollisionManager | None) -> tuple[float, LinkPair, float, LinkPair, float,
-                                                       tuple[str, str]]:
-        """Distances [m] at the six active joints ``q`` (6,) [m, rad]: (robot, pair, cross-arm,
-        pair, environment, pair)."""
-        # joint_transform(j, q) = origin @ motion(axis, q); the origins are precomputed.
-        chain = [self._root]
-        for j, org, v in zip(self._active, self._origins, q, strict=True):
+    def _eval(self, q: np.ndarray, lay: _Layout, env: tuple[PartSet | None, Block | None],
+              cut: tuple[float, float, float]) -> _Values:
+        """Distances [m] at the six active joints ``q`` (6,) [m, rad].
+
+        Args:
+            cut: (robot, cross-arm, environment) cutoffs [m]: a distance is measured (exact)
+                only when it may lie below its cutoff, else a proven lower bound of at least
+                the cutoff is returned (part_distance.search); -inf: the bound only, inf:
+                always measured.
+
+        Returns:
+            (robot, pair, cross-arm, pair, environment, pair, exact of the three).
+        """
+        # joint_transform(j, q) = origin @ motion(axis, q); the origins are precomputed, and
+        # the chain before the first moving joint is the start's.
+        chain = self._chain0[:self._first]
+        for k in range(self._first, self._last + 1):
+            j, v = self._active[k - 1], float(q[k - 1])
             if j.kind == "revolute":
-                M = _rotation(j.axis, float(v))
+                M = _rotation(j.axis, v)
             else:
                 M = np.eye(4)
-                M[:3, 3] = np.asarray(j.axis, dtype=float) * float(v)
-            chain.append(chain[-1] @ org @ M)
-        Ts = np.stack([chain[r] for r in self._raw_idx]) @ self._rel_stack
-        ps = self._ps
-        ps.pose_links(lay.link_parts, lay.rows, lay.ball_link, Ts)
-        cross, p = ps.min_distance(lay.cross)
-        link = ps.link
-        cross_pair = (_pair(link[lay.cross.a[p]], link[lay.cross.b[p]]) if p >= 0
-                      else ("", ""))
-        robot, robot_pair = cross, cross_pair
-        d, p = ps.min_distance(lay.same, best=cross)
-        if p >= 0:
-            robot, robot_pair = d, _pair(link[lay.same.a[p]], link[lay.same.b[p]])
-        d_env, env_pair = math.inf, ("", "")
-        table = self._env_table(env, lay)
-        if table is not None and len(table):
-            assert self._env_ps is not None
-            d, p = ps.min_distance(table, other=self._env_ps)
-            if p >= 0:
-                d_env, env_pair = d, (link[table.a[p]], self._env_ps.names[table.b[p]])
-        return robot, robot_pair, cross, cross_pair, d_env, env_pair
+                M[:3, 3] = np.asarray(j.axis, dtype=float) * v
+            chain.append(chain[-1] @ self._origins[k - 1] @ M)
+        Ts = np.stack([chain[g] for g in self._grp]) @ self._rel
+        ps, link = self._ps, self._ps.link
+        ps.pose_bodies(lay.body_parts, lay.mov_balls, lay.ball_body, Ts)
+        lb = lay.block.bounds(ps, ps)
+        cut_r, cut_c, cut_e = cut
+        # The robot distance is min(cross-arm, same-arm): cross-arm first, as far as either
+        # needs it; then the same-arm pairs only below it.
+        c, a, b, cx = search(ps, ps, lay.block, np.where(lay.cross_mask, lb, math.inf),
+                             max(cut_c, cut_r))
+        cpair = _pair(link[a], link[b]) if a >= 0 else ("", "")
+        s, a, b, sx = search(ps, ps, lay.block, np.where(lay.same_mask, lb, math.inf),
+                             min(c, cut_r) if cx else cut_r)
+        spair = _pair(link[a], link[b]) if a >= 0 else ("", "")
+        # Exact when the smaller is attained (the other is at least as large: an attained
+        # value or a lower bound).
+        if s < c:
+            r, rpair, rx = s, spair, sx
+        elif c < s:
+            r, rpair, rx = c, cpair, cx
+        else:
+            r, rpair, rx = c, (cpair if cx else spair), cx or sx
+        e, epair, ex = math.inf, ("", ""), True
+        eps, eblock = env
+        if eps is not None and eblock is not None:
+            e, a, b, ex = search(ps, eps, eblock, eblock.bounds(ps, eps), cut_e)
+            epair = (link[a], eps.names[b]) if a >= 0 else ("", "")
+        return r, rpair, c, cpair, e, epair, (rx, cx, ex)
+
+    def _constant_pairs(self, lay: _Layout
+                        ) -> tuple[float, LinkPair, float, LinkPair, list[tuple[LinkPair, float]]]:
+        """The constant pairs at the prepared start pose: (smallest distance [m], its pair,
+        smallest cross-arm distance, its pair, the touching pairs with their distance <= 0)."""
+        ps, link = self._ps, self._ps.link
+        blk = self._all_block
+        lb = blk.bounds(ps, ps)
+        m, a, b, _ = search(ps, ps, blk, np.where(lay.const_mask, lb, math.inf))
+        pair = _pair(link[a], link[b]) if a >= 0 else ("", "")
+        mc, a, b, _ = search(ps, ps, blk, np.where(lay.const_cross_mask, lb, math.inf))
+        cpair = _pair(link[a], link[b]) if a >= 0 else ("", "")
+        # Touching: only a pair whose bound is at most the slack can be (the others are apart).
+        touch: dict[LinkPair, float] = {}
+        for i, j in zip(*np.nonzero(lay.const_mask & (lb <= SKIP_SLACK_M)), strict=True):
+            d = ps.distance(int(i), int(j))
+            if d <= 0.0:
+                lp = _pair(link[i], link[j])
+                touch[lp] = min(d, touch.get(lp, math.inf))
+        return m, pair, mc, cpair, sorted(touch.items())
 
     # -- the path -------------------------------------------------------------------------------
     def _full_path(self, state: Mapping[str, float], path: np.ndarray) -> np.ndarray:
@@ -663,53 +716,71 @@ class PathChecker:
         extra = tuple(k + 1 for k in range(q.shape[1]) if np.any(q[:, k] != q[0, k]))
         lay = self._layout(extra)
         start = {**state, **{n: float(v) for n, v in zip(self.joint_names, q[0], strict=True)}}
-        rel, bound = self._prepare(start, lay)
+        bound = self._prepare(start, lay)
         env = self.checker._env  # the checker's environment objects (set_environment)
-        self._rel, self._env, self._start, self._cur = rel, env, start, lay
+        self._env, self._start, self._cur = env, start, lay
+        envs = self._env_for(env, lay)
         # Constant pairs: once, at the start pose; they fail only on contact (as the sampled
-        # check). The smallest of them, the smallest cross-arm one and every touching one, by
-        # the branch and bound of part_distance (unsigned: see _min_distance).
-        ps = self._ps
-        const_min, row = ps.min_distance(lay.const)
-        const_pair = lay.const_links[row] if row >= 0 else ("", "")
-        cc = lay.const_cross
-        cross_const_min, row = ps.min_distance(cc)
-        cross_const_pair = (_pair(ps.link[cc.a[row]], ps.link[cc.b[row]]) if row >= 0
-                            else ("", ""))
-        touch: dict[LinkPair, float] = {}
-        for row, v in ps.touching(lay.const):
-            lp = lay.const_links[row]
-            touch[lp] = min(v, touch.get(lp, math.inf))
+        # check). Unsigned distances (see _min_distance).
+        const_min, const_pair, cross_const_min, cross_const_pair, touching = (
+            self._constant_pairs(lay))
 
         seg_len = np.linalg.norm(np.diff(q[:, 1:3], axis=0), axis=1)  # (J2, J3) arc [rad]
         s0 = np.concatenate([[0.0], np.cumsum(seg_len)])
+        ks = [bound.displacement_joints(q[i + 1] - q[i]) for i in range(len(q) - 1)]
+        spans = [float(np.max(np.abs(q[i + 1] - q[i]))) for i in range(len(q) - 1)]
 
-        def sample(i: int, t: float) -> PathSample:
+        def step(i: int, t: float) -> float:
+            """The largest step [segment parameter] from (i, t) that the cap allows."""
+            h = 1.0 - t
+            if spans[i] * h > max_step_rad:
+                h = max_step_rad / spans[i]
+            return h
+
+        def need(i: int, t: float) -> float:
+            """The distance [m] from which the next step from (i, t) is the capped one: a
+            sample measures only below it (a larger distance would not lengthen the step),
+            and never less than the floor it is judged by."""
+            if t >= 1.0:  # the next step starts the next segment that moves
+                i, t = i + 1, 0.0
+                while i < len(spans) and spans[i] == 0.0:
+                    i += 1
+                if i >= len(spans):
+                    return min_distance_m
+            return max(ks[i] * step(i, t) / safety * (1 + 1e-9), min_distance_m)
+
+        def sample(i: int, t: float, cut: tuple[float, float, float]) -> PathSample:
             a, b = q[i], q[i + 1] if i + 1 < len(q) else q[i]
             p = a + (b - a) * t
-            vals = self._sample(rel, p, lay, env)
+            r, rp, c, cp, e, ep, ex = self._eval(p, lay, envs, cut)
             s = float(s0[i] + (seg_len[i] * t if i < len(seg_len) else 0.0))
-            return PathSample(i, t, (float(p[1]), float(p[2])), s, *vals,
-                              joints=tuple(float(x) for x in p))
-
-        samples = [sample(0, 0.0)]
-        # A sample's worst problem: (reason, in_env) or None.
-        touching = sorted(touch.items())
+            return PathSample(i, t, (float(p[1]), float(p[2])), s, r, rp, c, cp, e, ep,
+                              tuple(float(x) for x in p), ex)
 
         def problem(x: PathSample) -> tuple[str, bool] | None:
+            """A sample's worst problem: (reason, in_env) or None. Only a measured distance
+            can be one: a bound is at least its cutoff, which is at least the floor."""
             if x.d_robot <= 0.0 or x.d_env <= 0.0:
                 return "collision", x.d_robot > 0.0
             if x.d < min_distance_m:
                 return "too_close", x.d_env < x.d_robot
             return None
 
+        # With the minima refined, the pass measures every sample: a bound would have to be
+        # measured later near the minima anyway, at the cost of posing the sample again.
+        lazy = min_tol_m is None
+
+        def cuts(i: int, t: float) -> tuple[float, float, float]:
+            c = need(i, t) if lazy else math.inf
+            return c, c, c
+
+        first = cuts(0, 0.0) if len(spans) else (min_distance_m,) * 3
+        samples = [sample(0, 0.0, first)]
         failure: tuple[str, bool, int] | None = None
         if touching:
             failure = ("collision", False, 0)
         elif (pr := problem(samples[0])) is not None:
             failure = (*pr, 0)
-        ks = [bound.displacement_joints(q[i + 1] - q[i]) for i in range(len(q) - 1)]
-        spans = [float(np.max(np.abs(q[i + 1] - q[i]))) for i in range(len(q) - 1)]
         i = 0
         while failure is None and i < len(q) - 1:
             k, span = ks[i], spans[i]
@@ -718,17 +789,15 @@ class PathChecker:
                 continue
             t = 0.0
             while t < 1.0:
-                d = samples[-1].d
+                d = samples[-1].d  # measured, or a proven lower bound: either certifies
                 # h = min(1 - t, max_step / span, safety d / k), dividing only where the cap
                 # binds (a segment of a few ulp would overflow the quotients).
-                h = 1.0 - t
-                if span * h > max_step_rad:
-                    h = max_step_rad / span
+                h = step(i, t)
                 if k * h > safety * d:
                     h = safety * d / k
                 # Land exactly on the segment end rather than leave a sliver.
                 t = 1.0 if t + h >= 1.0 - 1e-12 else t + h
-                samples.append(sample(i, t))
+                samples.append(sample(i, t, cuts(i, t)))
                 if (pr := problem(samples[-1])) is not None:
                     failure = (*pr, len(samples) - 1)
                     break
@@ -737,42 +806,95 @@ class PathChecker:
                     break
             i += 1
 
-        if failure is None and min_tol_m is not None:
-            samples, failure = self._refine(samples, ks, sample, min_tol_m, max_samples,
+        def measure(j: int, cats: set[int], x: PathSample | None = None) -> PathSample:
+            """Sample ``j`` (or the new sample ``x``, whose values are bounds) with the
+            categories ``cats`` (0 robot, 1 cross-arm, 2 environment) measured; another
+            category keeps its measured value, or the larger of its bound and the balls'."""
+            old = samples[j] if x is None else x
+            cut = (math.inf if 0 in cats else -math.inf, math.inf if 1 in cats else -math.inf,
+                   math.inf if 2 in cats else -math.inf)
+            new = sample(old.segment, old.t, cut)
+            was = ((old.d_robot, old.robot_pair), (old.d_cross, old.cross_pair),
+                   (old.d_env, old.env_pair))
+            got = ((new.d_robot, new.robot_pair), (new.d_cross, new.cross_pair),
+                   (new.d_env, new.env_pair))
+            out: list[tuple[float, tuple[str, str]]] = []
+            exact: list[bool] = []
+            for c in range(3):
+                if c in cats or new.exact[c]:
+                    out.append(got[c])
+                    exact.append(new.exact[c])
+                elif old.exact[c]:
+                    out.append(was[c])
+                    exact.append(True)
+                else:  # two proven lower bounds: the larger
+                    out.append((max(was[c][0], got[c][0]), ("", "")))
+                    exact.append(False)
+            return PathSample(old.segment, old.t, new.q, new.s, out[0][0], out[0][1],
+                              out[1][0], out[1][1], out[2][0], out[2][1], new.joints,
+                              (exact[0], exact[1], exact[2]))
+
+        if failure is None:
+            samples, failure = self._refine(samples, ks, measure, min_tol_m, max_samples,
                                             problem)
+        else:  # the minima reported with a failure are attained values too
+            samples, _ = self._refine(samples, ks, measure, None, max_samples, problem)
         return self._report(samples, ks, q, bound, failure, const_min, const_pair,
                             cross_const_min, cross_const_pair, touching)
 
     @staticmethod
-    def _interval_bound(x0: float, x1: float, kh: float) -> float:
-        """Smallest value [m] a function with |slope| <= kh / h can take between x0 and x1."""
-        if not (math.isfinite(x0) and math.isfinite(x1)):
-            return min(x0, x1)
-        return min(x0, x1) if abs(x0 - x1) >= kh else (x0 + x1 - kh) / 2
+    def _tents(samples: list[PathSample], ks: list[float]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The samples' values and, per interval j (samples j, j + 1), its certified lower
+        bound on each of them.
 
-    def _bounds(self, samples: list[PathSample], ks: list[float]
-                ) -> list[tuple[int, float, float, float]]:
-        """Per interval j (samples j, j + 1 of one segment): (j, lb robot, lb cross, lb env)."""
-        out = []
-        for j in range(len(samples) - 1):
-            a, b = samples[j], samples[j + 1]
-            if a.segment != b.segment:  # (i, t=1) -> (i + 1, t > 0) is measured on i + 1
-                a = PathSample(b.segment, 0.0, *(getattr(a, f) for f in _FIELDS))
-            kh = ks[a.segment] * (b.t - a.t)
-            out.append((j, self._interval_bound(a.d_robot, b.d_robot, kh),
-                        self._interval_bound(a.d_cross, b.d_cross, kh),
-                        self._interval_bound(a.d_env, b.d_env, kh)))
-        return out
+        Between two samples the distance changes by at most ``k`` [m] per unit of segment
+        parameter (the bound of the segment the interval lies on; an interval that starts at
+        the end (i, 1) of a segment is the start (i + 1, 0) of the next), so over the interval
+        it is at least ``max(x0 - k (t - t0), x1 - k (t1 - t))``, whose minimum is
+        ``min(x0, x1)`` when ``|x0 - x1| >= k h`` and ``(x0 + x1 - k h) / 2`` otherwise
+        (``h = t1 - t0``). Bounds in place of measured values keep it a lower bound.
+
+        Returns:
+            (V (n, 3) the (robot, cross-arm, environment) values [m], t0 (n - 1,), t1, k
+            (n - 1,) [m per unit parameter], lb (n - 1, 3) [m]).
+        """
+        V = np.array([[x.d_robot, x.d_cross, x.d_env] for x in samples], dtype=float)
+        if len(samples) < 2:
+            e = np.zeros(0)
+            return V, e, e, e, np.zeros((0, 3))
+        seg = np.array([x.segment for x in samples])
+        t = np.array([x.t for x in samples])
+        t0 = np.where(seg[:-1] == seg[1:], t[:-1], 0.0)
+        t1 = t[1:]
+        k = np.asarray(ks, dtype=float)[seg[1:]]
+        kh = (k * (t1 - t0))[:, None]
+        x0, x1 = V[:-1], V[1:]
+        with np.errstate(invalid="ignore"):  # inf - inf where a distance is inf
+            lb = np.where(np.abs(x0 - x1) >= kh, np.minimum(x0, x1), (x0 + x1 - kh) / 2)
+        lb = np.where(np.isfinite(x0) & np.isfinite(x1), lb, np.minimum(x0, x1))
+        return V, t0, t1, k, lb
 
     def _refine(self, samples: list[PathSample], ks: list[float],
-                sample: Callable[[int, float], PathSample], tol: float, max_samples: int,
+                measure: Callable[..., PathSample], tol: float | None, max_samples: int,
                 problem: Callable[[PathSample], tuple[str, bool] | None],
                 ) -> tuple[list[PathSample], tuple[str, bool, int] | None]:
-        """Bisect the intervals whose lower bound is > ``tol`` [m] below the sampled minimum.
+        """Make the reported minima attained and, with ``tol``, tight.
+
+        Per category (robot, cross-arm, environment), with m its smallest measured value:
+        a category no sample has measured gets its lowest bound measured; without ``tol``
+        every bound below m is measured, lowest first (m is then the smallest sampled
+        distance); with ``tol``, every interval whose lower bound (:meth:`_tents`) lies more
+        than ``tol`` [m] below m gets the endpoints that are only bounds measured, or, when
+        both are measured, a new sample where that lower bound is attained (the meeting point
+        of the two slopes: Piyavskii's rule for Lipschitz minimisation), measured in the
+        categories that need it. Until no interval does: the reported minimum (attained) and
+        its certified bound are then within ``tol`` of each other.
 
         Args:
             ks: Displacement bound per unit segment parameter of each segment [m].
-            sample: (segment, t) -> the checked pose.
+            measure: (sample index, categories, [new sample]) -> the sample with those
+                categories measured.
             problem: A sample's failure (reason, in environment) or None.
 
         Returns:
@@ -781,42 +903,78 @@ class PathChecker:
             already certified, its reported minima are then less tight.
         """
         while True:
-            lo = (min(x.d_robot for x in samples), min(x.d_cross for x in samples),
-                  min(x.d_env for x in samples))
-            todo = [j for j, *lbs in self._bounds(samples, ks)
-                    if any(lb < m - tol for lb, m in zip(lbs, lo, strict=True))]
-            if not todo:
+            X = np.array([x.exact for x in samples], dtype=bool).reshape(-1, 3)
+            V, t0, t1, k, lb = self._tents(samples, ks)
+            m = np.where(X, V, math.inf).min(axis=0)
+            todo: dict[int, set[int]] = {}  # sample -> categories to measure
+            split: dict[int, set[int]] = {}  # interval -> categories to measure at a new sample
+            for c in range(3):
+                if not X[:, c].any():
+                    todo.setdefault(int(np.argmin(V[:, c])), set()).add(c)
+                    continue
+                if tol is None:
+                    below = np.flatnonzero(~X[:, c] & (V[:, c] < m[c]))
+                    if len(below):
+                        todo.setdefault(int(below[np.argmin(V[below, c])]), set()).add(c)
+                    continue
+                for j in np.flatnonzero(lb[:, c] < m[c] - tol).tolist():
+                    ends = [e for e in (j, j + 1) if not X[e, c]]
+                    for e in ends:
+                        todo.setdefault(e, set()).add(c)
+                    if not ends:
+                        split.setdefault(j, set()).add(c)
+            if not todo and not split:
                 return samples, None
-            if len(samples) + len(todo) > max_samples:
+            if len(samples) + len(split) > max_samples:
                 return samples, None
-            new = {}
-            for j in todo:
+            for j, cats in todo.items():
+                samples[j] = measure(j, cats)
+            new: dict[int, PathSample] = {}
+            for j, cats in split.items():
                 a, b = samples[j], samples[j + 1]
-                t0 = a.t if a.segment == b.segment else 0.0  # a ends the previous segment
-                new[j] = sample(b.segment, (t0 + b.t) / 2)
-            merged: list[PathSample] = []
-            for j, x in enumerate(samples):
-                merged.append(x)
-                if j in new:
-                    merged.append(new[j])
-            samples = merged
+                worst = min(sorted(cats), key=lambda c, j=j: lb[j, c] - m[c])
+                h = t1[j] - t0[j]
+                ts = (t0[j] + t1[j]) / 2
+                if k[j] > 0.0:
+                    ts += (V[j, worst] - V[j + 1, worst]) / (2 * k[j])
+                ts = min(max(ts, t0[j] + 0.1 * h), t1[j] - 0.1 * h)
+                # The interval's slopes bound every category at ts: the new sample's values
+                # until measured (and where not: the larger of that and the balls' bound).
+                tent = np.maximum(V[j] - k[j] * (ts - t0[j]), V[j + 1] - k[j] * (t1[j] - ts))
+                tent = np.where(np.isfinite(V[j]) & np.isfinite(V[j + 1]), tent,
+                                np.minimum(V[j], V[j + 1]))
+                x = PathSample(b.segment, float(ts), a.q, a.s, float(tent[0]), ("", ""),
+                               float(tent[1]), ("", ""), float(tent[2]), ("", ""), a.joints,
+                               (False, False, False))
+                new[j] = measure(-1, cats, x)
+            if new:
+                merged: list[PathSample] = []
+                for j, x in enumerate(samples):
+                    merged.append(x)
+                    if j in new:
+                        merged.append(new[j])
+                samples = merged
             for idx, x in enumerate(samples):
-                if (pr := problem(x)) is not None:  # a midpoint below the floor: as in the pass
+                if (pr := problem(x)) is not None:  # below the floor: as in the pass
                     return samples, (*pr, idx)
 
     def _report(self, samples: list[PathSample], ks: list[float], q: np.ndarray,
                 bound: MotionBound, failure: tuple[str, bool, int] | None, const_min: float,
                 const_pair: LinkPair, cross_const_min: float, cross_const_pair: LinkPair,
                 touching: list[tuple[LinkPair, float]]) -> PathCheckReport:
-        def arg(key: Callable[[PathSample], float]) -> int:
-            return min(range(len(samples)), key=lambda j: key(samples[j]))
+        V, _, _, _, lbs = self._tents(samples, ks)
+        X = np.array([x.exact for x in samples], dtype=bool).reshape(-1, 3)
 
-        ir, ic, ie = (arg(lambda x: x.d_robot), arg(lambda x: x.d_cross),
-                      arg(lambda x: x.d_env))
-        lbs = self._bounds(samples, ks)
-        lb_r = min([x[1] for x in lbs], default=samples[0].d_robot)
-        lb_c = min([x[2] for x in lbs], default=samples[0].d_cross)
-        lb_e = min([x[3] for x in lbs], default=samples[0].d_env)
+        def arg(c: int) -> int:
+            """The sample of the smallest measured value of category c (a bound only when
+            none was measured: the refinement measures one unless the budget ran out)."""
+            vals = np.where(X[:, c], V[:, c], math.inf)
+            return int(np.argmin(vals if X[:, c].any() else V[:, c]))
+
+        ir, ic, ie = arg(0), arg(1), arg(2)
+        lb_r = float(lbs[:, 0].min()) if len(lbs) else float(V[0, 0])
+        lb_c = float(lbs[:, 1].min()) if len(lbs) else float(V[0, 1])
+        lb_e = float(lbs[:, 2].min()) if len(lbs) else float(V[0, 2])
         rob = samples[ir]
         if const_min < rob.d_robot:
             min_d, pair, idx, s_min = const_min, const_pair, 0, 0.0
@@ -885,8 +1043,6 @@ class PathChecker:
         return tuple(sorted(found)) or (x.robot_pair,)
 
 
-_FIELDS = ("q", "s", "d_robot", "robot_pair", "d_cross", "cross_pair", "d_env", "env_pair",
-           "joints")
 
 
 _CACHE: weakref.WeakKeyDictionary[RobotCollisionChecker, dict[str, PathChecker]] = (
