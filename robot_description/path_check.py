@@ -479,9 +479,10 @@ class PathChecker:
                       const_mask, const_cross)
         self._layouts[key] = lay
         return lay
+
     # -- geometry -------------------------------------------------------------------------------
-    def motion_bound(self, state: Mapping[str, float],
-                     moving: tuple[str, ...] = ()) -> MotionBound:
+    def motion_bound(self, state: Mapping[str, float], moving: tuple[str, ...] = (),
+                     frames: Mapping[str, np.ndarray] | None = None) -> MotionBound:
         """The displacement bound for the held joints of ``state`` (see the module docstring).
 
         Args:
@@ -489,6 +490,7 @@ class PathChecker:
                 hold for every value of the joints that move).
             moving: Full names of the arm's active joints that move besides J2 and J3 (J1,
                 J4-J6); the radii of J2 and J3 grow when a wrist joint moves too.
+            frames: ``forward_kinematics(params, state)`` when the caller has it already.
 
         Raises:
             UnknownName: a name in ``moving`` that is not an active joint of the arm.
@@ -498,7 +500,8 @@ class PathChecker:
                 raise UnknownName(f"{n!r} is not an active joint of the {self.arm} arm; valid: "
                                   f"{self.joint_names}")
         extra = tuple(self.joint_names.index(n) + 1 for n in moving)
-        frames = forward_kinematics(self.checker.params, state)
+        if frames is None:
+            frames = forward_kinematics(self.checker.params, state)
         return self._bound(frames, self._layout(extra))
 
     def _bound(self, frames: Mapping[str, np.ndarray], lay: _Layout) -> MotionBound:
@@ -836,9 +839,10 @@ class PathChecker:
 
         if failure is None:
             samples, failure = self._refine(samples, ks, measure, min_tol_m, max_samples,
-                                            problem)
+                                            problem, (const_min, cross_const_min, math.inf))
         else:  # the minima reported with a failure are attained values too
-            samples, _ = self._refine(samples, ks, measure, None, max_samples, problem)
+            samples, _ = self._refine(samples, ks, measure, None, max_samples, problem,
+                                      (const_min, cross_const_min, math.inf))
         return self._report(samples, ks, q, bound, failure, const_min, const_pair,
                             cross_const_min, cross_const_pair, touching)
 
@@ -878,6 +882,7 @@ class PathChecker:
     def _refine(self, samples: list[PathSample], ks: list[float],
                 measure: Callable[..., PathSample], tol: float | None, max_samples: int,
                 problem: Callable[[PathSample], tuple[str, bool] | None],
+                constant: tuple[float, float, float],
                 ) -> tuple[list[PathSample], tuple[str, bool, int] | None]:
         """Make the reported minima attained and, with ``tol``, tight.
 
@@ -889,13 +894,18 @@ class PathChecker:
         both are measured, a new sample where that lower bound is attained (the meeting point
         of the two slopes: Piyavskii's rule for Lipschitz minimisation), measured in the
         categories that need it. Until no interval does: the reported minimum (attained) and
-        its certified bound are then within ``tol`` of each other.
+        its certified bound are then within ``tol`` of each other. Where a constant pair is
+        closer than m (``constant``: the reported figure is then that pair's), an interval
+        needs refining only below that pair's distance minus ``tol``: the reported minimum
+        and its bound are still within ``tol``, and nothing finer would change either.
 
         Args:
             ks: Displacement bound per unit segment parameter of each segment [m].
             measure: (sample index, categories, [new sample]) -> the sample with those
                 categories measured.
             problem: A sample's failure (reason, in environment) or None.
+            constant: The constant pairs' smallest (robot, cross-arm, environment) distances
+                [m] (inf: none).
 
         Returns:
             The samples in path order, and a failure (reason, in environment, sample index) or
@@ -917,7 +927,7 @@ class PathChecker:
                     if len(below):
                         todo.setdefault(int(below[np.argmin(V[below, c])]), set()).add(c)
                     continue
-                for j in np.flatnonzero(lb[:, c] < m[c] - tol).tolist():
+                for j in np.flatnonzero(lb[:, c] < min(m[c], constant[c]) - tol).tolist():
                     ends = [e for e in (j, j + 1) if not X[e, c]]
                     for e in ends:
                         todo.setdefault(e, set()).add(c)
@@ -932,7 +942,7 @@ class PathChecker:
             new: dict[int, PathSample] = {}
             for j, cats in split.items():
                 a, b = samples[j], samples[j + 1]
-                worst = min(sorted(cats), key=lambda c, j=j: lb[j, c] - m[c])
+                worst = min(sorted(cats), key=lambda c, j=j: lb[j, c] - min(m[c], constant[c]))
                 h = t1[j] - t0[j]
                 ts = (t0[j] + t1[j]) / 2
                 if k[j] > 0.0:

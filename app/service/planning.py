@@ -75,6 +75,7 @@ from robot_description.errors import RobotDescriptionError
 from robot_description.kinematics import (
     IKFailure,
     IKSolution,
+    forward_kinematics,
     rpy_matrix,
     solve_ik_all,
 )
@@ -585,7 +586,9 @@ class PlanComputer:
                                 f"{n_samples} enters a keep-out zone "
                                 f"({zone_rep.first_collision_pairs})")
                 continue
-            closest = min(report.min_cross_arm_distance, zone_rep.min_distance)
+            # The certified lower bounds, not the sampled minima: a sampled minimum is an
+            # attained value, up to verify_min_tol_m above the true minimum between samples.
+            closest = min(report.min_cross_arm_bound, report.env_min_bound)
             # This motion's own envelope: with the bound of the joints it moves (a lift or
             # wrist motion adds their stopping travel); the ladder's floor was J2/J3's.
             env_c = envelope(arm.name, {**bounds, arm.name: report.bound},
@@ -611,7 +614,9 @@ class PlanComputer:
 
     def bounds(self, state: Mapping[str, float]) -> dict[str, MotionBound]:
         """Every arm's displacement bound (radii r2, r3) at ``state``."""
-        return {a: path_checker(self._checker, a).motion_bound(state) for a in ARM_NAMES}
+        frames = forward_kinematics(self.params, state)  # once for the three arms
+        return {a: path_checker(self._checker, a).motion_bound(state, frames=frames)
+                for a in ARM_NAMES}
 
     def envelope(self, arm: str, state: Mapping[str, float], tracking: TrackingLimits,
                  velocity_scale: float, calibration_m: float) -> Envelope:
