@@ -225,10 +225,14 @@ class Block:
         return np.minimum.reduceat(gap, self.col_starts, axis=1)
 
 
-def search(a: PartSet, b: PartSet, block: Block, lb: np.ndarray, cutoff: float = math.inf
-           ) -> tuple[float, int, int, bool]:
+def search(a: PartSet, b: PartSet, block: Block, lb: np.ndarray, cutoff: float = math.inf,
+           measured: list[tuple[int, float]] | None = None) -> tuple[float, int, int, bool]:
     """The smallest fcl distance over the pairs of ``block`` whose bound ``lb`` (A, B) [m] is
     finite (+inf excludes a pair), if it is below ``cutoff`` [m] (module docstring).
+
+    Args:
+        measured: When given, every pair measured is appended: (index into ``lb.ravel()``,
+            its fcl distance [m]).
 
     Returns:
         (value [m], part of ``a``, part of ``b``, exact): exact True: the minimum and its pair
@@ -251,6 +255,8 @@ def search(a: PartSet, b: PartSet, block: Block, lb: np.ndarray, cutoff: float =
             break
         i, j = int(block.rows[f // ncol]), int(block.cols[f % ncol])
         d = a.distance(i, j, b)
+        if measured is not None:
+            measured.append((f, d))
         if d < best:
             best, found = d, f
             if d <= 0.0:

@@ -83,7 +83,7 @@ from __future__ import annotations
 import itertools
 import math
 import weakref
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import fcl
@@ -175,6 +175,9 @@ class PathSample:
         exact: For (d_robot, d_cross, d_env): True when the value is the distance fcl measures
             at this pose (attained), False when it is only a proven lower bound on it (the
             check measures a distance only where its value can matter: module docstring).
+        measured: The part pairs measured here and their distances [m]: (pair indices, values)
+            of the robot block, then of the environment block (a neighbouring sample's bound:
+            a pair's distance changes by at most the displacement bound between them).
     """
 
     segment: int
@@ -189,6 +192,8 @@ class PathSample:
     env_pair: tuple[str, str]
     joints: tuple[float, ...]
     exact: tuple[bool, bool, bool] = (True, True, True)
+    measured: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = field(
+        default=None, repr=False, compare=False)
 
     @property
     def d(self) -> float:
@@ -314,6 +319,18 @@ def _axis_distances(points: np.ndarray, c: np.ndarray, u: np.ndarray) -> np.ndar
 
 
 
+def _pairs(measured: list[tuple[int, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """(pair indices, distances [m]) of a search's measured pairs, the smallest per pair."""
+    if not measured:
+        return np.zeros(0, dtype=int), np.zeros(0)
+    idx = np.array([f for f, _ in measured], dtype=int)
+    d = np.array([v for _, v in measured])
+    order = np.lexsort((d, idx))  # by pair, smallest first: keep the first of each pair
+    idx, d = idx[order], d[order]
+    keep = np.concatenate([[True], idx[1:] != idx[:-1]])
+    return idx[keep], d[keep]
+
+
 @dataclass
 class _Layout:
     """Which links move, and the pair blocks for one set of moving joints (internal).
@@ -352,8 +369,10 @@ class _Layout:
     const_cross_mask: np.ndarray
 
 
-_Values = tuple[float, LinkPair, float, LinkPair, float, tuple[str, str], tuple[bool, bool, bool]]
-"""What one sample measures: (robot, pair, cross-arm, pair, environment, pair, exact)."""
+_Values = tuple[float, LinkPair, float, LinkPair, float, tuple[str, str],
+                tuple[bool, bool, bool], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+"""What one sample measures: (robot, pair, cross-arm, pair, environment, pair, exact, the
+pairs measured)."""
 
 
 class PathChecker:
@@ -579,7 +598,8 @@ class PathChecker:
         return eps, self._env_blocks[lay.moving_joints]
 
     def _eval(self, q: np.ndarray, lay: _Layout, env: tuple[PartSet | None, Block | None],
-              cut: tuple[float, float, float]) -> _Values:
+              cut: tuple[float, float, float],
+              near: Sequence[tuple[PathSample, float]] = ()) -> _Values:
         """Distances [m] at the six active joints ``q`` (6,) [m, rad].
 
         Args:
@@ -587,9 +607,13 @@ class PathChecker:
                 only when it may lie below its cutoff, else a proven lower bound of at least
                 the cutoff is returned (part_distance.search); -inf: the bound only, inf:
                 always measured.
+            near: Samples of the same layout with the displacement bound [m] between them and
+                this pose: a pair measured there at d is at least d minus that bound here, a
+                bound often much tighter than the balls' (so fewer pairs are measured).
 
         Returns:
-            (robot, pair, cross-arm, pair, environment, pair, exact of the three).
+            (robot, pair, cross-arm, pair, environment, pair, exact of the three, the pairs
+            measured).
         """
         # joint_transform(j, q) = origin @ motion(axis, q); the origins are precomputed, and
         # the chain before the first moving joint is the start's.
@@ -606,14 +630,20 @@ class PathChecker:
         ps, link = self._ps, self._ps.link
         ps.pose_bodies(lay.body_parts, lay.mov_balls, lay.ball_body, Ts)
         lb = lay.block.bounds(ps, ps)
+        for x, disp in near:
+            if x.measured is not None and len(x.measured[0]):
+                flat = lb.reshape(-1)  # a view: lb is a fresh array
+                idx = x.measured[0]
+                flat[idx] = np.maximum(flat[idx], x.measured[1] - disp)
+        meas_r: list[tuple[int, float]] = []
         cut_r, cut_c, cut_e = cut
         # The robot distance is min(cross-arm, same-arm): cross-arm first, as far as either
         # needs it; then the same-arm pairs only below it.
         c, a, b, cx = search(ps, ps, lay.block, np.where(lay.cross_mask, lb, math.inf),
-                             max(cut_c, cut_r))
+                             max(cut_c, cut_r), meas_r)
         cpair = _pair(link[a], link[b]) if a >= 0 else ("", "")
         s, a, b, sx = search(ps, ps, lay.block, np.where(lay.same_mask, lb, math.inf),
-                             min(c, cut_r) if cx else cut_r)
+                             min(c, cut_r) if cx else cut_r, meas_r)
         spair = _pair(link[a], link[b]) if a >= 0 else ("", "")
         # Exact when the smaller is attained (the other is at least as large: an attained
         # value or a lower bound).
@@ -624,11 +654,18 @@ class PathChecker:
         else:
             r, rpair, rx = c, (cpair if cx else spair), cx or sx
         e, epair, ex = math.inf, ("", ""), True
+        meas_e: list[tuple[int, float]] = []
         eps, eblock = env
         if eps is not None and eblock is not None:
-            e, a, b, ex = search(ps, eps, eblock, eblock.bounds(ps, eps), cut_e)
+            lbe = eblock.bounds(ps, eps)
+            for x, disp in near:
+                if x.measured is not None and len(x.measured[2]):
+                    flat = lbe.reshape(-1)
+                    idx = x.measured[2]
+                    flat[idx] = np.maximum(flat[idx], x.measured[3] - disp)
+            e, a, b, ex = search(ps, eps, eblock, lbe, cut_e, meas_e)
             epair = (link[a], eps.names[b]) if a >= 0 else ("", "")
-        return r, rpair, c, cpair, e, epair, (rx, cx, ex)
+        return r, rpair, c, cpair, e, epair, (rx, cx, ex), _pairs(meas_r) + _pairs(meas_e)
 
     def _constant_pairs(self, lay: _Layout
                         ) -> tuple[float, LinkPair, float, LinkPair, list[tuple[LinkPair, float]]]:
@@ -752,13 +789,19 @@ class PathChecker:
                     return min_distance_m
             return max(ks[i] * step(i, t) / safety * (1 + 1e-9), min_distance_m)
 
-        def sample(i: int, t: float, cut: tuple[float, float, float]) -> PathSample:
+        def sample(i: int, t: float, cut: tuple[float, float, float],
+                   near: Sequence[tuple[PathSample, float]] = ()) -> PathSample:
             a, b = q[i], q[i + 1] if i + 1 < len(q) else q[i]
             p = a + (b - a) * t
-            r, rp, c, cp, e, ep, ex = self._eval(p, lay, envs, cut)
+            r, rp, c, cp, e, ep, ex, meas = self._eval(p, lay, envs, cut, near)
             s = float(s0[i] + (seg_len[i] * t if i < len(seg_len) else 0.0))
             return PathSample(i, t, (float(p[1]), float(p[2])), s, r, rp, c, cp, e, ep,
-                              tuple(float(x) for x in p), ex)
+                              tuple(float(x) for x in p), ex, meas)
+
+        def apart(x: PathSample, i: int, t: float) -> float:
+            """The displacement bound [m] between sample ``x`` and (i, t), x at or before it
+            on segment i, or ending the segment before (its pose is then (i, 0))."""
+            return ks[i] * (t - (x.t if x.segment == i else 0.0))
 
         def problem(x: PathSample) -> tuple[str, bool] | None:
             """A sample's worst problem: (reason, in_env) or None. Only a measured distance
@@ -800,7 +843,8 @@ class PathChecker:
                     h = safety * d / k
                 # Land exactly on the segment end rather than leave a sliver.
                 t = 1.0 if t + h >= 1.0 - 1e-12 else t + h
-                samples.append(sample(i, t, cuts(i, t)))
+                samples.append(sample(i, t, cuts(i, t), [(samples[-1],
+                                                          apart(samples[-1], i, t))]))
                 if (pr := problem(samples[-1])) is not None:
                     failure = (*pr, len(samples) - 1)
                     break
@@ -809,14 +853,16 @@ class PathChecker:
                     break
             i += 1
 
-        def measure(j: int, cats: set[int], x: PathSample | None = None) -> PathSample:
+        def measure(j: int, cats: set[int], x: PathSample | None = None,
+                    near: Sequence[tuple[PathSample, float]] = ()) -> PathSample:
             """Sample ``j`` (or the new sample ``x``, whose values are bounds) with the
             categories ``cats`` (0 robot, 1 cross-arm, 2 environment) measured; another
-            category keeps its measured value, or the larger of its bound and the balls'."""
+            category keeps its measured value, or the larger of its bound and the balls'.
+            ``near``: neighbouring samples and their displacement bound from it [m]."""
             old = samples[j] if x is None else x
             cut = (math.inf if 0 in cats else -math.inf, math.inf if 1 in cats else -math.inf,
                    math.inf if 2 in cats else -math.inf)
-            new = sample(old.segment, old.t, cut)
+            new = sample(old.segment, old.t, cut, near)
             was = ((old.d_robot, old.robot_pair), (old.d_cross, old.cross_pair),
                    (old.d_env, old.env_pair))
             got = ((new.d_robot, new.robot_pair), (new.d_cross, new.cross_pair),
@@ -835,7 +881,7 @@ class PathChecker:
                     exact.append(False)
             return PathSample(old.segment, old.t, new.q, new.s, out[0][0], out[0][1],
                               out[1][0], out[1][1], out[2][0], out[2][1], new.joints,
-                              (exact[0], exact[1], exact[2]))
+                              (exact[0], exact[1], exact[2]), new.measured)
 
         if failure is None:
             samples, failure = self._refine(samples, ks, measure, min_tol_m, max_samples,
@@ -938,7 +984,12 @@ class PathChecker:
             if len(samples) + len(split) > max_samples:
                 return samples, None
             for j, cats in todo.items():
-                samples[j] = measure(j, cats)
+                near = []  # interval e is (samples e, e + 1), its bound k[e] (t1 - t0)
+                if j > 0:
+                    near.append((samples[j - 1], float(k[j - 1] * (t1[j - 1] - t0[j - 1]))))
+                if j + 1 < len(samples):
+                    near.append((samples[j + 1], float(k[j] * (t1[j] - t0[j]))))
+                samples[j] = measure(j, cats, None, near)
             new: dict[int, PathSample] = {}
             for j, cats in split.items():
                 a, b = samples[j], samples[j + 1]
@@ -956,7 +1007,8 @@ class PathChecker:
                 x = PathSample(b.segment, float(ts), a.q, a.s, float(tent[0]), ("", ""),
                                float(tent[1]), ("", ""), float(tent[2]), ("", ""), a.joints,
                                (False, False, False))
-                new[j] = measure(-1, cats, x)
+                new[j] = measure(-1, cats, x, [(a, float(k[j] * (ts - t0[j]))),
+                                               (b, float(k[j] * (t1[j] - ts)))])
             if new:
                 merged: list[PathSample] = []
                 for j, x in enumerate(samples):
