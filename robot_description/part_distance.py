@@ -145,7 +145,7 @@ class PartSet:
         self.world[rows] = self.local[rows] @ T[:3, :3].T + T[:3, 3]
 
     def pose_bodies(self, body_parts: Sequence[Sequence[int]], rows: np.ndarray,
-                    ball_body: np.ndarray, Ts: np.ndarray) -> None:
+                    ball_body: np.ndarray, Ts: np.ndarray, balls: bool = True) -> None:
         """Place several rigid bodies at once.
 
         Args:
@@ -153,14 +153,17 @@ class PartSet:
             rows: (R,) every ball of those parts.
             ball_body: (R,) each ball's body k.
             Ts: (K, 4, 4) body k's pose, robot <- link.
+            balls: Also move the balls (False: only the fcl poses; the balls' centres are then
+                stale until the next call with True, and no bound may be taken from them).
         """
         for k, ps in enumerate(body_parts):
             T = Ts[k]
             for i in ps:
                 self._T[i] = T
             self._stale.update(ps)
-        R, t = Ts[ball_body, :3, :3], Ts[ball_body, :3, 3]
-        self.world[rows] = np.einsum("rij,rj->ri", R, self.local[rows]) + t
+        if balls:
+            R, t = Ts[ball_body, :3, :3], Ts[ball_body, :3, 3]
+            self.world[rows] = np.einsum("rij,rj->ri", R, self.local[rows]) + t
 
     def _obj(self, k: int) -> Any:
         """Part k's fcl object, at its current pose."""

@@ -175,9 +175,10 @@ class PathSample:
         exact: For (d_robot, d_cross, d_env): True when the value is the distance fcl measures
             at this pose (attained), False when it is only a proven lower bound on it (the
             check measures a distance only where its value can matter: module docstring).
-        measured: The part pairs measured here and their distances [m]: (pair indices, values)
-            of the robot block, then of the environment block (a neighbouring sample's bound:
-            a pair's distance changes by at most the displacement bound between them).
+        measured: A lower bound [m] on every pair's distance here, the measured distance
+            where one was measured: (moving parts x every part, moving parts x environment
+            objects or None). A neighbouring sample's bounds, less the displacement bound
+            between the two poses, hold there too (no point moves farther).
     """
 
     segment: int
@@ -192,7 +193,7 @@ class PathSample:
     env_pair: tuple[str, str]
     joints: tuple[float, ...]
     exact: tuple[bool, bool, bool] = (True, True, True)
-    measured: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = field(
+    measured: tuple[np.ndarray, np.ndarray | None] | None = field(
         default=None, repr=False, compare=False)
 
     @property
@@ -319,16 +320,16 @@ def _axis_distances(points: np.ndarray, c: np.ndarray, u: np.ndarray) -> np.ndar
 
 
 
-def _pairs(measured: list[tuple[int, float]]) -> tuple[np.ndarray, np.ndarray]:
-    """(pair indices, distances [m]) of a search's measured pairs, the smallest per pair."""
-    if not measured:
-        return np.zeros(0, dtype=int), np.zeros(0)
-    idx = np.array([f for f, _ in measured], dtype=int)
-    d = np.array([v for _, v in measured])
-    order = np.lexsort((d, idx))  # by pair, smallest first: keep the first of each pair
-    idx, d = idx[order], d[order]
-    keep = np.concatenate([[True], idx[1:] != idx[:-1]])
-    return idx[keep], d[keep]
+def _with_measured(lb: np.ndarray, measured: list[tuple[int, float]]) -> np.ndarray:
+    """``lb`` with the distances measured at this pose in place of their pairs' bounds."""
+    for f, d in measured:
+        lb.flat[f] = d
+    return lb
+
+
+NEAR_M = 5e-3
+"""A sample this close [m of displacement bound] to a neighbour takes its pair bounds from the
+neighbour's instead of recomputing the balls (path_check._eval)."""
 
 
 @dataclass
@@ -370,7 +371,7 @@ class _Layout:
 
 
 _Values = tuple[float, LinkPair, float, LinkPair, float, tuple[str, str],
-                tuple[bool, bool, bool], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+                tuple[bool, bool, bool], tuple[np.ndarray, np.ndarray | None]]
 """What one sample measures: (robot, pair, cross-arm, pair, environment, pair, exact, the
 pairs measured)."""
 
@@ -608,8 +609,8 @@ class PathChecker:
                 the cutoff is returned (part_distance.search); -inf: the bound only, inf:
                 always measured.
             near: Samples of the same layout with the displacement bound [m] between them and
-                this pose: a pair measured there at d is at least d minus that bound here, a
-                bound often much tighter than the balls' (so fewer pairs are measured).
+                this pose: a pair bounded (or measured) there at d is at least d minus that
+                bound here, often much tighter than the balls' (so fewer pairs are measured).
 
         Returns:
             (robot, pair, cross-arm, pair, environment, pair, exact of the three, the pairs
@@ -628,13 +629,16 @@ class PathChecker:
             chain.append(chain[-1] @ self._origins[k - 1] @ M)
         Ts = np.stack([chain[g] for g in self._grp]) @ self._rel
         ps, link = self._ps, self._ps.link
-        ps.pose_bodies(lay.body_parts, lay.mov_balls, lay.ball_body, Ts)
-        lb = lay.block.bounds(ps, ps)
+        # The bounds of every pair: from the balls at this pose, and from the neighbours'
+        # bounds (measured distances among them) less the displacement between the poses.
+        # A neighbour closer than NEAR_M gives bounds within that of its own, tighter than
+        # the balls' (some 10-30 mm loose), and the balls are not recomputed.
+        fresh = not near or min(d for _, d in near) > NEAR_M
+        ps.pose_bodies(lay.body_parts, lay.mov_balls, lay.ball_body, Ts, balls=fresh)
+        lb = lay.block.bounds(ps, ps) if fresh else np.full(lay.cross_mask.shape, -math.inf)
         for x, disp in near:
-            if x.measured is not None and len(x.measured[0]):
-                flat = lb.reshape(-1)  # a view: lb is a fresh array
-                idx = x.measured[0]
-                flat[idx] = np.maximum(flat[idx], x.measured[1] - disp)
+            if x.measured is not None:
+                np.maximum(lb, x.measured[0] - disp, out=lb)
         meas_r: list[tuple[int, float]] = []
         cut_r, cut_c, cut_e = cut
         # The robot distance is min(cross-arm, same-arm): cross-arm first, as far as either
@@ -655,17 +659,18 @@ class PathChecker:
             r, rpair, rx = c, (cpair if cx else spair), cx or sx
         e, epair, ex = math.inf, ("", ""), True
         meas_e: list[tuple[int, float]] = []
+        lbe: np.ndarray | None = None
         eps, eblock = env
         if eps is not None and eblock is not None:
-            lbe = eblock.bounds(ps, eps)
+            lbe = (eblock.bounds(ps, eps) if fresh
+                   else np.full((len(eblock.rows), len(eblock.cols)), -math.inf))
             for x, disp in near:
-                if x.measured is not None and len(x.measured[2]):
-                    flat = lbe.reshape(-1)
-                    idx = x.measured[2]
-                    flat[idx] = np.maximum(flat[idx], x.measured[3] - disp)
+                if x.measured is not None and x.measured[1] is not None:
+                    np.maximum(lbe, x.measured[1] - disp, out=lbe)
             e, a, b, ex = search(ps, eps, eblock, lbe, cut_e, meas_e)
             epair = (link[a], eps.names[b]) if a >= 0 else ("", "")
-        return r, rpair, c, cpair, e, epair, (rx, cx, ex), _pairs(meas_r) + _pairs(meas_e)
+        return (r, rpair, c, cpair, e, epair, (rx, cx, ex),
+                (_with_measured(lb, meas_r), None if lbe is None else _with_measured(lbe, meas_e)))
 
     def _constant_pairs(self, lay: _Layout
                         ) -> tuple[float, LinkPair, float, LinkPair, list[tuple[LinkPair, float]]]:
