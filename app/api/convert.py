@@ -71,7 +71,9 @@ def trajectory_summary(profile: TrajectoryProfile) -> TrajectorySummary:
         peak_speeds={name: _joint_display(kind, v)
                      for (name, kind), v in zip(joints, profile.peak_speeds, strict=True)},
         speed_limits={name: _joint_display(kind, v)
-                      for (name, kind), v in zip(joints, profile.speed_limits, strict=True)})
+                      for (name, kind), v in zip(joints, profile.speed_limits, strict=True)},
+        rest_to_rest_duration_s=profile.rest_to_rest_s or profile.duration_s,
+        blend_deviation_mm=profile.blend_deviation_m * 1e3)
 
 
 def verification(result: VerificationResult) -> Verification:

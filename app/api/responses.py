@@ -27,6 +27,12 @@ class TrajectorySummary(BaseModel):
     waypoint_times_s: tuple[float, ...]
     peak_speeds: dict[str, float] = Field(description="per joint: deg/s (revolute), m/s (lift)")
     speed_limits: dict[str, float] = Field(description="scaled limits, same units")
+    rest_to_rest_duration_s: float = Field(
+        0.0, description="the same path stopping at every waypoint; equal to duration_s "
+                         "when no corner is blended")
+    blend_deviation_mm: float = Field(
+        0.0, description="largest bound on how much nearer a blended corner comes to "
+                         "anything than the corner itself (0: none blended)")
 
 
 class Verification(BaseModel):

@@ -33,6 +33,10 @@ class ServiceOptions:
             tracking envelope [m] (app.service.envelope).
         envelope_velocity_scale: The speed at which GET /api/state reports each arm's
             envelope (a plan reports its own, at its speed).
+        blend_share: Share of a plan's slack (its certified clearance above its tracking
+            envelope) that corner blends may use (app.motion.blending), in [0, 1]; 0: the
+            motion stops at every waypoint. Half by default: the proof needs none of it kept,
+            the other half is kept against what the model does not know.
     """
 
     clearance_ladder_mm: tuple[float, ...] = (20.0, 10.0, 5.0, 2.0, 0.0)
@@ -49,12 +53,15 @@ class ServiceOptions:
     plan_workers: int = 2
     calibration_margin_m: float = 0.002
     envelope_velocity_scale: float = 0.25
+    blend_share: float = 0.5
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lease_timeout_s) and self.lease_timeout_s > 0):
             raise ValueError(f"lease_timeout_s must be finite and > 0, got {self.lease_timeout_s}")
         if not (math.isfinite(self.lease_check_hz) and self.lease_check_hz >= 20):
             raise ValueError(f"lease_check_hz must be >= 20 Hz, got {self.lease_check_hz}")
+        if not (math.isfinite(self.blend_share) and 0.0 <= self.blend_share <= 1.0):
+            raise ValueError(f"blend_share must be in [0, 1], got {self.blend_share}")
         for name in ("verify_step_rad", "verify_min_distance_m", "verify_min_tol_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):  # else every plan would fail in _verify

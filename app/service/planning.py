@@ -57,6 +57,7 @@ import numpy as np
 
 import planner
 from app.bridge.base import TrackingLimits
+from app.motion.blending import Blended, blend
 from app.motion.trajectory import JointTrajectory, parameterise
 from app.service import errors as err
 from app.service.envelope import Envelope, envelope
@@ -601,14 +602,21 @@ class PlanComputer:
                     f"{env_c.stopping * 1e3:.2f}, calibration {env_c.calibration * 1e3:.2f} mm)")
                 continue
             env = env_c
+            # Blend the corners within a share of the certified slack: the blended motion
+            # keeps the certificate and the envelope (app.motion.blending). Same-arm pairs
+            # keep at least the check's own floor.
+            slack = min(closest - env_c.total,
+                        report.min_distance_bound - self.options.verify_min_distance_m)
+            blended = blend(traj, report.bound.radii, self.options.blend_share * slack)
             break
         else:
             raise err.VerificationFailed("3D verification rejected every path: "
                                          + "; ".join(failures))
         obstacles = scenes[branch][1]
+        traj = blended.trajectory
         digest = self._hash(arm.name, state, obstacles, full[:, 1:3], traj, zones,
                             (inputs.tracking.digest(), round(inputs.calibration_m, 9)), full)
-        plan = self._motion_plan(arm, cand, res, traj, report, n_samples, margin / 1e3,
+        plan = self._motion_plan(arm, cand, res, blended, report, n_samples, margin / 1e3,
                                  tried, digest, t0, goal, env)
         return PlanOutcome(plan, traj, cand.branch, cand.wrist)
 
@@ -672,11 +680,13 @@ class PlanComputer:
                 f"({env.first_collision_pairs})")
 
     def _motion_plan(self, arm: ArmParams, cand: GoalCandidate, res: planner.PlanResult,
-                     traj: JointTrajectory, report: PathCheckReport, n_samples: int,
+                     blended: Blended, report: PathCheckReport, n_samples: int,
                      margin_m: float, tried: list[PlannerAttempt], digest: str, t0: float,
                      goal: Goal, env: Envelope) -> MotionPlan:
         """The verified plan (SI): the winning planner call ``res`` at margin ``margin_m`` [m],
-        its trajectory, the 3D ``report`` over ``n_samples`` samples and the ``tried`` calls."""
+        its (blended) trajectory, the 3D ``report`` over ``n_samples`` samples and the
+        ``tried`` calls."""
+        traj = blended.trajectory
         kinds: tuple[JointKind, ...] = tuple(arm.joint(n).kind for n in traj.joint_names)
         goal_q = res.path[-1]
         full = traj.joint_waypoints
@@ -699,7 +709,9 @@ class PlanComputer:
                 joint_kinds=kinds,
                 waypoint_times_s=tuple(float(t) for t in traj.waypoint_times),
                 peak_speeds=tuple(float(v) for v in traj.peak_velocity),
-                speed_limits=tuple(float(v) for v in traj.max_velocity)),
+                speed_limits=tuple(float(v) for v in traj.max_velocity),
+                rest_to_rest_s=blended.rest_to_rest_s,
+                blend_deviation_m=max((c.deviation_m for c in blended.corners), default=0.0)),
             verification=VerificationResult(
                 passed=True, certified=bool(report.certified), n_samples=n_samples,
                 max_step_rad=self.options.verify_step_rad,

@@ -48,6 +48,10 @@ class TrajectoryProfile:
         peak_speeds: Per joint, aligned with ``joint_names``: the largest speed reached
             [m/s or rad/s].
         speed_limits: Per joint: the scaled speed limits [m/s or rad/s].
+        rest_to_rest_s: The duration of the same path stopping at every waypoint [s] (equal
+            to ``duration_s`` when no corner is blended).
+        blend_deviation_m: The largest bound, over the blended corners, on how much nearer
+            the motion comes to anything than at the corner [m] (0: none blended).
     """
 
     duration_s: float
@@ -59,6 +63,8 @@ class TrajectoryProfile:
     waypoint_times_s: tuple[float, ...]
     peak_speeds: tuple[float, ...]
     speed_limits: tuple[float, ...]
+    rest_to_rest_s: float = 0.0
+    blend_deviation_m: float = 0.0
 
 
 @dataclass(frozen=True)
