@@ -30,6 +30,15 @@ caller gives the slack ``allowed_m`` (certified lower bound minus what the motio
 its tracking envelope), and :func:`blend` keeps every ``E_c <= allowed_m``: the blended motion
 keeps the certificate, with the same envelope.
 
+A stop inside an overlap. The envelope (app.service.envelope) counts a quick stop's
+deviation from the path's line, and relies on its travel *along* the line staying on the
+planned segment: true on a segment, whose own deceleration to the corner is gentler than the
+quick stop's, but not on a curve, where the arm brakes along its tangent. So ``E_c`` also
+counts, per joint, the longest quick-stop travel from any speed the overlap reaches,
+``v_j^2 / (2 A_j)`` (``A_j`` the quick stop's deceleration, ``brake_accel``), on top of the
+box: a stop begun in the overlap ends within the box grown by it. Outside the overlaps a
+stop behaves as on an unblended segment.
+
 Limits. In an overlap velocity, acceleration and jerk are the sums of the two segments'. Each
 segment's jerk is piecewise constant (ruckig's seven phases), so the sum's jerk is constant
 between the union of both segments' phase boundaries, its acceleration linear and its velocity
@@ -61,7 +70,6 @@ SHRINK = 0.97
 is what shortens the motion)."""
 MIN_OVERLAP_S = 1e-3
 """Shorter overlaps are not worth a blend [s] (the corner stays a stop)."""
-_BISECT = 40
 
 
 @dataclass(frozen=True)
@@ -72,7 +80,8 @@ class Corner:
         index: The waypoint (1..N-2).
         overlap_s: How long its two segments move together [s] (0: not blended, a stop).
         window_s: (start, end) of the overlap on the motion's clock [s].
-        deviation_m: The bound ``E_c`` [m] on how much nearer anything gets than at the corner.
+        deviation_m: The bound ``E_c`` [m] on how much nearer anything gets than at the corner
+            (quick stops begun in the overlap included).
     """
 
     index: int
@@ -139,16 +148,20 @@ class _Segment:
         return float(np.clip(self.at(tau)[0][self._lead] / self.d[self._lead], 0.0, 1.0))
 
 
-def _deviation(bound_radii: np.ndarray, s0: _Segment, s1: _Segment, o: float) -> float:
-    """E_c [m] of an overlap ``o`` [s] at the corner between ``s0`` and ``s1``."""
+def _deviation(bound_radii: np.ndarray, s0: _Segment, s1: _Segment, o: float,
+               brake: np.ndarray) -> float:
+    """E_c [m] of an overlap ``o`` [s] at the corner between ``s0`` and ``s1``: the box and
+    ``brake`` (n,), the longest quick-stop travel per joint in the overlap [m, rad]."""
     alpha = 1.0 - s0.fraction(s0.T - o)
     beta = s1.fraction(o)
-    return float(bound_radii @ (alpha * np.abs(s0.d) + beta * np.abs(s1.d)))
+    return float(bound_radii @ (alpha * np.abs(s0.d) + beta * np.abs(s1.d) + brake))
 
 
-def _within_limits(s0: _Segment, s1: _Segment, o: float, traj: JointTrajectory) -> bool:
-    """Whether the sum of the two segments over their overlap ``o`` keeps every joint's
-    velocity, acceleration and jerk limit (module docstring: exact maxima)."""
+def _within_limits(s0: _Segment, s1: _Segment, o: float, traj: JointTrajectory
+                   ) -> np.ndarray | None:
+    """The overlap's peak speed per joint (n,) [m/s, rad/s] if the sum of the two segments
+    over their overlap ``o`` keeps every joint's velocity, acceleration and jerk limit, else
+    None (module docstring: exact maxima)."""
     start = s0.T - o  # s1 starts at s0's local time `start`
     knots = np.unique(np.concatenate([s0.knots[(s0.knots > start) & (s0.knots < s0.T)],
                                       s1.knots[(s1.knots > 0) & (s1.knots < o)] + start,
@@ -162,58 +175,53 @@ def _within_limits(s0: _Segment, s1: _Segment, o: float, traj: JointTrajectory) 
     vmax = traj.max_velocity * (1 + LIMIT_TOL) + 1e-12
     amax = traj.max_acceleration * (1 + LIMIT_TOL) + 1e-12
     jmax = traj.max_jerk * (1 + 1e-6) + 1e-9  # jerk from a difference quotient: looser
-    _, prev_a = state(float(knots[0]))
+    v0, prev_a = state(float(knots[0]))
+    peak = np.abs(v0)
     for t0, t1 in itertools.pairwise(knots):
         v1, a1 = state(float(t1))
         h = float(t1 - t0)
+        peak = np.maximum(peak, np.abs(v1))
         if np.any(np.abs(v1) > vmax) or np.any(np.abs(a1) > amax):
-            return False
+            return None
         if h > 1e-9 and np.any(np.abs(a1 - prev_a) / h > jmax):
-            return False
+            return None
         # Velocity extremum inside the interval, where the (linear) acceleration crosses 0.
         cross = (prev_a * a1 < 0.0)
         if np.any(cross):
-            for j in np.flatnonzero(cross):
+            for j in np.flatnonzero(cross).tolist():
                 tz = float(t0 + h * prev_a[j] / (prev_a[j] - a1[j]))
                 vz, _ = state(tz)
+                peak[j] = max(peak[j], abs(vz[j]))
                 if abs(vz[j]) > vmax[j]:
-                    return False
+                    return None
         prev_a = a1
-    return True
+    return peak
 
 
 def _overlap(bound_radii: np.ndarray, s0: _Segment, s1: _Segment, allowed_m: float,
-             traj: JointTrajectory) -> tuple[float, float]:
-    """The overlap [s] at one corner and its deviation bound [m] (0, 0: not blended)."""
+             traj: JointTrajectory, brake_accel: np.ndarray) -> tuple[float, float]:
+    """The longest overlap [s] at one corner within the limits and ``allowed_m``, and its
+    deviation bound [m] (0, 0: not blended). Scanned down from the longest possible (half
+    the shorter segment) by :data:`SHRINK`: neither the bound nor the limits need be
+    monotone in the overlap."""
     if s0.ruckig is None or s1.ruckig is None or allowed_m <= 0.0:
         return 0.0, 0.0
-    hi = 0.5 * min(s0.T, s1.T)
-    if _deviation(bound_radii, s0, s1, hi) > allowed_m:  # E_c rises with the overlap
-        lo = 0.0
-        for _ in range(_BISECT):
-            mid = 0.5 * (lo + hi)
-            if _deviation(bound_radii, s0, s1, mid) <= allowed_m:
-                lo = mid
-            else:
-                hi = mid
-        hi = lo
-    o = hi
-
-    def fits(o: float) -> bool:
-        # alpha, beta <= 1/2 keep every joint between the corner's neighbours (so inside the
-        # joint limits the waypoints are in): q_j >= W_c - (|D_{c-1}| + |D_c|) / 2 at worst.
-        return (1.0 - s0.fraction(s0.T - o) <= 0.5 and s1.fraction(o) <= 0.5
-                and _within_limits(s0, s1, o, traj))
-
-    while o >= MIN_OVERLAP_S and not fits(o):
+    o = 0.5 * min(s0.T, s1.T)
+    while o >= MIN_OVERLAP_S:
+        # alpha, beta <= 1/2 keep every joint between the corner's neighbours (so inside
+        # the joint limits the waypoints are in): q_j >= W_c - (|D_{c-1}| + |D_c|) / 2.
+        if 1.0 - s0.fraction(s0.T - o) <= 0.5 and s1.fraction(o) <= 0.5:
+            peak = _within_limits(s0, s1, o, traj)
+            if peak is not None:
+                e = _deviation(bound_radii, s0, s1, o, peak**2 / (2.0 * brake_accel))
+                if e <= allowed_m:
+                    return o, e
         o *= SHRINK
-    if o < MIN_OVERLAP_S:
-        return 0.0, 0.0
-    return o, _deviation(bound_radii, s0, s1, o)
+    return 0.0, 0.0
 
 
 def blend(traj: JointTrajectory, radii: np.ndarray | tuple[float, ...],
-          allowed_m: float) -> Blended:
+          allowed_m: float, brake_accel: np.ndarray | None = None) -> Blended:
     """Blend the corners of a rest-to-rest trajectory, each within ``allowed_m``.
 
     Args:
@@ -222,6 +230,9 @@ def blend(traj: JointTrajectory, radii: np.ndarray | tuple[float, ...],
             .radii`` of the certified check; 1 for the prismatic lift) [m/rad, m/m].
         allowed_m: How much nearer than the certified lower bound the motion may come [m]
             (that bound minus the clearance the motion must keep); <= 0: no blend.
+        brake_accel: (n,) the quick stop's deceleration per joint [m/s^2, rad/s^2] (module
+            docstring); default: the unscaled acceleration limits
+            (``max_acceleration / velocity_scale``), at which the drives quick-stop.
 
     Returns:
         The blended motion; with no interior waypoint, or nothing to gain, ``traj`` itself.
@@ -233,6 +244,10 @@ def blend(traj: JointTrajectory, radii: np.ndarray | tuple[float, ...],
     n = len(traj.joint_names)
     if r.shape != (n,) or not np.all(np.isfinite(r)) or np.any(r < 0):
         raise ParameterisationError(f"radii must be ({n},) finite and >= 0, got {r}")
+    brake = (traj.max_acceleration / traj.velocity_scale if brake_accel is None
+             else np.asarray(brake_accel, dtype=float))
+    if brake.shape != (n,) or not np.all(np.isfinite(brake)) or np.any(brake <= 0):
+        raise ParameterisationError(f"brake_accel must be ({n},) finite and > 0, got {brake}")
     full = traj.joint_waypoints
     if full.shape[0] < 3 or not math.isfinite(allowed_m) or allowed_m <= 0.0:
         return Blended(traj, (), traj.duration)
@@ -243,7 +258,7 @@ def blend(traj: JointTrajectory, radii: np.ndarray | tuple[float, ...],
             raise ParameterisationError("radii are 0 for a joint the path moves")
     overlaps, devs = [], []
     for s0, s1 in itertools.pairwise(segs):
-        o, e = _overlap(r, s0, s1, allowed_m, traj)
+        o, e = _overlap(r, s0, s1, allowed_m, traj, brake)
         overlaps.append(o)
         devs.append(e)
     starts = [0.0]

@@ -36,17 +36,25 @@ def _on_polyline(q: np.ndarray, wp: np.ndarray) -> float:
     return best
 
 
-def _allowed_at(q: np.ndarray, wp: np.ndarray) -> float:
-    """Smallest displacement bound [m] of q from an interior corner."""
-    return min(float(RADII @ np.abs(q - c)) for c in wp[1:-1])
+def _allowed_at(q: np.ndarray, wp: np.ndarray, brake: np.ndarray) -> float:
+    """Smallest displacement bound [m] from an interior corner of q, grown per joint by the
+    travel ``brake`` of a quick stop begun at q."""
+    return min(float(RADII @ (np.abs(q - c) + brake)) for c in wp[1:-1])
 
 
 def _oracle(traj: JointTrajectory, allowed: float) -> None:
+    """Off the polyline, a sample (with its quick stop at the unscaled acceleration limits)
+    and the midpoint to the next sample (the bridge's interpolation) stay within ``allowed``
+    of a corner."""
     wp = traj.joint_waypoints
-    pts = list(traj.positions) + list(0.5 * (traj.positions[:-1] + traj.positions[1:]))
-    for q in pts:
+    full_accel = traj.max_acceleration / traj.velocity_scale
+    stops = traj.velocities**2 / (2 * full_accel)
+    pts = list(zip(traj.positions, stops, strict=True)) + list(zip(
+        0.5 * (traj.positions[:-1] + traj.positions[1:]), np.maximum(stops[:-1], stops[1:]),
+        strict=True))
+    for q, brake in pts:
         if _on_polyline(q, wp) > 1e-9:
-            assert _allowed_at(q, wp) <= allowed * (1 + 1e-9) + 1e-12
+            assert _allowed_at(q, wp, brake) <= allowed * (1 + 1e-9) + 1e-12
     tol = 1e-6
     assert np.all(np.abs(traj.velocities) <= traj.max_velocity * (1 + tol) + 1e-12)
     assert np.all(np.abs(traj.accelerations) <= traj.max_acceleration * (1 + tol) + 1e-12)
