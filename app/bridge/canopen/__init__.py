@@ -1,6 +1,14 @@
-"""CANopen CiA 402 hardware bridge: config, protocol helpers, the bridge, simulated drives."""
+"""CANopen CiA 402 hardware bridge: config, protocol helpers, the bridge, simulated drives.
 
-from app.bridge.canopen.bridge import CanopenBridge, CanopenOptions, DriveStatus
+Modules: ``bridge`` (CanopenBridge: start-up, control loop, supervision, stops, recovery),
+``options`` (CanopenOptions), ``controlled_stop`` (the path-preserving stop's clock step),
+``execution`` (the running trajectory's CSP stream state), ``receive`` (the frames the CAN
+notifier leaves for the loop), ``drive_status`` (DriveStatus), ``commissioning`` (the SDO
+start-up of one drive), ``cia402`` (the drive profile), ``config`` (drives.toml),
+``positions`` (the start-position store), ``simulated_drives``, ``errors``.
+"""
+
+from app.bridge.canopen.bridge import CanopenBridge
 from app.bridge.canopen.commissioning import DriveIdentity
 from app.bridge.canopen.config import (
     BusSettings,
@@ -10,7 +18,9 @@ from app.bridge.canopen.config import (
     load_config,
     parse_config,
 )
+from app.bridge.canopen.drive_status import DriveStatus
 from app.bridge.canopen.errors import CanopenConfigError, CanopenStartupError
+from app.bridge.canopen.options import CanopenOptions
 from app.bridge.canopen.positions import PositionStore
 from app.bridge.canopen.simulated_drives import DriveSnapshot, SimulatedDrive, SimulatedDriveBus
 

@@ -27,7 +27,8 @@ clock slows down (time-scaling, as in SimulatedBridge) while the CSP targets str
 Each period the clock step is the smallest one for which every joint's commanded acceleration
 over the last three SYNC targets, ``|c[k] - 2 c[k-1] + c[k-2]| / T**2``, is the path's own
 acceleration plus at most ``stop_accel_fraction`` of the joint's acceleration limit for the
-braking, and never more than the limit itself: see :func:`stop_step`.
+braking, and never more than the limit itself: see
+:func:`~app.bridge.canopen.controlled_stop.stop_step`.
 Every target lies on the path, and the commanded velocity reaches zero in about
 ``v / (stop_accel_fraction * acceleration limit)``, within the bound of SimulatedBridge's stop
 (1 / rho from the remaining samples' peak speeds). Once the commanded motion is at rest, every
@@ -62,7 +63,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
@@ -75,7 +75,11 @@ from app.bridge.canopen import cia402, commissioning
 from app.bridge.canopen.cia402 import Controlword, Goal, State
 from app.bridge.canopen.commissioning import DriveIdentity
 from app.bridge.canopen.config import CanopenConfig
+from app.bridge.canopen.controlled_stop import stop_step
+from app.bridge.canopen.drive_status import DriveStatus
 from app.bridge.canopen.errors import CanopenStartupError
+from app.bridge.canopen.execution import CspExecution
+from app.bridge.canopen.options import CanopenOptions
 from app.bridge.canopen.positions import (
     PositionSaver,
     PositionStore,
@@ -84,12 +88,12 @@ from app.bridge.canopen.positions import (
     check_positions,
     refusal_message,
 )
+from app.bridge.canopen.receive import HISTORY, RxBuffer
 from app.bridge.canopen.simulated_drives import SimulatedDriveBus
 from app.bridge.errors import FaultLatched, MotionBusy, TrajectoryRejected
 from app.bridge.streaming import (
     TICK_HISTORY,
     StreamingBridge,
-    TrajectoryCursor,
     ValidatedTrajectory,
     paced_ticks,
 )
@@ -97,187 +101,10 @@ from robot_description.parameters import ARM_NAMES
 
 log = logging.getLogger(__name__)
 
-_HISTORY = 32  # commands remembered per SYNC, to match a late TPDO with what it answered
 _REST_PERIODS = 3  # TPDOs without motion before a quick-stopped drive counts as at rest
-_TIMESTAMP_SANITY = 1.0  # [s] CAN timestamps further from time.time() are on another clock
 _NMT_OPERATIONAL = 5
 
 _Item = list[BridgeEvent] | threading.Event | None  # dispatcher queue: events, marker, end
-
-
-@dataclass(frozen=True)
-class CanopenOptions:
-    """Options of the CANopen bridge that are not properties of the drives.
-
-    Attributes:
-        start_tolerance: Largest gap between a trajectory's first sample and the current
-            joint positions [m or rad].
-        velocity_tolerance: Relative slack on the velocity limits when a trajectory is checked.
-        acceleration_tolerance: Relative slack on the acceleration limits (execute() checks
-            the commands the loop will send, from rest and back to rest).
-        settle_timeout: Time after the trajectory's end for every joint to get within its
-            in-position window before it is a fault [s].
-        stop_margin: Extra time over the computed stopping time before a stop that has not
-            come to rest is a fault [s].
-        stop_accel_fraction: Fraction (0, 1] of each joint's acceleration limit the controlled
-            stop decelerates with where the path allows (SimOptions' default, 0.5); the limit
-            itself is the hard bound.
-    """
-
-    start_tolerance: float = 1e-3
-    velocity_tolerance: float = 1e-6
-    acceleration_tolerance: float = 1e-3
-    settle_timeout: float = 1.0
-    stop_margin: float = 1.0
-    stop_accel_fraction: float = 0.5
-
-    def __post_init__(self) -> None:
-        for name in ("start_tolerance", "velocity_tolerance", "acceleration_tolerance",
-                     "settle_timeout", "stop_margin"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {value}")
-        if not 0 < self.stop_accel_fraction <= 1:
-            raise ValueError(
-                f"stop_accel_fraction must lie in (0, 1], got {self.stop_accel_fraction}")
-
-
-def stop_step(times: np.ndarray, positions: np.ndarray, tau: float, c1: np.ndarray,
-              c2: np.ndarray, last_step: float, soft: np.ndarray, hard: np.ndarray) -> float:
-    """One period of the path-preserving controlled stop: the trajectory-clock step [s].
-
-    The next command is ``c = path(tau + step)``, the linear interpolation of the samples
-    (``times`` (K,), ``positions`` (K, n)), so it stays on the planned path. ``c1`` and ``c2``
-    are the last two commands; the second difference ``c - 2 c1 + c2`` is the commanded
-    acceleration times T**2 (T: the period). Keeping the clock rate (``step = last_step``)
-    gives the path's own second difference ``e``; braking adds to it. Returned is the smallest
-    step in [0, last_step] (never past the trajectory's end) with, for every joint,
-    ``|c - 2 c1 + c2| <= min(hard, |e| + soft)``: braking adds at most ``soft`` (e.g. half the
-    acceleration limit times T**2, as SimulatedBridge's stop) to the path's own acceleration,
-    and the sum stays within ``hard`` (the limit times T**2). Else the smallest step within
-    ``hard``; else ``last_step`` (the path's own acceleration at this rate already exceeds the
-    limit, which a feasible trajectory's does not: keep the rate for this period).
-
-    The stop is at rest when the step is 0.0, which happens exactly when ``|c1 - c2|`` is
-    within the bound: the last period's velocity can be taken out in one period.
-
-    The path is piecewise linear in the step between the sample times, so each piece gives an
-    exact interval of feasible steps; the first non-empty one is taken.
-    """
-    hi = min(last_step, float(times[-1]) - tau)
-    if hi <= 0.0:
-        return 0.0
-    k0 = int(np.searchsorted(times, tau, side="right"))
-    k1 = int(np.searchsorted(times, tau + hi, side="left"))
-    knots = np.concatenate(([tau], times[k0:k1], [tau + hi]))
-    pts = np.column_stack([np.interp(knots, times, positions[:, j])
-                           for j in range(positions.shape[1])])
-    g = pts - (2.0 * c1 - c2)  # (m, n): acceleration * T**2 if the next command were there
-    own = np.abs(g[-1])  # the path's own, at the current clock rate
-    for bound in (np.minimum(hard, own + soft), hard):
-        for p in range(len(knots) - 1):
-            a, d = g[p], g[p + 1] - g[p]  # g(s) = a + s d on this piece, s in [0, 1]
-            lo, up = 0.0, 1.0
-            moving = d != 0.0
-            if np.any(~moving & (np.abs(a) > bound)):
-                continue
-            if moving.any():
-                s1 = (-bound[moving] - a[moving]) / d[moving]
-                s2 = (bound[moving] - a[moving]) / d[moving]
-                lo = max(lo, float(np.max(np.minimum(s1, s2))))
-                up = min(up, float(np.min(np.maximum(s1, s2))))
-            if lo <= up:
-                if p == 0 and lo == 0.0:
-                    return 0.0
-                return min(float(knots[p] - tau) + lo * float(knots[p + 1] - knots[p]), hi)
-    return hi
-
-
-@dataclass(frozen=True)
-class DriveStatus:
-    """One drive as the bridge sees it (for the console and diagnostics).
-
-    Attributes:
-        node_id, joint: Which drive.
-        state: CiA 402 power state name, or ``"unknown"``.
-        statusword: Last statusword received.
-        error_code: Last 0x603F error code received (0: none).
-        position: Actual position [m or rad].
-        heartbeat_age: Time since the last heartbeat [s] (inf before the first).
-        identity: What the drive reported at start-up.
-    """
-
-    node_id: int
-    joint: str
-    state: str
-    statusword: int
-    error_code: int
-    position: float
-    heartbeat_age: float
-    identity: DriveIdentity | None
-
-
-@dataclass(kw_only=True)
-class _Execution(TrajectoryCursor):
-    """A running trajectory with the CSP stream's state (mutated only under the bridge lock)."""
-
-    arm_idx: np.ndarray  # drive indices of every arm the trajectory moves
-    c1: np.ndarray = field(init=False)  # (n,) last command sent (on the path at tau)
-    c2: np.ndarray = field(init=False)  # (n,) the command before it
-    step: float = 0.0  # [s] trajectory-clock step of the last period
-    rest_sent: bool = False  # controlled stop: the last target equals the one before
-    at_rest: bool = False  # controlled stop: the commanded motion is at rest, drives quick-stopped
-    resuming: bool = False  # stopped drives at rest, being re-enabled
-    stop_deadline: float = math.inf
-    done_deadline: float = math.inf
-
-    def __post_init__(self) -> None:
-        self.c1 = self.positions[0].copy()
-        self.c2 = self.positions[0].copy()
-
-    def sent(self, cmd: np.ndarray, step: float) -> None:
-        """Remember the command of this period and the clock step that led to it."""
-        self.c2, self.c1 = self.c1, cmd.copy()
-        self.step = step
-
-
-@dataclass
-class _Rx:
-    """Latest frames from the drives, written by the CAN notifier thread (under ``lock``)."""
-
-    n: int
-    lock: threading.Lock = field(default_factory=threading.Lock)
-    statusword: np.ndarray = field(init=False)
-    counts: np.ndarray = field(init=False)
-    error_code: np.ndarray = field(init=False)
-    t_pdo: np.ndarray = field(init=False)  # perf_counter [s] of the last TPDO
-    seq: np.ndarray = field(init=False)  # SYNC counter the last TPDO answered
-    t_hb: np.ndarray = field(init=False)  # perf_counter [s] of the last heartbeat
-    hb_state: np.ndarray = field(init=False)  # NMT state in the last heartbeat
-    emcy: list[tuple[int, EmcyError]] = field(default_factory=list)
-    # (SYNC counter, time.time() [s] just before it was sent), newest last: a TPDO answers
-    # the last SYNC sent before the TPDO's own CAN timestamp.
-    syncs: deque[tuple[int, float]] = field(default_factory=lambda: deque(maxlen=_HISTORY))
-
-    def answered(self, timestamp: float | None, fallback: int) -> int:
-        """The SYNC counter a TPDO with CAN ``timestamp`` (time.time() base) answers (lock
-        held); ``fallback`` (the newest SYNC, by arrival) when the interface's timestamps are
-        not on that clock or none is older."""
-        if timestamp is None or abs(time.time() - timestamp) > _TIMESTAMP_SANITY:
-            return fallback
-        for seq, sent in reversed(self.syncs):
-            if sent <= timestamp:
-                return seq
-        return fallback
-
-    def __post_init__(self) -> None:
-        self.statusword = np.zeros(self.n, dtype=np.int64)
-        self.counts = np.zeros(self.n, dtype=np.int64)
-        self.error_code = np.zeros(self.n, dtype=np.int64)
-        self.t_pdo = np.full(self.n, -math.inf)
-        self.seq = np.full(self.n, -1, dtype=np.int64)
-        self.t_hb = np.full(self.n, -math.inf)
-        self.hb_state = np.full(self.n, -1, dtype=np.int64)
 
 
 class CanopenBridge(StreamingBridge):
@@ -297,7 +124,7 @@ class CanopenBridge(StreamingBridge):
             started with the bridge, which have no memory across processes).
     """
 
-    _exec: _Execution | None
+    _exec: CspExecution | None
 
     def __init__(self, config: CanopenConfig, interface: str, channel: str,
                  options: CanopenOptions | None = None,
@@ -329,7 +156,7 @@ class CanopenBridge(StreamingBridge):
                         for name in self._names}
 
         # self._cond (StreamingBridge's) is signalled every cycle and at the end of an execution
-        self._rx = _Rx(n)
+        self._rx = RxBuffer(n)
         self._network: canopen.Network | None = None
         self._nodes: list[canopen.RemoteNode] = []
         self._identity: list[DriveIdentity | None] = [None] * n
@@ -348,7 +175,7 @@ class CanopenBridge(StreamingBridge):
         self._ferr_count = np.zeros(n, dtype=np.int64)
         self._last_seq = np.full(n, -1, dtype=np.int64)
         self._still = np.zeros(n, dtype=np.int64)  # consecutive TPDOs at rest (see _halted)
-        self._hist = np.zeros((_HISTORY, n))
+        self._hist = np.zeros((HISTORY, n))
         self._seq = 0
 
         self._fault_keys: set[tuple[str, int | None]] = set()
@@ -429,7 +256,7 @@ class CanopenBridge(StreamingBridge):
         with self._lock:
             # A fresh start-up re-checks every drive: forget what the last connection saw
             # (the e-stop latch stays; the drives then stay disabled until reset_estop()).
-            self._rx = _Rx(self._n)
+            self._rx = RxBuffer(self._n)
             self._faults.clear()
             self._fault_keys.clear()
             self._armed[:] = False
@@ -883,7 +710,7 @@ class CanopenBridge(StreamingBridge):
             if not_ready:
                 raise MotionBusy(f"drives not in Operation Enabled yet: {', '.join(not_ready)}")
             tr.check_start(self._q, self.options.start_tolerance)
-            ex = _Execution(self._next_id, tr.times, tr.positions, tr.idx,
+            ex = CspExecution(self._next_id, tr.times, tr.positions, tr.idx,
                             tau=float(tr.times[0]), arm_idx=arm_idx)
             event = self._begin(ex)
         self._post([event])
@@ -938,7 +765,7 @@ class CanopenBridge(StreamingBridge):
                                           f"{', '.join(arms)} arm"))
         self._post(events)
 
-    def _stop_time_bound(self, ex: _Execution) -> float:
+    def _stop_time_bound(self, ex: CspExecution) -> float:
         """Upper bound [s] of the controlled stop's time to rest (lock held): SimulatedBridge's
         1 / rho from the peak path speeds of the remaining samples, plus two periods."""
         amax = self._amax[ex.idx] * self.options.stop_accel_fraction
@@ -1161,7 +988,7 @@ class CanopenBridge(StreamingBridge):
             cw = self._controlwords()
             self._seq += 1
             seq_now = self._seq
-            self._hist[self._seq % _HISTORY] = self._cmd
+            self._hist[self._seq % HISTORY] = self._cmd
             targets = np.round(self._cmd * self._scale).astype(np.int64).tolist()
             self._cycle_no += 1
             self._cond.notify_all()
@@ -1293,9 +1120,9 @@ class CanopenBridge(StreamingBridge):
                         f"{self._ferr[i]:.4g} for longer than 0x6066)", now)
         # Following error: the actual position reported after SYNC k against the target that
         # SYNC k latched (not the newest command: that would count the bus delay as error).
-        ok = (seq >= 0) & (self._seq - seq < _HISTORY)
+        ok = (seq >= 0) & (self._seq - seq < HISTORY)
         for i in np.flatnonzero(ok & self._armed).tolist():
-            err = abs(self._q[i] - self._hist[seq[i] % _HISTORY, i])
+            err = abs(self._q[i] - self._hist[seq[i] % HISTORY, i])
             if err > self._ferr[i]:
                 self._ferr_count[i] += 1
                 if self._ferr_count[i] >= bus.following_error_cycles:
