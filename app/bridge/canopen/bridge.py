@@ -50,15 +50,15 @@ Faults: the faulted drive is left in its fault state, every other drive gets a q
 the execution ends in FAULT; the Fault names the node, the joint and the error code.
 
 Threads: the control loop; the CAN notifier (TPDO, heartbeat and EMCY callbacks only copy
-into a receive buffer); and an event thread that delivers BridgeEvents to the listeners in
-order, so that a slow or blocking listener never delays a control cycle.
+into a receive buffer, receive.py); and an event thread that delivers BridgeEvents to the
+listeners in order, so that a slow or blocking listener never delays a control cycle
+(dispatch.py).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import queue
 import threading
 import time
 from collections import deque
@@ -76,6 +76,7 @@ from app.bridge.canopen.cia402 import Controlword, Goal, State
 from app.bridge.canopen.commissioning import DriveIdentity
 from app.bridge.canopen.config import CanopenConfig
 from app.bridge.canopen.controlled_stop import stop_step
+from app.bridge.canopen.dispatch import EventDispatcher
 from app.bridge.canopen.drive_status import DriveStatus
 from app.bridge.canopen.errors import CanopenStartupError
 from app.bridge.canopen.execution import CspExecution
@@ -103,8 +104,6 @@ log = logging.getLogger(__name__)
 
 _REST_PERIODS = 3  # TPDOs without motion before a quick-stopped drive counts as at rest
 _NMT_OPERATIONAL = 5
-
-_Item = list[BridgeEvent] | threading.Event | None  # dispatcher queue: events, marker, end
 
 
 class CanopenBridge(StreamingBridge):
@@ -180,12 +179,8 @@ class CanopenBridge(StreamingBridge):
 
         self._fault_keys: set[tuple[str, int | None]] = set()
         self._busy: deque[float] = deque(maxlen=TICK_HISTORY)
-        # Events go to the listeners from one dispatcher thread, in order. The control loop
-        # must never wait for a listener: the service's listener takes the service's lock,
-        # and the service holds that lock while it calls reset_fault()/reset_estop(), which
-        # wait for control cycles.
-        self._events: queue.SimpleQueue[_Item] = queue.SimpleQueue()
-        self._dispatcher: threading.Thread | None = None
+        # Events go to the listeners from one dispatcher thread, in order (dispatch.py).
+        self._events = EventDispatcher(self._emit, "canopen-bridge-events")
         self._hb_sent = -math.inf  # [s] when the loop last sent the bridge's heartbeat
         self._report: commissioning.CommissioningReport | None = None
         self._seen: list[bool] = [False] * n  # answered SDO in this start-up
@@ -266,10 +261,7 @@ class CanopenBridge(StreamingBridge):
             self._still[:] = 0
             self._v[:] = 0.0
             self._hb_sent = -math.inf
-        self._events = queue.SimpleQueue()
-        self._dispatcher = threading.Thread(target=self._dispatch, args=(self._events,),
-                                            name="canopen-bridge-events", daemon=True)
-        self._dispatcher.start()
+        self._events.start()
         if self.simulated_drives is not None:
             self.simulated_drives.start()
         network = canopen.Network()
@@ -573,11 +565,7 @@ class CanopenBridge(StreamingBridge):
         thread, self._thread = self._thread, None
         if thread is not None:
             thread.join(timeout=2.0)
-        dispatcher, self._dispatcher = self._dispatcher, None
-        if dispatcher is not None:
-            self._events.put(None)  # after the events already queued
-            if dispatcher is not threading.current_thread():
-                dispatcher.join(timeout=2.0)
+        self._events.stop(timeout=2.0)  # after the events already queued
         with self._lock:
             self._running = False
             self._connected = False
@@ -598,29 +586,11 @@ class CanopenBridge(StreamingBridge):
     # -- events --------------------------------------------------------------------------------
     def _post(self, events: Sequence[BridgeEvent]) -> None:
         """Hand events to the dispatcher thread (synchronously when it is not running)."""
-        if not events:
-            return
-        dispatcher = self._dispatcher
-        if dispatcher is not None and dispatcher.is_alive():
-            self._events.put(list(events))
-        else:
-            self._emit(events)
-
-    def _dispatch(self, items: queue.SimpleQueue[_Item]) -> None:
-        while (item := items.get()) is not None:
-            if isinstance(item, threading.Event):
-                item.set()  # flush_events() marker
-            else:
-                self._emit(item)
+        self._events.post(events)
 
     def flush_events(self, timeout: float = 2.0) -> bool:
         """Block until every event posted so far has reached the listeners; False on timeout."""
-        dispatcher = self._dispatcher
-        if dispatcher is None or not dispatcher.is_alive():
-            return True
-        marker = threading.Event()
-        self._events.put(marker)
-        return marker.wait(timeout)
+        return self._events.flush(timeout)
 
     # -- CAN callbacks (notifier thread: short, only the receive lock) ------------------------
     def _tpdo_callback(self, i: int) -> Callable[[canopen.pdo.PdoMap], None]:
