@@ -58,8 +58,19 @@ sample collides (``d <= 0``; all distances here are fcl's *unsigned* ones, -1 fo
 parts: see :func:`_min_distance`), when ``d`` falls below ``min_distance_m`` (0.05 mm: the steps
 would shrink towards zero at a grazing contact and the float error of fcl would matter), or
 after ``max_samples`` samples. Pairs whose distance is constant along the path (both links
-static, or both in the same motion group) are checked once, at the start, on the checker's
-per-link managers; like the sampled check they fail only on contact.
+static, or both in the same motion group) are checked once, at the start; like the sampled check
+they fail only on contact.
+
+Measuring a sample (robot_description.part_distance). Every convex part is covered by balls, so
+a ball gap is a proven lower bound on a part pair's distance; a sample measures with fcl only the
+pairs whose bound is below the smallest distance found so far (branch and bound: the same
+minimum as fcl over every pair). A pair's bound at a sample is also its bound (or measured
+distance) at a neighbouring sample less the displacement bound between the two poses (no point
+moves farther); within ``NEAR_M`` of a neighbour the balls are not recomputed. Without refinement
+(``min_tol_m=None``) a sample measures only below the distance from which its step is the capped
+one (a larger one would not lengthen the step, and a bound at least that large certifies the
+same step): its value is then a proven lower bound (``PathSample.exact``), which certifies as a
+measured one does; only measured values can fail a sample (a bound is at least the floor).
 
 Exact touching counts as contact: e.g. with all arms at the same lift, the middle forearm's
 bottom face lies in the plane of the left wrist housing's top face, so where their footprints
@@ -68,13 +79,16 @@ overlap the distance is exactly 0 and the path is refused.
 Reported minimum. The smallest sampled distance is attained by a real pose, so it is an upper
 bound on the true minimum over the path; between two samples ``i, i+1`` of a segment the true
 distance is at least ``max(d_i - k (t - t_i), d_{i+1} - k (t_{i+1} - t))`` (``k`` the bound per
-unit segment parameter), whose minimum is a certified lower bound. After a certified pass the
-intervals whose lower bound lies more than ``min_tol_m`` below the sampled minimum are bisected
-until none does, so the reported minimum (sampled) and its certified lower bound are within
-``min_tol_m`` of each other and of the true minimum (for each of: robot pairs, cross-arm pairs,
-environment).
+unit segment parameter), whose minimum is a certified lower bound (a sample's lower bound in
+place of its distance keeps it one). After a certified pass the intervals whose lower bound lies
+more than ``min_tol_m`` below the sampled minimum are refined (their bounds measured, or a sample
+added where the lower bound is attained) until none does, so the reported minimum (measured) and
+its certified lower bound are within ``min_tol_m`` of each other and of the true minimum (for
+each of: robot pairs, cross-arm pairs, environment; where a constant pair is closer it sets the
+reported figure, and the varying pairs are refined only below it). Decisions on the clearance
+(app.service.planning: the tracking envelope) use the certified bounds.
 
-Not thread-safe (the fcl managers hold the last checked pose): use it under the same lock as its
+Not thread-safe (the fcl objects hold the last checked pose): use it under the same lock as its
 ``RobotCollisionChecker``.
 """
 
