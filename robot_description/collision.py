@@ -264,7 +264,7 @@ class RobotCollisionChecker:
         """
         self._env = _manager(dict(objects)) if objects else None
         # The meshes too: path_check covers them with balls (robot_description.part_distance).
-        self._env_meshes: dict[str, trimesh.Trimesh] = dict(objects)
+        self._env_meshes = dict(objects)
         self.environment = tuple(objects)
 
     def check_environment(

@@ -1012,7 +1012,9 @@ class PathChecker:
             new: dict[int, PathSample] = {}
             for j, cats in split.items():
                 a, b = samples[j], samples[j + 1]
-                worst = min(sorted(cats), key=lambda c, j=j: lb[j, c] - min(m[c], constant[c]))
+                row = lb[j]
+                worst = min(sorted(cats),
+                            key=lambda c: float(row[c] - min(m[c], constant[c])))
                 h = t1[j] - t0[j]
                 ts = (t0[j] + t1[j]) / 2
                 if k[j] > 0.0:
