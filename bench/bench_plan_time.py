@@ -26,10 +26,13 @@ drift of the machine's load hits all three alike), it times:
 The robot never moves, so every request sees the same scene. Printed: median, p95 and worst
 of each, the ratios (service / bare planner for each tree, base / this), what each service
 reports of its own (``planning_ms``, the planner's ``total_ms``, the 3D check's sample count,
-the certified minimum clearance) and issue 15's target: this tree's service median under
-30 ms. Times are wall clock (``time.perf_counter``) in ms; compare runs only at similar load
-averages (printed at the start and the end). It is a measurement, not a test: the exit code is
-0 whatever the figures; non-zero only when the benchmark itself broke.
+the certified minimum clearance), this tree's planning stages timed in-process in CPU time
+(``--stages``: the whole computation, the planning scene, the motion bounds, the planner, the
+time parameterisation, the certified 3D check) and issue 15's target: this tree's service
+median under 30 ms. Times are wall clock (``time.perf_counter``) in ms but for the stages;
+compare runs only at similar load averages (printed at the start and the end). It is a
+measurement, not a test: the exit code is 0 whatever the figures; non-zero only when the
+benchmark itself broke.
 """
 
 from __future__ import annotations
@@ -139,6 +142,61 @@ def bare_planner(margin_mm: float) -> tuple[Any, Any]:
     return run, scene
 
 
+def stages(rounds: int) -> dict[str, list[float]]:
+    """This tree's planning stages in this process, CPU time [ms] (``time.process_time``: the
+    machine's other load does not count), ``rounds`` each, interleaved: the whole
+    ``PlanComputer.compute`` of the paper target, and on their own the planning scene, the
+    three arms' motion bounds, the planner at the margin compute chose, the time
+    parameterisation and the certified 3D check of the planned path."""
+    from app.bridge.base import TrackingLimits
+    from app.motion.trajectory import parameterise
+    from app.service.models import JointGoal
+    from app.service.options import ServiceOptions
+    from app.service.planning import PlanComputer, PlanInputs
+    from robot_description.path_check import check_path
+
+    params = load_parameters()
+    state = preset_state(params, PRESET)
+    joints = [j for a in params.arms.values() for j in a.joints]
+    active = {j.name: state.get(j.name, 0.0) for j in joints if not j.passive}
+    passive = {j.name: state.get(j.name, 0.0) for j in joints if j.passive}
+    # The simulated bridge's windows (0.1 deg, 0.2 mm for the lifts) and trip delay (5 ms).
+    win = {n: (2e-4 if "lift" in n else math.radians(0.1)) for n in active}
+    tracking = TrackingLimits(win, 0.005, {n: math.inf for n in active})
+    opts = ServiceOptions()
+    pc = PlanComputer(params, opts)
+    inputs = PlanInputs(ARM, JointGoal(j2_deg=TARGET_DEG[0], j3_deg=TARGET_DEG[1]), 0.25,
+                        None, active, passive, (), tracking, opts.calibration_margin_m)
+    out = pc.compute(inputs)
+    full_state = {**active, **passive}
+    start6 = out.plan.joint_path[0]
+    margin = out.plan.clearance_margin_m
+    res: dict[str, list[float]] = {k: [] for k in (
+        "compute", "scene", "bounds", "planner", "parameterise", "check")}
+
+    def cpu(key: str, f: Any) -> Any:
+        t0 = time.process_time()
+        r = f()
+        res[key].append((time.process_time() - t0) * 1e3)
+        return r
+
+    for _ in range(rounds):
+        cpu("compute", lambda: pc.compute(inputs))
+        scene = cpu("scene", lambda: planning_scene(params, full_state, ARM, ()))
+        cpu("bounds", lambda: pc.bounds(full_state))
+        po = planner.PlannerOptions(resolution=math.radians(opts.resolution_deg),
+                                    clearance=margin)
+        r = cpu("planner", lambda po=po, scene=scene: planner.plan(
+            scene.arm, scene.obstacles, scene.start, np.radians(TARGET_DEG), po))
+        path = pc.joint_path(start6, out.plan.joint_path[-1], r.path)
+        cpu("parameterise", lambda path=path: parameterise(params, ARM, path, {}, 0.25,
+                                                           opts.dt))
+        cpu("check", lambda path=path: check_path(
+            pc._checker, ARM, full_state, path, max_step_rad=opts.verify_step_rad,
+            min_distance_m=opts.verify_min_distance_m, min_tol_m=opts.verify_min_tol_m))
+    return res
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark and print the tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -148,6 +206,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--requests", type=int, default=None, help="rounds (default 60)")
     ap.add_argument("--quick", action="store_true", help="20 rounds")
     ap.add_argument("--save", type=Path, default=None, help="write every sample as JSON")
+    ap.add_argument("--stages", type=int, default=20,
+                    help="rounds of this tree's in-process stage timing (0: none)")
     args = ap.parse_args(argv)
     n = args.requests or (20 if args.quick else 60)
 
@@ -243,14 +303,21 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{np.median(mins['this']):.2f} mm, base {np.median(mins['base']):.2f} mm")
     print(f"  same (J2, J3) path from both services in every round: {same_path}; bare planner "
           f"path {None if bare_path is None else np.round(bare_path, 2).tolist()} deg")
+    st: dict[str, list[float]] = {}
+    if args.stages > 0:
+        st = stages(args.stages)
+        print(f"\nThis tree's stages in-process, CPU time [ms] ({args.stages} rounds each, "
+              "interleaved; the parts are timed on their own)")
+        print_table(["", "median", "min"],
+                    [[k, f"{pct(v, 50):.2f}", f"{min(v):.2f}"] for k, v in st.items()])
     ok = med["this_http"] < TARGET_MS
     print(f"\nTarget (issue 15 item 4): this tree's service median < {TARGET_MS:g} ms over "
           f"HTTP: {med['this_http']:.1f} ms -> {'PASS' if ok else 'FAIL'}")
     print(f"load average at the end {load_average()}")
     if args.save is not None:
         args.save.write_text(json.dumps({"samples": out, "min_clearance_mm": mins,
-                                         "margin_mm": margin, "same_path": same_path},
-                                        indent=1))
+                                         "margin_mm": margin, "same_path": same_path,
+                                         "stages_cpu_ms": st}, indent=1))
     return 0
 
 
