@@ -65,9 +65,10 @@ from app.motion.trajectory import (
 
 LIMIT_TOL = 1e-9
 """Relative slack on the limits in the overlap check (float rounding)."""
-SHRINK = 0.97
-"""Factor an overlap is shortened by when it exceeds a limit (fine: the longest one that fits
-is what shortens the motion)."""
+SHRINK = 0.7
+"""Factor an overlap is shortened by while it exceeds a limit or the allowance; then it is
+lengthened again by bisection (:data:`_REFINE` steps) towards the last one that did not fit."""
+_REFINE = 8
 MIN_OVERLAP_S = 1e-3
 """Shorter overlaps are not worth a blend [s] (the corner stays a stop)."""
 
@@ -200,24 +201,45 @@ def _within_limits(s0: _Segment, s1: _Segment, o: float, traj: JointTrajectory
 
 def _overlap(bound_radii: np.ndarray, s0: _Segment, s1: _Segment, allowed_m: float,
              traj: JointTrajectory, brake_accel: np.ndarray) -> tuple[float, float]:
-    """The longest overlap [s] at one corner within the limits and ``allowed_m``, and its
-    deviation bound [m] (0, 0: not blended). Scanned down from the longest possible (half
-    the shorter segment) by :data:`SHRINK`: neither the bound nor the limits need be
-    monotone in the overlap."""
+    """A long overlap [s] at one corner within the limits and ``allowed_m``, and its
+    deviation bound [m] (0, 0: not blended). Every overlap returned was checked; neither the
+    bound nor the limits need be monotone in the overlap (then it may not be the longest)."""
     if s0.ruckig is None or s1.ruckig is None or allowed_m <= 0.0:
         return 0.0, 0.0
-    o = 0.5 * min(s0.T, s1.T)
-    while o >= MIN_OVERLAP_S:
+    def deviation_if_fits(o: float) -> float | None:
         # alpha, beta <= 1/2 keep every joint between the corner's neighbours (so inside
         # the joint limits the waypoints are in): q_j >= W_c - (|D_{c-1}| + |D_c|) / 2.
-        if 1.0 - s0.fraction(s0.T - o) <= 0.5 and s1.fraction(o) <= 0.5:
-            peak = _within_limits(s0, s1, o, traj)
-            if peak is not None:
-                e = _deviation(bound_radii, s0, s1, o, peak**2 / (2.0 * brake_accel))
-                if e <= allowed_m:
-                    return o, e
-        o *= SHRINK
-    return 0.0, 0.0
+        if 1.0 - s0.fraction(s0.T - o) > 0.5 or s1.fraction(o) > 0.5:
+            return None
+        peak = _within_limits(s0, s1, o, traj)
+        if peak is None:
+            return None
+        e = _deviation(bound_radii, s0, s1, o, peak**2 / (2.0 * brake_accel))
+        return e if e <= allowed_m else None
+
+    # Down from the longest possible by SHRINK to the first that fits, then up again by
+    # bisection towards the last that did not (a few checks, not a scan).
+    hi = 0.5 * min(s0.T, s1.T)
+    o = hi
+    while o >= MIN_OVERLAP_S:
+        e = deviation_if_fits(o)
+        if e is not None:
+            break
+        hi, o = o, o * SHRINK
+    else:
+        return 0.0, 0.0
+    best = (o, e)
+    lo = o
+    for _ in range(_REFINE):
+        if hi - lo < 1e-3 * hi:
+            break
+        mid = 0.5 * (lo + hi)
+        e_mid = deviation_if_fits(mid)
+        if e_mid is not None:
+            lo, best = mid, (mid, e_mid)
+        else:
+            hi = mid
+    return best
 
 
 def blend(traj: JointTrajectory, radii: np.ndarray | tuple[float, ...],
