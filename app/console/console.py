@@ -50,8 +50,22 @@ import numpy as np
 import viser
 
 from app.console.access import AccessConfig, ConsoleAccess, Operator, login_url
+from app.console.camera_views import (
+    DEFAULT_VIEW,
+    FOV_RAD,
+    VIEWS,
+    CameraMemory,
+    add_view_buttons,
+)
 from app.console.control import BrowserPresence, ControlArbiter, NotInControl
+from app.console.gizmo_drag import GIZMO_PX, ScaledDrag
 from app.console.heatmap import HeatmapCache, render
+from app.console.joint_plot import (
+    PLOT_LEGEND,
+    PLOT_PADDING_PX,
+    PLOT_SCALES_EMPTY,
+    plot_series,
+)
 from app.console.pose_target import (
     LADDER_M,
     PoseAssessment,
@@ -61,13 +75,16 @@ from app.console.pose_target import (
     trajectory_si,
 )
 from app.console.procedure_panel import EXAMPLE_PLANS, ProcedurePanel
+from app.console.proposed_targets import ProposedTargets
 from app.console.robot_scene import RobotScene
+from app.console.safety_bar import SafetyBar
 from app.console.service_client import (
     ConsoleServiceError,
     ServiceClient,
     ServiceRefused,
     TelemetryFeed,
 )
+from app.console.stepper import MotionStepper
 from app.console.viser_guard import live_connection
 from app.console.zone_names import ZoneNames
 from app.core.access import bind_name
@@ -222,6 +239,7 @@ class OperatorConsole:
         self.arm = "middle"
         self.target: np.ndarray | None = None  # (3,) the target tool point [m]
         self.target_pose: PoseTarget | None = None  # the target tool pose (position, rotation)
+        self._gizmo_anchor: ScaledDrag | None = None  # where the gizmo's next drag starts
         self.assessment: PoseAssessment | None = None
         self.preview: PlanPreview | None = None
         self.approved_id: str | None = None
@@ -275,6 +293,8 @@ class OperatorConsole:
                        self._http_renew_loop):
             threading.Thread(target=target, name=f"console-{target.__name__}",
                              daemon=True).start()
+        threading.Thread(target=self.proposals.loop, args=(self._quit,),
+                         name="console-proposed-targets", daemon=True).start()
         self._request_heatmap()
 
     def close(self) -> None:
@@ -291,25 +311,33 @@ class OperatorConsole:
     # =========================================================================================
     def _build_gui(self) -> None:
         gui = self.server.gui
-        self.status_md = gui.add_markdown("**Connecting to the motion service...**")
-        with gui.add_folder("Safety"):
-            self.stop_btn = gui.add_button("STOP", color="orange", icon=viser.Icon.PLAYER_STOP,
-                                           hint="controlled stop (any browser)")
-            self.estop_btn = gui.add_button("EMERGENCY STOP", color="red",
-                                            icon=viser.Icon.ALERT_OCTAGON,
-                                            hint="halt all arms at once; latched until reset")
-            self.reset_btn = gui.add_button("Reset e-stop / fault", color="gray")
+        self._accepted: dict[int, Any] = {}  # the accepted values of the shared inputs
+        # The safety bar floats over the 3D view, outside the main panel's scroll: STOP,
+        # E-STOP, the robot's state and who holds control never scroll away (defect 6).
+        self.safety = SafetyBar(gui)
+        self.stop_btn = self.safety.stop_btn
+        self.estop_btn = self.safety.estop_btn
+        self.reset_btn = self.safety.reset_btn
+        self.control_md = self.safety.control_md
         self.stop_btn.on_click(lambda ev: self._safety(ev, "stop"))
         self.estop_btn.on_click(lambda ev: self._safety(ev, "estop"))
         self.reset_btn.on_click(self._on_reset)
-        # Shared: who holds control and who is here. Each browser's own buttons (take,
-        # request, release, grant, refuse) are added to this folder per client.
+        # Shared: who is here. Each browser's own buttons (take, request, release, grant,
+        # refuse) are added to this folder per client.
         self.control_folder = gui.add_folder("Control")
         with self.control_folder:
-            self.control_md = gui.add_markdown("Control: **nobody** (press *Take control*)")
             self.people_md = gui.add_markdown("")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Motion", icon=viser.Icon.ROUTE):
+            # Plan, preview, approve, execute and the progress first: one card on screen
+            # without scrolling (defect 6); the target's inputs follow.
+            self.stepper = MotionStepper(gui)
+            st = self.stepper
+            self.plan_btn, self.plan_md, self.scrub = st.plan_btn, st.plan_md, st.scrub
+            self.play_btn, self.approve_btn = st.play_btn, st.approve_btn
+            self.execute_btn, self.progress = st.execute_btn, st.progress
+            # What the navigation system proposed (issue 17): shown, adopted only on request.
+            self.proposals = ProposedTargets(self)
             self.arm_dd = gui.add_dropdown("Arm", ARM_NAMES, initial_value="middle")
             self.x_in = gui.add_number("Target x [mm]", 0.0, step=0.1)
             self.y_in = gui.add_number("Target y [mm]", 0.0, step=0.1)
@@ -326,17 +354,6 @@ class OperatorConsole:
             self.clear_dd = gui.add_dropdown("Clearance", CLEARANCE_CHOICES,
                                              initial_value=CLEARANCE_CHOICES[0])
             self.plan_on_release = gui.add_checkbox("Plan on release", False)
-            self.plan_btn = gui.add_button("Plan", icon=viser.Icon.ROUTE)
-            self.plan_md = gui.add_markdown("No plan yet.")
-            self.scrub = gui.add_slider("Preview t [%]", min=0, max=100, step=1,
-                                        initial_value=100, disabled=True)
-            self.play_btn = gui.add_button("Play preview", disabled=True,
-                                           icon=viser.Icon.PLAYER_TRACK_NEXT)
-            self.approve_btn = gui.add_button("Approve...", disabled=True,
-                                              icon=viser.Icon.CIRCLE_CHECK)
-            self.execute_btn = gui.add_button("Execute", disabled=True, color="green",
-                                              icon=viser.Icon.PLAYER_PLAY)
-            self.progress = gui.add_progress_bar(0.0, animated=False)
         with tabs.add_tab("Keep-out zones", icon=viser.Icon.BOX):
             self.zone_kind = gui.add_dropdown("Shape", ("cylinder", "box", "sphere"),
                                               initial_value="cylinder")
@@ -365,20 +382,23 @@ class OperatorConsole:
             z = np.zeros(2)
             self.plot = gui.add_uplot(
                 (np.array([0.0, 1.0]), z, z, z, z),
-                series=({"label": "t [s]"},
-                        {"label": "J2 planned", "stroke": "#1f77b4", "dash": [6, 4]},
-                        {"label": "J3 planned", "stroke": "#ff7f0e", "dash": [6, 4]},
-                        {"label": "J2 executed", "stroke": "#1f77b4", "width": 2},
-                        {"label": "J3 executed", "stroke": "#ff7f0e", "width": 2}),
-                scales={"x": {"time": False}}, title="joint angle [deg] vs time [s]",
-                aspect=1.6)
+                series=plot_series(), scales=PLOT_SCALES_EMPTY, legend=PLOT_LEGEND,
+                padding=PLOT_PADDING_PX, title="joint angle [deg] vs time [s]", aspect=1.6)
         self.map_panel.dock_left()
         self.map_panel.set_width(self.options.heatmap_px + 50)
-        self.server.initial_camera.position = (1.55, -1.35, 1.45)
-        self.server.initial_camera.look_at = (0.30, 0.0, 0.55)
+        # Each browser's camera: the default view, the Top / Side / Perspective buttons, and
+        # the browser's own camera back after a reload (camera_views, defect 7).
+        default = VIEWS[DEFAULT_VIEW]
+        self.server.initial_camera.position = default.position
+        self.server.initial_camera.look_at = default.look_at
+        self.server.initial_camera.fov = FOV_RAD
+        self.cameras = CameraMemory(self.server)
+        self.view_buttons = add_view_buttons(gui, self.cameras)
         # The target tool frame: translation along and rotation about its own axes.
+        # A constant size on screen whatever the view (fixed: scale in px), its drags scaled
+        # 1:4 onto the target (gizmo_drag; defect 7: small and over-sensitive).
         self.gizmo = self.server.scene.add_transform_controls(
-            "/target", scale=0.18, depth_test=False)
+            "/target", scale=GIZMO_PX, fixed=True, line_width=3.0, depth_test=False)
         self.gizmo.on_update(self._on_gizmo)
         self.arm_dd.on_update(self._on_arm)
         for h in (self.x_in, self.y_in, self.z_in):
@@ -403,10 +423,10 @@ class OperatorConsole:
         self.zone_dd.on_update(lambda ev: self._on_zone_select())
         self.plan_on_release.on_update(lambda ev: self._guard_input(ev, lambda: None))
         # the accepted values of the shared inputs, to put back an observer's edits
-        self._accepted: dict[int, Any] = {
+        self._accepted.update({
             id(h): h.value for h in (self.arm_dd, self.x_in, self.y_in, self.z_in, self.roll_in,
                                      self.pitch_in, self.yaw_in, self.elbow_dd, self.speed,
-                                     self.clear_dd, self.plan_on_release)}
+                                     self.clear_dd, self.plan_on_release)})
 
     # -- per-client -----------------------------------------------------------------------------
     def _operator(self, client_id: int | None) -> Operator | None:
@@ -437,8 +457,9 @@ class OperatorConsole:
             log.warning("viser client %d has no session: disconnecting it", cid)
             self._disconnect(cid)
             return
-        md = client.gui.add_markdown("You are **observing**.", order=-1000)
+        self.cameras.attach(client)
         with self.control_folder:
+            md = client.gui.add_markdown("You are **observing**.", order=-1000)
             take = client.gui.add_button("Take control", icon=viser.Icon.HAND_STOP)
             release = client.gui.add_button("Release control", visible=False)
             ask_md = client.gui.add_markdown("", visible=False)
@@ -457,6 +478,7 @@ class OperatorConsole:
         cid = client.client_id
         with self._control_lock:
             self._client_gui.pop(cid, None)
+        self.cameras.forget(cid)
         self.presence.forget(cid)
         self.control.withdraw(cid)
         if self.control.holder == cid:
@@ -511,7 +533,9 @@ class OperatorConsole:
 
     def _notify(self, client: viser.ClientHandle | None, title: str, body: str,
                 colour: str = "red", everyone: bool = False) -> None:
-        """Show a notification to one browser (or all); never raises."""
+        """Show a notification to one browser (or all), zones by their short names; never
+        raises."""
+        body = self.zone_names.shorten(body)
         targets = (list(self.server.get_clients().values()) if everyone or client is None
                    else [client])
         for c in targets:
@@ -742,14 +766,16 @@ class OperatorConsole:
             rotation = T[:3, :3]
         self.set_target_pose(PoseTarget(p, rotation))
 
-    def set_target_pose(self, pose: PoseTarget) -> None:
-        """Make ``pose`` the target: the plan is discarded, the gizmo and the inputs show it
-        (mm and deg, rounded for display only), and it is assessed."""
+    def set_target_pose(self, pose: PoseTarget, move_gizmo: bool = True) -> None:
+        """Make ``pose`` the target: the plan is discarded, the gizmo (unless a drag of it is
+        under way: ``move_gizmo`` False) and the inputs show it (mm and deg, rounded for
+        display only), and it is assessed."""
         with self._state_lock:
             self.target_pose = pose
             self.target = np.array(pose.position)
             self._invalidate_plan()
-        self._show_gizmo(pose)
+        if move_gizmo:
+            self._show_gizmo(pose)
         shown = [*(round(float(v) * 1e3, 1) for v in pose.position),
                  *(round(math.degrees(float(a)), 2) for a in pose.rpy)]
         for h, v in zip(self._pose_inputs(), shown, strict=True):
@@ -770,6 +796,8 @@ class OperatorConsole:
                 or np.abs(there.rotation - pose.rotation).max() > 1e-9):
             self.gizmo.position = tuple(float(v) for v in pose.position)
             self.gizmo.wxyz = tuple(float(v) for v in pose.wxyz)
+        # The next drag scales its travel from here (gizmo_drag).
+        self._gizmo_anchor = ScaledDrag(pose, np.asarray(self.gizmo.position, dtype=float))
 
     def _pose_inputs(self) -> tuple[Any, ...]:
         return (self.x_in, self.y_in, self.z_in, self.roll_in, self.pitch_in, self.yaw_in)
@@ -825,7 +853,8 @@ class OperatorConsole:
         else:
             self.scene.show_ghost(None, None)
         self.scene.show_target_marker(pose.position, ok=a.ok)
-        self.target_md.content = describe_assessment(self.params, a, state)
+        self.target_md.content = self.zone_names.shorten(
+            describe_assessment(self.params, a, state))
         self._request_heatmap()
 
     def _on_gizmo(self, ev: Any) -> None:
@@ -842,12 +871,17 @@ class OperatorConsole:
                 self._show_gizmo(pose)
             return
         try:
-            pose = PoseTarget.from_wxyz(np.asarray(self.gizmo.position, dtype=float),
-                                        np.asarray(self.gizmo.wxyz, dtype=float))
+            at = PoseTarget.from_wxyz(np.asarray(self.gizmo.position, dtype=float),
+                                      np.asarray(self.gizmo.wxyz, dtype=float))
         except ValueError as exc:
             self._notify(ev.client, "Invalid target", str(exc))
             return
-        self.set_target_pose(pose)
+        # Motion scaling (gizmo_drag): the target moves a quarter of the gizmo's travel; the
+        # gizmo snaps back onto the target when the drag ends. The callbacks of one drag may
+        # run out of order (viser's thread pool): each reads the gizmo's latest pose, and
+        # after the snap a late one finds no travel.
+        anchor = self._gizmo_anchor or ScaledDrag(at, np.asarray(at.position))
+        self.set_target_pose(anchor.target_at(at), move_gizmo=phase == "end")
         if phase == "end" and self.plan_on_release.value:
             self._command(ev, self._do_plan)
 
@@ -937,7 +971,8 @@ class OperatorConsole:
     def _clear_plot(self) -> None:
         """An empty joint plot (no plan on screen)."""
         z = np.zeros(2)
-        self.plot.scales = {"x": {"time": False}}
+        self.plot.scales = PLOT_SCALES_EMPTY
+        self.plot.series = plot_series()
         self.plot.data = (np.array([0.0, 1.0]), z, z, z, z)
 
     # =========================================================================================
@@ -951,6 +986,7 @@ class OperatorConsole:
             self.approved_id = None
         self.scene.show_path(None)
         self.plan_md.content = why
+        self.stepper.show_stage("target")
         self.approve_btn.disabled = True
         self.execute_btn.disabled = True
         self.scrub.disabled = True
@@ -965,6 +1001,7 @@ class OperatorConsole:
         if had:
             self.scene.show_path(None)
             self.plan_md.content = "Target or settings changed: plan again."
+        self.stepper.show_stage("target")
         self.approve_btn.disabled = True
         self.execute_btn.disabled = True
         self.scrub.disabled = True
@@ -991,7 +1028,7 @@ class OperatorConsole:
             traj = self.service.trajectory(plan["id"], 400)
         except ConsoleServiceError as exc:  # the old plan is no plan either (issue 13 defect 4)
             self._discard_plan(f"<span style='color:#c00'>**No plan**</span>: "
-                               f"{_md_escape(str(exc))}")
+                               f"{_md_escape(self.zone_names.shorten(str(exc)))}")
             raise
         self._show_preview(plan, traj, (time.perf_counter() - t0) * 1e3)
 
@@ -1013,21 +1050,23 @@ class OperatorConsole:
         v = plan["verification"]
         st = plan["planner"]
         peak = _peak_deg_s(t["peak_speeds"])
+        # Short enough for the stepper card to stay on screen at 1366x768 (defect 6).
         self.plan_md.content = (
-            f"**Plan {plan['id'][:8]}** ({plan['arm']} arm, {plan['branch'] or 'joints'}"
-            f"{', wrist flipped' if plan.get('wrist') == 'flip' else ''})  \n"
-            f"path length {st['length_deg']:.1f} deg, duration **{t['duration_s']:.2f} s** at "
-            f"{t['velocity_scale'] * 100:.0f} % speed, peak joint speed {peak:.1f} deg/s  \n"
-            f"expansions {st['expanded']}, planning {plan['planning_ms']:.0f} ms "
-            f"(round trip {wall_ms:.0f} ms), margin {plan['clearance_margin_mm']:.0f} mm  \n"
-            f"3D check passed{' (certified, continuous motion)' if v.get('certified') else ''}"
-            f": min clearance to the other arms **{v['min_cross_arm_clearance_mm']:.1f} mm** "
-            f"({' / '.join(v.get('cross_arm_pair') or ('?', '?'))})")
+            f"**Plan {plan['id'][:8]}**: {plan['arm']} arm, {plan['branch'] or 'joints'}"
+            f"{', wrist flipped' if plan.get('wrist') == 'flip' else ''}, "
+            f"**{t['duration_s']:.2f} s** at {t['velocity_scale'] * 100:.0f} %  \n"
+            f"min clearance to the other arms **{v['min_cross_arm_clearance_mm']:.1f} mm** "
+            f"({' / '.join(v.get('cross_arm_pair') or ('?', '?'))}), margin "
+            f"{plan['clearance_margin_mm']:.0f} mm, 3D check passed"
+            f"{' (certified)' if v.get('certified') else ''}  \n"
+            f"{st['length_deg']:.1f} deg, peak {peak:.1f} deg/s, {st['expanded']} expansions, "
+            f"{plan['planning_ms']:.0f} ms (round trip {wall_ms:.0f} ms)")
         self.scrub.disabled = False
         self.play_btn.disabled = False
         self.scrub.value = 100
         self.approve_btn.disabled = False
         self.execute_btn.disabled = True
+        self.stepper.show_stage("planned")
         self._update_plot()
         self._request_heatmap()
 
@@ -1105,6 +1144,7 @@ class OperatorConsole:
             self.approved_id = plan_id
         self.execute_btn.disabled = False
         self.approve_btn.disabled = True
+        self.stepper.show_stage("approved")
         client = self.server.get_clients().get(cid)
         self._notify(client, "Approved", f"plan {plan_id[:8]} approved: press Execute", "green")
 
@@ -1122,6 +1162,7 @@ class OperatorConsole:
             self.executed = []
         self.execute_btn.disabled = True
         self.approve_btn.disabled = True
+        self.stepper.show_stage("executing")
 
     # =========================================================================================
     # zones
@@ -1231,12 +1272,13 @@ class OperatorConsole:
     def _display_loop(self) -> None:
         period = 1.0 / self.options.display_hz
         last_pos: dict[str, float] = {}
-        last_state = ""
+        last_state: tuple[str, bool, str | None] | None = None
         while not self._quit.wait(period):
             try:
                 snap = self.feed.snapshot
                 if not snap.positions:
-                    self.status_md.content = "**Waiting for telemetry from the motion service**"
+                    self.safety.state_md.content = ("**Waiting for telemetry from the motion "
+                                                    "service**")
                     continue
                 if snap.positions != last_pos:
                     self.scene.show_robot({**snap.positions, **self._passive})
@@ -1250,25 +1292,15 @@ class OperatorConsole:
                         self._assess()
                     else:
                         self._request_heatmap()
-                status = self._status_text(snap)
+                status = (snap.state, bool(snap.estop_latched), snap.fault)
                 if status != last_state:
-                    self.status_md.content = status
+                    self.safety.show_state(*status)
                     last_state = status
                 prog = snap.progress
                 if prog and prog.get("duration"):
                     self.progress.value = float(min(100.0, 100.0 * prog["t"] / prog["duration"]))
             except Exception:  # the display must keep running; details in the log
                 log.exception("console display update failed")
-
-    def _status_text(self, snap: Any) -> str:
-        colour = {"ESTOP": "#c00", "FAULT": "#c00", "EXECUTING": "#080", "STOPPED": "#c60"}.get(
-            snap.state, "#333")
-        text = f"Robot: <span style='color:{colour}'>**{snap.state}**</span>"
-        if snap.estop_latched:
-            text += " - **E-STOP latched** (reset needed)"
-        if snap.fault:
-            text += f"  \nFault: {snap.fault}"
-        return text
 
     def _record_executed(self, snap: Any) -> None:
         with self._state_lock:
@@ -1305,6 +1337,9 @@ class OperatorConsole:
         pad = max(5.0, 0.05 * (hi - lo))
         self.plot.scales = {"x": {"time": False, "range": (0.0, float(t[-1]))},
                             "y": {"range": (lo - pad, hi + pad)}}
+        series = plot_series(j2, j3, e2, e3)
+        if series != self.plot.series:
+            self.plot.series = series
         self.plot.data = (t, j2, j3, e2, e3)
 
     def _lease_loop(self) -> None:

@@ -705,6 +705,115 @@ def _goal_label(name: str, valid: bool | None) -> str:
     return f"{short} {'ok' if valid else 'blocked'}"
 
 
+Box = tuple[int, int, int, int]
+"""A pixel rectangle (x0, y0, x1, y1), x1 and y1 exclusive."""
+
+
+@dataclass(frozen=True)
+class PlacedGoal:
+    """A goal marker and its label as drawn: marker centre, shape and size [px], the label's
+    text, baseline-left origin and box [px], its colour."""
+
+    name: str
+    at: tuple[int, int]
+    marker: int
+    size: int
+    label: str
+    org: tuple[int, int]
+    box: Box
+    colour: tuple[int, int, int]
+
+
+def _overlap(a: Box, b: Box) -> int:
+    """Shared area of two boxes [px^2]."""
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    return max(0, w) * max(0, h)
+
+
+def current_dot_box(lay: PlotLayout, current: np.ndarray | None) -> Box | None:
+    """The box of the current-configuration dot and its white ring [px], or None."""
+    if current is None:
+        return None
+    qc = np.asarray(current, dtype=float).reshape(2)
+    if not np.all(np.isfinite(qc)):
+        return None
+    x, y = (int(v) for v in _pix(lay, qc))
+    r = max(5, round(7 * lay.size_px / 360.0)) + 1
+    return (x - r, y - r, x + r + 1, y + r + 1)
+
+
+def _place_goals(
+    lay: PlotLayout,
+    current: np.ndarray | None,
+    goals: Mapping[str, np.ndarray] | None,
+    goal_valid: Mapping[str, bool] | None,
+) -> list[PlacedGoal]:
+    """Where each goal's marker and label go: each label at the first of eight places around
+    its marker (right-above first) that stays in the image and covers no marker, no other
+    label and not the current-configuration dot; the least covering one when none is free
+    (issue 13 defect 10: at start "up ok", "down ok" and the dot lay on one another)."""
+    s = lay.size_px / 360.0
+    fs = lay.font_scale
+    size = max(9, round(13 * s))
+    m = size // 2  # a marker's half extent [px]
+    half = m + 4  # a label's offset from its marker's centre [px]
+    _, th = _text_size("0", fs)
+    shown = []
+    for k, (name, q) in enumerate((goals or {}).items()):
+        qa = np.asarray(q, dtype=float).reshape(2)
+        if not np.all(np.isfinite(qa)):
+            continue
+        valid = None if goal_valid is None or name not in goal_valid else bool(goal_valid[name])
+        marker = _GOAL_MARKER_BY_NAME.get(name, _GOAL_MARKERS[k % len(_GOAL_MARKERS)])
+        x, y = (int(v) for v in _pix(lay, qa))
+        shown.append((name, (x, y), marker, _goal_label(name, valid), GOAL_COLOURS[valid]))
+    taken: list[Box] = [(x - m, y - m, x + m + 1, y + m + 1) for _, (x, y), _, _, _ in shown]
+    dot = current_dot_box(lay, current)
+    if dot is not None:
+        taken.append(dot)
+    placed = []
+    for name, (x, y), marker, label, colour in shown:
+        tw, _ = _text_size(label, fs)
+        candidates = []
+        for dy in (-half, half + th, -half - th - 4, half + 2 * th + 4):
+            for lx in (x + half, x - half - tw):
+                candidates.append((lx, y + dy))
+        candidates += [(x - tw // 2, y - half - 2), (x - tw // 2, y + half + th + 2)]
+        best: tuple[int, Box, tuple[int, int]] | None = None
+        for org in candidates:
+            box = (org[0] - 2, org[1] - th - 2, org[0] + tw + 2, org[1] + 3)
+            outside = (box[0] < 0 or box[1] < 0 or box[2] > lay.size_px
+                       or box[3] > lay.size_px)
+            cover = sum(_overlap(box, t) for t in taken) + (10**6 if outside else 0)
+            if best is None or cover < best[0]:
+                best = (cover, box, org)
+            if cover == 0:
+                break
+        assert best is not None
+        _, box, org = best
+        taken.append(box)
+        placed.append(PlacedGoal(name, (x, y), marker, size, label, org, box, colour))
+    return placed
+
+
+def goal_label_boxes(
+    layers: CSpaceLayers,
+    current: Sequence[float] | np.ndarray | None,
+    goals: Mapping[str, Sequence[float] | np.ndarray] | None,
+    goal_valid: Mapping[str, bool] | None = None,
+    size_px: int = 360,
+) -> tuple[dict[str, Box], Box | None]:
+    """(goal name -> its label's box, the current dot's box) [px] as :func:`render` draws
+    them with these arguments."""
+    lay = plot_layout(layers, size_px)
+    cur = None if current is None else np.asarray(current, float)
+    gs = {k: np.asarray(v, float) for k, v in (goals or {}).items()}
+    return ({g.name: g.box for g in _place_goals(lay, cur, gs, goal_valid)},
+            current_dot_box(lay, cur))
+
+
+
 def _draw_overlays(
     img: np.ndarray,
     lay: PlotLayout,
@@ -731,26 +840,11 @@ def _draw_overlays(
     _polyline(sub, shifted, path, PATH_COLOUR, max(3, round(3 * s)))
     plot[:] = sub
 
-    fs = lay.font_scale
-    size = max(9, round(13 * s))
-    _, th = _text_size("0", fs)
-    for k, (name, q) in enumerate((goals or {}).items()):
-        qa = np.asarray(q, dtype=float).reshape(2)
-        if not np.all(np.isfinite(qa)):
-            continue
-        valid = None if goal_valid is None or name not in goal_valid else bool(goal_valid[name])
-        colour = GOAL_COLOURS[valid]
-        marker = _GOAL_MARKER_BY_NAME.get(name, _GOAL_MARKERS[k % len(_GOAL_MARKERS)])
-        x, y = (int(v) for v in _pix(lay, qa))
-        cv2.drawMarker(img, (x, y), _HALO, marker, size + 2, max(4, round(4 * s)), cv2.LINE_AA)
-        cv2.drawMarker(img, (x, y), colour, marker, size, max(2, round(2 * s)), cv2.LINE_AA)
-        label = _goal_label(name, valid)
-        tw, _ = _text_size(label, fs)
-        lx = x + size // 2 + 2
-        if lx + tw >= lay.size_px - 1:
-            lx = x - size // 2 - 2 - tw
-        ly = y - size // 2 if y - size // 2 - th > 0 else y + size // 2 + th
-        _label_box(img, label, (lx, ly), fs, colour)
+    for g in _place_goals(lay, current, goals, goal_valid):
+        cv2.drawMarker(img, g.at, _HALO, g.marker, g.size + 2, max(4, round(4 * s)),
+                       cv2.LINE_AA)
+        cv2.drawMarker(img, g.at, g.colour, g.marker, g.size, max(2, round(2 * s)), cv2.LINE_AA)
+        _label_box(img, g.label, g.org, lay.font_scale, g.colour)
     if current is not None:
         qc = np.asarray(current, dtype=float).reshape(2)
         if np.all(np.isfinite(qc)):

@@ -139,6 +139,10 @@ class ServiceClient:
         """GET /api/zones -> the zones, oldest first."""
         return self.request("GET", "/api/zones")["zones"]
 
+    def targets(self) -> list[dict[str, Any]]:
+        """GET /api/targets -> the proposed targets (newest per arm and step), oldest first."""
+        return self.request("GET", "/api/targets")["targets"]
+
     # -- commands ------------------------------------------------------------------------------
     def plan(self, arm: str, goal: dict[str, Any], velocity_scale: float,
              clearance_mm: float | None = None, client: str | None = None,

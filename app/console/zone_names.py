@@ -44,3 +44,15 @@ class ZoneNames:
         """The id named ``name``, or None."""
         with self._lock:
             return next((z for z, n in self._names.items() if n == name), None)
+
+    def shorten(self, text: str) -> str:
+        """``text`` with every zone named by its short name: the full 32-character id (the
+        service's messages) and ``zone <first 8 characters>`` (the planar obstacles' tags)
+        both become the name, e.g. ``zone Z1 cylinder`` (issue 13 defect 10)."""
+        with self._lock:
+            names = list(self._names.items())
+        for zone_id, name in names:
+            text = text.replace(zone_id, name)
+        for zone_id, name in names:
+            text = text.replace(f"zone {zone_id[:8]}", f"zone {name}")
+        return text
