@@ -80,7 +80,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
 
 def _open(rig: Rig, context: BrowserContext | None = None, url: str | None = None) -> Page:
     """A console page at 1366x768, the software-WebGL alert closed by a dispatched click."""
-    page = (context or rig.browser).new_page(viewport=SMALL)
+    page = context.new_page() if context is not None else rig.browser.new_page(viewport=SMALL)
     page.set_default_timeout(TIMEOUT_MS)
     page.goto(url or rig.console.login_url)
     page.get_by_role("button", name="EMERGENCY STOP").wait_for()
@@ -93,8 +93,9 @@ def _open(rig: Rig, context: BrowserContext | None = None, url: str | None = Non
 
 def _client_of(rig: Rig, before: set[int]) -> int:
     """The id of the viser client that connected since ``before`` was taken."""
-    return wait_for(lambda: next(iter(set(rig.console.server.get_clients()) - before), None),
-                    30, "the page's viser client")
+    new = wait_for(lambda: sorted(set(rig.console.server.get_clients()) - before), 30,
+                   "the page's viser client")  # a list: client 0 is falsy
+    return new[0]
 
 
 @pytest.fixture
@@ -169,7 +170,7 @@ def test_safety_bar_and_stepper_stay_on_screen_at_1366x768(rig: Rig, operator: P
         _inside(operator, name, _button_box(operator, name))
     _inside(operator, "the plan's summary",
             operator.get_by_text(re.compile(r"^Plan [0-9a-f]{8}: ")).bounding_box())
-    bar = operator.locator(f"[id='{rig.console.progress._impl.uuid}']")
+    bar = operator.get_by_role("progressbar").first
     _inside(operator, "the progress bar", bar.bounding_box())
     # Scroll the main panel to its end (its last input into view): the safety bar stays.
     plan_y = _button_box(operator, "Plan")["y"]  # type: ignore[index]
@@ -216,14 +217,16 @@ def test_joint_plot_legend_shows_numbers_and_its_top_tick_has_room(
 
 def test_map_goal_labels_and_current_dot_do_not_overlap_at_start(rig: Rig) -> None:
     """Defect 10: at start the "up ok" and "down ok" labels overlapped each other and the
-    current-position dot. The boxes are the ones the map's renderer drew into the image the
-    page shows (the target at the tool, as at start)."""
+    current-position dot. The target a few degrees from the start (both branches' goals
+    beside the dot, as at start); the boxes are the ones the map's renderer draws into the
+    image the page shows."""
     from app.console.heatmap import goal_label_boxes
 
     page = _open(rig)
     try:
         con = rig.console
-        con._reset_target()
+        x_mm, y_mm = _target_near(rig, 4.0, -4.0)
+        con._set_target(np.array([x_mm, y_mm, 0.0]) / 1e3)
         a = wait_for(lambda: (x := con.assessment) is not None and x.arm == con.arm
                      and np.allclose(x.target.position, con.target) and x, 30, "assessment")
         state = con.joint_state()
@@ -231,7 +234,7 @@ def test_map_goal_labels_and_current_dot_do_not_overlap_at_start(rig: Rig) -> No
                                  con._resolution())
         current = np.array([state[f"{con.arm}_j2_shoulder"], state[f"{con.arm}_j3_elbow"]])
         goals = a.goals()
-        assert len(goals) >= 2, goals  # both branches labelled, as at start
+        assert len(goals) == 2, goals  # both branches labelled, as at start
         labels, dot = goal_label_boxes(layers, current, goals, a.goal_valid(),
                                        con.options.heatmap_px)
         assert dot is not None
@@ -243,6 +246,7 @@ def test_map_goal_labels_and_current_dot_do_not_overlap_at_start(rig: Rig) -> No
         expect(page.locator("img[src^='blob:']").first).to_be_visible()
     finally:
         page.close()
+        rig.console._reset_target()
 
 
 def _area(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> int:
@@ -387,6 +391,7 @@ def test_a_proposed_target_is_shown_moves_nothing_and_can_be_adopted(
     wait_for(lambda: con.target is not None, 10, "a target")
     target_before = np.array(con.target)
     joints_before = rig.joints()
+    service_before = {k: rig.state()[k] for k in ("state", "latest_plans", "approved_plan")}
     g = dict(joints_before)
     g[f"{ARM}_j2_shoulder"] += math.radians(-6.0)
     g[f"{ARM}_j3_elbow"] += math.radians(8.0)
@@ -400,12 +405,15 @@ def test_a_proposed_target_is_shown_moves_nothing_and_can_be_adopted(
     # Shown, not adopted: the target, the robot and the plans are as they were.
     operator.wait_for_timeout(1500)
     assert np.allclose(con.target, target_before)
-    assert rig.state()["state"] == "IDLE" and con.preview is None
+    assert {k: rig.state()[k] for k in service_before} == service_before
+    assert con.preview is None
     assert all(abs(rig.joints()[n] - v) < 1e-6 for n, v in joints_before.items())
     click(operator, "Adopt proposed target")
     wait_for(lambda: np.allclose(con.target, pose.position, atol=1e-6), 30, "adopted")
-    x_shown = float(operator.get_by_label("Target x [mm]", exact=True).input_value())
-    assert abs(x_shown - pose.position[0] * 1e3) < 0.11
-    assert con.arm == ARM and con.preview is None and rig.state()["state"] == "IDLE"
+    x_in = operator.get_by_label("Target x [mm]", exact=True)
+    wait_for(lambda: abs(float(x_in.input_value()) - pose.position[0] * 1e3) < 0.11, 30,
+             "the page's target x at the proposal")
+    assert con.arm == ARM and con.preview is None
+    assert {k: rig.state()[k] for k in service_before} == service_before
     assert all(abs(rig.joints()[n] - v) < 1e-6 for n, v in joints_before.items())
     con._reset_target()
