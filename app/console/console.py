@@ -6,7 +6,14 @@ pitch, yaw [deg]), pick the elbow branch (auto, up, down), look at the ghost (th
 configuration, all six joints) and the C-space heatmap, press Plan, look at the preview (3D
 trace, scrubbed ghost, path on the map, joint plot, stats), press Approve and confirm the
 summary, press Execute, watch the progress.
-STOP and E-STOP are always there, for every browser.
+STOP and E-STOP are always there, for every browser, in the safety bar with the robot's
+state and who holds control (app.console.safety_bar: it floats over the 3D view, outside the
+panel's scroll); Plan, Play preview, Approve, Execute and the progress are one card at the top
+of the Motion tab (app.console.stepper). The 3D view has Top, Side and Perspective views and
+each browser's camera survives a reload (app.console.camera_views); the gizmo's drags are
+scaled 1:4 onto the target (app.console.gizmo_drag). Targets proposed to the service (the
+navigation system over OpenIGTLink) are listed and drawn, and become the target only when
+the surgeon adopts one (app.console.proposed_targets).
 
 Safety rules kept here (the service enforces them again):
 

@@ -23,6 +23,7 @@ from app.console.heatmap import (
     HeatmapCache,
     compute_layers,
     from_pixel,
+    goal_label_boxes,
     layers_for_state,
     plot_layout,
     render,
@@ -334,6 +335,37 @@ def test_goals_are_distinguishable_labelled_and_coloured_by_validity(paper) -> N
     # Without validity the goal is drawn in the "unknown" colour.
     plain = render(layers, goals={"elbow_up": up})
     assert tuple(plain[yu, xu]) == GOAL_COLOURS[None]
+
+
+def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> int:
+    return (max(0, min(a[2], b[2]) - max(a[0], b[0]))
+            * max(0, min(a[3], b[3]) - max(a[1], b[1])))
+
+
+@pytest.mark.parametrize("dq_deg", [(0.5, 4.0, 4.0, -4.0), (1.0, 1.0, -1.0, -1.0),
+                                    (0.0, 0.0, 0.0, 0.0), (-2.0, 0.5, 2.0, 0.5)])
+def test_goal_labels_cover_neither_each_other_nor_the_current_dot(paper, dq_deg) -> None:
+    """Issue 13 defect 10: with both goals beside the current configuration (a target a few
+    degrees away, as at start), "up ok", "down ok" and the dot lay on one another (fec167e's
+    placement: the labels' boxes overlapped by 261 px^2 in the console's start scene). Each
+    label is drawn where its box says (text pixels inside it)."""
+    layers = paper[0]
+    here = np.radians((-40.0, 60.0))
+    up = here + np.radians(dq_deg[:2])
+    down = here + np.radians(dq_deg[2:])
+    goals = {"elbow_up": up, "elbow_down": down}
+    valid = {"elbow_up": True, "elbow_down": True}
+    labels, dot = goal_label_boxes(layers, here, goals, valid)
+    assert dot is not None and set(labels) == set(goals)
+    (a, b) = labels.values()
+    assert _overlap(a, b) == 0, labels
+    assert _overlap(a, dot) == 0 and _overlap(b, dot) == 0, (labels, dot)
+    base = render(layers, current=here)
+    img = render(layers, current=here, goals=goals, goal_valid=valid)
+    for box in labels.values():
+        assert 0 <= box[0] < box[2] <= 360 and 0 <= box[1] < box[3] <= 360, box
+        inside = img[box[1]:box[3], box[0]:box[2]] != base[box[1]:box[3], box[0]:box[2]]
+        assert np.any(inside, axis=-1).sum() > 40, box
 
 
 def test_path_executed_and_expanded_are_drawn(paper) -> None:
