@@ -71,6 +71,7 @@ from app.console.joint_plot import (
     PLOT_LEGEND,
     PLOT_PADDING_PX,
     PLOT_SCALES_EMPTY,
+    plot_frame,
     plot_series,
 )
 from app.console.pose_target import (
@@ -1328,26 +1329,11 @@ class OperatorConsole:
             ex = np.array(self.executed) if self.executed else np.zeros((0, 3))
         if pv is None:
             return
-        t = pv.times
-        j2, j3 = np.degrees(pv.q[:, 0]), np.degrees(pv.q[:, 1])
-        e2 = np.full_like(t, np.nan)
-        e3 = np.full_like(t, np.nan)
-        if len(ex) >= 2:
-            reached = t <= ex[-1, 0]
-            e2[reached] = np.degrees(np.interp(t[reached], ex[:, 0], ex[:, 1]))
-            e3[reached] = np.degrees(np.interp(t[reached], ex[:, 0], ex[:, 2]))
-        # uPlot cannot auto-range over the not-yet-executed (NaN) samples: fix the y range.
-        lo = float(min(j2.min(), j3.min(), np.nanmin(e2) if len(ex) >= 2 else np.inf))
-        hi = float(max(j2.max(), j3.max(), np.nanmax(e2) if len(ex) >= 2 else -np.inf))
-        if len(ex) >= 2:
-            lo, hi = min(lo, float(np.nanmin(e3))), max(hi, float(np.nanmax(e3)))
-        pad = max(5.0, 0.05 * (hi - lo))
-        self.plot.scales = {"x": {"time": False, "range": (0.0, float(t[-1]))},
-                            "y": {"range": (lo - pad, hi + pad)}}
-        series = plot_series(j2, j3, e2, e3)
+        scales, series, data = plot_frame(pv.times, pv.q, ex)
+        self.plot.scales = scales
         if series != self.plot.series:
             self.plot.series = series
-        self.plot.data = (t, j2, j3, e2, e3)
+        self.plot.data = data
 
     def _lease_loop(self) -> None:
         while not self._quit.wait(self.options.lease_renew_s):

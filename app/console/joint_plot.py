@@ -49,3 +49,32 @@ def plot_series(j2: np.ndarray | None = None, j3: np.ndarray | None = None,
     return ({"label": "t [s]"},
             *({"label": text, **style} for text, style in zip(labels, _STYLE.values(),
                                                                strict=True)))
+
+
+def plot_frame(times: np.ndarray, q: np.ndarray, executed: np.ndarray
+               ) -> tuple[dict, tuple[dict, ...], tuple[np.ndarray, ...]]:
+    """The chart's (scales, series, data) for a plan and what has run of it.
+
+    Args:
+        times: (K,) the plan's sample times [s].
+        q: (K, 2) its J2, J3 [rad].
+        executed: (M, 3) rows (t [s], J2 [rad], J3 [rad]) of the motion so far (M may be 0).
+
+    The executed series are the executed joints at the plan's times reached so far (NaN
+    after); uPlot cannot auto-range over NaN, so the y range is fixed around all four.
+    """
+    t = np.asarray(times, dtype=float)
+    j2, j3 = np.degrees(q[:, 0]), np.degrees(q[:, 1])
+    e2 = np.full_like(t, np.nan)
+    e3 = np.full_like(t, np.nan)
+    ex = np.asarray(executed, dtype=float).reshape(-1, 3)
+    if len(ex) >= 2:
+        reached = t <= ex[-1, 0]
+        e2[reached] = np.degrees(np.interp(t[reached], ex[:, 0], ex[:, 1]))
+        e3[reached] = np.degrees(np.interp(t[reached], ex[:, 0], ex[:, 2]))
+    shown = np.concatenate([j2, j3, e2[np.isfinite(e2)], e3[np.isfinite(e3)]])
+    lo, hi = float(shown.min()), float(shown.max())
+    pad = max(5.0, 0.05 * (hi - lo))
+    scales = {"x": {"time": False, "range": (0.0, float(t[-1]))},
+              "y": {"range": (lo - pad, hi + pad)}}
+    return scales, plot_series(j2, j3, e2, e3), (t, j2, j3, e2, e3)

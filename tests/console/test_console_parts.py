@@ -11,7 +11,7 @@ import pytest
 
 from app.console.camera_views import VIEWS, CameraView
 from app.console.gizmo_drag import TRANSLATION_SCALE, ScaledDrag
-from app.console.joint_plot import plot_series
+from app.console.joint_plot import plot_frame, plot_series
 from app.console.pose_target import PoseTarget
 from app.console.proposed_targets import describe, label_of, pose_of
 from app.console.stepper import steps_text
@@ -93,3 +93,20 @@ def test_a_proposed_target_is_named_and_posed_as_proposed() -> None:
         pose_of({**t, "goal": {"position_m": [0.5, 0.0, 0.7]}})
     with pytest.raises(ValueError, match="three finite numbers"):
         pose_of({**t, "goal": {"position_m": [0.5, 0.0], "rpy_deg": [0, 0, 0]}})
+
+
+def test_the_joint_plot_frame_interpolates_what_has_run_and_ranges_over_all() -> None:
+    t = np.array([0.0, 1.0, 2.0])
+    q = np.radians([[0.0, 10.0], [5.0, 20.0], [10.0, 30.0]])
+    ran = np.array([[0.0, 0.0, math.radians(10.0)], [1.5, math.radians(-20.0),
+                                                      math.radians(25.0)]])
+    scales, series, (_, j2, j3, e2, e3) = plot_frame(t, q, ran)
+    assert np.allclose(j2, [0, 5, 10]) and np.allclose(j3, [10, 20, 30])
+    assert np.allclose(e2[:2], [0.0, -20.0 / 1.5]) and np.isnan(e2[2])
+    assert np.allclose(e3[:2], [10.0, 10.0 + 15.0 / 1.5])
+    lo, hi = scales["y"]["range"]
+    assert lo == pytest.approx(-20.0 / 1.5 - 5.0) and hi == pytest.approx(35.0)
+    assert scales["x"] == {"time": False, "range": (0.0, 2.0)}
+    assert series[3]["label"] == f"J2 executed {-20.0 / 1.5:.1f} deg"
+    _, _, (_, _, _, none2, _) = plot_frame(t, q, np.zeros((0, 3)))
+    assert np.isnan(none2).all()
