@@ -9,10 +9,9 @@ A stored camera that is not a valid one (not JSON, wrong shape, not finite, a ze
 distance) is ignored with a log line, and the browser gets the default view.
 
 The views frame the workspace of the three arms: the columns at x 0-0.1 m, y -0.45..0.45 m,
-each arm reaching 0.6 m, the arms' plane at about 0.9 m. The field of view is narrower than
-viser's default (75 deg), for less distortion. The default (Perspective) view shows all three
-arms, so one pixel there is some 3 mm at the target: the gizmo's drags are scaled 1:4 onto
-the target (app.console.gizmo_drag).
+each arm reaching 0.6 m, the arms' plane at about 0.75 m. The default (Perspective) view
+shows all three arms, so one pixel there is some 4 mm at the target: the gizmo's drags are
+scaled 1:4 onto the target (app.console.gizmo_drag).
 """
 
 from __future__ import annotations
@@ -36,9 +35,10 @@ SAVE_AFTER_S = 0.4
 """A camera is stored this long after its last change [s] (an orbit sends tens a second)."""
 RESTORE_TIMEOUT_S = 5.0
 """How long the console waits for a browser's stored camera [s]."""
-FOV_RAD = math.radians(50.0)
-"""Vertical field of view of every view [rad]."""
-WORKSPACE_CENTRE_M = (0.30, 0.0, 0.80)
+FOV_RAD = math.radians(75.0)
+"""Vertical field of view of every view [rad] (viser's default: the portrait 3D view between
+the panels needs its width)."""
+WORKSPACE_CENTRE_M = (0.30, 0.0, 0.55)
 """The point the views look at, robot frame [m]."""
 
 
@@ -92,10 +92,10 @@ def _at(offset: tuple[float, float, float]) -> CameraView:
 VIEWS: dict[str, CameraView] = {
     # Straight down (a hair behind, so +x, the arms' reach, is up on the screen): the
     # planned motion is planar, and this is its plane.
-    "Top": _at((-0.002, 0.0, 2.3)),
+    "Top": _at((-0.002, 0.0, 2.0)),
     # From the right side (-y), level with the arms: heights and the lift.
-    "Side": _at((0.0, -2.3, 0.0)),
-    "Perspective": _at((1.55, -1.65, 0.95)),
+    "Side": _at((0.0, -2.0, 0.25)),
+    "Perspective": _at((1.25, -1.35, 0.90)),
 }
 """The view buttons, by label."""
 DEFAULT_VIEW = "Perspective"
