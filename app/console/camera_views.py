@@ -20,9 +20,9 @@ import json
 import logging
 import math
 import threading
-from collections.abc import Callable, Mapping
+import time
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import viser
@@ -120,19 +120,24 @@ def view_of(camera: viser.CameraHandle) -> CameraView:
 class CameraMemory:
     """Each browser's camera, kept in its localStorage and put back when it connects.
 
+    One thread stores the cameras that have been still for :data:`SAVE_AFTER_S` (an orbit
+    sends tens of camera updates a second; each is only noted).
+
     Args:
         server: The viser server.
-        on_restored: Called with the client id once its camera is settled (restored, or the
-            default kept); for tests and logs.
     """
 
-    def __init__(self, server: viser.ViserServer,
-                 on_restored: Callable[[int], None] | None = None) -> None:
+    def __init__(self, server: viser.ViserServer) -> None:
         self._server = server
         self._lock = threading.Lock()
-        self._timers: dict[int, threading.Timer] = {}
+        self._due: dict[int, tuple[float, viser.ClientHandle]] = {}  # id -> (changed at, client)
         self._ready: set[int] = set()  # clients whose camera is restored: store theirs now
-        self._on_restored = on_restored
+        self._quit = threading.Event()
+        threading.Thread(target=self._store_loop, name="camera-store", daemon=True).start()
+
+    def close(self) -> None:
+        """Stop storing."""
+        self._quit.set()
 
     def attach(self, client: viser.ClientHandle) -> None:
         """Restore ``client``'s stored camera (on a thread of its own: the browser answers
@@ -145,9 +150,7 @@ class CameraMemory:
         """The browser left: no more stores for it."""
         with self._lock:
             self._ready.discard(client_id)
-            timer = self._timers.pop(client_id, None)
-        if timer is not None:
-            timer.cancel()
+            self._due.pop(client_id, None)
 
     def show(self, client: viser.ClientHandle, name: str) -> None:
         """Move ``client``'s camera to the view ``name`` (a key of :data:`VIEWS`).
@@ -179,37 +182,31 @@ class CameraMemory:
             return
         with self._lock:
             self._ready.add(cid)
-        if self._on_restored is not None:
-            self._on_restored(cid)
 
     def _changed(self, client: viser.ClientHandle) -> None:
-        cid = client.client_id
         with self._lock:
-            if cid not in self._ready:
-                return  # the initial camera, before the stored one is back: not stored
-            old = self._timers.pop(cid, None)
-            timer = threading.Timer(SAVE_AFTER_S, self._store, args=(client,))
-            timer.daemon = True
-            self._timers[cid] = timer
-        if old is not None:
-            old.cancel()
-        timer.start()
+            if client.client_id in self._ready:  # not the initial camera before the stored one
+                self._due[client.client_id] = (time.monotonic(), client)
 
-    def _store(self, client: viser.ClientHandle) -> None:
-        try:
-            client.local_storage.set_item(STORAGE_KEY, view_of(client.camera).to_json())
-        except Exception as exc:  # a browser gone meanwhile
-            log.debug("browser %d: camera not stored (%s)", client.client_id, exc)
-
-    def stored_for(self, client: viser.ClientHandle) -> Any:
-        """The camera ``client`` has stored, parsed (None if none); for tests."""
-        text = client.local_storage.get_item(STORAGE_KEY, timeout=RESTORE_TIMEOUT_S)
-        return CameraView.from_json(text) if text else None
+    def _store_loop(self) -> None:
+        while not self._quit.wait(SAVE_AFTER_S / 4.0):
+            now = time.monotonic()
+            with self._lock:
+                still = [c for cid, (t, c) in self._due.items() if now - t >= SAVE_AFTER_S]
+                for c in still:
+                    self._due.pop(c.client_id, None)
+            for c in still:
+                try:
+                    c.local_storage.set_item(STORAGE_KEY, view_of(c.camera).to_json())
+                except Exception as exc:  # a browser gone meanwhile
+                    log.debug("browser %d: camera not stored (%s)", c.client_id, exc)
 
 
 VIEW_PANEL_X_PX = -10.0
 VIEW_PANEL_Y_PX = -10.0
 """The view buttons' gap from the 3D view's right and bottom edges [CSS px]."""
+VIEW_PANEL_WIDTH_PX = 225.0
+"""Narrow enough to sit beside the safety bar (bottom-left) in a 480 px wide 3D view."""
 
 
 def add_view_buttons(gui: viser.GuiApi, memory: CameraMemory) -> viser.GuiButtonGroupHandle:
@@ -218,7 +215,7 @@ def add_view_buttons(gui: viser.GuiApi, memory: CameraMemory) -> viser.GuiButton
     panel = gui.add_panel()
     with panel.add_tab("3D view", icon=viser.Icon.CAMERA):
         buttons = gui.add_button_group("View", tuple(VIEWS))
-    panel.float(x=VIEW_PANEL_X_PX, y=VIEW_PANEL_Y_PX, width=260.0)
+    panel.float(x=VIEW_PANEL_X_PX, y=VIEW_PANEL_Y_PX, width=VIEW_PANEL_WIDTH_PX)
 
     def pressed(ev: viser.GuiEvent) -> None:
         if ev.client is None:

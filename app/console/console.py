@@ -308,6 +308,7 @@ class OperatorConsole:
     def close(self) -> None:
         """Stop the threads, the feed and the viser server."""
         self._quit.set()
+        self.cameras.close()
         self._heat_wake.set()
         self._renew_wake.set()
         self.presence.stop()

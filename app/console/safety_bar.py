@@ -2,9 +2,11 @@
 screen (issue 13 defect 6: scrolling the panel hid the robot's state).
 
 It is a panel of its own (viser's standalone panel, app.console.console docks the main panel
-right), floating over the top-left corner of the 3D view, outside the main panel's scroll:
+right), floating over the bottom-left corner of the 3D view, outside the main panel's scroll:
 scrolling the main panel, or any tab of it, never moves it. Its height follows its content
-(viser's auto-height floating window). Reset e-stop / fault shows only while there is a
+(viser's auto-height floating window). Not at the top: viser shows its notifications (the
+console's refusals among them) at the 3D view's top-left, 20 em wide, and a window there
+would cover them. Reset e-stop / fault shows only while there is a
 latched e-stop or a fault to reset.
 
 Everything in it is server-scoped (every browser sees the same bar); STOP and E-STOP are
@@ -17,9 +19,9 @@ import viser
 
 BAR_X_PX = 10.0
 """The bar's gap from the 3D view's left edge [CSS px]."""
-BAR_Y_PX = 10.0
-"""The bar's gap from the 3D view's top edge [CSS px]."""
-BAR_WIDTH_PX = 260.0
+BAR_Y_PX = -10.0
+"""The bar's gap from the 3D view's bottom edge [CSS px] (negative: from the far edge)."""
+BAR_WIDTH_PX = 230.0
 """The bar's width [CSS px]: the buttons' labels and a state line fit."""
 
 STATE_COLOURS = {"ESTOP": "#c00", "FAULT": "#c00", "EXECUTING": "#080", "STOPPED": "#c60"}

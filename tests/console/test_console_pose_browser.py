@@ -210,6 +210,22 @@ def test_the_ghost_is_blue_when_free_and_red_when_it_collides_on_screen(
     q0 = rig.joints()
     start = _values(PoseTarget.of_tool(PARAMS, ARM, q0))
     high = (start[0], start[1], start[2] + 300.0, *start[3:])
+    # The gizmo (drawn over everything, 120 px on screen) moves with the target: its red,
+    # green and blue handles are not the ghost's colour.
+    rig.console.gizmo.visible = False
+    try:
+        means = _ghost_changes(rig, operator, q0, start, high)
+    finally:
+        rig.console.gizmo.visible = True
+    dr, _, db = means["collides"]
+    assert dr > db + 15.0, means
+    dr, _, db = means["free"]
+    assert db > dr + 15.0, means
+
+
+def _ghost_changes(rig: Rig, operator: Page, q0: dict[str, float], start: tuple[float, ...],
+                   high: tuple[float, ...]) -> dict[str, np.ndarray]:
+    """How a colliding and a free target's ghost change the canvas's pixels (mean RGB)."""
     means = {}
     for name, (j2, j3) in (("collides", (10.0, 0.0)), ("free", (-8.0, 8.0))):
         _type_pose(operator, rig, high)  # no configuration: no ghost
@@ -230,7 +246,4 @@ def test_the_ghost_is_blue_when_free_and_red_when_it_collides_on_screen(
         # keeps red and takes blue away, a blue one the other way round; a grey one (the
         # defect) changes all three alike. Relative to the scene, whatever lies behind it.
         means[name] = (shot - ref)[changed].mean(axis=0)
-    dr, _, db = means["collides"]
-    assert dr > db + 15.0, means
-    dr, _, db = means["free"]
-    assert db > dr + 15.0, means
+    return means
