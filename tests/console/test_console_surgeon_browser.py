@@ -162,8 +162,17 @@ def _safety_boxes(page: Page) -> dict[str, dict | None]:
 def test_safety_bar_and_stepper_stay_on_screen_at_1366x768(rig: Rig, operator: Page) -> None:
     """Defect 6: after Plan, Play preview, Approve, Execute and the progress were below the
     fold, and scrolling down hid the robot's state."""
-    _plan(operator, rig, _target_near(rig, 4.0, -4.0))
+    plan_id = _plan(operator, rig, _target_near(rig, 4.0, -4.0))
     expect(operator.get_by_text(re.compile(r"^Control: operator \(browser"))).to_be_visible()
+    # Defect 2 (fixed in cb5bea0) stays fixed in the shorter summary: the clearance shown is
+    # the cross-arm one, with its own pair of links.
+    pv = rig.console.preview
+    assert pv is not None and pv.plan["id"] == plan_id
+    v = pv.plan["verification"]  # the service's answer to the plan request
+    pair = " / ".join(v["cross_arm_pair"])
+    expect(operator.get_by_text(re.compile(
+        rf"min clearance to the other arms {v['min_cross_arm_clearance_mm']:.1f} mm "
+        rf"\({re.escape(pair)}\)"))).to_be_visible()
     for what, box in _safety_boxes(operator).items():
         _inside(operator, what, box)
     for name in ("Plan", "Play preview", "Approve...", "Execute"):
