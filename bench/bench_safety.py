@@ -360,6 +360,7 @@ class Sample:
     moving: bool
     vmax: float  # largest |velocity| of any joint [rad/s or m/s]
     q_deg: tuple[float, float]  # the middle arm's (J2, J3) [deg]
+    bridge_t: float = math.nan  # the sample's bridge time, time.monotonic() [s] (same clock)
 
     @property
     def at_rest(self) -> bool:
@@ -409,7 +410,8 @@ class TelemetryRecorder(threading.Thread):
                 vel = msg.get("velocities", {}).values()
                 self.samples.append(Sample(t, int(msg.get("seq", -1)), str(msg.get("state")),
                                            bool(msg.get("moving")),
-                                           max((abs(v) for v in vel), default=0.0), q))
+                                           max((abs(v) for v in vel), default=0.0), q,
+                                           float(msg.get("time", math.nan))))
             elif kind == "event":
                 self.events.append((t, msg))
             self._new.notify_all()
@@ -681,7 +683,12 @@ class Bench:
         lease_first = any(e.get("kind") == "lease_expired"
                           for e in self.rec.events_between(su.t_exec_sent, t0))
         rest_ms = (rest.t - t0) * 1e3 if rest is not None else math.inf
+        # The rest figure in two parts: the bridge at rest (its sample's time) and the sample's
+        # way to the client (control process -> service hub -> WebSocket), on one clock.
+        rest_bridge_ms = (rest.bridge_t - t0) * 1e3 if rest is not None else math.nan
+        rest_delivery_ms = (rest.t - rest.bridge_t) * 1e3 if rest is not None else math.nan
         return {"ack_ms": ack_ms, "status": status, "rest_ms": rest_ms,
+                "rest_bridge_ms": rest_bridge_ms, "rest_delivery_ms": rest_delivery_ms,
                 "server_ms": stages.get("app", math.nan) + stages.get("wait", 0.0),
                 "ctl_ms": stages.get("ctl", math.nan), "rec_ms": stages.get("rec", math.nan),
                 "wait_ms": stages.get("wait", math.nan),
@@ -904,6 +911,8 @@ def summarise(visits: list[Visit], conds: Sequence[Condition]) -> dict[str, dict
         out[c.key] = {
             "visits": len(vs), "seconds": seconds,
             "ack_ms": [e["ack_ms"] for e in es], "rest_ms": valid_rest,
+            **{f: [e[f] for e in es if e["moving_seen"] and math.isfinite(e.get(f, math.nan))]
+               for f in ("rest_bridge_ms", "rest_delivery_ms")},
             **{f: [e[f] for e in es if math.isfinite(e.get(f, math.nan))]
                for f in ("server_ms", "ctl_ms", "rec_ms", "wait_ms")},
             "no_motion_seen": sum(not e["moving_seen"] for e in es),
@@ -1001,6 +1010,11 @@ def report(s: dict[str, dict[str, Any]], conds: Sequence[Condition], control_not
                      "moving up to the e-stop)")
         if x["lease_first"]:
             note += f"; in {x['lease_first']} the lease had expired before the e-stop"
+        if x["rest_bridge_ms"]:
+            note += (f"; at rest in the bridge median {fmt(pct(x['rest_bridge_ms'], 50))} / max "
+                     f"{fmt(max(x['rest_bridge_ms']))} ms after the request, that sample's "
+                     f"delivery median {fmt(pct(x['rest_delivery_ms'], 50))} / max "
+                     f"{fmt(max(x['rest_delivery_ms']))} ms")
         print(note)
 
     print(f"\nTelemetry received per client [Hz] over each visit (configured 60 Hz; target >= "
