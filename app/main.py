@@ -26,6 +26,7 @@ from app.api.main import api_router
 from app.audit import AuditLog
 from app.control import BridgeSpec, ControlClient, ControlOptions
 from app.core.config import Settings, get_settings, resolve_token
+from app.core.gc_pauses import freeze_startup_heap, watch_gc_pauses
 from app.core.tokens import load_named_tokens
 from app.gateway.stop_journal import journal_path, read_entries
 from app.recordings.recorder import Recorder
@@ -179,6 +180,10 @@ def create_app(settings: Settings | None = None,
         app.state.telemetry = telemetry
         app.state.targets = TargetBoard(audit, tuple(ARM_NAMES))
         log.info("motion service up: bridge=%s data_dir=%s", settings.bridge, settings.data_dir)
+        # Start-up is done: what it made lives as long as the process, and no collector pass
+        # (which stops this process's event loop and safety threads) walks it from now on.
+        app.state.gc = watch_gc_pauses()
+        freeze_startup_heap()
         try:
             yield
         finally:

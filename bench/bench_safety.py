@@ -525,6 +525,7 @@ class Bench:
                                        trust_env=False, headers=headers)
         self.control_present: bool | None = None
         self.control_note = ""
+        self.gc_last: dict[str, Any] | None = None  # GET /api/control's collector figures
         self.lease_timeout: float | None = None  # [s] as the last execute answer gave it
         self.quiet_cpu = math.nan  # [% of one core] the service's CPU use with nothing to do
 
@@ -626,6 +627,7 @@ class Bench:
             out = {k: float(loop[k]) for k in ("median_period_s", "p99_period_s",
                                                 "max_period_s", "nominal_period_s")}
             out["samples"] = float(loop.get("samples", math.nan))
+            self.gc_last = r.json().get("gc")  # collector figures since start (or None)
         except (ValueError, KeyError, TypeError) as exc:
             self.control_note = f"n/a (unexpected answer {r.status_code}: {exc!r})"
             return None
@@ -951,7 +953,8 @@ def summarise(visits: list[Visit], conds: Sequence[Condition]) -> dict[str, dict
 
 
 def report(s: dict[str, dict[str, Any]], conds: Sequence[Condition], control_note: str,
-           lease_timeout: float | None) -> dict[str, dict[str, bool | None]]:
+           lease_timeout: float | None,
+           gc_last: dict[str, Any] | None = None) -> dict[str, dict[str, bool | None]]:
     """Print the tables; returns the verdicts per condition and target."""
     keys = [c.key for c in conds]
     idle = s["idle"]
@@ -1045,6 +1048,23 @@ def report(s: dict[str, dict[str, Any]], conds: Sequence[Condition], control_not
                           2)] for k in keys])
         print("  (each trial reads the endpoint once after its e-stop; the window is whatever "
               "the endpoint reports)")
+
+    print("\nCollector pauses over the whole run, per process (GET /api/control; a pass stops "
+          "every thread of its process)")
+    if not gc_last:
+        print("  n/a (the endpoint gives no collector figures)")
+    else:
+        rows = []
+        for proc in ("service", "control", "front_door"):
+            g = gc_last.get(proc)
+            if g is None:
+                rows.append([proc, "-", "-", "-", "-"])
+                continue
+            rows.append([proc, str(g["frozen_objects"]), "/".join(str(n) for n in g["passes"]),
+                         "/".join(fmt(x) for x in g["longest_pause_ms"]),
+                         fmt(g["total_pause_ms"])])
+        print_table(["", "frozen objects", "passes gen0/1/2", "longest ms gen0/1/2",
+                     "total ms"], rows)
 
     print(f"\nLease (renewed every {RENEW_EVERY_S:g} s over HTTP for a whole motion; lease "
           f"timeout {fmt(lease_timeout, 2)} s; target: it never expires on its own)")
@@ -1243,7 +1263,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{time.monotonic() - t_start:.0f} s; load average {load_average()}")
     s = summarise(visits, conds)
     verdicts = report(s, conds, bench.control_note if bench else "",
-                      bench.lease_timeout if bench else None)
+                      bench.lease_timeout if bench else None,
+                      bench.gc_last if bench else None)
     print_summary(s, conds, verdicts, bench.control_note if bench else "")
     if args.save:
         args.save.write_text(json.dumps({"conditions": [asdict(c) for c in conds],

@@ -429,6 +429,10 @@ class ControlClient(RobotBridge):
         """The control loop's timing (app.bridge.streaming.LoopStats)."""
         return self._call("loop_stats")
 
+    def gc_report(self) -> dict[str, Any]:
+        """The control process's collector figures (app.core.gc_pauses.GcReport.as_dict)."""
+        return dict(self._call("gc"))
+
     # -- motion ----------------------------------------------------------------------------------
     def execute(self, trajectory_times: np.ndarray, positions: np.ndarray,
                 joint_names: Sequence[str], *, lease_timeout: float | None = None,

@@ -54,6 +54,7 @@ from app.bridge.sim import SimulatedBridge
 from app.bridge.streaming import StreamingBridge
 from app.control.errors import LeaseUnknown, StopRequested
 from app.control.shared_state import SharedState
+from app.core.gc_pauses import watch_gc_pauses
 
 log = logging.getLogger(__name__)
 
@@ -271,6 +272,7 @@ class ControlCore:
             "info": lambda: (tuple(self.bridge.joint_names), self.bridge.control_period),
             "tracking": self.bridge.tracking_limits,
             "loop_stats": lambda: self.bridge.loop_stats(),
+            "gc": lambda: watch_gc_pauses().report().as_dict(),
             "inject_fault": lambda kind, joint: self._simulator().inject_fault(kind, joint),
             "clear_injected_faults": lambda: self._simulator().clear_injected_faults(),
             "inject_lag": lambda joint, offset: self._simulator().inject_lag(joint, offset),

@@ -10,6 +10,7 @@ from multiprocessing.connection import Connection
 from app.control.bridge_factory import BridgeSpec, make_bridge
 from app.control.core import ControlCore, ControlOptions
 from app.control.shared_state import SharedState
+from app.core.gc_pauses import freeze_startup_heap
 from app.core.logs import configure_logging
 
 log = logging.getLogger(__name__)
@@ -61,6 +62,8 @@ def control_main(spec: BridgeSpec, options: ControlOptions, shm_name: str, n_joi
             announce(exc)
             return
         core = ControlCore(bridge, state, safety, commands, events, options, front_door)
+        # Before the loop starts: a collector pass stops this process's every thread.
+        freeze_startup_heap()
         # SIGTERM / SIGINT (the service's interpreter exiting, an operator's kill): the
         # service is lost, so a running motion ends in a controlled stop, not mid-path.
         for sig in (signal.SIGTERM, signal.SIGINT):

@@ -178,6 +178,8 @@ class FrontedServer(uvicorn.Server):
         state = self._app.state
         if kind == "pong":
             self._last_pong = asyncio.get_running_loop().time()
+            if isinstance(notice.get("gc"), dict):
+                state.front_door_gc = notice["gc"]  # GET /api/control reports it
         elif kind == "ready":
             self._last_pong = asyncio.get_running_loop().time()
             log.info("front door serving (pid %s)", notice.get("pid"))

@@ -27,6 +27,7 @@ import uvicorn
 
 from app.audit import AuditLog
 from app.core.config import Settings
+from app.core.gc_pauses import freeze_startup_heap, watch_gc_pauses
 from app.core.logs import configure_logging
 from app.gateway import handoff
 from app.gateway.desk import FrontDoorDesk
@@ -96,8 +97,9 @@ class _FrontDoorServer(uvicorn.Server):
                                                                       "lease_close"):
                 self._desk.note_lease(got.notice)
             elif got.notice is not None and got.notice.get("kind") == "ping":
-                handoff.send_notice(self._channel, {"kind": "pong",
-                                                    "seq": got.notice.get("seq")})
+                handoff.send_notice(self._channel, {
+                    "kind": "pong", "seq": got.notice.get("seq"),
+                    "gc": watch_gc_pauses().report().as_dict()})
 
 
 def front_door_main(spec: FrontDoorSpec, listen: socket.socket, channel: socket.socket,
@@ -118,6 +120,7 @@ def front_door_main(spec: FrontDoorSpec, listen: socket.socket, channel: socket.
         # uvicorn annotates an int but only hands it to loop.call_later: float seconds work.
         timeout_keep_alive=limits.keep_alive_timeout_s,  # type: ignore[arg-type]
         backlog=limits.max_connections, limit_concurrency=None, ws="none")
+    freeze_startup_heap()  # a collector pass would hold every e-stop answer
     _FrontDoorServer(config, channel, desk).run(sockets=[listen])
 
 

@@ -404,3 +404,25 @@ def test_an_estop_never_waits_for_the_audit_log_and_a_later_read_finds_it(
         if held:
             blocker.execute("ROLLBACK")
         blocker.close()
+
+
+def test_every_process_on_the_stop_path_froze_its_startup_heap(service: Service) -> None:
+    """The service, the control process and the front door each freeze their start-up heap
+    (app.core.gc_pauses), and GET /api/control shows each one's collector figures. Before, a
+    full collector pass walked the whole heap: bench_safety measured 51-223 ms passes in the
+    service and 73-126 ms in a child, during which that process's every thread stood still
+    (the e-stop answer in the front door, telemetry in the service)."""
+    with service.client() as c:
+        deadline = time.monotonic() + 30
+        while True:  # the front door's figures come with its first answer to a ping
+            gc = c.get("/api/control").json().get("gc")
+            if (gc and gc.get("front_door") is not None) or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+    assert gc is not None, "GET /api/control has no collector figures"
+    for proc in ("service", "control", "front_door"):
+        figures = gc[proc]
+        assert figures is not None, f"no collector figures of the {proc} process"
+        # A real start-up heap (the web stack, the robot model) is frozen: no pass walks it.
+        assert figures["frozen_objects"] > 20_000, (proc, figures)
+        assert len(figures["passes"]) == 3 and len(figures["longest_pause_ms"]) == 3

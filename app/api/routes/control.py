@@ -8,6 +8,7 @@ benchmark needs to see that the safety core is healthy.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from fastapi import APIRouter, Request
 from pydantic import BaseModel, ConfigDict
@@ -31,6 +32,26 @@ class LoopTiming(BaseModel):
     rate_hz: float
 
 
+class GcFigures(BaseModel):
+    """One process's garbage-collector figures (app.core.gc_pauses): a pass stops every
+    thread of its process, so the longest full pass bounds what a stop can wait for there."""
+
+    model_config = _CONFIG
+    frozen_objects: int
+    passes: tuple[int, int, int]
+    longest_pause_ms: tuple[float, float, float]
+    total_pause_ms: float
+
+
+class ProcessGc(BaseModel):
+    """The collector figures of the processes on the stop path (None: not known yet)."""
+
+    model_config = _CONFIG
+    service: GcFigures
+    control: GcFigures | None
+    front_door: GcFigures | None
+
+
 class ControlStatus(BaseModel):
     """The control process's health."""
 
@@ -47,6 +68,7 @@ class ControlStatus(BaseModel):
     published_age_s: float
     front_door_pid: int | None = None
     front_door_restarts: int = 0
+    gc: ProcessGc | None = None
 
 
 @router.get("/control", response_model=ControlStatus)
@@ -63,6 +85,7 @@ def control_status(request: Request) -> ControlStatus:
                           max_period_s=st.max_period, rate_hz=st.rate_hz)
     except BridgeError:
         pass  # lost: alive is False and lost_reason says why
+    gc = _gc(request, control)
     lost = control.lost
     door = getattr(request.app.state, "front_door", None)  # app.gateway.fronted
     return ControlStatus(
@@ -72,4 +95,18 @@ def control_status(request: Request) -> ControlStatus:
         lease_expires_in_s=(snap.lease_deadline - now) if snap.lease_exec else None,
         lease_expired=snap.lease_expired, published_age_s=max(0.0, now - snap.heartbeat),
         front_door_pid=door.pid if door is not None and door.alive() else None,
-        front_door_restarts=door.restarts if door is not None else 0)
+        front_door_restarts=door.restarts if door is not None else 0, gc=gc)
+
+
+def _gc(request: Request, control: Any) -> ProcessGc | None:
+    """The collector figures of the service, the control process and the front door."""
+    watch = getattr(request.app.state, "gc", None)
+    if watch is None:
+        return None
+    try:
+        ctl: GcFigures | None = GcFigures(**control.gc_report())
+    except (BridgeError, TypeError, ValueError, AttributeError):
+        ctl = None  # lost, or an in-process bridge without a control process
+    door = getattr(request.app.state, "front_door_gc", None)
+    return ProcessGc(service=GcFigures(**watch.report().as_dict()), control=ctl,
+                     front_door=GcFigures(**door) if isinstance(door, dict) else None)
