@@ -87,7 +87,7 @@ class IgtlBridge:
         self._writers: set[asyncio.StreamWriter] = set()
         self._joints: dict[str, float] = {}
         self._passive: dict[str, float] = {}
-        self._state: dict[str, Any] = {"state": "UNKNOWN", "moving": False, "reason": ""}
+        self._state: dict[str, Any] = {"state": "UNKNOWN", "moving": False, "fault": None}
         self._fiducials: dict[str, PointMessage] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None

@@ -13,7 +13,7 @@ Received:
 Sent:
 
 - ``TRANSFORM LeftTool``, ``MiddleTool``, ``RightTool``: each tool's pose in the robot frame.
-- ``STRING RobotState``: the service's state as JSON (state, moving, reason).
+- ``STRING RobotState``: the service's state as JSON (state, moving, fault).
 
 Lengths on the wire are millimetres (Slicer's unit); metres inside.
 """

@@ -275,3 +275,34 @@ def test_a_web_page_half_a_header_or_another_protocol_is_disconnected_and_change
     assert "header version 9 is not OpenIGTLink's" in text
     time.sleep(0.3)
     assert srv.client.get("/api/targets").json() == before
+
+
+def test_robot_state_has_the_same_keys_before_the_first_telemetry_as_after(
+        rig: tuple[Server, IgtlBridge], client: OpenIGTLinkClient,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # Until the first telemetry sample (a slow service, or one whose telemetry is lost at
+    # start) RobotState said {"state", "moving", "reason"}, then {"state", "moving", "fault"}:
+    # a navigation script reading "fault" failed on the first messages (the README names
+    # state, moving, fault).
+    import asyncio
+
+    live = client.wait_for_message("RobotState", timeout=5)
+    assert isinstance(live, StringMessage)
+    assert set(json.loads(live.string)) == {"state", "moving", "fault"}
+
+    async def no_telemetry(self: IgtlBridge) -> None:
+        await asyncio.Event().wait()
+
+    monkeypatch.setattr(IgtlBridge, "_telemetry", no_telemetry)
+    bridge = IgtlBridge(rig[0].url, TOKEN, IgtlOptions(port=0, rate_hz=RATE_HZ))
+    bridge.start()
+    try:
+        c = OpenIGTLinkClient(port=bridge.port)
+        try:
+            early = c.wait_for_message("RobotState", timeout=10)
+        finally:
+            c.stop()
+    finally:
+        bridge.stop()
+    assert isinstance(early, StringMessage)
+    assert json.loads(early.string) == {"state": "UNKNOWN", "moving": False, "fault": None}
