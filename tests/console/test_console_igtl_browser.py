@@ -326,7 +326,8 @@ def test_an_igtl_target_is_shown_adopted_planned_approved_executed_and_reached(
                        if t_execute <= ts <= done_at + window_s])
     span = stamps[-1] - stamps[0]
     expected = span * RATE_HZ
-    assert 0.6 * expected <= len(stamps) - 1 <= 1.2 * expected + 1, (len(stamps), span)
+    assert 0.6 * expected <= len(stamps) - 1 <= 1.2 * expected + 1, (
+        f"{len(stamps) - 1} MiddleTool intervals in {span:.2f} s at {RATE_HZ:g} Hz")
     median = float(np.median(np.diff(stamps)))
     assert abs(median - 1.0 / RATE_HZ) < 0.15 / RATE_HZ, f"median interval {median:.4f} s"
     page.close()
