@@ -10,9 +10,12 @@ HTTP with its token:
   device, a bad message, a registration above its error limits) is logged with the reason and
   changes nothing.
 - every ``1 / rate_hz`` each tool's pose (URDF FK of the telemetry's joints, the passive joints
-  as the service reports them) and the state are sent to every client. A client that does not
-  keep up (more than :data:`MAX_BUFFERED_BYTES` unsent) misses samples; it never delays the
-  others.
+  as the service reports them), stamped with the time its joints arrived, and the state are
+  sent to every client. A client that does not keep up (more than :data:`MAX_BUFFERED_BYTES`
+  unsent) misses samples; it never delays the others.
+- without telemetry (before its first sample, or none for :data:`STALE_AFTER_S`) no tool pose
+  is sent: a navigation system must not draw a tool where the robot may not be. RobotState
+  then says ``UNKNOWN``, ``moving`` null and why in ``fault``.
 
 A client whose stream cannot be trusted (a body size above the limit, a stalled body) is
 disconnected; a malformed message is skipped and logged.
@@ -47,6 +50,8 @@ MAX_BUFFERED_BYTES = 256 * 1024
 """Unsent bytes above which a client misses the next samples."""
 BODY_TIMEOUT_S = 5.0
 """Longest wait for the rest of a message once its first byte has arrived [s]."""
+STALE_AFTER_S = 0.5
+"""Telemetry (60 Hz) older than this counts as lost: no tool poses are sent [s]."""
 MM = 1e-3
 ROTATION_TOL = 1e-4
 """How far from orthonormal a received rotation may be (float32 on the wire is ~1e-7)."""
@@ -86,8 +91,10 @@ class IgtlBridge:
         self._params = params or load_parameters()
         self._writers: set[asyncio.StreamWriter] = set()
         self._joints: dict[str, float] = {}
+        self._joints_at: tuple[float, float] | None = None  # (monotonic, wall) of their arrival
         self._passive: dict[str, float] = {}
-        self._state: dict[str, Any] = {"state": "UNKNOWN", "moving": False, "fault": None}
+        self._state: dict[str, Any] = {"state": "UNKNOWN", "moving": None,
+                                       "fault": "no telemetry from the motion service yet"}
         self._fiducials: dict[str, PointMessage] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
@@ -164,6 +171,7 @@ class IgtlBridge:
                         msg = json.loads(raw)
                         if msg.get("type") == "joints":
                             self._joints = {k: float(v) for k, v in msg["positions"].items()}
+                            self._joints_at = (time.monotonic(), time.time())
                             self._state = {"state": msg.get("state"),
                                            "moving": bool(msg.get("moving")),
                                            "fault": msg.get("fault")}
@@ -308,10 +316,19 @@ class IgtlBridge:
     def _messages(self) -> list[bytes]:
         now = time.time()
         out = []
+        at = self._joints_at
+        age = None if at is None else time.monotonic() - at[0]
+        if age is None or age > STALE_AFTER_S:
+            why = ("no telemetry from the motion service yet" if age is None else
+                   f"no telemetry from the motion service for {age:.1f} s")
+            state: dict[str, Any] = {"state": "UNKNOWN", "moving": None, "fault": why}
+            return [StringMessage(json.dumps(state), timestamp=now,
+                                  device_name=devices.STATE_DEVICE).pack()]
+        assert at is not None
         for arm, T in self.tool_poses_m().items():
             M = np.array(T, dtype=float)
             M[:3, 3] /= MM
-            out.append(TransformMessage(M, timestamp=now,
+            out.append(TransformMessage(M, timestamp=at[1],
                                         device_name=devices.TOOL_DEVICES[arm]).pack())
         out.append(StringMessage(json.dumps(self._state), timestamp=now,
                                  device_name=devices.STATE_DEVICE).pack())

@@ -12,8 +12,10 @@ Received:
 
 Sent:
 
-- ``TRANSFORM LeftTool``, ``MiddleTool``, ``RightTool``: each tool's pose in the robot frame.
-- ``STRING RobotState``: the service's state as JSON (state, moving, fault).
+- ``TRANSFORM LeftTool``, ``MiddleTool``, ``RightTool``: each tool's pose in the robot frame;
+  none while the bridge has no current telemetry (app.igtl.bridge.STALE_AFTER_S).
+- ``STRING RobotState``: the service's state as JSON (state, moving, fault); without
+  telemetry state ``UNKNOWN``, moving null and the reason in fault.
 
 Lengths on the wire are millimetres (Slicer's unit); metres inside.
 """

@@ -21,7 +21,7 @@ from live_server import Server, free_port
 from pyigtl import OpenIGTLinkClient, PointMessage, StringMessage, TransformMessage
 from scipy.spatial.transform import Rotation
 
-from app.igtl.bridge import IgtlBridge, IgtlOptions
+from app.igtl.bridge import STALE_AFTER_S, IgtlBridge, IgtlOptions
 from robot_description.generate import URDF_DIR
 
 yourdfpy = pytest.importorskip("yourdfpy")
@@ -283,7 +283,7 @@ def test_robot_state_has_the_same_keys_before_the_first_telemetry_as_after(
     # Until the first telemetry sample (a slow service, or one whose telemetry is lost at
     # start) RobotState said {"state", "moving", "reason"}, then {"state", "moving", "fault"}:
     # a navigation script reading "fault" failed on the first messages (the README names
-    # state, moving, fault).
+    # state, moving, fault). And a tool pose was sent for joints never measured (all zero).
     import asyncio
 
     live = client.wait_for_message("RobotState", timeout=5)
@@ -300,9 +300,60 @@ def test_robot_state_has_the_same_keys_before_the_first_telemetry_as_after(
         c = OpenIGTLinkClient(port=bridge.port)
         try:
             early = c.wait_for_message("RobotState", timeout=10)
+            time.sleep(5 / RATE_HZ)  # several send periods
+            pose = c.wait_for_message("MiddleTool", timeout=0.5)
         finally:
             c.stop()
     finally:
         bridge.stop()
     assert isinstance(early, StringMessage)
-    assert json.loads(early.string) == {"state": "UNKNOWN", "moving": False, "fault": None}
+    state = json.loads(early.string)
+    assert set(state) == {"state", "moving", "fault"}
+    assert state["state"] == "UNKNOWN" and state["moving"] is None
+    assert "no telemetry" in state["fault"]
+    assert pose is None, "a tool pose was sent before any joints were measured"
+
+
+def test_tool_poses_stop_when_telemetry_is_lost_and_the_state_says_so(
+        rig: tuple[Server, IgtlBridge], monkeypatch: pytest.MonkeyPatch) -> None:
+    # The bridge went on sending the last tool poses, stamped now, while its telemetry was
+    # lost: a navigation system could not tell them from live ones.
+    import asyncio
+
+    srv, _ = rig
+    st = srv.client.get("/api/state").json()
+
+    async def one_sample_then_silence(self: IgtlBridge) -> None:
+        self._joints = {k: float(v) for k, v in st["positions"].items()}
+        self._joints_at = (time.monotonic(), time.time())
+        self._state = {"state": st["state"], "moving": False, "fault": None}
+        await asyncio.Event().wait()
+
+    monkeypatch.setattr(IgtlBridge, "_telemetry", one_sample_then_silence)
+    bridge = IgtlBridge(srv.url, TOKEN, IgtlOptions(port=0, rate_hz=RATE_HZ))
+    bridge.start()
+    try:
+        t_start = time.time()
+        c = OpenIGTLinkClient(port=bridge.port)
+        try:
+            fresh = c.wait_for_message("MiddleTool", timeout=5)
+        finally:
+            c.stop()
+        time.sleep(STALE_AFTER_S + 0.5)  # the one sample is stale now
+        c = OpenIGTLinkClient(port=bridge.port)
+        try:
+            lost = c.wait_for_message("RobotState", timeout=10)
+            time.sleep(5 / RATE_HZ)
+            stale_pose = c.wait_for_message("MiddleTool", timeout=0.5)
+        finally:
+            c.stop()
+    finally:
+        bridge.stop()
+    # While the sample was fresh its pose was sent, stamped with the sample's arrival.
+    assert isinstance(fresh, TransformMessage)
+    assert t_start - 1.0 <= fresh.timestamp <= t_start + STALE_AFTER_S + 1.0
+    assert isinstance(lost, StringMessage)
+    state = json.loads(lost.string)
+    assert state["state"] == "UNKNOWN" and state["moving"] is None
+    assert "no telemetry from the motion service for" in state["fault"]
+    assert stale_pose is None, "a stale tool pose was sent as if live"
