@@ -33,6 +33,11 @@ class Server:
     def __init__(self, data_dir: Path, token: str, lease_timeout_s: float = 60.0,
                  **settings: Any) -> None:
         self.port = free_port()
+        # This service shares the test process's interpreter with the tests' own work (mesh
+        # oracles, hypothesis): on a loaded machine its heartbeat thread can miss the product's
+        # 0.5 s, and the control process then stops the motion, which is right for a service
+        # but not what these tests test. A test of the supervision passes its own value.
+        settings.setdefault("service_heartbeat_timeout_s", 3.0)
         self.settings = Settings(data_dir=data_dir, token=token, port=self.port,
                                  lease_timeout_s=lease_timeout_s, **settings)
         self.app = create_app(self.settings)
