@@ -418,7 +418,7 @@ def _spawn(data_dir: Path, port: int) -> subprocess.Popen:
 
 
 def _wait_up(url: str, proc: subprocess.Popen) -> None:
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 120  # a wait, not a timing: start-up at load 9 took > 30 s
     while time.monotonic() < deadline:
         assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
         try:
