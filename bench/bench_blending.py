@@ -15,17 +15,27 @@ the motion took before blending), the blended duration it will run, the saving, 
 blend deviation bound, the certified clearance and the tracking envelope it keeps, and, when
 executed, how the execution ended. Prints the medians and the total too. Exit code 0 whatever
 the figures are.
+
+The floor column is what no timing of the same path can beat: each joint has to cover its
+travel along the path, sum_k |dq_i,k| over the segments, at no more than its (scaled) speed
+limit, so the motion takes at least max_i sum_k |dq_i,k| / v_i, with unlimited acceleration
+and jerk. A blend shortens a joint's travel only where that joint turns back at a corner, and
+by no more than the corner's cut, so the floor holds for blended motions up to that. Against
+it the saving any blending can reach is 1 - floor / rest-to-rest.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 _ROOT = Path(__file__).resolve().parents[1]
 if str(_ROOT) not in sys.path:
@@ -42,13 +52,28 @@ AUTH = {"Authorization": f"Bearer {TOKEN}", "X-Client": "bench"}
 PLAN_FILE = _ROOT / "examples" / "plans" / "mandible_reconstruction.json"
 
 
+def _floor_s(plan: dict[str, Any]) -> float:
+    """max over joints of the joint's travel along the path over its scaled speed limit [s]
+    (``joint_path`` in rad and m, ``speed_limits`` in deg/s and m/s)."""
+    names = plan["joint_names"]
+    path = np.asarray(plan["joint_path"], dtype=float)  # (waypoints, joints)
+    travel = np.abs(np.diff(path, axis=0)).sum(axis=0)
+    limits = plan["trajectory"]["speed_limits"]
+    floor = 0.0
+    for i, name in enumerate(names):
+        v = float(limits[name]) if "lift" in name else math.radians(float(limits[name]))
+        if travel[i] > 0 and v > 0:
+            floor = max(floor, float(travel[i]) / v)
+    return floor
+
+
 def _run(srv: Server, label: str, arm: str, goal: dict[str, Any], scale: float,
          execute: bool) -> list[str]:
     c = srv.client
     r = c.post("/api/plans", json={"arm": arm, "goal": goal, "velocity_scale": scale},
                headers=AUTH)
     if r.status_code != 201:
-        return [label, arm, "-", "-", "-", "-", "-", "-", "-",
+        return [label, arm, "-", "-", "-", "-", "-", "-", "-", "-", "-",
                 f"refused {r.status_code} {r.json().get('error')}"]
     plan = r.json()
     tr = plan["trajectory"]
@@ -65,10 +90,12 @@ def _run(srv: Server, label: str, arm: str, goal: dict[str, Any], scale: float,
                     and time.monotonic() < deadline:
                 time.sleep(0.05)
             ended = st["state"]
+    floor = _floor_s(plan)
     env = plan.get("envelope", {}).get("total_mm", float("nan"))
     clear = plan["verification"].get("min_cross_arm_clearance_mm", float("nan"))
     return [label, arm, str(len(plan["path_deg"])),
             f"{before:.2f}", f"{after:.2f}", f"{100 * (1 - after / before):.1f} %",
+            f"{floor:.2f}", f"{100 * (1 - floor / before):.1f} %",
             f"{tr['blend_deviation_mm']:.1f}", f"{clear:.1f}", f"{env:.1f}", ended]
 
 
@@ -95,7 +122,8 @@ def main() -> int:
             srv.stop()
     print()
     print_table(["motion", "arm", "waypoints", "rest-to-rest s", "blended s", "saved",
-                 "deviation bound mm", "clearance mm", "envelope mm", "ended"], rows)
+                 "floor s", "most any blend saves", "deviation bound mm", "clearance mm",
+                 "envelope mm", "ended"], rows)
     pairs = [(float(r[3]), float(r[4])) for r in rows if r[3] != "-"]
     multi = [(b, a) for (b, a), r in zip(pairs, [r for r in rows if r[3] != "-"],
                                          strict=True) if r[2] not in ("-", "2")]
@@ -107,6 +135,11 @@ def main() -> int:
         ms = [1 - a / b for b, a in multi if b > 0]
         print(f"  multi-waypoint motions: {len(multi)}, median saving "
               f"{100 * statistics.median(ms):.1f} %, worst {100 * min(ms):.1f} %")
+        floors = [float(r[6]) for r in rows if r[3] != "-" and r[2] not in ("-", "2")]
+        reach = [1 - f / b for f, (b, _) in zip(floors, multi, strict=True) if b > 0]
+        print(f"  their floor (see the docstring): the most any blend of the same paths and "
+              f"limits could save, median {100 * statistics.median(reach):.1f} %, best "
+              f"{100 * max(reach):.1f} %")
     print(f"  load average at the end {load_average()}")
     return 0
 

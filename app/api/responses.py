@@ -16,7 +16,8 @@ _CONFIG = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class TrajectorySummary(BaseModel):
-    """The time-parameterised trajectory (ruckig, jerk-limited, stops at every waypoint)."""
+    """The time-parameterised trajectory (ruckig, jerk-limited; corners blended within the
+    certified slack, app.motion.blending)."""
 
     model_config = _CONFIG
     duration_s: float
