@@ -13,6 +13,7 @@ connection at once; a network that silently drops is caught by WebSocket pings e
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import logging
 import math
 import threading
@@ -193,7 +194,7 @@ class BrowserPresence:
         self.timeout_s = timeout_s
         self._last_pong: dict[int, float] = {}
         self._lock = threading.Lock()
-        self._task: asyncio.Future[None] | None = None
+        self._task: concurrent.futures.Future[None] | None = None
         self._pings: set[asyncio.Task[None]] = set()  # strong references while in flight
 
     def start(self) -> None:

@@ -10,6 +10,8 @@ top tick's label (uPlot's default in viser is no top padding: the label was cut 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 PLOT_PADDING_PX = (14, 24, 0, 0)
@@ -19,7 +21,7 @@ PLOT_LEGEND = {"live": False}
 """uPlot legend options: labels only (with numbers), no "--" value cells."""
 PLOT_SCALES_EMPTY = {"x": {"time": False}}
 
-_STYLE = {
+_STYLE: dict[str, dict[str, Any]] = {
     "J2 planned": {"stroke": "#1f77b4", "dash": [6, 4]},
     "J3 planned": {"stroke": "#ff7f0e", "dash": [6, 4]},
     "J2 executed": {"stroke": "#1f77b4", "width": 2},

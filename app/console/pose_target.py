@@ -21,9 +21,9 @@ service's ``rpy_deg``), quaternions as viser's (w, x, y, z).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Literal, cast, get_args
 
 import numpy as np
 
@@ -418,11 +418,11 @@ def describe_assessment(params: RobotParams, a: PoseAssessment,
     arm = params.arm(a.arm)
     verdicts = md_escape(a.reason)
     if a.preferred is not None and a.preferred.joints is not None:
-        c = a.preferred
-        moved = [f"J{k}" for k, (n, v) in enumerate(c.joints.items(), start=1)
+        c, joints = a.preferred, a.preferred.joints
+        moved = [f"J{k}" for k, (n, v) in enumerate(joints.items(), start=1)
                  if k not in (2, 3) and abs(v - float(joint_state[n])) > 1e-4]
         lines = [f"**Target ok** - ghost: {md_escape(c.label)} "
-                 f"{md_escape(_joint_values(arm, c.joints))}", verdicts]
+                 f"{md_escape(_joint_values(arm, joints))}", verdicts]
         if moved:
             lines.append(f"This goal moves {', '.join(moved)} too; the map shows them where "
                          "they are now.")
@@ -436,8 +436,8 @@ def describe_assessment(params: RobotParams, a: PoseAssessment,
 def trajectory_si(traj: Mapping[str, object]) -> tuple[list[str], np.ndarray]:
     """(joint names, (K, J) positions [m, rad]) of a GET /api/plans/{id}/trajectory answer,
     whose columns are in deg (revolute) and m (the lift)."""
-    names = [str(n) for n in traj["joint_names"]]  # type: ignore[union-attr]
-    units = [str(u) for u in traj["units"]]  # type: ignore[union-attr]
+    names = [str(n) for n in cast(Iterable[object], traj["joint_names"])]
+    units = [str(u) for u in cast(Iterable[object], traj["units"])]
     rows = np.asarray(traj["positions"], dtype=float).reshape(-1, len(names))
     for k, unit in enumerate(units):
         if unit == "deg":

@@ -101,7 +101,7 @@ def _install() -> None:
         raise ViserHookMissing("viser.infra._infra no longer refers to the websockets package "
                                f"as 'websockets' (viser {viser.__version__}); the console's "
                                "access check cannot be installed")
-    _infra.websockets = _facade  # type: ignore[attr-defined]
+    _infra.websockets = _facade  # type: ignore[assignment]
 
 
 class _HandshakeLogFilter(logging.Filter):
