@@ -11,7 +11,9 @@ answer by as much.
 :func:`freeze_startup_heap` is CPython's own remedy (``gc.freeze``, documented for exactly
 this): once a process has started, everything it made so far (modules, routes, models, the
 robot description) moves to a permanent generation that no pass walks, so a pass walks only
-what was made since. :class:`GcPauses` measures every pass with ``gc.callbacks`` so the
+what was made since. The price: a frozen object that later becomes cyclic garbage is not
+collected (reference counting still frees the rest); what start-up builds lives as long as
+the process anyway. :class:`GcPauses` measures every pass with ``gc.callbacks`` so the
 figure stays visible (GET /api/control, bench_safety) instead of assumed.
 """
 
