@@ -14,6 +14,7 @@ from planner.errors import (
     PlanningFailed,
     StartInCollision,
 )
+from planner.footprint import SearchFootprint
 from planner.grid import OccupancyGrid, build_grid
 from planner.obstacles import Obstacle, PointObstacle, SegmentObstacle
 from planner.planner import PlannerOptions, PlanResult, PlanTiming, plan
@@ -32,6 +33,7 @@ __all__ = [
     "PlannerOptions",
     "PlanningFailed",
     "PointObstacle",
+    "SearchFootprint",
     "SegmentObstacle",
     "StartInCollision",
     "build_grid",

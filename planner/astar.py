@@ -31,11 +31,14 @@ class SearchResult:
             empty when no target was reached.
         cost: g of the reached target plus its exit cost [rad]; inf when none was reached.
         expanded: Number of cells taken off the open list and expanded.
+        closed: (n1, n2) bool, True for each expanded cell; only when the search was asked
+            to record it (``record=True``), else None.
     """
 
     cells: np.ndarray
     cost: float
     expanded: int
+    closed: np.ndarray | None = None
 
     @property
     def found(self) -> bool:
@@ -51,6 +54,7 @@ def weighted_astar(
     lo: tuple[float, float],
     resolution: float,
     weight: float = 0.7,
+    record: bool = False,
 ) -> SearchResult:
     """Weighted A* from several source cells to several target cells.
 
@@ -63,6 +67,9 @@ def weighted_astar(
             lo + (index + 0.5) * resolution.
         resolution: Cell size [rad].
         weight: w in [0.5, 0.9].
+        record: Also return the closed set (``SearchResult.closed``). It costs nothing during
+            the search: the closed cells are read off the search's own open/closed bytes
+            afterwards (one pass over the grid).
 
     Returns:
         SearchResult; ``found`` is False when no target is reachable (never loops forever:
@@ -130,12 +137,17 @@ def weighted_astar(
                     parent[nb] = k
                     ci, cj = divmod(nb, width)
                     push(heap, (wg * ng + whr * hypot(ci - gx, cj - gy), nb))
+    closed = None
+    if record:
+        # A cell is closed when it was free to begin with and its byte was cleared.
+        after = np.frombuffer(open_cell, dtype=np.uint8).reshape(n1 + 2, width)[1:-1, 1:-1]
+        closed = np.asarray(free, dtype=bool) & (after == 0)
     if reached < 0:
-        return SearchResult(np.empty((0, 2), dtype=np.int64), math.inf, expanded)
+        return SearchResult(np.empty((0, 2), dtype=np.int64), math.inf, expanded, closed)
     chain = []
     k = reached
     while k >= 0:
         chain.append(divmod(k, width))
         k = parent.get(k, -1)
     cells = np.array(chain[::-1], dtype=np.int64) - 1
-    return SearchResult(cells, g[reached] + exit_cost[reached], expanded)
+    return SearchResult(cells, g[reached] + exit_cost[reached], expanded, closed)

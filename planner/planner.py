@@ -16,6 +16,7 @@ from planner.certify import SegmentChecker, grid_segments_free
 from planner.connectivity import connected_ends
 from planner.corridor import coarse_factor, corridor_mask
 from planner.errors import GoalInCollision, InvalidInput, NoPath, PlanningFailed, StartInCollision
+from planner.footprint import SearchFootprint
 from planner.grid import OccupancyGrid, build_grid
 from planner.obstacles import Obstacle
 from planner.shortcut import greedy_shortcut, path_length, relax
@@ -35,12 +36,15 @@ class PlannerOptions:
         weight: w of f = (1 - w) g + w h, in [0.5, 0.9] (0.5 = plain A*).
         clearance: Global margin added to every obstacle radius [m], >= 0.
         shortcut: Post-process the grid path (certified shortcuts and relaxation).
+        footprint: Also return the search's footprint (``PlanResult.footprint``: the cells
+            expanded and the corridor used); off by default, and then nothing of it is kept.
     """
 
     resolution: float = math.radians(1.0)
     weight: float = 0.7
     clearance: float = 0.0
     shortcut: bool = True
+    footprint: bool = False
 
     def __post_init__(self) -> None:
         if not (isinstance(self.resolution, (int, float)) and math.isfinite(self.resolution)):
@@ -81,6 +85,8 @@ class PlanResult:
         timing: Stage timings.
         grid: The conservative occupancy grid (None when start or goal was refused).
         grid_path: (K, 2) the search's waypoints before shortcutting [rad].
+        footprint: The search's footprint (planner.footprint), only when the options asked
+            for it and the grid was built (None when start or goal was refused).
     """
 
     status: Status
@@ -91,6 +97,7 @@ class PlanResult:
     timing: PlanTiming
     grid: OccupancyGrid | None = None
     grid_path: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    footprint: SearchFootprint | None = None
 
     @property
     def ok(self) -> bool:
@@ -166,12 +173,13 @@ def _search(
     targets: dict[tuple[int, int], float],
     goal: np.ndarray,
     weight: float,
+    record: bool = False,
 ) -> tuple[SearchResult, str]:
     """Connectivity check, coarse corridor, then weighted A* (whole grid if the corridor fails).
 
     Returns:
-        The search result (expansions summed over both searches) and, when nothing was found,
-        the reason.
+        The search result (expansions summed over both searches; with ``record``, the closed
+        set is the union of both) and, when nothing was found, the reason.
     """
     free = ~grid.occupied
     # Free-space connectivity first: answers "no path" without searching. The labels (int32
@@ -186,17 +194,23 @@ def _search(
     lo_xy = (float(grid.lo[0]), float(grid.lo[1]))
     corridor = corridor_mask(free, sources, targets, coarse_factor(grid.resolution))
     spent = 0
+    spent_closed = None
     if corridor is not None:
         found = weighted_astar(
-            free & corridor, sources, targets, goal_xy, lo_xy, grid.resolution, weight
+            free & corridor, sources, targets, goal_xy, lo_xy, grid.resolution, weight, record
         )
         if found.found:
             return found, ""
         spent = found.expanded  # the optimistic corridor had no fine passage
-    found = weighted_astar(free, sources, targets, goal_xy, lo_xy, grid.resolution, weight)
+        spent_closed = found.closed
+    found = weighted_astar(free, sources, targets, goal_xy, lo_xy, grid.resolution, weight,
+                           record)
     # Unreachable after the connectivity check; kept so that a bug cannot return a bad path.
     why = "" if found.found else "search exhausted the free space"
-    return SearchResult(found.cells, found.cost, found.expanded + spent), why
+    closed = found.closed
+    if closed is not None and spent_closed is not None:
+        closed = closed | spent_closed
+    return SearchResult(found.cells, found.cost, found.expanded + spent, closed), why
 
 
 def _refused(status: Status, message: str, t0: float) -> PlanResult:
@@ -238,7 +252,8 @@ def plan(
     t_map = time.perf_counter()
 
     def finish(status: Status, message: str, path: np.ndarray, grid_path: np.ndarray,
-               expanded: int, t_search: float) -> PlanResult:
+               expanded: int, t_search: float, search: SearchResult | None = None
+               ) -> PlanResult:
         t_end = time.perf_counter()
         timing = PlanTiming(
             map_ms=(t_map - t0) * 1e3,
@@ -247,7 +262,14 @@ def plan(
             total_ms=(t_end - t0) * 1e3,
         )
         length = path_length(path) if status == "ok" else 0.0
-        return PlanResult(status, message, path, length, expanded, timing, grid, grid_path)
+        footprint = None
+        if opts.footprint:
+            footprint = SearchFootprint.build(
+                grid.shape, (float(grid.lo[0]), float(grid.lo[1])), grid.resolution,
+                None if search is None else search.closed,
+                np.empty((0, 2)) if search is None else search.cells, path)
+        return PlanResult(status, message, path, length, expanded, timing, grid, grid_path,
+                          footprint)
 
     direct = np.stack([q_start, q_goal])
     if checker.segment_free(q_start, q_goal):
@@ -265,10 +287,10 @@ def plan(
             "finer resolution or a smaller clearance)",
             empty, empty, 0, time.perf_counter(),
         )
-    found, why = _search(grid, sources, targets, q_goal, opts.weight)
+    found, why = _search(grid, sources, targets, q_goal, opts.weight, opts.footprint)
     t_search = time.perf_counter()
     if not found.found:
-        return finish("no_path", why, empty, empty, found.expanded, t_search)
+        return finish("no_path", why, empty, empty, found.expanded, t_search, found)
     centres = grid.centre(found.cells[:, 0], found.cells[:, 1])
     grid_path = np.vstack([q_start, centres, q_goal])
     path = grid_path
@@ -280,4 +302,4 @@ def plan(
         path = greedy_shortcut(grid_path, on_grid, checker.segments_free)
         path = relax(path, checker.segments_free)
     return finish("ok", f"path found ({len(path)} waypoints)", path, grid_path,
-                  found.expanded, t_search)
+                  found.expanded, t_search, found)
