@@ -10,6 +10,7 @@ go to deg (deg/s).
 
 from __future__ import annotations
 
+import base64
 import math
 
 import numpy as np
@@ -21,6 +22,7 @@ from app.api.responses import (
     LeaseStatus,
     Plan,
     PlannerStats,
+    PlanSearchFootprint,
     PlanStatus,
     PlanTrajectory,
     RobotState,
@@ -36,6 +38,7 @@ from app.service.results import (
     MotionPlan,
     PlannerAttempt,
     PlannerReport,
+    PlanSearch,
     PlanStanding,
     RobotSnapshot,
     StartedExecution,
@@ -128,6 +131,28 @@ def plan_status_response(standing: PlanStanding) -> PlanStatus:
     """A plan with its standing (GET /api/plans/{id}, approve)."""
     return PlanStatus(plan=plan_response(standing.plan),
                       latest_for_arm=standing.latest_for_arm, approved=standing.approved)
+
+
+def _cells(cells: np.ndarray) -> tuple[tuple[int, int], ...]:
+    """(K, 2) cell indices as pairs of ints."""
+    return tuple((int(i), int(j)) for i, j in cells)
+
+
+def search_response(search: PlanSearch) -> PlanSearchFootprint:
+    """GET /api/plans/{id}/search: the grid in deg, the expanded cells as base64 packed bits
+    (app.api.responses.FootprintEncoding), the corridor as cell indices."""
+    fp = search.footprint
+    n1, n2 = fp.shape
+    r = fp.resolution
+    return PlanSearchFootprint(
+        plan_id=search.plan_id, arm=search.arm,
+        clearance_mm=chosen_mm(search.clearance_margin_m), resolution_deg=chosen_deg(r),
+        theta1_range_deg=(deg(fp.lo[0]), deg(fp.lo[0] + n1 * r)),
+        theta2_range_deg=(deg(fp.lo[1]), deg(fp.lo[1] + n2 * r)),
+        shape=(n1, n2), expanded=base64.b64encode(fp.expanded_bits).decode("ascii"),
+        expanded_count=fp.expanded_count, expanded_total=search.expanded_total,
+        path_cells=_cells(fp.path_cells), path_count=len(fp.path_cells),
+        polyline_cells=_cells(fp.polyline_cells), polyline_count=len(fp.polyline_cells))
 
 
 def trajectory_response(samples: TrajectorySamples) -> PlanTrajectory:

@@ -73,6 +73,7 @@ HTTP_ANSWERS: Final[Mapping[type[MandibleError], HttpAnswer]] = {
     err.LeaseEnded: HttpAnswer(409),
     err.ZoneNotFound: HttpAnswer(404),
     err.ZoneLimit: HttpAnswer(409),
+    err.FootprintUnavailable: HttpAnswer(409),
     err.PlannerBusy: HttpAnswer(503, retry_after_s=1),  # busy workers: refused, never queued
     err.ServiceBusy: HttpAnswer(503, retry_after_s=1),  # the front door kept the request
     err.PlannerFailed: HttpAnswer(503, retry_after_s=1),  # a worker died or timed out

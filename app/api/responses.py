@@ -8,6 +8,8 @@ frozen, forbids unknown fields and refuses NaN and infinities.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.service.models import ArmName
@@ -189,6 +191,52 @@ class RobotState(BaseModel):
     recovery: str | None = Field(
         None, description="why the previous run ended uncleanly, while RECOVERY waits for "
         "POST /api/recovery/acknowledge; else null")
+
+
+FootprintEncoding = Literal["packbits-msb-row-major-base64"]
+"""How ``PlanSearchFootprint.expanded`` encodes the expanded cells: the (n1, n2) bool grid,
+row-major (cell (i, j) is bit ``i * n2 + j``), packed eight cells to a byte with the first cell
+in the most significant bit (numpy.packbits), zero-padded to whole bytes, then base64."""
+
+
+class PlanSearchFootprint(BaseModel):
+    """Where the planner's search went for a plan (GET /api/plans/{id}/search): the cells it
+    expanded and the corridor it used, on the (J2, J3) C-space grid of the winning planner call.
+
+    Cell (i, j) covers J2 in [theta1_range_deg[0] + i resolution_deg, + resolution_deg) and J3
+    in [theta2_range_deg[0] + j resolution_deg, + resolution_deg) [deg]; i runs along J2
+    (theta1), j along J3 (theta2)."""
+
+    model_config = _CONFIG
+    plan_id: str
+    arm: ArmName
+    clearance_mm: float = Field(description="the margin of the planner call that made the "
+                                "plan's path [mm]")
+    resolution_deg: float = Field(description="grid cell size [deg]")
+    theta1_range_deg: tuple[float, float] = Field(
+        description="J2 (theta1) at the grid's lower and upper edge [deg]")
+    theta2_range_deg: tuple[float, float] = Field(
+        description="J3 (theta2) at the grid's lower and upper edge [deg]")
+    shape: tuple[int, int] = Field(description="(n1, n2): cells along J2 and along J3")
+    encoding: FootprintEncoding = Field(
+        "packbits-msb-row-major-base64",
+        description="how expanded is encoded: the (n1, n2) bool grid, row-major (cell (i, j) "
+        "is bit i * n2 + j), 8 cells a byte, first cell in the most significant bit, "
+        "zero-padded to whole bytes, base64")
+    expanded: str = Field(description="the expanded cells (the search's closed set), encoded "
+                          "as encoding says")
+    expanded_count: int = Field(description="expanded cells, each counted once")
+    expanded_total: int = Field(description="expansions summed over the searches of the call "
+                                "(the plan's planner.expanded; a cell expanded by both the "
+                                "coarse corridor's search and the whole grid's counts twice)")
+    path_cells: tuple[tuple[int, int], ...] = Field(
+        description="the search's path before shortcutting, cell (i, j) by cell, from the "
+        "start's cell to the goal's (empty when the straight motion was free: no search ran)")
+    path_count: int
+    polyline_cells: tuple[tuple[int, int], ...] = Field(
+        description="the cells the plan's certified (J2, J3) polyline passes through, in path "
+        "order (cells beyond the grid's last whole cell left out)")
+    polyline_count: int
 
 
 class PlanTrajectory(BaseModel):

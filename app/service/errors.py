@@ -131,6 +131,13 @@ class ZoneLimit(ServiceError):
     code = "zone_limit"
 
 
+class FootprintUnavailable(ServiceError):
+    """The plan exists but its search footprint is not kept (only the latest plans keep it,
+    or the service records none)."""
+
+    code = "footprint_unavailable"
+
+
 class PlannerBusy(ServiceError):
     """Every planning worker is busy; the request is refused at once, never queued (retry)."""
 

@@ -81,6 +81,7 @@ from app.service.results import (
     JointKind,
     LeaseRenewal,
     MotionPlan,
+    PlanSearch,
     PlanStanding,
     RobotSnapshot,
     StartedExecution,
@@ -163,7 +164,7 @@ class MotionService:
         self._recovery = recovery
         self._sm = (MotionStateMachine(State.RECOVERY, recovery) if recovery
                     else MotionStateMachine())
-        self._store = PlanStore(self.options.max_plans)
+        self._store = PlanStore(self.options.max_plans, self.options.search_footprints)
         self._exec: tuple[int, str] | None = None  # (execution id, plan id)
         # The envelope GET /api/state reports needs the meshes' radii: a checker of its own
         # (planning keeps its own in the workers).
@@ -381,7 +382,7 @@ class MotionService:
                                   "zones": len(zones)})
             self._transition(Event.PLAN, f"plan {plan.id} for the {arm.name} arm")
             self._store.add(PlanRecord(plan, out.traj, dict(active), zones_digest(zones),
-                                       self.control.tracking_limits().digest()))
+                                       self.control.tracking_limits().digest()), out.footprint)
         return plan
 
     # -- keep-out zones ------------------------------------------------------------------------
@@ -461,6 +462,29 @@ class MotionService:
         return TrajectorySamples(plan_id=plan_id, joint_names=traj.joint_names,
                                  joint_kinds=kinds, times_s=traj.times[keep],
                                  positions=traj.positions[keep])
+
+    def search_footprint(self, plan_id: str) -> PlanSearch:
+        """Where the planner's search went for plan ``plan_id``: the cells it expanded and
+        the corridor it used (app.service.results.PlanSearch).
+
+        Raises:
+            PlanNotFound: no such plan.
+            FootprintUnavailable: the plan's footprint is not kept.
+        """
+        with self._lock:
+            rec = self._store.get(plan_id)
+            fp = self._store.footprint(plan_id)
+        if fp is None:
+            kept = self.options.search_footprints
+            why = ("this service records no search footprints (search_footprints = 0)"
+                   if kept == 0 else
+                   f"only the latest {kept} plans keep theirs; plan again to see it")
+            raise err.FootprintUnavailable(
+                f"the search footprint of plan {plan_id} is not available: {why}")
+        plan = rec.plan
+        return PlanSearch(plan_id=plan_id, arm=plan.arm,
+                          clearance_margin_m=plan.clearance_margin_m,
+                          expanded_total=plan.planner.expanded, footprint=fp)
 
     def approve(self, plan_id: str, plan_hash: str, client: str = "anonymous") -> PlanStanding:
         """Approve the latest, verified plan whose hash the client echoes."""

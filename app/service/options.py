@@ -26,6 +26,9 @@ class ServiceOptions:
             count as held [m or rad] (snapped to them; farther ones move along the path).
         dt: Trajectory sampling step [s].
         max_plans: Plans kept for GET /plans/{id} (oldest dropped first).
+        search_footprints: Plans whose search footprint (the cells the planner's search
+            expanded and the corridor it used) is kept for GET /plans/{id}/search: the latest
+            ones, up to this many; 0: none is recorded (the planner then keeps nothing of it).
         lease_timeout_s: Operator-presence lease timeout [s] (no renewal for this long: stop).
         lease_check_hz: Rate of the lease watchdog [Hz], >= 20.
         plan_workers: Planning worker processes (0: plan in the calling thread, for tools).
@@ -48,6 +51,7 @@ class ServiceOptions:
     held_tolerance: float = 1e-4
     dt: float = 0.01
     max_plans: int = 200
+    search_footprints: int = 20
     lease_timeout_s: float = 0.6
     lease_check_hz: float = 50.0
     plan_workers: int = 2
@@ -60,6 +64,8 @@ class ServiceOptions:
             raise ValueError(f"lease_timeout_s must be finite and > 0, got {self.lease_timeout_s}")
         if not (math.isfinite(self.lease_check_hz) and self.lease_check_hz >= 20):
             raise ValueError(f"lease_check_hz must be >= 20 Hz, got {self.lease_check_hz}")
+        if self.search_footprints < 0:
+            raise ValueError(f"search_footprints must be >= 0, got {self.search_footprints}")
         if not (math.isfinite(self.blend_share) and 0.0 <= self.blend_share <= 1.0):
             raise ValueError(f"blend_share must be in [0, 1], got {self.blend_share}")
         for name in ("verify_step_rad", "verify_min_distance_m", "verify_min_tol_m"):

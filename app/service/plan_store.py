@@ -13,6 +13,7 @@ from typing import Any
 from app.motion.trajectory import JointTrajectory
 from app.service import errors as err
 from app.service.results import MotionPlan
+from planner.footprint import SearchFootprint
 
 
 @dataclass(frozen=True)
@@ -47,19 +48,26 @@ class PlanStore:
     """Plans by id (the oldest dropped beyond ``max_plans``), the latest per arm, the current
     plan (the one the state machine's PLANNED refers to) and the approval."""
 
-    def __init__(self, max_plans: int = 200) -> None:
+    def __init__(self, max_plans: int = 200, max_footprints: int = 20) -> None:
         self._plans: OrderedDict[str, PlanRecord] = OrderedDict()
         self._max = max_plans
+        self._footprints: OrderedDict[str, SearchFootprint] = OrderedDict()
+        self._max_footprints = max_footprints
         self.latest: dict[str, str] = {}
         self.current: str | None = None
         self.approval: Approval | None = None
 
-    def add(self, rec: PlanRecord) -> None:
+    def add(self, rec: PlanRecord, footprint: SearchFootprint | None = None) -> None:
         """Store a new plan: it becomes the latest for its arm and the current one; any
-        approval is withdrawn."""
+        approval is withdrawn. Its search ``footprint`` is kept for the latest
+        ``max_footprints`` plans only."""
         self._plans[rec.plan.id] = rec
         while len(self._plans) > self._max:
-            self._plans.popitem(last=False)
+            self._footprints.pop(self._plans.popitem(last=False)[0], None)
+        if footprint is not None and self._max_footprints > 0:
+            self._footprints[rec.plan.id] = footprint
+            while len(self._footprints) > self._max_footprints:
+                self._footprints.popitem(last=False)
         self.latest[rec.plan.arm] = rec.plan.id
         self.current = rec.plan.id
         self.approval = None
@@ -74,6 +82,10 @@ class PlanStore:
         if rec is None:
             raise err.PlanNotFound(f"no plan with id {plan_id!r}")
         return rec
+
+    def footprint(self, plan_id: str) -> SearchFootprint | None:
+        """The search footprint of plan ``plan_id``, or None when it is not kept."""
+        return self._footprints.get(plan_id)
 
     def find(self, plan_id: str) -> PlanRecord | None:
         """The plan ``plan_id`` or None."""

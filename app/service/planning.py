@@ -242,12 +242,15 @@ class PlanOutcome:
         traj: Its sampled trajectory (what the robot executes).
         branch: The IK branch (or "joints", which the plan itself reports as None).
         wrist: The wrist solution (``"no_flip"``, ``"flip"``; None for a joint goal).
+        footprint: The winning planner call's search footprint (packed bits and two short
+            cell lists: small to send back from the worker), when the options record it.
     """
 
     plan: MotionPlan
     traj: JointTrajectory
     branch: str
     wrist: str | None = None
+    footprint: planner.SearchFootprint | None = None
 
 
 class PlanComputer:
@@ -528,7 +531,8 @@ class PlanComputer:
         margin = 0.0
         for margin in ladder:
             opts = planner.PlannerOptions(resolution=math.radians(self.options.resolution_deg),
-                                          clearance=margin / 1e3)
+                                          clearance=margin / 1e3,
+                                          footprint=self.options.search_footprints > 0)
             for cand in candidates:
                 parm, obstacles = scenes[cand.label]
                 try:
@@ -618,7 +622,7 @@ class PlanComputer:
                             (inputs.tracking.digest(), round(inputs.calibration_m, 9)), full)
         plan = self._motion_plan(arm, cand, res, blended, report, n_samples, margin / 1e3,
                                  tried, digest, t0, goal, env)
-        return PlanOutcome(plan, traj, cand.branch, cand.wrist)
+        return PlanOutcome(plan, traj, cand.branch, cand.wrist, res.footprint)
 
     def bounds(self, state: Mapping[str, float]) -> dict[str, MotionBound]:
         """Every arm's displacement bound (radii r2, r3) at ``state``."""

@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 
 from app.service.envelope import Envelope
+from planner.footprint import SearchFootprint
 
 JointKind = Literal["prismatic", "revolute"]
 
@@ -216,6 +217,28 @@ class PlanStanding:
     plan: MotionPlan
     latest_for_arm: bool
     approved: bool
+
+
+@dataclass(frozen=True, eq=False)
+class PlanSearch:
+    """Where the planner's search went for a plan (the winning planner call: the plan's
+    branch at its clearance margin), for GET /plans/{id}/search.
+
+    Attributes:
+        plan_id: The plan.
+        arm: The moving arm.
+        clearance_margin_m: The margin of the planner call [m].
+        expanded_total: Cells the call's searches expanded, summed over them (the
+            PlannerReport's ``expanded``); ``footprint.expanded_count`` counts each cell once.
+        footprint: The expanded cells and corridor on the (J2, J3) grid, theta1 = J2 and
+            theta2 = J3 [rad] (planner.footprint).
+    """
+
+    plan_id: str
+    arm: str
+    clearance_margin_m: float
+    expanded_total: int
+    footprint: SearchFootprint
 
 
 @dataclass(frozen=True, eq=False)

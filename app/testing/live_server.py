@@ -18,6 +18,7 @@ from websockets.sync.client import ClientConnection, connect
 from app.core.config import Settings
 from app.main import create_app
 from app.server import build_server
+from app.service.options import ServiceOptions
 
 
 def free_port() -> int:
@@ -28,14 +29,15 @@ def free_port() -> int:
 
 
 class Server:
-    """uvicorn serving create_app() in a background thread, with an httpx client."""
+    """uvicorn serving create_app() in a background thread, with an httpx client
+    (``service_options``: the motion service's options, the defaults when None)."""
 
     def __init__(self, data_dir: Path, token: str, lease_timeout_s: float = 60.0,
-                 **settings: Any) -> None:
+                 service_options: ServiceOptions | None = None, **settings: Any) -> None:
         self.port = free_port()
         self.settings = Settings(data_dir=data_dir, token=token, port=self.port,
                                  lease_timeout_s=lease_timeout_s, **settings)
-        self.app = create_app(self.settings)
+        self.app = create_app(self.settings, service_options)
         self.server = build_server(self.app, "127.0.0.1", self.port, self.settings.limits(),
                                    log_level="warning")
         self.thread = threading.Thread(target=self.server.run, daemon=True)

@@ -11,10 +11,17 @@ from app.api.convert import (
     execution_response,
     plan_response,
     plan_status_response,
+    search_response,
     trajectory_response,
 )
 from app.api.deps import CallerDep, ClientDep, ServiceDep
-from app.api.responses import ExecutionStarted, Plan, PlanStatus, PlanTrajectory
+from app.api.responses import (
+    ExecutionStarted,
+    Plan,
+    PlanSearchFootprint,
+    PlanStatus,
+    PlanTrajectory,
+)
 from app.api.schemas import ApproveRequest, PlanRequest
 from app.service.motion import MotionService
 
@@ -44,6 +51,14 @@ def read_trajectory(plan_id: PlanId, service: ServiceDep,
                     max_samples: Annotated[int, Query(ge=2, le=5000)] = 500) -> PlanTrajectory:
     """A plan's sampled joint trajectory (for the console's joint plot and path preview)."""
     return trajectory_response(service.trajectory(plan_id, max_samples))
+
+
+@router.get("/{plan_id}/search", response_model=PlanSearchFootprint)
+def read_search(plan_id: PlanId, service: ServiceDep) -> PlanSearchFootprint:
+    """Where the planner's search went for a plan: the cells it expanded and the corridor it
+    used (for the console's map). 409 footprint_unavailable when the plan's footprint is no
+    longer kept (only the latest plans keep theirs)."""
+    return search_response(service.search_footprint(plan_id))
 
 
 @router.post("/{plan_id}/approve", response_model=PlanStatus)
