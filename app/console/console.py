@@ -86,6 +86,7 @@ from app.console.procedure_panel import EXAMPLE_PLANS, ProcedurePanel
 from app.console.proposed_targets import ProposedTargets
 from app.console.robot_scene import RobotScene
 from app.console.safety_bar import SafetyBar
+from app.console.search_footprint import MapFootprint
 from app.console.service_client import (
     ConsoleServiceError,
     ServiceClient,
@@ -232,6 +233,10 @@ class OperatorConsole:
         self.presence = BrowserPresence(self.server, timeout_s=self.options.presence_timeout_s)
         self.scene = RobotScene(self.server, self.params)
         self.heatmap = HeatmapCache()
+        # The last search footprint fetched: (plan id, footprint or why there is none), and
+        # the caption shown (heatmap thread only).
+        self._footprint: tuple[str, MapFootprint | str] | None = None
+        self._footprint_caption = ""
         self._cmd_lock = threading.Lock()
         self._assess_lock = threading.Lock()
         self._assessing = False  # an assessment runs (guarded by _assess_lock)
@@ -388,6 +393,13 @@ class OperatorConsole:
             blank = np.full((self.options.heatmap_px, self.options.heatmap_px, 3), 255, np.uint8)
             self.heat_img = gui.add_image(blank, label="C-space of the moving arm (J2 x J3)",
                                           format="jpeg", jpeg_quality=85)
+            # The plan's search on the map (issue 13): fetched over HTTP for the plan on
+            # screen, gone with it (search_footprint).
+            self.footprint_cb = gui.add_checkbox(
+                "Show search footprint", initial_value=False,
+                hint="the cells the planner's search expanded (cyan) and the corridor it "
+                     "used (dark teal), for the plan on screen")
+            self.footprint_md = gui.add_markdown("")
             z = np.zeros(2)
             self.plot = gui.add_uplot(
                 (np.array([0.0, 1.0]), z, z, z, z),
@@ -418,6 +430,7 @@ class OperatorConsole:
         self.speed.on_update(lambda ev: self._guard_input(ev, self._invalidate_plan))
         self.clear_dd.on_update(lambda ev: self._guard_input(ev, self._on_elbow))
         self.res_dd.on_update(lambda ev: self._request_heatmap())
+        self.footprint_cb.on_update(lambda ev: self._request_heatmap())
         self.plan_btn.on_click(lambda ev: self._command(ev, self._do_plan))
         self.scrub.on_update(self._on_scrub)
         self.play_btn.on_click(lambda ev: self._play_preview())
@@ -1010,6 +1023,7 @@ class OperatorConsole:
         if had:
             self.scene.show_path(None)
             self.plan_md.content = "Target or settings changed: plan again."
+            self._request_heatmap()  # the path and the search footprint leave the map
         self.stepper.show_stage("target")
         self.approve_btn.disabled = True
         self.execute_btn.disabled = True
@@ -1419,7 +1433,36 @@ class OperatorConsole:
         current = np.array([state[f"{arm}_j2_shoulder"], state[f"{arm}_j3_elbow"]])
         goals = a.goals() if a is not None and a.arm == arm else None
         valid = a.goal_valid() if a is not None and goals else None
+        shown = pv.plan if pv is not None and pv.plan["arm"] == arm else None
+        footprint = self._search_footprint(shown)
         img = render(layers, current=current, goals=goals, goal_valid=valid,
-                     path=pv.q if pv is not None and pv.plan["arm"] == arm else None,
-                     executed=ex, size_px=self.options.heatmap_px)
+                     path=pv.q if shown is not None and pv is not None else None,
+                     executed=ex, size_px=self.options.heatmap_px,
+                     underlay=footprint.draw if footprint is not None else None)
         self.heat_img.image = img
+
+    def _search_footprint(self, plan: dict[str, Any] | None) -> MapFootprint | None:
+        """The search footprint to draw for ``plan`` (the plan on the map, or None), fetched
+        once per plan while "Show search footprint" is ticked; its caption under the map.
+        None (and no caption) without a plan or with the box unticked: a stale, discarded or
+        other arm's plan is no plan on the map (heatmap thread only)."""
+        fp: MapFootprint | None = None
+        caption = ""
+        if plan is not None and self.footprint_cb.value:
+            cached = self._footprint
+            if cached is None or cached[0] != plan["id"]:
+                try:
+                    got: MapFootprint | str = MapFootprint.from_api(
+                        self.service.search_footprint(plan["id"]))
+                except (ConsoleServiceError, ValueError) as exc:
+                    got = f"Search footprint not available: {_md_escape(str(exc))}"
+                cached = self._footprint = (plan["id"], got)
+            if isinstance(cached[1], MapFootprint):
+                fp = cached[1]
+                caption = fp.caption()
+            else:
+                caption = cached[1]
+        if caption != self._footprint_caption:
+            self._footprint_caption = caption
+            self.footprint_md.content = caption
+        return fp

@@ -823,9 +823,12 @@ def _draw_overlays(
     path: np.ndarray | None,
     executed: np.ndarray | None,
     expanded: np.ndarray | None,
+    underlay: Callable[[np.ndarray, PlotLayout], None] | None = None,
 ) -> None:
     s = lay.size_px / 360.0
     x0, y0, w, h = lay.x0, lay.y0, lay.width, lay.height
+    if underlay is not None:
+        underlay(img, lay)
     plot = img[y0 : y0 + h, x0 : x0 + w]
     if expanded is not None and len(expanded):
         p = _pix(lay, np.asarray(expanded, dtype=float).reshape(-1, 2)) - (x0, y0)
@@ -863,10 +866,12 @@ def render(
     executed: np.ndarray | None = None,
     expanded: np.ndarray | None = None,
     size_px: int = 360,
+    underlay: Callable[[np.ndarray, PlotLayout], None] | None = None,
 ) -> np.ndarray:
     """The heatmap image with the markers.
 
-    Drawn in this order over the cached base (:func:`render_base`): expanded cells (cyan
+    Drawn in this order over the cached base (:func:`render_base`): the ``underlay`` (e.g.
+    the search footprint, app.console.search_footprint), expanded cells (cyan
     tint), executed trace (thin dark line), previewed path (thick magenta line), goals (a
     cross per IK branch: ``elbow_up`` an X, ``elbow_down`` an asterisk, other names further
     shapes; labelled "up"/"down" plus "ok"/"blocked" when ``goal_valid`` has the name; green
@@ -882,6 +887,8 @@ def render(
         executed: (M, 2) executed trace [rad].
         expanded: (K, 2) configurations [rad] (e.g. centres of the cells the search expanded).
         size_px: Image side [px], >= 160.
+        underlay: Draws into the image (in place) before any line or marker, given the
+            plot's layout; it may change only the plot area.
 
     Returns:
         (size_px, size_px, 3) uint8 RGB, row 0 at the top (largest theta2); a new array.
@@ -889,7 +896,7 @@ def render(
     lay = plot_layout(layers, size_px)
     img = render_base(layers, size_px).copy()
     _draw_overlays(img, lay, None if current is None else np.asarray(current, float),
-                   goals, goal_valid, path, executed, expanded)
+                   goals, goal_valid, path, executed, expanded, underlay)
     return img
 
 

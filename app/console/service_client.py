@@ -135,6 +135,10 @@ class ServiceClient:
         return self.request("GET", f"/api/plans/{plan_id}/trajectory",
                             params={"max_samples": max_samples})
 
+    def search_footprint(self, plan_id: str) -> dict[str, Any]:
+        """GET /api/plans/{id}/search: the planner's search footprint (an open read)."""
+        return self.request("GET", f"/api/plans/{plan_id}/search")
+
     def zones(self) -> list[dict[str, Any]]:
         """GET /api/zones -> the zones, oldest first."""
         return self.request("GET", "/api/zones")["zones"]

@@ -15,6 +15,7 @@ robot.
 
 from __future__ import annotations
 
+import base64
 import math
 import re
 from collections.abc import Iterator
@@ -426,3 +427,91 @@ def test_a_proposed_target_is_shown_moves_nothing_and_can_be_adopted(
     assert {k: rig.state()[k] for k in service_before} == service_before
     assert all(abs(rig.joints()[n] - v) < 1e-6 for n, v in joints_before.items())
     con._reset_target()
+
+
+# -- issue 13: the search's footprint on the map ------------------------------------------------
+def _map_pixels(page: Page) -> np.ndarray:
+    """The map image as the page shows it (a screenshot of its <img>), RGB uint8."""
+    import cv2
+
+    png = page.locator("img[src^='blob:']").first.screenshot()
+    bgr = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    return bgr[:, :, ::-1].astype(int)
+
+
+def _footprint_pixels(img: np.ndarray) -> tuple[int, int]:
+    """(light cyan, dark teal) pixel counts: the expanded cells' fill (EXPANDED_COLOUR
+    (110, 215, 235)) and the corridor's line (CORRIDOR_COLOUR (0, 90, 110)), with room for
+    the JPEG; no other colour of the map, nor a blend of two at an edge, falls in either."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    tint = (abs(r - 110) <= 30) & (g >= 190) & (b >= 205)
+    teal = (r <= 50) & (g >= 60) & (g <= 125) & (b >= 75) & (b <= 145)
+    return int(tint.sum()), int(teal.sum())
+
+
+def test_the_search_footprint_is_drawn_on_the_map_and_goes_with_the_plan(
+        rig: Rig, operator: Page) -> None:
+    """Issue 13: "the search's footprint on the map, on request: the cells the search
+    expanded and the corridor it used". A target that needs a search that spreads (the
+    middle arm's tool where J2, J3 = -70, -100 deg put it: ~800 cells expanded for a
+    ~150-cell path), then the box: the map shows the expanded cells and the corridor in
+    their colours, its caption the service's counts; a changed target takes it off again."""
+    q = rig.joints()
+    dj2 = -70.0 - math.degrees(q[f"{ARM}_j2_shoulder"])
+    dj3 = -100.0 - math.degrees(q[f"{ARM}_j3_elbow"])
+    box = operator.get_by_label("Show search footprint")
+    before = _footprint_pixels(_map_pixels(operator))
+    plan_id = _plan(operator, rig, _target_near(rig, dj2, dj3))
+    r = rig.http.get(f"/api/plans/{plan_id}/search")
+    assert r.status_code == 200, r.text
+    api = r.json()
+    spread = api["expanded_count"] - api["path_count"]
+    assert spread > 150, f"the search hardly spread: {api['expanded_count']} expanded"
+    operator.mouse.move(1, 1)
+    operator.wait_for_timeout(1000)  # the map with the plan's path
+    plain = _footprint_pixels(_map_pixels(operator))
+    box.check()
+    operator.mouse.move(1, 1)  # the box's hint off the map
+    caption = (f"Search footprint: {api['expanded_count']} cells expanded (cyan), corridor "
+               f"{api['path_count']} cells (dark teal), polyline {api['polyline_count']} "
+               "cells")
+    expect(operator.get_by_text(caption, exact=True)).to_be_visible()
+    # The image the console sent: every pixel in the expanded cells' fill lies in a cell the
+    # service lists as expanded (pixel -> configuration by the map's own layout, -> cell by
+    # the API's grid); the fill and the corridor's line are there in numbers.
+    from app.console.heatmap import from_pixel
+    from app.console.search_footprint import CORRIDOR_COLOUR, EXPANDED_COLOUR
+
+    con = rig.console
+    def filled() -> list[np.ndarray]:
+        im = np.asarray(con.heat_img.image)
+        return [im] if np.all(im == EXPANDED_COLOUR, axis=-1).sum() > 30 else []
+
+    sent = wait_for(filled, 30, "the expanded cells in the image the console sent")[0]
+    layers = con.heatmap.last
+    assert layers is not None
+    ys, xs = np.nonzero(np.all(sent == EXPANDED_COLOUR, axis=-1))
+    q = np.degrees(from_pixel(layers[0], np.stack([xs, ys], axis=-1), sent.shape[0]))
+    i = np.floor((q[:, 0] - api["theta1_range_deg"][0]) / api["resolution_deg"]).astype(int)
+    j = np.floor((q[:, 1] - api["theta2_range_deg"][0]) / api["resolution_deg"]).astype(int)
+    n1, n2 = api["shape"]
+    bits = np.unpackbits(np.frombuffer(base64.b64decode(api["expanded"]), np.uint8),
+                         count=n1 * n2).reshape(n1, n2).astype(bool)
+    assert bits[i, j].all(), f"{int((~bits[i, j]).sum())} of {len(i)} pixels off the cells"
+    sent_teal = int(np.all(sent == CORRIDOR_COLOUR, axis=-1).sum())
+    assert sent_teal > 30, sent_teal
+    # What the page shows: the same colours, in about the same numbers (the JPEG blurs the
+    # edges); none of either without the box.
+    fill = len(xs)
+    shown = wait_for(lambda: (p := _footprint_pixels(_map_pixels(operator)))[0] > fill // 2
+                     and p[1] > sent_teal // 2 and p, 30,
+                     f"the footprint's colours on the page (sent {fill}, {sent_teal})")
+    assert shown[0] < 2 * fill + 20 and shown[1] < 3 * sent_teal, (shown, fill, sent_teal)
+    assert max(before + plain) < 10, (before, plain)
+    # The plan goes stale (a new target): the footprint and its caption leave the map.
+    fill_number(operator, "Target x [mm]", rig.console.target[0] * 1e3 + 5.0)
+    expect(operator.get_by_text(caption, exact=True)).to_have_count(0)
+    wait_for(lambda: (p := _footprint_pixels(_map_pixels(operator)))[1] < 10
+             and p[0] < plain[0] + 20, 30, "the footprint gone from the map")
+    box.uncheck()
+    rig.console._reset_target()
