@@ -32,11 +32,12 @@ Keep-out zones (robot_description/zones.py) are obstacles for every plan and par
 a plan made before a zone was added or removed is stale at approve and execute.
 
 Units: SI inside (m, rad, s). Every answer is a frozen dataclass in SI (app.service.results:
-MotionPlan, PlanStanding, TrajectorySamples, RobotSnapshot, StartedExecution, LeaseRenewal,
-CommandOutcome); the HTTP API converts them to degrees and millimetres (app.api.convert). The
-two other places with degrees and millimetres are the inputs a plan request brings (the goal
-models of app.service.models and ``clearance_mm``, converted in app.service.planning) and the
-audit records, whose ``_deg`` / ``_mm`` fields are converted here (app.core.units).
+MotionPlan, PlanStanding, TrajectorySamples, PlanSearch, RobotSnapshot, StartedExecution,
+LeaseRenewal, CommandOutcome); the HTTP API converts them to degrees and millimetres
+(app.api.convert). The two other places with degrees and millimetres are the inputs a plan
+request brings (the goal models of app.service.models and ``clearance_mm``, converted in
+app.service.planning) and the audit records, whose ``_deg`` / ``_mm`` fields are converted here
+(app.core.units).
 """
 
 from __future__ import annotations
