@@ -104,16 +104,24 @@ class PlanResult:
         """True when a path was found."""
         return self.status == "ok"
 
+    def failure(self) -> PlanningFailed | None:
+        """None when ok, else the matching PlanningFailed subclass's instance (its message
+        the result's): the one mapping of the status strings to the exception tree."""
+        if self.status == "ok":
+            return None
+        return _FAILURES[self.status](self.message)
+
     def raise_for_status(self) -> PlanResult:
         """Return self when ok, else raise the matching PlanningFailed subclass."""
-        errors: dict[str, type[PlanningFailed]] = {
-            "no_path": NoPath,
-            "invalid_start": StartInCollision,
-            "invalid_goal": GoalInCollision,
-        }
-        if self.status != "ok":
-            raise errors[self.status](self.message)
+        failed = self.failure()
+        if failed is not None:
+            raise failed
         return self
+
+
+_FAILURES: dict[str, type[PlanningFailed]] = {
+    cls.status: cls for cls in (NoPath, StartInCollision, GoalInCollision)}
+"""Status string -> the exception it stands for (each class names its own status)."""
 
 
 def _config(name: str, q: Sequence[float] | np.ndarray, arm: PlanarArm) -> np.ndarray:

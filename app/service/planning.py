@@ -527,7 +527,7 @@ class PlanComputer:
         ladder = self._ladder(clearance_mm, env)
         tried: list[PlannerAttempt] = []
         found: list[tuple[GoalCandidate, planner.PlanResult]] = []
-        last: dict[str, str] = {}
+        last: dict[type[planner.PlanningFailed], str] = {}  # the last message of each kind
         margin = 0.0
         for margin in ladder:
             opts = planner.PlannerOptions(resolution=math.radians(self.options.resolution_deg),
@@ -542,9 +542,11 @@ class PlanComputer:
                 tried.append(PlannerAttempt(branch=cand.branch, clearance_m=opts.clearance,
                                             status=res.status, length_rad=float(res.length),
                                             wrist=cand.wrist))
-                last[res.status] = res.message
-                if res.ok:
+                failed = res.failure()
+                if failed is None:
                     found.append((cand, res))
+                else:
+                    last[type(failed)] = str(failed)
             if found:
                 break
         if not found:
@@ -552,11 +554,11 @@ class PlanComputer:
             if clearance_mm is None:
                 where += (f" (the tracking envelope of this motion at velocity_scale "
                           f"{velocity_scale:g}, below which no plan is offered)")
-            if "no_path" in last:
-                raise err.NoPathFound(f"no collision-free path {where}: {last['no_path']}")
-            if "invalid_goal" in last:
+            if planner.NoPath in last:
+                raise err.NoPathFound(f"no collision-free path {where}: {last[planner.NoPath]}")
+            if planner.GoalInCollision in last:
                 raise err.GoalInCollision(
-                    f"the goal collides{_overlap_text(last['invalid_goal'])} {where}")
+                    f"the goal collides{_overlap_text(last[planner.GoalInCollision])} {where}")
             if clearance_mm is None:  # the last rung is the envelope: say what it is made of
                 raise err.StartInCollision(
                     f"the {arm.name} arm is already closer to an obstacle than the tracking "
@@ -564,10 +566,10 @@ class PlanComputer:
                     f"{velocity_scale:g}: tracking {env.tracking * 1e3:.2f}, holding "
                     f"{env.holding * 1e3:.2f}, stopping {env.stopping * 1e3:.2f}, calibration "
                     f"{env.calibration * 1e3:.2f} mm); a slower motion has a smaller envelope "
-                    f"({last.get('invalid_start', '')})")
+                    f"({last.get(planner.StartInCollision, '')})")
             raise err.StartInCollision(
                 f"the {arm.name} arm's current configuration collides"
-                f"{_overlap_text(last.get('invalid_start', ''))} {where}")
+                f"{_overlap_text(last.get(planner.StartInCollision, ''))} {where}")
         # The shortest (J2, J3) path first; at equal length the smaller motion of J1, J4-J6
         # (a flipped wrist turns J4 and J6 by half a turn for the same planar path).
         found.sort(key=lambda cr: (round(cr[1].length, 9),

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from oracle import arm_obstacle_distance, collides
 
 from planner import (
+    GoalInCollision,
     InvalidInput,
     NoPath,
     PlanarArm,
@@ -86,6 +87,20 @@ def test_wall_of_c_space_obstacles_gives_no_path() -> None:
     assert len(result.path) == 0 and result.length == 0.0
     with pytest.raises(NoPath):
         result.raise_for_status()
+
+
+def test_failure_gives_the_exception_of_each_status_with_its_message() -> None:
+    point = [PointObstacle((0.5, 0.0), 0.01)]
+    post = [SegmentObstacle((0.0, -0.12), (0.0, -0.30), 0.01)]
+    cases = [(plan(PAPER_ARM, point, (0.0, 0.0), (1.0, 1.0)), StartInCollision),
+             (plan(PAPER_ARM, point, (1.0, 1.0), (0.0, 0.0)), GoalInCollision),
+             (plan(PAPER_ARM, post, (math.radians(-60), 0.0), (math.radians(-120), 0.0)),
+              NoPath)]
+    for result, kind in cases:
+        failed = result.failure()
+        assert type(failed) is kind and failed.status == result.status
+        assert str(failed) == result.message
+    assert plan(PAPER_ARM, [], (0.1, 0.2), (-0.5, 1.0)).failure() is None
 
 
 @pytest.mark.parametrize(
