@@ -24,11 +24,6 @@ _OUTSIDE_THE_TREE = {
     # catches it again around the app; no exception handler may ever answer it.
     ("app/api/limits.py", "_BodyTooLarge"),
 }
-_NOT_YET = ("app/console/",)
-"""Another engineer is editing the console (issue 16, item 3): its four roots (ProcedureError,
-ViserHookMissing, ConsoleServiceError, NotInControl) join the tree after that work lands."""
-
-
 def _sources() -> list[Path]:
     return [p for pkg in _PACKAGES for p in sorted((_ROOT / pkg).rglob("*.py"))]
 
@@ -54,8 +49,7 @@ def _roots() -> list[tuple[str, str]]:
 
 
 def test_the_project_has_one_exception_root() -> None:
-    roots = [r for r in _roots()
-             if r not in _OUTSIDE_THE_TREE and not r[0].startswith(_NOT_YET)]
+    roots = [r for r in _roots() if r not in _OUTSIDE_THE_TREE]
     assert roots == [("planner/errors.py", "MandibleError")]
 
 

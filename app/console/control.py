@@ -23,10 +23,12 @@ from dataclasses import dataclass
 
 import viser
 
+from app.console.errors import ConsoleError
+
 log = logging.getLogger(__name__)
 
 
-class NotInControl(Exception):
+class NotInControl(ConsoleError):
     """A command from a browser that does not hold control (the message says who does)."""
 
 

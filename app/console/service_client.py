@@ -20,6 +20,8 @@ import httpx
 from websockets.exceptions import WebSocketException
 from websockets.sync.client import ClientConnection, connect
 
+from app.console.errors import ConsoleError
+
 log = logging.getLogger(__name__)
 
 
@@ -27,7 +29,7 @@ RENEW_TIMEOUT_S = 0.5
 """Timeout of an HTTP lease renewal [s] (the lease itself lasts 0.6 s by default)."""
 
 
-class ConsoleServiceError(Exception):
+class ConsoleServiceError(ConsoleError):
     """Root of the errors of the service client."""
 
 

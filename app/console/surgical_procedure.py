@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from app.console.errors import ConsoleError
 from app.console.pose_target import failure_text
 from robot_description.errors import RobotDescriptionError
 from robot_description.kinematics import (
@@ -59,7 +60,7 @@ from robot_description.plan_file import SurgicalPlan, load_plan, parse_plan, rea
 from robot_description.registration import Registration, RegistrationLimits
 
 
-class ProcedureError(ValueError):
+class ProcedureError(ConsoleError, ValueError):
     """A plan the separation-time procedure cannot run, or an action out of order."""
 
 

@@ -37,6 +37,8 @@ import websockets.asyncio.server as _ws_server
 from websockets.asyncio.server import ServerConnection
 from websockets.http11 import Request, Response
 
+from app.console.errors import ConsoleError
+
 log = logging.getLogger(__name__)
 
 ProcessRequest = Callable[[ServerConnection, Request], Any]
@@ -45,7 +47,7 @@ Guard = Callable[[ServerConnection, Request, ProcessRequest | None], Response | 
 WebSocket handshake go on."""
 
 
-class ViserHookMissing(RuntimeError):
+class ViserHookMissing(ConsoleError, RuntimeError):
     """viser no longer starts its server the way the guard hooks into (an upgrade moved it)."""
 
 
