@@ -107,6 +107,42 @@ class Blended:
     rest_to_rest_s: float
 
 
+class _Phases:
+    """ruckig's profiles of one move evaluated at many times at once.
+
+    Each joint's profile is seven phases of constant jerk ``j_k`` lasting ``t_k``, with the
+    position, velocity and acceleration ``p_k, v_k, a_k`` at each phase's start, so in phase
+    ``k`` at ``dt`` after its start: ``p = p_k + v_k dt + a_k dt^2 / 2 + j_k dt^3 / 6`` (and
+    its derivatives), as ruckig's own ``at_time`` computes it. A rest-to-rest move has no
+    brake or pre-acceleration phase; one that has them is refused here.
+    """
+
+    def __init__(self, profiles: list[ruckig.Profile]) -> None:
+        if any(pr.brake.duration > 0.0 or pr.accel.duration > 0.0 for pr in profiles):
+            raise ParameterisationError("a blended segment must start at rest (no brake phase)")
+        self.ends = np.array([np.cumsum(pr.t) for pr in profiles])  # (J, 7)
+        self.starts = self.ends - np.array([pr.t for pr in profiles])
+        self.j = np.array([pr.j for pr in profiles])  # (J, 7)
+        self.a = np.array([pr.a for pr in profiles])[:, :7]
+        self.v = np.array([pr.v for pr in profiles])[:, :7]
+        self.p = np.array([pr.p for pr in profiles])[:, :7]
+
+    def at(self, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, acceleration), each (m, J), at ``taus`` (m,) [s] within the
+        move."""
+        J = self.j.shape[0]
+        k = np.empty((taus.size, J), dtype=np.intp)
+        for i in range(J):  # a joint's phase of each time (J is at most six)
+            k[:, i] = np.minimum(np.searchsorted(self.ends[i], taus, side="right"), 6)
+        cols = np.arange(J)[None, :]
+        dt = taus[:, None] - self.starts[cols, k]
+        j, a, v = self.j[cols, k], self.a[cols, k], self.v[cols, k]
+        pos = self.p[cols, k] + dt * (v + dt * (a / 2.0 + dt * j / 6.0))
+        vel = v + dt * (a + dt * j / 2.0)
+        acc = a + dt * j
+        return pos, vel, acc
+
+
 class _Segment:
     """Segment k: its ruckig move over the joints it moves, in all n joints."""
 
@@ -123,13 +159,16 @@ class _Segment:
             self.T = float(self.ruckig.duration)
             # Every joint's phase boundaries (phase synchronisation shares them; the union
             # costs nothing if it does).
-            cuts = [np.cumsum(prof.t) for prof in self.ruckig.profiles[0]]
+            profiles = self.ruckig.profiles[0]
+            cuts = [np.cumsum(prof.t) for prof in profiles]
             self.knots = np.unique(np.clip(np.concatenate([[0.0, self.T], *cuts]), 0, self.T))
+            self._phases = _Phases(profiles)
         # The joint that moves most gives f (phase synchronisation: all joints share it).
         self._lead = int(np.argmax(np.abs(self.d))) if self.mv.size else -1
 
     def at(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(displacement from a, velocity, acceleration), each (n,), at local time tau [s]."""
+        """(displacement from a, velocity, acceleration), each (n,), at local time tau [s]
+        (one time: ruckig's own at_time; many: :meth:`sample`)."""
         n = self.d.size
         if self.ruckig is None or tau <= 0.0:
             return np.zeros(n), np.zeros(n), np.zeros(n)
@@ -140,6 +179,24 @@ class _Segment:
         out[0, self.mv] = np.asarray(p) - self.a[self.mv]
         out[1, self.mv] = v
         out[2, self.mv] = acc
+        return out[0], out[1], out[2]
+
+    def sample(self, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(displacement from a, velocity, acceleration), each (m, n), at local times
+        ``taus`` (m,) [s]: zero before the start, the whole displacement at rest after the
+        end (ruckig's ``at_time`` per time gives the same, one call each)."""
+        taus = np.asarray(taus, dtype=float)
+        out = np.zeros((3, taus.size, self.d.size))
+        if self.ruckig is None:
+            return out[0], out[1], out[2]
+        out[0][taus >= self.T] = self.d
+        inside = (taus > 0.0) & (taus < self.T)
+        if inside.any():
+            p, v, acc = self._phases.at(taus[inside])
+            rows = np.flatnonzero(inside)[:, None]
+            out[0][rows, self.mv] = p - self.a[self.mv]
+            out[1][rows, self.mv] = v
+            out[2][rows, self.mv] = acc
         return out[0], out[1], out[2]
 
     def fraction(self, tau: float) -> float:
@@ -307,13 +364,12 @@ def blend(traj: JointTrajectory, radii: np.ndarray | tuple[float, ...],
     for t_start, g in zip(starts, segs, strict=True):
         if g.ruckig is None:
             continue
-        after = times >= t_start + g.T
-        pos[after] += g.d
-        for i in np.flatnonzero((times > t_start) & ~after).tolist():
-            p, v, a = g.at(float(times[i] - t_start))
-            pos[i] += p
-            vel[i] += v
-            acc[i] += a
+        # Done where the motion's own clock says so (t_start + T, as the edges were made),
+        # not where times - t_start rounds to just below T.
+        p, v, a = g.sample(np.where(times >= t_start + g.T, g.T, times - t_start))
+        pos += p
+        vel += v
+        acc += a
     pos[-1] = full[-1]  # exactly the goal (the sum of the displacements, up to rounding)
     _check(traj, times, vel, acc)
     passes = [0.0] + [c.window_s[0] + 0.5 * c.overlap_s if c.overlap_s else c.window_s[0]

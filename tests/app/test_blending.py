@@ -133,3 +133,31 @@ def test_a_moving_joint_without_a_radius_is_refused() -> None:
         blend(traj, np.array([1.0, 0.6, 0.3, 0.1, 0.1, 0.0]), 0.02)
     with pytest.raises(ParameterisationError, match="radii must be"):
         blend(traj, np.array([1.0, 0.6]), 0.02)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(_paths(), st.sampled_from([0.1, 0.25, 1.0]))
+def test_the_segments_sampled_at_once_agree_with_ruckig_time_by_time(
+        path: np.ndarray, scale: float) -> None:
+    # The blend samples each segment's profile for all times at once (its own evaluation of
+    # ruckig's phases); ruckig's at_time, one call per time, is the oracle.
+    from app.motion.blending import _Segment
+
+    traj = parameterise(PARAMS, "middle", path, {}, scale, 0.01)
+    for a, b in itertools.pairwise(traj.joint_waypoints):
+        seg = _Segment(a, b, traj)
+        if seg.ruckig is None:
+            continue
+        taus = np.concatenate([np.linspace(-0.1, seg.T + 0.1, 97), seg.knots,
+                               seg.knots + 1e-7, seg.knots - 1e-7])
+        p, v, acc = seg.sample(taus)
+        for k, tau in enumerate(taus.tolist()):
+            want = np.zeros((3, a.size))
+            if tau >= seg.T:
+                want[0] = b - a
+            elif tau > 0.0:
+                rp, rv, ra = seg.ruckig.at_time(tau)
+                want[0, seg.mv] = np.asarray(rp) - a[seg.mv]
+                want[1, seg.mv], want[2, seg.mv] = rv, ra
+            got = np.stack([p[k], v[k], acc[k]])
+            assert np.allclose(got, want, rtol=0, atol=1e-9), (tau, got, want)
