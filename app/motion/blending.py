@@ -60,6 +60,7 @@ import ruckig
 from app.motion.trajectory import (
     JointTrajectory,
     ParameterisationError,
+    ProfileSampler,
     segment_profile,
 )
 
@@ -107,42 +108,6 @@ class Blended:
     rest_to_rest_s: float
 
 
-class _Phases:
-    """ruckig's profiles of one move evaluated at many times at once.
-
-    Each joint's profile is seven phases of constant jerk ``j_k`` lasting ``t_k``, with the
-    position, velocity and acceleration ``p_k, v_k, a_k`` at each phase's start, so in phase
-    ``k`` at ``dt`` after its start: ``p = p_k + v_k dt + a_k dt^2 / 2 + j_k dt^3 / 6`` (and
-    its derivatives), as ruckig's own ``at_time`` computes it. A rest-to-rest move has no
-    brake or pre-acceleration phase; one that has them is refused here.
-    """
-
-    def __init__(self, profiles: list[ruckig.Profile]) -> None:
-        if any(pr.brake.duration > 0.0 or pr.accel.duration > 0.0 for pr in profiles):
-            raise ParameterisationError("a blended segment must start at rest (no brake phase)")
-        self.ends = np.array([np.cumsum(pr.t) for pr in profiles])  # (J, 7)
-        self.starts = self.ends - np.array([pr.t for pr in profiles])
-        self.j = np.array([pr.j for pr in profiles])  # (J, 7)
-        self.a = np.array([pr.a for pr in profiles])[:, :7]
-        self.v = np.array([pr.v for pr in profiles])[:, :7]
-        self.p = np.array([pr.p for pr in profiles])[:, :7]
-
-    def at(self, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(position, velocity, acceleration), each (m, J), at ``taus`` (m,) [s] within the
-        move."""
-        J = self.j.shape[0]
-        k = np.empty((taus.size, J), dtype=np.intp)
-        for i in range(J):  # a joint's phase of each time (J is at most six)
-            k[:, i] = np.minimum(np.searchsorted(self.ends[i], taus, side="right"), 6)
-        cols = np.arange(J)[None, :]
-        dt = taus[:, None] - self.starts[cols, k]
-        j, a, v = self.j[cols, k], self.a[cols, k], self.v[cols, k]
-        pos = self.p[cols, k] + dt * (v + dt * (a / 2.0 + dt * j / 6.0))
-        vel = v + dt * (a + dt * j / 2.0)
-        acc = a + dt * j
-        return pos, vel, acc
-
-
 class _Segment:
     """Segment k: its ruckig move over the joints it moves, in all n joints."""
 
@@ -162,7 +127,7 @@ class _Segment:
             profiles = self.ruckig.profiles[0]
             cuts = [np.cumsum(prof.t) for prof in profiles]
             self.knots = np.unique(np.clip(np.concatenate([[0.0, self.T], *cuts]), 0, self.T))
-            self._phases = _Phases(profiles)
+            self._phases = ProfileSampler(profiles)
         # The joint that moves most gives f (phase synchronisation: all joints share it).
         self._lead = int(np.argmax(np.abs(self.d))) if self.mv.size else -1
 

@@ -272,6 +272,43 @@ def _sample_times(waypoint_times: np.ndarray, dt: float) -> np.ndarray:
     return np.unique(np.concatenate([grid[~near], waypoint_times]))
 
 
+class ProfileSampler:
+    """ruckig's profiles of one move evaluated at many times at once.
+
+    Each joint's profile is seven phases of constant jerk ``j_k`` lasting ``t_k``, with the
+    position, velocity and acceleration ``p_k, v_k, a_k`` at each phase's start, so in phase
+    ``k`` at ``dt`` after its start: ``p = p_k + v_k dt + a_k dt^2 / 2 + j_k dt^3 / 6`` (and
+    its derivatives), as ruckig's own ``at_time`` computes it. A rest-to-rest move has no
+    brake or pre-acceleration phase; one that has them is refused here.
+    """
+
+    def __init__(self, profiles: list[ruckig.Profile]) -> None:
+        if any(pr.brake.duration > 0.0 or pr.accel.duration > 0.0 for pr in profiles):
+            raise ParameterisationError("a sampled move must start at rest (no brake phase)")
+        self.ends = np.array([np.cumsum(pr.t) for pr in profiles])  # (J, 7)
+        self.starts = self.ends - np.array([pr.t for pr in profiles])
+        self.j = np.array([pr.j for pr in profiles])  # (J, 7)
+        self.a = np.array([pr.a for pr in profiles])[:, :7]
+        self.v = np.array([pr.v for pr in profiles])[:, :7]
+        self.p = np.array([pr.p for pr in profiles])[:, :7]
+
+    def at(self, taus: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, acceleration), each (m, J), at ``taus`` (m,) [s] within the
+        move."""
+        J = self.j.shape[0]
+        k = np.empty((taus.size, J), dtype=np.intp)
+        for i in range(J):  # a joint's phase of each time (J is at most six)
+            k[:, i] = np.minimum(np.searchsorted(self.ends[i], taus, side="right"), 6)
+        cols = np.arange(J)[None, :]
+        dt = taus[:, None] - self.starts[cols, k]
+        j, a, v = self.j[cols, k], self.a[cols, k], self.v[cols, k]
+        pos = self.p[cols, k] + dt * (v + dt * (a / 2.0 + dt * j / 6.0))
+        vel = v + dt * (a + dt * j / 2.0)
+        acc = a + dt * j
+        return pos, vel, acc
+
+
+
 def parameterise(
     params: RobotParams,
     arm_name: str,
@@ -355,9 +392,10 @@ def parameterise(
         traj, mv = seg
         ks = np.flatnonzero((seg_of == s) & ~at_waypoint)
         pos[ks] = full[s]  # the joints this segment holds
-        for k in ks:
-            p, v, a = traj.at_time(float(times[k] - waypoint_times[s]))
-            pos[k, mv], vel[k, mv], acc[k, mv] = p, v, a
+        if ks.size:  # all its samples at once (ProfileSampler: as ruckig's at_time each)
+            p, v, a = ProfileSampler(traj.profiles[0]).at(times[ks] - waypoint_times[s])
+            rows = ks[:, None]
+            pos[rows, mv], vel[rows, mv], acc[rows, mv] = p, v, a
     # The last waypoint reached at that instant (several share one when segments take 0 s),
     # except at t = 0, which is always the first waypoint (where the robot is).
     wp_index = np.searchsorted(waypoint_times, times[at_waypoint], side="right") - 1

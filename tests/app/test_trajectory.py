@@ -359,3 +359,27 @@ def test_two_column_path_is_the_six_joint_path_with_the_rest_held() -> None:
     bad[1, 0] = 0.5  # J1 beyond its 0.30 m limit
     with pytest.raises(TrajectoryInputError, match=r"j1_lift = 0\.5 m"):
         parameterise(PARAMS, "middle", bad, {})
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(_six_paths(), st.sampled_from([0.1, 0.25, 1.0]))
+def test_the_samples_are_ruckigs_own_at_their_times(path: np.ndarray, scale: float) -> None:
+    # parameterise evaluates each segment's phases for all its samples at once
+    # (ProfileSampler); ruckig's at_time, one call per sample, is the oracle.
+    import itertools
+
+    from app.motion.trajectory import segment_profile
+
+    traj = parameterise(PARAMS, "middle", path, {}, scale, 0.01)
+    wp, wt = traj.joint_waypoints, traj.waypoint_times
+    for s, (a, b) in enumerate(itertools.pairwise(wp)):
+        mv = np.flatnonzero(a != b)
+        if mv.size == 0:
+            continue
+        rk = segment_profile(a[mv], b[mv], traj.max_velocity[mv], traj.max_acceleration[mv],
+                             traj.max_jerk[mv])
+        for k in np.flatnonzero((traj.times > wt[s]) & (traj.times < wt[s + 1])).tolist():
+            p, v, acc = rk.at_time(float(traj.times[k] - wt[s]))
+            assert np.allclose(traj.positions[k, mv], p, rtol=0, atol=1e-9)
+            assert np.allclose(traj.velocities[k, mv], v, rtol=0, atol=1e-9)
+            assert np.allclose(traj.accelerations[k, mv], acc, rtol=0, atol=1e-9)
