@@ -151,7 +151,7 @@ def source_of(tag: str) -> str:
 
 
 def _frozen(a: np.ndarray, dtype: type) -> np.ndarray:
-    out = np.array(a, dtype=dtype, copy=True)
+    out: np.ndarray = np.array(a, dtype=dtype, copy=True)
     out.setflags(write=False)
     return out
 
@@ -217,7 +217,8 @@ class CSpaceLayers:
     @property
     def shape(self) -> tuple[int, int]:
         """(n1, n2) cells along theta1 and theta2."""
-        return self.level.shape  # type: ignore[return-value]
+        n1, n2 = self.level.shape
+        return n1, n2
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
@@ -895,8 +896,10 @@ def render(
     """
     lay = plot_layout(layers, size_px)
     img = render_base(layers, size_px).copy()
+    goal_points = (None if goals is None
+                   else {k: np.asarray(v, dtype=float) for k, v in goals.items()})
     _draw_overlays(img, lay, None if current is None else np.asarray(current, float),
-                   goals, goal_valid, path, executed, expanded, underlay)
+                   goal_points, goal_valid, path, executed, expanded, underlay)
     return img
 
 

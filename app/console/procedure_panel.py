@@ -39,6 +39,7 @@ from typing import Any, Protocol
 import numpy as np
 import viser
 
+from app.console.gui_values import set_value
 from app.console.service_client import ConsoleServiceError, ServiceClient, ServiceRefused
 from app.console.surgical_procedure import (
     CONFIRMATIONS,
@@ -193,7 +194,7 @@ class ProcedurePanel:
         for text in CONFIRMATIONS:
             btn = gui.add_button(f"Confirm: {text}", color="teal", visible=False,
                                  icon=viser.Icon.CHECK)
-            btn.on_click(lambda ev, t=text: host._command(ev, lambda c: self._do_confirm(c, t)))
+            btn.on_click(self._confirm_on_click(text))
             self.confirm_btns[text] = btn
         self.progress = gui.add_progress_bar(0.0, animated=False)
         # Inputs an observer edits are put back (only the controlling browser sets them).
@@ -235,7 +236,7 @@ class ProcedurePanel:
         labels = tuple(self._files) or ("(no plan files)",)
         self.file_dd.options = labels
         if self.file_dd.value not in labels:
-            self.file_dd.value = labels[0]
+            set_value(self.file_dd, labels[0])
 
     def _passive(self) -> dict[str, float]:
         """The passive joints [m or rad] of the robot now (the IK of a pose depends on them)."""
@@ -460,6 +461,10 @@ class ProcedurePanel:
             self.host.scene.show_ghost(None, None)
 
     # -- a confirmation -----------------------------------------------------------------------
+    def _confirm_on_click(self, text: str) -> Callable[[viser.GuiEvent], None]:
+        """The click handler of the button that confirms ``text`` (that text only)."""
+        return lambda ev: self.host._command(ev, lambda c: self._do_confirm(c, text))
+
     def _do_confirm(self, cid: int, text: str) -> None:
         with self._lock:
             run = self.run
@@ -622,7 +627,7 @@ class ProcedurePanel:
         pv = self._checked_preview()
         with self._lock:
             approved = self.approved_id
-        if approved != pv.plan["id"]:
+        if approved is None or approved != pv.plan["id"]:
             raise ServiceRefused(0, "not_approved", "approve the previewed motion first")
         if not self.host.presence.present(cid):
             raise ServiceRefused(0, "no_presence", "this browser's connection is not live")
@@ -632,7 +637,7 @@ class ProcedurePanel:
             self.host.lease = {**res, "client": cid, "token": op.token if op else None}
         with self._lock:
             self.executing = approved
-        self.progress.value = 0.0
+        set_value(self.progress, 0.0)
         self._refresh()
         threading.Thread(target=self._watch, args=(pv, float(res["duration_s"])),
                          name="console-procedure-motion", daemon=True).start()
@@ -653,7 +658,8 @@ class ProcedurePanel:
                 break
             prog = self.host.feed.snapshot.progress
             if prog and prog.get("plan_id") == plan_id and prog.get("duration"):
-                self.progress.value = float(min(100.0, 100.0 * prog["t"] / prog["duration"]))
+                set_value(self.progress,
+                          float(min(100.0, 100.0 * prog["t"] / prog["duration"])))
             time.sleep(0.1)
         else:
             return
@@ -665,7 +671,7 @@ class ProcedurePanel:
         if isinstance(m, Motion) and st.get("state") == "DONE":
             ok, off = reached(self.host.params, m, {**st["positions"], **st["passive"]})
             if ok:
-                self.progress.value = 100.0
+                set_value(self.progress, 100.0)
                 with self._lock:
                     if self.run is run and run is not None:
                         run.done(pv.index, off)

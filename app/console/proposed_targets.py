@@ -23,6 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import viser
 
+from app.console.gui_values import set_value
 from app.console.pose_target import PoseTarget, md_escape
 from app.console.service_client import ConsoleServiceError, ServiceClient, ServiceRefused
 
@@ -73,7 +74,7 @@ def pose_of(target: dict[str, Any]) -> PoseTarget:
         raise ValueError("a proposed target needs goal.position_m and goal.rpy_deg") from None
     if position.shape != (3,) or not np.isfinite(position).all():
         raise ValueError("a proposed target's position must be three finite numbers [m]")
-    return PoseTarget.from_rpy(position, np.radians(rpy_deg))
+    return PoseTarget.from_rpy(position.tolist(), np.radians(rpy_deg).tolist())
 
 
 def describe(target: dict[str, Any]) -> str:
@@ -155,7 +156,7 @@ class ProposedTargets:
         want = label_of(fresh[-1]) if fresh else str(self.choice.value)
         value = want if want in labels else labels[-1]
         self.choice.options = labels
-        self.choice.value = value
+        set_value(self.choice, value)
         self.host._accepted[id(self.choice)] = value
         self.choice.visible = self.adopt_btn.visible = bool(new)
         self._show_selected()
@@ -184,8 +185,8 @@ class ProposedTargets:
                 continue
             frame = scene.add_frame(f"/proposed/{k}", axes_length=0.06, axes_radius=0.004,
                                     origin_radius=0.012, origin_color=MARKER_COLOUR,
-                                    position=tuple(float(v) for v in pose.position),
-                                    wxyz=tuple(float(v) for v in pose.wxyz))
+                                    position=np.asarray(pose.position, dtype=float),
+                                    wxyz=np.asarray(pose.wxyz, dtype=float))
             scene.add_label(f"/proposed/{k}/name", f"proposed: {label_of(t)}",
                             position=(0.0, 0.0, 0.04))
             self._frames.append(frame)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import viser
@@ -72,7 +73,8 @@ class RobotScene:
         self._ghost_frame = scene.add_frame("/ghost", show_axes=False, visible=False)
         self.ghost = ViserUrdf(server, urdf_path, root_node_name="/ghost",
                                mesh_color_override=(*GHOST_OK, GHOST_OPACITY))
-        self._ghost_meshes = list(self.ghost._meshes)  # viser 1.1: the MeshHandles it added
+        # viser 1.1: the MeshHandles it added (typed there as plain scene nodes)
+        self._ghost_meshes = cast(list[viser.MeshHandle], list(self.ghost._meshes))
         self.params = params
         # Each name floats above its own arm's elbow and follows it (issue 13 defect 8: at
         # the column tops, "left arm" sat over the middle arm's forearm in the default view).
@@ -83,7 +85,7 @@ class RobotScene:
         self._label_at: dict[str, tuple[float, float]] = {}  # arm -> (J1 [m], J2 [rad])
         self._marker = scene.add_icosphere("/target_marker", radius=0.02, color=GHOST_OK,
                                            opacity=0.8, visible=False)
-        self._path = None
+        self._path: viser.SplineCatmullRomHandle | None = None
         self._zone_handles: dict[str, viser.MeshHandle] = {}
         self._ghost_arm: str | None = None
 
@@ -144,7 +146,8 @@ class RobotScene:
         """The colour (0-255) the ghost's visible meshes have, or None when it is hidden."""
         if not self._ghost_frame.visible:
             return None
-        shown = [tuple(m.color) for m in self._ghost_meshes if m.visible]
+        shown = [(int(m.color[0]), int(m.color[1]), int(m.color[2]))
+                 for m in self._ghost_meshes if m.visible]
         return shown[0] if shown and all(c == shown[0] for c in shown) else None
 
     def show_target_marker(self, position: Sequence[float] | None, ok: bool = True) -> None:
@@ -154,7 +157,8 @@ class RobotScene:
             self._marker.visible = False
             return
         self._marker.color = rgb8(GHOST_OK if ok else GHOST_BAD)
-        self._marker.position = tuple(float(v) for v in position)
+        x, y, z = (float(v) for v in position)
+        self._marker.position = (x, y, z)
         self._marker.visible = True
 
     # -- path ----------------------------------------------------------------------------------

@@ -110,7 +110,7 @@ class ToolPose:
                 rpy = Rotation.from_matrix(R).as_euler("xyz")
             except ValueError:  # a reflection or a degenerate matrix
                 rpy = np.full(3, np.nan)
-        if not np.all(np.isfinite(rpy)) or not np.allclose(rpy_matrix(tuple(rpy)), R, atol=1e-9):  # type: ignore[arg-type]
+        if not np.all(np.isfinite(rpy)) or not np.allclose(rpy_matrix(tuple(rpy)), R, atol=1e-9):
             raise ProcedureError(f"the target of plan step {self.plan_step!r} has no "
                                  "roll/pitch/yaw representation (its rotation is not proper)")
         return {"kind": "pose", "position_m": [float(v) for v in self.pose[:3, 3]],
