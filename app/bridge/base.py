@@ -173,7 +173,9 @@ class BridgeEvent:
 
 
 Listener = Callable[[BridgeEvent], None]
-"""An event callback. It runs on the bridge's thread, outside its lock: keep it short."""
+"""An event callback. A streaming bridge runs it on its event thread (app.bridge.dispatch),
+outside its lock and never on its control loop; keep it short all the same (the events wait
+behind it)."""
 
 
 # ---------------------------------------------------------------------------------------------

@@ -6,15 +6,23 @@ the trajectory's samples, moves every joint towards its command as a velocity-li
 (``|v| <= 1.5 * velocity limit``), and checks the joint limits and the following error.
 
 Controlled stop. ``stop()`` keeps the joints on the planned (collision-checked) path and slows
-the trajectory clock down: its rate r falls from 1 to 0 at a constant rate rho. A joint's
-velocity is then ``q'(tau) * r`` and the deceleration term ``|q'(tau)| * rho`` is at most
-``stop_accel_fraction * acceleration limit`` for every joint, because rho is chosen from the
-peak path speed of the trajectory's remaining samples. (The path's own acceleration, scaled
-by ``r**2 <= 1``, comes on top; it is within limits for a trajectory that was.)
+the trajectory clock down with the stop policy every streaming bridge shares
+(:mod:`app.bridge.stop_policy`, as on the CANopen bridge): every control period the clock
+advances by the step for which each joint's commanded acceleration (the second difference of
+the last three commands over T**2) is the path's own plus at most ``stop_accel_fraction`` of
+its acceleration limit for the braking, and never above the limit; at rest (a step of zero)
+the execution ends STOPPED. The policy's clock values are one nominal period apart; a tick
+takes the clock linearly between them at its own time, so a late or early tick (the loop's
+ticks are not all one period apart) neither speeds the stop up nor slows it down, and the
+command is on the path all the same.
 
 Faults halt every joint at once (velocities zero, positions held) and latch until
 ``reset_fault()``; so does ``estop()``, which latches until ``reset_estop()``. Both end the
 running execution with the reason. Tests can inject faults with ``inject_fault()``.
+
+Events reach the listeners from the bridge's event thread (app.bridge.dispatch, as on the
+CANopen bridge), never from the control loop or the caller of execute() / stop() / estop();
+``flush_events()`` waits until the ones posted so far have been delivered.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ import numpy as np
 
 from app.bridge.base import BridgeEvent, EventKind, Outcome, TrackingLimits
 from app.bridge.errors import FaultLatched
+from app.bridge.stop_policy import PathStop
 from app.bridge.streaming import LoopStats, StreamingBridge, TrajectoryCursor, paced_ticks
 from robot_description.parameters import ARM_NAMES, RobotParams, load_parameters
 
@@ -53,8 +62,8 @@ class SimOptions:
         following_error_prismatic: Following-error fault threshold of the lift joints [m].
         velocity_tolerance: Relative slack on the velocity limits when a trajectory is checked
             (its sampled segments' speeds), dimensionless.
-        stop_accel_fraction: Fraction (0, 1] of each joint's acceleration limit used by the
-            controlled stop's deceleration term.
+        stop_accel_fraction: Fraction (0, 1] of each joint's acceleration limit the controlled
+            stop's braking may add to the path's own acceleration (app.bridge.stop_policy).
         initial_positions: Full joint name -> start position [m or rad]; others start at 0
             (or at the limit nearest to 0).
     """
@@ -83,10 +92,13 @@ class SimOptions:
 
 @dataclass
 class _Execution(TrajectoryCursor):
-    """A running trajectory with the sim's clock rate (mutated only under the bridge lock)."""
+    """A running trajectory and its controlled stop (mutated only under the bridge lock)."""
 
-    rate: float = 1.0  # trajectory clock rate r, 1 while running, -> 0 in a controlled stop
-    rho: float = 0.0  # [1/s] dr/dt magnitude during a controlled stop
+    stop: PathStop | None = None  # the controlled stop, once stop() was called
+    stop_clock: float = 0.0  # control periods elapsed since the stop began (wall time / T)
+    stop_k: int = 0  # stop-policy periods computed
+    tau_a: float = 0.0  # [s] the policy's trajectory clock after period stop_k - 1
+    tau_b: float = 0.0  # [s] ... and after period stop_k
 
 
 class SimulatedBridge(StreamingBridge):
@@ -110,6 +122,7 @@ class SimulatedBridge(StreamingBridge):
             vmax=np.array([j.velocity for j in joints]),
             amax=np.array([j.acceleration for j in joints]),
             period=1.0 / options.rate_hz,
+            event_thread="sim-bridge-events",
         )
         self.options = options
         self._ferr = np.array([
@@ -139,6 +152,7 @@ class SimulatedBridge(StreamingBridge):
             if self._connected:
                 return
             self._connected = True
+            self._events.start()  # before the loop: no event is delivered on the loop thread
             self._quit.clear()
             self._t_state = self.now()
             self._thread = threading.Thread(target=self._run, name="sim-bridge-loop",
@@ -158,7 +172,8 @@ class SimulatedBridge(StreamingBridge):
             self._v[:] = 0.0
         if thread is not None:
             thread.join(timeout=2.0)
-        self._emit(events)
+        self._post(events)
+        self._events.stop(timeout=2.0)  # after the events already queued
 
     # -- motion --------------------------------------------------------------------------------
     def execute(
@@ -175,7 +190,7 @@ class SimulatedBridge(StreamingBridge):
             ex = _Execution(self._next_id, tr.times, tr.positions, tr.idx,
                             tau=float(tr.times[0]))
             event = self._begin(ex)
-        self._emit([event])
+        self._post([event])
         return ex.id
 
     def stop(self) -> None:
@@ -184,24 +199,25 @@ class SimulatedBridge(StreamingBridge):
             ex = self._exec
             if ex is not None and not ex.stopping:
                 ex.stopping = True
-                ex.rho = ex.stop_clock_decel(self._amax[ex.idx]
-                                             * self.options.stop_accel_fraction)
+                ex.stop = PathStop.begin(ex, self._amax[ex.idx],
+                                         self.options.stop_accel_fraction, self._period)
+                ex.tau_a = ex.tau_b = ex.tau
                 events.append(BridgeEvent(EventKind.STOPPING, self.now(), ex.id,
                                           "controlled stop requested"))
-        self._emit(events)
+        self._post(events)
 
     def estop(self) -> None:
         with self._lock:
             self._v[:] = 0.0
             events = self._latch_estop("e-stop: all arms halted")
-        self._emit(events)
+        self._post(events)
 
     def reset_estop(self) -> None:
         with self._lock:
             was = self._estop
             self._estop = False
         if was:
-            self._emit([BridgeEvent(EventKind.ESTOP_RESET, self.now(), None, "e-stop reset")])
+            self._post([BridgeEvent(EventKind.ESTOP_RESET, self.now(), None, "e-stop reset")])
 
     def reset_fault(self) -> None:
         with self._lock:
@@ -214,7 +230,7 @@ class SimulatedBridge(StreamingBridge):
             had = bool(self._faults)
             self._faults.clear()
         if had:
-            self._emit([BridgeEvent(EventKind.FAULT_RESET, self.now(), None, "fault reset")])
+            self._post([BridgeEvent(EventKind.FAULT_RESET, self.now(), None, "fault reset")])
 
     def tracking_limits(self) -> TrackingLimits:
         """The windows of SimOptions; a fault trips on the first tick over the window and
@@ -266,12 +282,28 @@ class SimulatedBridge(StreamingBridge):
                 self._ticks.append(now)
                 events = self._step(now, dt)
                 self._observe_tick()
-            self._emit(events)
+            self._post(events)
 
     def _fault(self, kind: str, joint: int | None, reason: str, t: float) -> list[BridgeEvent]:
         """Latch a fault, halt all joints and end the execution (lock held)."""
         self._v[:] = 0.0
         return self._latch_fault(kind, joint, reason, t)
+
+    def _advance_stop(self, ex: _Execution, dt: float) -> None:
+        """The trajectory clock of a controlled stop after ``dt`` [s] more (lock held): the
+        stop policy's value for every whole period elapsed, linear between them."""
+        assert ex.stop is not None
+        ex.stop_clock += dt / self._period
+        while ex.stop_k < ex.stop_clock and not ex.stop.at_rest:
+            ex.tau = ex.tau_b
+            ex.stop.advance(ex)
+            ex.tau_a, ex.tau_b = ex.tau_b, ex.tau
+            ex.stop_k += 1
+        if ex.stop.at_rest:
+            ex.tau = ex.tau_b
+        else:
+            frac = 1.0 - (ex.stop_k - ex.stop_clock)  # in (0, 1]: the part of period stop_k
+            ex.tau = ex.tau_a + frac * (ex.tau_b - ex.tau_a)
 
     def _step(self, now: float, dt: float) -> list[BridgeEvent]:
         """One control tick (lock held); returns the events to emit."""
@@ -286,11 +318,11 @@ class SimulatedBridge(StreamingBridge):
         if ex is None or dt <= 0:
             self._v[:] = 0.0
             return events
-        # Advance the trajectory clock (trapezoidal rule on the clock rate while stopping).
-        r0 = ex.rate
-        if ex.stopping:
-            ex.rate = max(0.0, r0 - ex.rho * dt)
-        ex.tau = min(ex.tau + 0.5 * (r0 + ex.rate) * dt, ex.end)
+        # Advance the trajectory clock: by the elapsed time, or along the stop policy.
+        if ex.stop is not None:
+            self._advance_stop(ex, dt)
+        else:
+            ex.tau = min(ex.tau + dt, ex.end)
         cmd = ex.command()
         outside = self._command_outside_limits(ex, cmd)
         if outside is not None:
@@ -319,8 +351,8 @@ class SimulatedBridge(StreamingBridge):
                 "following_error", i, f"following error on joint {self._names[i]}: "
                 f"{err[c]:.4g} > {self._ferr[i]:.4g} (joint not following its command)", now)
         at_end = ex.tau >= ex.times[-1] and bool(np.all(err <= np.abs(lag) + 1e-12))
-        if ex.stopping and (ex.rate == 0.0 or at_end):
-            self._v[:] = 0.0  # at rest: the clock rate (or the trajectory) has reached its end
+        if ex.stop is not None and (ex.stop.at_rest or at_end):
+            self._v[:] = 0.0  # at rest: the stop's command (or the trajectory) has ended
             events += self._end(Outcome.STOPPED, "controlled stop: at rest")
         elif at_end:
             self._v[:] = 0.0

@@ -5,9 +5,12 @@ control-loop thread.
   strictly increasing times, known and distinct joints, position and velocity limits);
   :meth:`ValidatedTrajectory.check_start` checks its first sample against the joint positions.
 * :class:`TrajectoryCursor` is a running trajectory: its clock ``tau``, the linear interpolation
-  of the command at it, its progress, and the time-scaling bound of a controlled stop.
+  of the command at it, its progress, and a time bound of a controlled stop (the stop itself
+  is :mod:`app.bridge.stop_policy`).
 * :class:`StreamingBridge` is the bookkeeping both bridges do alike: joint names, state
-  snapshot, the execution record and its end, wait(), progress(), loop timing.
+  snapshot, the execution record and its end, wait(), progress(), loop timing, and the one
+  event dispatch: events go to the listeners from the bridge's event thread
+  (:class:`~app.bridge.dispatch.EventDispatcher`), never from the control loop.
 * :func:`paced_ticks` paces a control loop; :func:`loop_stats_from` measures it.
 
 Units as in :mod:`app.bridge.base`: [m] or [rad], [m/s] or [rad/s], [s] on the bridge clock.
@@ -34,6 +37,7 @@ from app.bridge.base import (
     Outcome,
     RobotBridge,
 )
+from app.bridge.dispatch import EventDispatcher
 from app.bridge.errors import (
     EStopLatched,
     FaultLatched,
@@ -270,19 +274,11 @@ class TrajectoryCursor:
         seg = np.abs(np.diff(self.positions[k:], axis=0)) / np.diff(self.times[k:])[:, None]
         return seg.max(axis=0)
 
-    def stop_clock_decel(self, accel: np.ndarray) -> float:
-        """rho [1/s]: the rate at which a controlled stop may take the clock rate from 1 to 0.
-
-        With the clock rate r falling at rho, joint j decelerates by ``|q_j'(tau)| * rho``,
-        which stays within ``accel`` (n,) [m/s**2 or rad/s**2] for the remaining samples' peak
-        path speeds. inf when none of the joints moves any more."""
-        peak = self.remaining_peak_speed()
-        with np.errstate(divide="ignore"):
-            return float(np.min(np.where(peak > 0, accel / peak, np.inf)))
-
     def stop_ramp_time(self, accel: np.ndarray) -> float:
-        """The time [s] the clock rate takes from 1 to 0 at :meth:`stop_clock_decel`
-        (1 / rho; 0.0 when nothing moves any more)."""
+        """A bound [s] of a controlled stop's time to rest: the time a clock rate ramp from 1
+        to 0 takes when no joint's braking term ``|q_j'(tau)| * rate`` exceeds ``accel`` (n,)
+        [m/s**2 or rad/s**2], for the remaining samples' peak path speeds (0.0 when nothing
+        moves any more)."""
         return float(np.max(self.remaining_peak_speed() / accel))
 
 
@@ -306,17 +302,25 @@ class StreamingBridge(RobotBridge):
     e-stop latch, ``_connected`` and the control-tick start times ``_ticks``. Subclasses
     fill ``_q`` and ``_v`` and run the loop.
 
+    Events: subclasses hand them to :meth:`_post` (never to ``_emit`` directly), without
+    holding the lock; the event thread (``_events``) delivers them in order. A subclass
+    starts it in connect() before its loop runs and stops it in close() after the loop ended.
+
     Args:
         names: Full names of the bridge's joints, in order (N).
         lower, upper: (N,) position limits [m or rad].
         vmax: (N,) velocity limits [m/s or rad/s].
         amax: (N,) acceleration limits [m/s**2 or rad/s**2].
         period: Nominal control period [s].
+        event_thread: Name of the event thread.
     """
 
     def __init__(self, names: Sequence[str], lower: np.ndarray, upper: np.ndarray,
-                 vmax: np.ndarray, amax: np.ndarray, period: float) -> None:
+                 vmax: np.ndarray, amax: np.ndarray, period: float,
+                 event_thread: str = "bridge-events") -> None:
         super().__init__()
+        # Events go to the listeners from one dispatcher thread, in order (dispatch.py).
+        self._events = EventDispatcher(self._emit, event_thread)
         self._names: tuple[str, ...] = tuple(names)
         self._index = {n: i for i, n in enumerate(self._names)}
         self._lower = lower
@@ -339,6 +343,21 @@ class StreamingBridge(RobotBridge):
         self._estop = False
         self._ticks: deque[float] = deque(maxlen=TICK_HISTORY)
         self._tick_observer: TickObserver | None = None
+
+    # -- events ------------------------------------------------------------------------------
+    def _post(self, events: Sequence[BridgeEvent]) -> None:
+        """Hand events to the event thread (call without holding the lock; delivered at
+        once, on this thread, while the event thread is not running)."""
+        self._events.post(events)
+
+    def flush_events(self, timeout: float = 2.0) -> bool:
+        """Block until every event posted so far has reached the listeners; False on timeout."""
+        return self._events.flush(timeout)
+
+    @property
+    def dropped_events(self) -> int:
+        """Events dropped because a listener did not return (see app.bridge.dispatch)."""
+        return self._events.dropped
 
     # -- tick observer ---------------------------------------------------------------------------
     def set_tick_observer(self, observer: TickObserver | None) -> None:

@@ -86,6 +86,7 @@ def test_follows_trajectory_to_goal(bridge: SimulatedBridge) -> None:
     assert not s.moving and all(v == 0.0 for v in s.velocities.values())
     others = set(bridge.joint_names) - {J, "right_j1_lift"}
     assert all(s.positions[n] == before[n] for n in others)
+    assert bridge.flush_events()  # listeners get events from the bridge's event thread
     kinds = [e.kind for e in events]
     assert kinds == [EventKind.EXECUTION_STARTED, EventKind.EXECUTION_ENDED]
 
@@ -180,7 +181,7 @@ def test_injected_fault_ends_in_fault(bridge: SimulatedBridge, kind: str) -> Non
     assert expected in result.reason and J in result.reason
     s = bridge.read_state()
     assert s.fault == result.fault and not s.moving
-    assert EventKind.FAULT in [e.kind for e in events]
+    assert bridge.flush_events() and EventKind.FAULT in [e.kind for e in events]
     here = s.positions[J]
     t2, q2 = trapezoid(here, here + 0.01, VMAX, AMAX)
     with pytest.raises(FaultLatched):

@@ -1,11 +1,12 @@
 """CANopen CiA 402 hardware bridge: config, protocol helpers, the bridge, simulated drives.
 
 Modules: ``bridge`` (CanopenBridge: start-up, control loop, supervision, stops, recovery),
-``options`` (CanopenOptions), ``controlled_stop`` (the path-preserving stop's clock step),
-``execution`` (the running trajectory's CSP stream state), ``receive`` (the frames the CAN
-notifier leaves for the loop), ``drive_status`` (DriveStatus), ``commissioning`` (the SDO
-start-up of one drive), ``cia402`` (the drive profile), ``config`` (drives.toml),
-``positions`` (the start-position store), ``simulated_drives``, ``errors``.
+``options`` (CanopenOptions), ``execution`` (the running trajectory's CSP stream state),
+``receive`` (the frames the CAN notifier leaves for the loop), ``drive_status``
+(DriveStatus), ``commissioning`` (the SDO start-up of one drive), ``cia402`` (the drive
+profile), ``config`` (drives.toml), ``positions`` (the start-position store),
+``simulated_drives``, ``errors``. The event dispatch and the controlled stop are the ones
+every streaming bridge shares (app.bridge.dispatch, app.bridge.stop_policy).
 """
 
 from app.bridge.canopen.bridge import CanopenBridge

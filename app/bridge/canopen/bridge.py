@@ -21,17 +21,16 @@ period, the bridge's heartbeat: a loop that stalls stops all three, and the driv
 themselves (RPDO deadline, heartbeat consumer). The drives latch the RPDO at the SYNC and
 answer with their TPDO, which the loop reads in the next period.
 
-Stop (controlled, path-preserving): the planned path was collision-checked, a per-joint stop
+Stop (controlled, path-preserving; the one stop policy of every streaming bridge,
+:mod:`app.bridge.stop_policy`): the planned path was collision-checked, a per-joint stop
 trajectory was not, so the command stream keeps following the path and only the trajectory
-clock slows down (time-scaling, as in SimulatedBridge) while the CSP targets stream as usual.
-Each period the clock step is the smallest one for which every joint's commanded acceleration
-over the last three SYNC targets, ``|c[k] - 2 c[k-1] + c[k-2]| / T**2``, is the path's own
-acceleration plus at most ``stop_accel_fraction`` of the joint's acceleration limit for the
-braking, and never more than the limit itself: see
-:func:`~app.bridge.canopen.controlled_stop.stop_step`.
+clock slows down (time-scaling) while the CSP targets stream as usual. Each period the clock
+step is the smallest one for which every joint's commanded acceleration over the last three
+SYNC targets, ``|c[k] - 2 c[k-1] + c[k-2]| / T**2``, is the path's own acceleration plus at
+most ``stop_accel_fraction`` of the joint's acceleration limit for the braking, and never more
+than the limit itself: see :func:`~app.bridge.stop_policy.stop_step`.
 Every target lies on the path, and the commanded velocity reaches zero in about
-``v / (stop_accel_fraction * acceleration limit)``, within the bound of SimulatedBridge's stop
-(1 / rho from the remaining samples' peak speeds). Once the commanded motion is at rest, every
+``v / (stop_accel_fraction * acceleration limit)``. Once the commanded motion is at rest, every
 drive of the arm(s) of the running trajectory gets a CiA 402 quick stop and holds in Quick Stop
 Active; once each is at rest (its positions still) it is re-enabled (transition 16); then the
 execution ends STOPPED and the next execute() can start.
@@ -52,7 +51,7 @@ the execution ends in FAULT; the Fault names the node, the joint and the error c
 Threads: the control loop; the CAN notifier (TPDO, heartbeat and EMCY callbacks only copy
 into a receive buffer, receive.py); and an event thread that delivers BridgeEvents to the
 listeners in order, so that a slow or blocking listener never delays a control cycle
-(dispatch.py).
+(app.bridge.dispatch, shared with SimulatedBridge through StreamingBridge).
 """
 
 from __future__ import annotations
@@ -75,8 +74,6 @@ from app.bridge.canopen import cia402, commissioning
 from app.bridge.canopen.cia402 import Controlword, Goal, State
 from app.bridge.canopen.commissioning import DriveIdentity
 from app.bridge.canopen.config import CanopenConfig
-from app.bridge.canopen.controlled_stop import stop_step
-from app.bridge.canopen.dispatch import EventDispatcher
 from app.bridge.canopen.drive_status import DriveStatus
 from app.bridge.canopen.errors import CanopenStartupError
 from app.bridge.canopen.execution import CspExecution
@@ -92,6 +89,7 @@ from app.bridge.canopen.positions import (
 from app.bridge.canopen.receive import HISTORY, RxBuffer
 from app.bridge.canopen.simulated_drives import SimulatedDriveBus
 from app.bridge.errors import FaultLatched, MotionBusy, TrajectoryRejected
+from app.bridge.stop_policy import PathStop
 from app.bridge.streaming import (
     TICK_HISTORY,
     StreamingBridge,
@@ -138,6 +136,7 @@ class CanopenBridge(StreamingBridge):
             vmax=np.array([d.velocity for d in drives]),
             amax=np.array([d.acceleration for d in drives]),
             period=config.bus.period,
+            event_thread="canopen-bridge-events",
         )
         self.config = config
         self.options = options if options is not None else CanopenOptions()
@@ -179,8 +178,6 @@ class CanopenBridge(StreamingBridge):
 
         self._fault_keys: set[tuple[str, int | None]] = set()
         self._busy: deque[float] = deque(maxlen=TICK_HISTORY)
-        # Events go to the listeners from one dispatcher thread, in order (dispatch.py).
-        self._events = EventDispatcher(self._emit, "canopen-bridge-events")
         self._hb_sent = -math.inf  # [s] when the loop last sent the bridge's heartbeat
         self._report: commissioning.CommissioningReport | None = None
         self._seen: list[bool] = [False] * n  # answered SDO in this start-up
@@ -583,15 +580,6 @@ class CanopenBridge(StreamingBridge):
         if self.simulated_drives is not None:
             self.simulated_drives.stop()
 
-    # -- events --------------------------------------------------------------------------------
-    def _post(self, events: Sequence[BridgeEvent]) -> None:
-        """Hand events to the dispatcher thread (synchronously when it is not running)."""
-        self._events.post(events)
-
-    def flush_events(self, timeout: float = 2.0) -> bool:
-        """Block until every event posted so far has reached the listeners; False on timeout."""
-        return self._events.flush(timeout)
-
     # -- CAN callbacks (notifier thread: short, only the receive lock) ------------------------
     def _tpdo_callback(self, i: int) -> Callable[[canopen.pdo.PdoMap], None]:
         rx = self._rx
@@ -717,13 +705,13 @@ class CanopenBridge(StreamingBridge):
             ex = self._exec
             if ex is not None and not ex.stopping:
                 # The drives keep following the stream: the loop slows the trajectory clock
-                # down along the path (stop_step) and quick-stops the arm once at rest.
+                # down along the path (app.bridge.stop_policy), quick-stops the arm at rest.
                 ex.stopping = True
-                # The stop decelerates from at most the nominal clock rate: a period that
-                # caught up after a stall (a step of up to two periods) is not a velocity.
-                if ex.step > self._period:
-                    ex.step = self._period
-                    ex.c2 = ex.command(ex.tau - ex.step)
+                # From the commands as sent; a period that caught up after a stall (a step of
+                # up to two periods) is not a velocity (PathStop.begin takes it as one).
+                ex.stop = PathStop.begin(ex, self._amax[ex.idx],
+                                         self.options.stop_accel_fraction, self._period,
+                                         last=(ex.c1, ex.c2, ex.step))
                 # The ramp takes a bounded number of periods; twice its time in the deadline
                 # lets a loaded host run them late without calling that a drive fault.
                 ex.stop_deadline = self.now() + 2.0 * self._stop_time_bound(ex) \
@@ -736,8 +724,9 @@ class CanopenBridge(StreamingBridge):
         self._post(events)
 
     def _stop_time_bound(self, ex: CspExecution) -> float:
-        """Upper bound [s] of the controlled stop's time to rest (lock held): SimulatedBridge's
-        1 / rho from the peak path speeds of the remaining samples, plus two periods."""
+        """Upper bound [s] of the controlled stop's time to rest (lock held): the time a clock
+        rate ramp from 1 to 0 takes at ``stop_accel_fraction`` of the limits for the peak path
+        speeds of the remaining samples, plus two periods."""
         amax = self._amax[ex.idx] * self.options.stop_accel_fraction
         return ex.stop_ramp_time(amax) + 2.0 * self._period
 
@@ -1123,14 +1112,11 @@ class CanopenBridge(StreamingBridge):
                 log.info("execution %d: commanded motion at rest on the path; CiA 402 quick "
                          "stop on %d drives", ex.id, len(ex.arm_idx))
             else:
-                bound = self._amax[ex.idx] * self._period ** 2
-                step = stop_step(ex.times, ex.positions, ex.tau, ex.c1, ex.c2, ex.step,
-                                 bound * self.options.stop_accel_fraction, bound)
-                ex.tau = min(ex.tau + step, float(ex.times[-1]))
-                cmd = ex.command()
+                assert ex.stop is not None
+                cmd = ex.stop.advance(ex)  # the shared stop policy: one period along the path
                 self._cmd[ex.idx] = cmd
-                ex.sent(cmd, step)
-                ex.rest_sent = step == 0.0
+                ex.sent(cmd, ex.stop.step)
+                ex.rest_sent = ex.stop.at_rest
             if now > ex.stop_deadline:
                 return self._fault("stop_timeout", None, "controlled stop did not come to rest "
                                    "in time", now)

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.bridge.stop_policy import PathStop
 from app.bridge.streaming import TrajectoryCursor
 
 
@@ -18,6 +19,7 @@ class CspExecution(TrajectoryCursor):
     c1: np.ndarray = field(init=False)  # (n,) last command sent (on the path at tau)
     c2: np.ndarray = field(init=False)  # (n,) the command before it
     step: float = 0.0  # [s] trajectory-clock step of the last period
+    stop: PathStop | None = None  # the controlled stop, once stop() was called
     rest_sent: bool = False  # controlled stop: the last target equals the one before
     at_rest: bool = False  # controlled stop: the commanded motion is at rest, drives quick-stopped
     resuming: bool = False  # stopped drives at rest, being re-enabled

@@ -35,8 +35,8 @@ from app.bridge.canopen import (
     SimulatedDriveBus,
 )
 from app.bridge.canopen.cia402 import SW_TARGET_REACHED, Controlword, State, decode_state
-from app.bridge.canopen.controlled_stop import stop_step
 from app.bridge.errors import MotionBusy, NotConnected, TrajectoryRejected
+from app.bridge.stop_policy import stop_step
 from app.motion.trajectory import parameterise
 from robot_description.parameters import load_parameters
 
