@@ -383,7 +383,9 @@ class StreamingBridge(RobotBridge):
         ex = self._exec
         progress = (None if ex is None else
                     (ex.id, *(lambda p: (p.t, p.duration, p.stopping))(ex.progress())))
-        observer(self._t_state, self._q, self._v, ex is not None, self._estop,
+        # moving as read_state() says it (a CANopen drive still ramping down after an e-stop
+        # or a fault moves, with no execution running).
+        observer(self._t_state, self._q, self._v, self._moving(), self._estop,
                  None if fault is None else (fault.kind, fault.joint or "", fault.reason,
                                              fault.time),
                  progress)
