@@ -18,6 +18,7 @@ from pathlib import Path
 import httpx
 import pytest
 from live_server import Server as LiveServer
+from service_bridges import BRIDGES, service_settings
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
@@ -35,8 +36,8 @@ N_JOINTS = 18
 class Server(LiveServer):
     """The live server with this module's token and the default-like lease timeout."""
 
-    def __init__(self, data_dir: Path) -> None:
-        super().__init__(data_dir, TOKEN, LEASE_TIMEOUT)
+    def __init__(self, data_dir: Path, bridge: str = "sim") -> None:
+        super().__init__(data_dir, TOKEN, LEASE_TIMEOUT, **service_settings(bridge, data_dir))
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +56,15 @@ def idle(srv: Server) -> Server:
         assert c.post("/api/estop/reset", headers=AUTH).status_code == 200
     assert c.get("/api/state").json()["state"] in {"IDLE", "DONE", "STOPPED"}
     return srv
+
+
+@pytest.fixture(params=BRIDGES)
+def any_idle(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Server]:
+    """A fresh server on either bridge: the simulator, or the CANopen bridge in front of its
+    simulated drives (service_bridges.py)."""
+    s = Server(tmp_path, bridge=request.param)
+    yield s
+    s.stop()
 
 
 def _state(c: httpx.Client) -> dict:
@@ -157,7 +167,8 @@ def test_the_lease_clock_restarts_when_the_execute_answer_is_sent(
         srv.stop()
 
 
-def test_a_client_that_stops_renewing_sees_a_controlled_stop(idle: Server) -> None:
+def test_a_client_that_stops_renewing_sees_a_controlled_stop(any_idle: Server) -> None:
+    idle = any_idle
     c = idle.client
     # At the default 25 % speed the controlled stop decelerates in a fraction of a second.
     plan, ex = _start(c, _goal_from_here(c), scale=0.25)

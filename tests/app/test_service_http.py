@@ -3,6 +3,10 @@
 Most tests run uvicorn in a thread of this process (so a test can also reach the simulated
 robot behind the API, e.g. to move an arm "by hand" and make a plan stale). The restart test
 runs ``python -m app`` as a subprocess and kills it with SIGKILL.
+
+The tests of the motion itself (plan, approve, execute to DONE, stop mid-motion, e-stop) take
+``any_srv`` and run on both bridges: the simulator and the CANopen bridge in front of its
+simulated drives (service_bridges.py).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import pytest
 from live_server import Server as LiveServer
 from live_server import free_port
 from scipy.spatial.transform import Rotation
+from service_bridges import BRIDGES, VELOCITY_SCALE, service_settings
 
 from robot_description.kinematics import forward_kinematics
 from robot_description.parameters import load_parameters
@@ -39,15 +44,26 @@ SMALL = {"kind": "joints", "j2_deg": -8.0, "j3_deg": 8.0}  # a short, direct mov
 class Server(LiveServer):
     """The live server with this module's token."""
 
-    def __init__(self, data_dir: Path, lease_timeout_s: float = 60.0) -> None:
+    def __init__(self, data_dir: Path, lease_timeout_s: float = 60.0,
+                 bridge: str = "sim") -> None:
         # These tests do not renew the operator-presence lease; a long timeout keeps their
         # motions running (the lease itself is tested in test_lease_telemetry.py).
-        super().__init__(data_dir, TOKEN, lease_timeout_s)
+        super().__init__(data_dir, TOKEN, lease_timeout_s, **service_settings(bridge, data_dir))
+        self.bridge = bridge
+        self.scale = VELOCITY_SCALE[bridge]  # the velocity scale this bridge's plans use
 
 
 @pytest.fixture
 def srv(tmp_path: Path) -> Iterator[Server]:
     s = Server(tmp_path)
+    yield s
+    s.stop()
+
+
+@pytest.fixture(params=BRIDGES)
+def any_srv(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Server]:
+    """The server on either bridge: the simulator, or the CANopen bridge on simulated drives."""
+    s = Server(tmp_path, bridge=request.param)
     yield s
     s.stop()
 
@@ -88,19 +104,24 @@ def _log_kinds(c: httpx.Client) -> list[str]:
 
 
 # -- the whole flow --------------------------------------------------------------------------
-def test_plan_approve_execute_done_to_the_paper_target(srv: Server) -> None:
-    c = srv.client
+def test_plan_approve_execute_done_to_the_paper_target(any_srv: Server) -> None:
+    c = any_srv.client
     assert _state(c)["state"] == "IDLE"
-    plan = _plan(c, TARGET)
+    plan = _plan(c, TARGET, scale=any_srv.scale)
     assert plan["arm"] == "middle"
     assert len(plan["hash"]) == 64
     assert plan["goal_deg"] == pytest.approx(PAPER_TARGET_DEG, abs=1e-9)
     assert plan["path_deg"][0] == pytest.approx([0.0, 0.0])
-    assert plan["clearance_margin_mm"] in (20.0, 10.0, 5.0, 2.0, 0.0)
+    # A rung of the clearance ladder, or its last one: the tracking envelope (rounded up to
+    # 0.01 mm; the CANopen bridge's, with its trip delay and quick-stop ramp, is over 20 mm).
+    margin, envelope_mm = plan["clearance_margin_mm"], plan["envelope"]["total_mm"]
+    assert margin in (20.0, 10.0, 5.0, 2.0, 0.0) or margin == pytest.approx(
+        math.ceil(envelope_mm * 100) / 100, abs=0.011)
+    assert margin >= envelope_mm - 0.01
     assert plan["verification"]["passed"] and plan["verification"]["certified"]
     assert plan["verification"]["min_cross_arm_clearance_mm"] > 0
     traj = plan["trajectory"]
-    assert traj["velocity_scale"] == 1.0 and traj["duration_s"] > 0
+    assert traj["velocity_scale"] == any_srv.scale and traj["duration_s"] > 0
     for name, peak in traj["peak_speeds"].items():
         assert peak <= traj["speed_limits"][name] * (1 + 1e-9)
     got = c.get(f"/api/plans/{plan['id']}").json()
@@ -188,9 +209,9 @@ def test_execute_without_approval_is_refused(srv: Server) -> None:
     assert r.status_code == 404 and r.json()["error"] == "plan_not_found"
 
 
-def test_estop_mid_motion_latches_until_reset(srv: Server) -> None:
-    c = srv.client
-    plan = _plan(c, TARGET)
+def test_estop_mid_motion_latches_until_reset(any_srv: Server) -> None:
+    c = any_srv.client
+    plan = _plan(c, TARGET, scale=any_srv.scale)
     assert _approve(c, plan).status_code == 200
     assert c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code == 202
     time.sleep(0.6)
@@ -198,7 +219,15 @@ def test_estop_mid_motion_latches_until_reset(srv: Server) -> None:
     r = c.post("/api/estop", headers=AUTH)
     assert r.status_code == 200 and r.json()["state"] == "ESTOP"
     st1 = _state(c)
-    assert st1["state"] == "ESTOP" and st1["estop_latched"] and not st1["moving"]
+    assert st1["state"] == "ESTOP" and st1["estop_latched"]
+    if any_srv.bridge == "sim":
+        assert not st1["moving"]  # the simulator halts at once
+    else:  # the drives quick-stop, each on its own ramp (category 1), then disable
+        deadline = time.monotonic() + 5.0
+        while st1["moving"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+            st1 = _state(c)
+        assert st1["state"] == "ESTOP" and st1["estop_latched"] and not st1["moving"], st1
     time.sleep(0.2)
     st2 = _state(c)
     assert st2["positions"] == st1["positions"]  # halted, nothing drifts
@@ -215,7 +244,7 @@ def test_estop_mid_motion_latches_until_reset(srv: Server) -> None:
     # The old plan is gone for good; a new plan from where the arm halted works.
     r = c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH)
     assert r.status_code == 409
-    again = _plan(c, SMALL)
+    again = _plan(c, SMALL, scale=any_srv.scale)
     assert again["path_deg"][0] == pytest.approx(
         [math.degrees(st1["positions"]["middle_j2_shoulder"]),
          math.degrees(st1["positions"]["middle_j3_elbow"])], abs=1e-6)
@@ -225,15 +254,23 @@ def test_estop_mid_motion_latches_until_reset(srv: Server) -> None:
     assert end["detail"]["outcome"] == "estop"
 
 
-def test_controlled_stop_mid_motion(srv: Server) -> None:
-    c = srv.client
-    plan = _plan(c, TARGET)
+def test_controlled_stop_mid_motion(any_srv: Server) -> None:
+    c = any_srv.client
+    plan = _plan(c, TARGET, scale=any_srv.scale)
     assert _approve(c, plan).status_code == 200
     assert c.post(f"/api/plans/{plan['id']}/execute", headers=AUTH).status_code == 202
     time.sleep(0.5)
+    assert _state(c)["moving"]
     assert c.post("/api/stop", headers=AUTH).status_code == 200
     st = _wait_state(c, {"STOPPED", "DONE", "FAULT"}, timeout=10)
     assert st["state"] == "STOPPED" and not st["moving"]
+    assert all(v == 0.0 for v in st["velocities"].values())
+    time.sleep(0.2)
+    assert _state(c)["positions"] == st["positions"]  # at rest, short of the goal
+    assert math.degrees(st["positions"]["middle_j2_shoulder"]) != pytest.approx(
+        PAPER_TARGET_DEG[0], abs=0.5)
+    end = next(x for x in c.get("/api/log").json()["records"] if x["kind"] == "execute_end")
+    assert end["detail"]["outcome"] == "stopped"
 
 
 def test_injected_fault_ends_execution_in_fault_until_reset(srv: Server) -> None:

@@ -3,10 +3,7 @@ virtual channel per test, and a connected CanopenBridge talking to them over CAN
 
 from __future__ import annotations
 
-import itertools
 import math
-import os
-import shutil
 import struct
 import sys
 import threading
@@ -23,7 +20,6 @@ from app.bridge.canopen import (
     CanopenBridge,
     CanopenConfig,
     SimulatedDriveBus,
-    default_config_path,
     load_config,
 )
 
@@ -32,14 +28,16 @@ _APP_TESTS = str(Path(__file__).resolve().parents[1])
 if _APP_TESTS not in sys.path:
     sys.path.insert(0, _APP_TESTS)
 
-_channels = itertools.count()
+from service_bridges import (  # noqa: E402 (shared with the service tests on both bridges)
+    TEST_BUS,
+    fresh_channel,
+    write_test_config,
+)
+
+__all__ = ["TEST_BUS", "fresh_channel", "write_test_config"]
+
 VMAX = math.radians(30.0)  # [rad/s] J2/J3 velocity limit (robot.toml)
 AMAX = math.radians(60.0)  # [rad/s^2] J2/J3 acceleration limit
-
-
-def fresh_channel(tag: str) -> str:
-    """A virtual-bus channel no other test uses (virtual channels are process-global)."""
-    return f"test-{tag}-{os.getpid()}-{next(_channels)}"
 
 
 @dataclass
@@ -49,29 +47,6 @@ class Rig:
     bridge: CanopenBridge
     drives: SimulatedDriveBus
     config: CanopenConfig
-
-
-# The tests share two cores with other test runs: supervision timeouts with room for a stalled
-# process (the shipped values, 300 ms / 200 ms, are for a real-time host). The faults the
-# tests inject still trip; they only take a little longer to be seen.
-TEST_BUS = {"heartbeat_timeout_factor = 3.0": "heartbeat_timeout_factor = 8.0",
-            "pdo_timeout_ms = 200": "pdo_timeout_ms = 600",
-            "enable_timeout_s = 3.0": "enable_timeout_s = 2.0",
-            "following_error_cycles = 3": "following_error_cycles = 5",
-            "rpdo_timeout_ms = 100 ": "rpdo_timeout_ms = 600 "}
-
-
-def write_test_config(directory: Path, extra: dict[str, str] | None = None) -> Path:
-    """The shipped drives.toml with TEST_BUS (and ``extra``: old text -> new text) applied,
-    next to a copy of its EDS."""
-    text = default_config_path().read_text(encoding="utf-8")
-    for old, new in {**TEST_BUS, **(extra or {})}.items():
-        assert old in text, old
-        text = text.replace(old, new)
-    path = directory / "drives.toml"
-    path.write_text(text, encoding="utf-8")
-    shutil.copy(default_config_path().with_name("drive.eds"), directory / "drive.eds")
-    return path
 
 
 @pytest.fixture(scope="session")
