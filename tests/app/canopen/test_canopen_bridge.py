@@ -278,7 +278,7 @@ def _check_stop_on_path(rig: Rig, rec: StopRecord, times: np.ndarray, positions:
         assert np.all(np.abs(acc) <= amax * period**2 + 2.0 / np.abs(scale)), (k, acc)
         worst = max(worst, float(np.max(np.abs(acc) / (amax * period**2))))
     assert np.array_equal(targets(rec.quick_stop - 1), targets(rec.quick_stop - 2))
-    # ... within SimulatedBridge's bound: 1 / rho, rho from the path's peak speeds.
+    # ... within the bound of a clock-rate ramp: 1 / rho, rho from the path's peak speeds.
     peak = np.max(np.abs(np.diff(positions, axis=0)) / np.diff(times)[:, None], axis=0)
     with np.errstate(divide="ignore"):
         rho = float(np.min(np.where(peak > 0, 0.5 * amax / peak, np.inf)))
