@@ -35,8 +35,8 @@ from app.bridge.canopen import (
     SimulatedDriveBus,
 )
 from app.bridge.canopen.cia402 import SW_TARGET_REACHED, Controlword, State, decode_state
-from app.bridge.canopen.controlled_stop import stop_step
 from app.bridge.errors import MotionBusy, NotConnected, TrajectoryRejected
+from app.bridge.stop_policy import stop_step
 from app.motion.trajectory import parameterise
 from robot_description.parameters import load_parameters
 
@@ -278,7 +278,7 @@ def _check_stop_on_path(rig: Rig, rec: StopRecord, times: np.ndarray, positions:
         assert np.all(np.abs(acc) <= amax * period**2 + 2.0 / np.abs(scale)), (k, acc)
         worst = max(worst, float(np.max(np.abs(acc) / (amax * period**2))))
     assert np.array_equal(targets(rec.quick_stop - 1), targets(rec.quick_stop - 2))
-    # ... within SimulatedBridge's bound: 1 / rho, rho from the path's peak speeds.
+    # ... within the bound of a clock-rate ramp: 1 / rho, rho from the path's peak speeds.
     peak = np.max(np.abs(np.diff(positions, axis=0)) / np.diff(times)[:, None], axis=0)
     with np.errstate(divide="ignore"):
         rho = float(np.min(np.where(peak > 0, 0.5 * amax / peak, np.inf)))
