@@ -34,8 +34,9 @@ Safety rules kept here (the service enforces them again):
   service's lease watchdog stops the motion anyway if the console itself dies.
 * Every refusal or error reaches the operator as a notification; nothing is dropped silently.
 
-Threads: viser's callback pool (commands, inputs), a 20 Hz display thread (robot pose, state,
-progress, executed trace), a lease keeper, and a heatmap thread woken on every change.
+Threads: viser's callback pool (commands, inputs), a display thread showing each telemetry
+sample as it arrives, at most 20 times a second (robot pose, state, progress, executed
+trace), a lease keeper, and a heatmap thread woken on every change.
 """
 
 from __future__ import annotations
@@ -192,7 +193,6 @@ class PlanPreview:
     plan: dict[str, Any]
     times: np.ndarray  # (K,) [s]
     q: np.ndarray  # (K, 2) J2, J3 [rad]
-    trace: np.ndarray  # (K, 3) tool points, robot frame [m]
     joints: tuple[dict[str, float], ...] = ()  # (K,) the arm's joints per sample [m, rad]
 
 
@@ -1048,13 +1048,14 @@ class OperatorConsole:
         q = rows[:, [i2, i3]]
         state = self.joint_state()
         joints = tuple(dict(zip(names, row.tolist(), strict=True)) for row in rows)
-        trace = [tool_position(self.params, arm, {**state, **j}) for j in joints]
-        preview = PlanPreview(plan, np.asarray(traj["times_s"]), q, np.array(trace), joints)
+        preview = PlanPreview(plan, np.asarray(traj["times_s"]), q, joints)
         with self._state_lock:
             self.preview = preview
             self.approved_id = None
             self.executed = []
-        self.scene.show_path(preview.trace)
+        # The path on the map needs only J2, J3: its thread draws it while the stats go out
+        # and the 3D trace is computed (forward kinematics of every sample, ~50 ms).
+        self._request_heatmap()
         t = plan["trajectory"]
         v = plan["verification"]
         st = plan["planner"]
@@ -1076,8 +1077,14 @@ class OperatorConsole:
         self.approve_btn.disabled = False
         self.execute_btn.disabled = True
         self.stepper.show_stage("planned")
+        self.server.flush()  # the stats and the buttons now, not at the next window
+        trace = np.array([tool_position(self.params, arm, {**state, **j}) for j in joints])
+        with self._state_lock:
+            current = self.preview is preview
+        if current:  # not re-planned or discarded meanwhile
+            self.scene.show_path(trace)
         self._update_plot()
-        self._request_heatmap()
+        self.server.flush()
 
     def _on_scrub(self, ev: Any) -> None:
         with self._state_lock:
@@ -1279,10 +1286,19 @@ class OperatorConsole:
     # background loops
     # =========================================================================================
     def _display_loop(self) -> None:
+        """Show each telemetry sample when it arrives (not at the next tick of a clock of its
+        own: that waited up to a period), at most ``display_hz`` times a second; without
+        telemetry, every period."""
         period = 1.0 / self.options.display_hz
         last_pos: dict[str, float] = {}
         last_state: tuple[str, bool, str | None] | None = None
-        while not self._quit.wait(period):
+        shown = time.monotonic() - period
+        while not self._quit.is_set():
+            self._quit.wait(max(0.0, shown + period - time.monotonic()))  # the rate cap
+            self.feed.wait_fresh(period)
+            if self._quit.is_set():
+                return
+            shown = time.monotonic()
             try:
                 snap = self.feed.snapshot
                 if not snap.positions:
@@ -1308,6 +1324,7 @@ class OperatorConsole:
                 prog = snap.progress
                 if prog and prog.get("duration"):
                     self.progress.value = float(min(100.0, 100.0 * prog["t"] / prog["duration"]))
+                self.server.flush()  # the pose now, not at viser's next 1/60 s window
             except Exception:  # the display must keep running; details in the log
                 log.exception("console display update failed")
 
@@ -1423,3 +1440,4 @@ class OperatorConsole:
                      path=pv.q if pv is not None and pv.plan["arm"] == arm else None,
                      executed=ex, size_px=self.options.heatmap_px)
         self.heat_img.image = img
+        self.server.flush()  # sent now: viser would wait for its next 1/60 s window

@@ -249,6 +249,7 @@ class TelemetryFeed:
         self._snap = TelemetrySnapshot()
         self._quit = threading.Event()
         self._connected = threading.Event()
+        self._fresh = threading.Event()  # a joint-state message since the last wait_fresh
         self._ws: ClientConnection | None = None
         self._thread = threading.Thread(target=self._run, name="console-telemetry", daemon=True)
 
@@ -273,6 +274,14 @@ class TelemetryFeed:
         """The latest telemetry."""
         with self._lock:
             return self._snap
+
+    def wait_fresh(self, timeout: float) -> bool:
+        """Wait until a joint-state message arrives that the previous call did not see, at most
+        ``timeout`` [s]; True when one did (the display shows a sample as it arrives instead of
+        at its next tick). For one waiting thread."""
+        got = self._fresh.wait(timeout)
+        self._fresh.clear()  # before the caller reads the snapshot: a later sample wakes again
+        return got
 
     def renew(self, lease_id: str, token: str | None = None) -> bool:
         """Send a lease renewal on the socket (with ``token`` when the lease is a named
@@ -315,6 +324,7 @@ class TelemetryFeed:
                     moving=bool(msg.get("moving")), estop_latched=bool(msg.get("estop_latched")),
                     fault=msg.get("fault"), progress=progress, received=time.monotonic())
             self._connected.set()
+            self._fresh.set()
         elif kind == "progress":
             with self._lock:
                 self._snap = TelemetrySnapshot(**{**self._snap.__dict__, "progress": msg})
