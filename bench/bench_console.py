@@ -346,6 +346,9 @@ class Session:
         def done() -> tuple[dict, dict, dict, dict, dict] | None:
             cmd, reply, prev = (m.since(n0, "plan_cmd"), m.since(n0, "plan_reply"),
                                 m.since(n0, "preview"))
+            fail = m.since(n0, "plan_fail")
+            if fail:
+                raise RuntimeError(f"plan refused: {fail[0]['why']}")
             if not (cmd and reply and prev):
                 return None
             pid = reply[0]["id"][:8]
@@ -358,6 +361,9 @@ class Session:
 
         try:
             cmd, reply, prev, stats, img = wait_until(done, 60.0, "the plan in the page")
+        except RuntimeError as exc:
+            fig.failures.append(str(exc))
+            return None
         except TimeoutError as exc:
             seen = sorted({e["event"] for e in m.refresh()[n0:]})
             warn = [ln for ln in self.app.lines[-200:] if "WARNING" in ln or "ERROR" in ln]
@@ -439,15 +445,27 @@ def run_round(repo: Path, browser: Browser, fig: Figures, trials: int) -> None:
         app = App(repo, Path(tmp))
         try:
             s = Session(app, browser)
-            x0 = s.x_mm()
-            for k in range(trials):  # a new target, then a plan to it
-                last = k == trials - 1  # far enough for the telemetry trials' motion
-                s.map_trial(x0 + 60.0 if last else x0 + (15.0 if k % 2 == 0 else -15.0), fig)
-                s.page.wait_for_timeout(300)
-                s.plan_trial(fig)
-                s.page.wait_for_timeout(300)
-            s.execute_and_measure(fig, 3 * trials)
-            s.page.close()
+            try:
+                x0 = s.x_mm()
+                for k in range(trials):  # a new target, then a plan to it
+                    s.map_trial(x0 - (10.0 if k % 2 == 0 else 25.0), fig)
+                    s.page.wait_for_timeout(300)
+                    s.plan_trial(fig)
+                    s.page.wait_for_timeout(300)
+                # a motion long enough for the telemetry trials: the first target that plans
+                for dx in (-60.0, -45.0, -80.0, -35.0, 10.0):
+                    s.map_trial(x0 + dx, Figures())
+                    if s.plan_trial(Figures()) is not None:
+                        break
+                else:
+                    fig.failures.append("no plan for the telemetry motion")
+                    return
+                try:
+                    s.execute_and_measure(fig, 3 * trials)
+                except TimeoutError as exc:
+                    fig.failures.append(f"the telemetry motion: {exc}")
+            finally:
+                s.page.close()
         finally:
             app.close()
 

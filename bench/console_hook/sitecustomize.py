@@ -13,7 +13,7 @@ Events (``t`` is when the wrapped call began unless said otherwise):
 * ``gizmo``: a gizmo drag event's callback (``_on_gizmo``), with its phase.
 * ``heat_request``: the map was asked for (``_request_heatmap``).
 * ``draw``: the map drawn and handed to viser (``_draw_heatmap``): ``t0`` start, ``t`` end.
-* ``plan_cmd``: Plan's command began (``_do_plan``).
+* ``plan_cmd``: Plan's command began (``_do_plan``); ``plan_fail``: it raised (refused).
 * ``plan_reply``: the service's plan and trajectory arrived (``_show_preview`` entry), with
   the console's round trip ``wall_ms`` and the service's ``planning_ms``; ``preview``: that
   call returned (the path, stats and plot handed to viser).
@@ -78,7 +78,17 @@ def _patch_console(mod: Any) -> None:
     _before(c, "_on_gizmo", "gizmo", lambda self, ev: {"phase": getattr(ev, "phase", None)})
     _before(c, "_request_heatmap", "heat_request")
     _span(c, "_draw_heatmap", "draw")
-    _before(c, "_do_plan", "plan_cmd")
+    plan = c._do_plan
+
+    @functools.wraps(plan)
+    def do_plan(self: Any, cid: Any) -> Any:
+        mark("plan_cmd")
+        try:
+            return plan(self, cid)
+        except BaseException as exc:
+            mark("plan_fail", why=str(exc)[:300])
+            raise
+    c._do_plan = do_plan
     show = c._show_preview
 
     @functools.wraps(show)
