@@ -101,7 +101,11 @@ OBSERVER_JS = """() => {
           else n.querySelectorAll('img').forEach((i) => onImg(i, t));
         }
       }
-      const el = m.target.nodeType === 1 ? m.target : m.target.parentElement;
+      // the stats' text may change only inside its bold "Plan <id>": look a few levels up
+      let el = m.target.nodeType === 1 ? m.target : m.target.parentElement;
+      for (let k = 0; k < 4 && el && !(el.textContent || '').includes('round trip'); k++) {
+        el = el.parentElement;
+      }
       const tx = el ? (el.textContent || '') : '';
       if (tx.includes('round trip')) {
         const mm = tx.match(/Plan ([0-9a-f]{8})/);
