@@ -357,8 +357,11 @@ class Session:
                 return None
             pid = reply[0]["id"][:8]
             stats = [e for e in self.browser("stats", s0) if e["id"] == pid]
+            # the map with the path: the first one drawn after the reply (it may be sent
+            # before the preview's other parts are)
+            draw = [d for d in m.since(n0, "draw") if d["t0"] >= reply[0]["t"]]
             img = [e for e in self.browser("img", b0)
-                   if e["t"] >= prev[0]["t"] - 0.002 and e["painted"] is not None]
+                   if draw and e["t"] >= draw[0]["t"] - 0.002 and e["painted"] is not None]
             if not (stats and img):
                 return None
             return cmd[0], reply[0], prev[0], stats[0], img[0]
