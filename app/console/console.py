@@ -856,9 +856,6 @@ class OperatorConsole:
             return
         with self._state_lock:
             self.assessment = a
-        # The map needs only the assessment: its thread draws it (a few ms) while the ghost,
-        # the marker and the verdict are sent, so the browser gets them about together.
-        self._request_heatmap()
         shown = a.preferred or next((c for c in a.candidates if c.joints is not None), None)
         if shown is not None and shown.joints is not None:
             self.scene.show_ghost(arm, {**state, **shown.joints}, ok=a.ok)
@@ -867,6 +864,7 @@ class OperatorConsole:
         self.scene.show_target_marker(pose.position, ok=a.ok)
         self.target_md.content = self.zone_names.shorten(
             describe_assessment(self.params, a, state))
+        self._request_heatmap()
 
     def _on_gizmo(self, ev: Any) -> None:
         phase = getattr(ev, "phase", "update")
