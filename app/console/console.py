@@ -1324,7 +1324,6 @@ class OperatorConsole:
                 prog = snap.progress
                 if prog and prog.get("duration"):
                     self.progress.value = float(min(100.0, 100.0 * prog["t"] / prog["duration"]))
-                self.server.flush()  # the pose now, not at viser's next 1/60 s window
             except Exception:  # the display must keep running; details in the log
                 log.exception("console display update failed")
 
@@ -1440,4 +1439,3 @@ class OperatorConsole:
                      path=pv.q if pv is not None and pv.plan["arm"] == arm else None,
                      executed=ex, size_px=self.options.heatmap_px)
         self.heat_img.image = img
-        self.server.flush()  # sent now: viser would wait for its next 1/60 s window
