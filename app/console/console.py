@@ -49,10 +49,10 @@ import math
 import secrets
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import viser
@@ -67,6 +67,7 @@ from app.console.camera_views import (
 )
 from app.console.control import BrowserPresence, ControlArbiter, NotInControl
 from app.console.gizmo_drag import GIZMO_PX, ScaledDrag
+from app.console.gui_values import set_value
 from app.console.heatmap import HeatmapCache, render
 from app.console.joint_plot import (
     PLOT_LEGEND,
@@ -105,6 +106,12 @@ from robot_description.registration import RegistrationLimits
 from robot_description.zones import Zone
 
 log = logging.getLogger(__name__)
+
+
+def _mm3(v_m: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    """Three lengths [m] as the zone inputs show them: mm, to 0.1 mm."""
+    x, y, z = (round(float(c) * 1e3, 1) for c in v_m)
+    return x, y, z
 
 
 def _md_escape(text: str) -> str:
@@ -245,7 +252,8 @@ class OperatorConsole:
         self._quit = threading.Event()
         self._heat_wake = threading.Event()
         self._renew_wake = threading.Event()
-        self._renew_due: tuple[str, str] | None = None  # (client, lease id) to renew over HTTP
+        # (client id, lease id) to renew over HTTP
+        self._renew_due: tuple[int | None, str] | None = None
         self.heatmap_latency_ms: list[float] = []
         self._heat_requested = 0.0
         # shared state (guarded by _state_lock)
@@ -294,7 +302,7 @@ class OperatorConsole:
         if envelopes:  # the largest arm's at the reporting speed; a faster plan says its own
             choices = clearance_choices(max(envelopes))
             self.clear_dd.options = choices
-            self.clear_dd.value = choices[0]
+            set_value(self.clear_dd, choices[0])
         self._zones = self.service.zones()
         self.feed.start()
         self.feed.wait_connected(5.0)
@@ -562,8 +570,9 @@ class OperatorConsole:
                    else [client])
         for c in targets:
             with contextlib.suppress(Exception):
-                c.add_notification(title, body, color=colour, auto_close_seconds=8.0,
-                                   with_close_button=True)
+                # viser types the colour as its palette's names, which are the ones passed
+                c.add_notification(title, body, color=cast(Any, colour),
+                                   auto_close_seconds=8.0, with_close_button=True)
         log.info("console notification %s: %s", title, body)
 
     def _notify_id(self, client_id: int, title: str, body: str, colour: str) -> None:
@@ -816,8 +825,8 @@ class OperatorConsole:
             there = None
         if (there is None or np.abs(there.position - pose.position).max() > 1e-9
                 or np.abs(there.rotation - pose.rotation).max() > 1e-9):
-            self.gizmo.position = tuple(float(v) for v in pose.position)
-            self.gizmo.wxyz = tuple(float(v) for v in pose.wxyz)
+            self.gizmo.position = np.asarray(pose.position, dtype=float)
+            self.gizmo.wxyz = np.asarray(pose.wxyz, dtype=float)
         # The next drag scales its travel from here (gizmo_drag).
         self._gizmo_anchor = ScaledDrag(pose, np.asarray(self.gizmo.position, dtype=float))
 
@@ -962,7 +971,7 @@ class OperatorConsole:
             with self._state_lock:
                 if self.lease is not None:
                     self._notify(ev.client, "Arm kept", "a motion is running", "yellow")
-                    self.arm_dd.value = self.arm
+                    set_value(self.arm_dd, self.arm)
                     return
                 self.arm = str(self.arm_dd.value)
                 self.heatmap.invalidate()
@@ -976,7 +985,7 @@ class OperatorConsole:
             changed = arm != self.arm
             self.arm = arm
             self.heatmap.invalidate()
-        self.arm_dd.value = arm
+        set_value(self.arm_dd, arm)
         self._accepted[id(self.arm_dd)] = arm
         if changed:
             self._forget_arm_display()
@@ -1087,7 +1096,7 @@ class OperatorConsole:
             f"{plan['planning_ms']:.0f} ms (round trip {wall_ms:.0f} ms)")
         self.scrub.disabled = False
         self.play_btn.disabled = False
-        self.scrub.value = 100
+        set_value(self.scrub, 100)
         self.approve_btn.disabled = False
         self.execute_btn.disabled = True
         self.stepper.show_stage("planned")
@@ -1127,7 +1136,7 @@ class OperatorConsole:
                 if self.preview is not pv:
                     return  # re-planned or invalidated meanwhile
             frac = min(1.0, (time.monotonic() - t0) / span)
-            self.scrub.value = round(100 * frac)
+            set_value(self.scrub, round(100 * frac))
             if frac >= 1.0:
                 return
             time.sleep(0.05)
@@ -1181,7 +1190,7 @@ class OperatorConsole:
     def _do_execute(self, cid: int) -> None:
         with self._state_lock:
             pv, approved = self.preview, self.approved_id
-        if pv is None or approved != pv.plan["id"]:
+        if pv is None or approved is None or approved != pv.plan["id"]:
             raise ServiceRefused(0, "not_approved", "approve the previewed plan first")
         if not self.presence.present(cid):
             raise ServiceRefused(0, "no_presence", "this browser's connection is not live")
@@ -1233,7 +1242,7 @@ class OperatorConsole:
         names = tuple(self.zone_names.name(z["id"]) for z in self._zones) or ("(none)",)
         self.zone_dd.options = names
         want = self.zone_names.name(selected) if selected is not None else None
-        self.zone_dd.value = want if want in names else names[-1]
+        set_value(self.zone_dd, want if want in names else names[-1])
         self.zone_md.content = "\n".join(
             f"- **{self.zone_names.name(z['id'])}** {z['zone']['shape']} at "
             f"({', '.join(f'{v * 1e3:.0f}' for v in z['zone']['center_m'])}) mm"
@@ -1247,14 +1256,13 @@ class OperatorConsole:
             self.zone_gizmo.visible = False
             return
         spec = zone["zone"]
-        self.zone_kind.value = spec["shape"]
-        self.zone_center.value = tuple(round(v * 1e3, 1) for v in spec["center_m"])
+        set_value(self.zone_kind, spec["shape"])
+        set_value(self.zone_center, _mm3(spec["center_m"]))
         if spec["shape"] == "box":
-            self.zone_size.value = tuple(round(v * 1e3, 1) for v in spec["size_m"])
+            set_value(self.zone_size, _mm3(spec["size_m"]))
         else:
-            r = round(spec["radius_m"] * 1e3, 1)
-            self.zone_size.value = (r, r, round(spec.get("height_m", 2 * spec["radius_m"]) * 1e3,
-                                                1))
+            r = spec["radius_m"]
+            set_value(self.zone_size, _mm3((r, r, spec.get("height_m", 2 * r))))
         self.zone_gizmo.position = tuple(spec["center_m"])
         self.zone_gizmo.visible = True
 
@@ -1272,7 +1280,7 @@ class OperatorConsole:
             return
         if getattr(ev, "phase", "end") != "end":
             return  # the zone moves on release: one audit record and one re-plan per move
-        self.zone_center.value = tuple(round(v * 1e3, 1) for v in self.zone_gizmo.position)
+        set_value(self.zone_center, _mm3(self.zone_gizmo.position))
         self._command(ev, self._do_zone_apply)
 
     def _do_zone_add(self, cid: int) -> None:
@@ -1337,7 +1345,8 @@ class OperatorConsole:
                     last_state = status
                 prog = snap.progress
                 if prog and prog.get("duration"):
-                    self.progress.value = float(min(100.0, 100.0 * prog["t"] / prog["duration"]))
+                    set_value(self.progress,
+                              float(min(100.0, 100.0 * prog["t"] / prog["duration"])))
             except Exception:  # the display must keep running; details in the log
                 log.exception("console display update failed")
 
@@ -1407,7 +1416,7 @@ class OperatorConsole:
 
     def _execution_ended(self, snap: Any) -> None:
         self._update_plot()
-        self.progress.value = 100.0 if snap.state == "DONE" else self.progress.value
+        set_value(self.progress, 100.0 if snap.state == "DONE" else self.progress.value)
         colour = "green" if snap.state == "DONE" else "red"
         self._notify(None, f"Motion {snap.state.lower()}",
                      snap.fault or f"the robot is {snap.state}", colour, everyone=True)

@@ -10,16 +10,17 @@ top tick's label (uPlot's default in viser is no top padding: the label was cut 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+from viser.uplot import Legend, Scale, Series
 
 PLOT_PADDING_PX = (14, 24, 0, 0)
 """uPlot padding (top, right, bottom, left) [CSS px]: the top leaves room for half a tick
 label (12 px font)."""
-PLOT_LEGEND = {"live": False}
+PLOT_LEGEND: Legend = {"live": False}
 """uPlot legend options: labels only (with numbers), no "--" value cells."""
-PLOT_SCALES_EMPTY = {"x": {"time": False}}
+PLOT_SCALES_EMPTY: dict[str, Scale] = {"x": {"time": False}}
 
 _STYLE: dict[str, dict[str, Any]] = {
     "J2 planned": {"stroke": "#1f77b4", "dash": [6, 4]},
@@ -43,18 +44,19 @@ def _executed(name: str, q_deg: np.ndarray | None) -> str:
 
 
 def plot_series(j2: np.ndarray | None = None, j3: np.ndarray | None = None,
-                e2: np.ndarray | None = None, e3: np.ndarray | None = None) -> tuple[dict, ...]:
+                e2: np.ndarray | None = None, e3: np.ndarray | None = None
+                ) -> tuple[Series, ...]:
     """The chart's series (x first), each label with its figures [deg]: planned J2, J3 and
     executed J2, J3 (NaN where not reached yet; None: no such series on screen)."""
     labels = (_planned("J2 planned", j2), _planned("J3 planned", j3),
               _executed("J2 executed", e2), _executed("J3 executed", e3))
-    return ({"label": "t [s]"},
-            *({"label": text, **style} for text, style in zip(labels, _STYLE.values(),
-                                                               strict=True)))
+    return (Series(label="t [s]"),
+            *(cast(Series, {"label": text, **style})
+              for text, style in zip(labels, _STYLE.values(), strict=True)))
 
 
 def plot_frame(times: np.ndarray, q: np.ndarray, executed: np.ndarray
-               ) -> tuple[dict, tuple[dict, ...], tuple[np.ndarray, ...]]:
+               ) -> tuple[dict[str, Scale], tuple[Series, ...], tuple[np.ndarray, ...]]:
     """The chart's (scales, series, data) for a plan and what has run of it.
 
     Args:
@@ -77,6 +79,6 @@ def plot_frame(times: np.ndarray, q: np.ndarray, executed: np.ndarray
     shown = np.concatenate([j2, j3, e2[np.isfinite(e2)], e3[np.isfinite(e3)]])
     lo, hi = float(shown.min()), float(shown.max())
     pad = max(5.0, 0.05 * (hi - lo))
-    scales = {"x": {"time": False, "range": (0.0, float(t[-1]))},
-              "y": {"range": (lo - pad, hi + pad)}}
+    scales: dict[str, Scale] = {"x": {"time": False, "range": (0.0, float(t[-1]))},
+                                "y": {"range": (lo - pad, hi + pad)}}
     return scales, plot_series(j2, j3, e2, e3), (t, j2, j3, e2, e3)

@@ -83,7 +83,7 @@ def wxyz_of(R: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0.0 else q
 
 
-def matrix_of_wxyz(wxyz: Sequence[float]) -> np.ndarray:
+def matrix_of_wxyz(wxyz: Sequence[float] | np.ndarray) -> np.ndarray:
     """(3, 3) rotation of a quaternion (w, x, y, z) (normalised here; not zero)."""
     q = np.asarray(wxyz, dtype=float).reshape(4)
     n = float(np.linalg.norm(q))
@@ -130,7 +130,8 @@ class PoseTarget:
         object.__setattr__(self, "rotation", R)
 
     @classmethod
-    def from_rpy(cls, position: Sequence[float], rpy: Sequence[float]) -> PoseTarget:
+    def from_rpy(cls, position: Sequence[float] | np.ndarray,
+                 rpy: Sequence[float] | np.ndarray) -> PoseTarget:
         """From a position [m] and roll, pitch, yaw [rad] (R = Rz(yaw) Ry(pitch) Rx(roll))."""
         r = np.asarray(rpy, dtype=float).reshape(-1)
         if r.shape != (3,) or not np.all(np.isfinite(r)):
@@ -138,7 +139,8 @@ class PoseTarget:
         return cls(np.asarray(position, dtype=float), rpy_matrix(tuple(r)))
 
     @classmethod
-    def from_wxyz(cls, position: Sequence[float], wxyz: Sequence[float]) -> PoseTarget:
+    def from_wxyz(cls, position: Sequence[float] | np.ndarray,
+                  wxyz: Sequence[float] | np.ndarray) -> PoseTarget:
         """From a position [m] and a quaternion (w, x, y, z), as a viser gizmo reports them."""
         return cls(np.asarray(position, dtype=float), matrix_of_wxyz(wxyz))
 
@@ -167,7 +169,7 @@ class PoseTarget:
         T[:3, 3] = self.position
         return T
 
-    def with_position(self, position: Sequence[float]) -> PoseTarget:
+    def with_position(self, position: Sequence[float] | np.ndarray) -> PoseTarget:
         """The same orientation at ``position`` [m]."""
         return PoseTarget(np.asarray(position, dtype=float), self.rotation)
 

@@ -150,7 +150,8 @@ class RobotScene:
                  for m in self._ghost_meshes if m.visible]
         return shown[0] if shown and all(c == shown[0] for c in shown) else None
 
-    def show_target_marker(self, position: Sequence[float] | None, ok: bool = True) -> None:
+    def show_target_marker(self, position: Sequence[float] | np.ndarray | None,
+                           ok: bool = True) -> None:
         """A small sphere at the target tool point [m], blue when ``ok`` else red (an
         unreachable target has no ghost configuration; the marker shows where it is)."""
         if position is None:

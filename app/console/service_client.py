@@ -305,8 +305,9 @@ class TelemetryFeed:
     def _run(self) -> None:
         while not self._quit.is_set():
             try:
-                with connect(self.ws_url, additional_headers=self._headers,
-                             open_timeout=5, close_timeout=1) as ws:
+                ws = connect(self.ws_url, additional_headers=self._headers,
+                             open_timeout=5, close_timeout=1)
+                with ws:  # (its __enter__ is typed as the base class's)
                     self._ws = ws
                     for text in ws:
                         if self._quit.is_set():
