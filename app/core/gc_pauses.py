@@ -51,14 +51,16 @@ class GcReport:
 
 
 class GcPauses:
-    """Times every collector pass of this process (``gc.callbacks``); thread-safe reads.
+    """Times every collector pass of this process (``gc.callbacks``).
 
-    The callback runs inside the pass, with the interpreter held: it only reads a clock and
-    adds to a few numbers.
+    No lock: the callback runs inside a pass, and a pass can start in any thread at any
+    allocation, also in a thread that would hold such a lock (a reader building its report),
+    which would then wait for itself for ever, and every later pass of the process behind it.
+    The callback only assigns numbers under the interpreter lock; a report read while a pass
+    ends may be one pass behind, never torn into an impossible value.
     """
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
         self._start = 0.0
         self._passes = [0, 0, 0]
         self._longest = [0.0, 0.0, 0.0]
@@ -70,25 +72,22 @@ class GcPauses:
             return
         ms = (time.perf_counter() - self._start) * 1e3
         g = min(max(int(info.get("generation", 2)), 0), 2)
-        with self._lock:
-            self._passes[g] += 1
-            self._longest[g] = max(self._longest[g], ms)
-            self._total += ms
+        self._passes[g] += 1
+        if ms > self._longest[g]:
+            self._longest[g] = ms
+        self._total += ms
 
     def reset(self) -> None:
         """Count from now on."""
-        with self._lock:
-            self._passes = [0, 0, 0]
-            self._longest = [0.0, 0.0, 0.0]
-            self._total = 0.0
+        self._passes = [0, 0, 0]
+        self._longest = [0.0, 0.0, 0.0]
+        self._total = 0.0
 
     def report(self) -> GcReport:
         """The figures so far."""
-        with self._lock:
-            return GcReport(gc.get_freeze_count(), (self._passes[0], self._passes[1],
-                                                    self._passes[2]),
-                            (self._longest[0], self._longest[1], self._longest[2]),
-                            self._total)
+        passes, longest = list(self._passes), list(self._longest)
+        return GcReport(gc.get_freeze_count(), (passes[0], passes[1], passes[2]),
+                        (longest[0], longest[1], longest[2]), self._total)
 
 
 _watch: GcPauses | None = None

@@ -44,3 +44,43 @@ def test_the_freeze_takes_the_startup_heap_out_of_every_full_pass_and_passes_are
     assert got["passes_after_freeze"] == [0, 0, 0]
     assert got["passes"][2] == 1 and got["passes"][0] >= 1
     assert all(x >= 0.0 for x in got["longest"]) and got["total"] >= max(got["longest"])
+
+
+_REPORT_UNDER_COLLECTIONS = r"""
+import gc, threading
+from app.core.gc_pauses import watch_gc_pauses
+watch = watch_gc_pauses()
+gc.set_threshold(1, 1, 1)  # a collection at almost every allocation, in every thread
+keep = []
+for i in range(100_000):  # a reader (GET /api/control) building reports as passes run
+    keep.append(watch.report())
+    if len(keep) > 50:
+        keep.clear()
+
+def churn():
+    junk = []
+    for i in range(20_000):
+        junk.append([i])
+        if len(junk) > 100:
+            junk.clear()
+
+t = threading.Thread(target=churn)  # and passes in another thread meanwhile
+t.start()
+for _ in range(20_000):
+    keep.append(watch.report())
+    keep.clear()
+t.join()
+print("done", sum(watch.report().passes))
+"""
+
+
+def test_reading_the_figures_while_collections_run_never_hangs() -> None:
+    # The callback took the watch's lock, and report() allocated while holding it: a collection
+    # triggered there ran the callback in the same thread, which waited for its own lock for
+    # ever (and then every later pass of the process waited behind it).
+    try:
+        out = subprocess.run([sys.executable, "-c", _REPORT_UNDER_COLLECTIONS], cwd=ROOT,
+                             capture_output=True, text=True, timeout=120, check=True)
+    except subprocess.TimeoutExpired:
+        raise AssertionError("reading the collector figures deadlocked the process") from None
+    assert out.stdout.startswith("done")
